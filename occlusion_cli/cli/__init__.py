@@ -1,0 +1,1 @@
+"""The `occlude` command line: a thin layer over the library (one module per subcommand)."""

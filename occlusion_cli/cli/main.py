@@ -1,0 +1,89 @@
+"""The `occlude` command group: global options, lazy subcommands, and error handling.
+
+Subcommands are imported only when used (or listed by --help), and each subcommand module
+imports heavy libraries (open3d, scikit-learn) inside its function, so `occlude --help` is fast.
+Library errors (:class:`OccludeError`) become one line on stderr and exit code 1; bad flags
+are click usage errors (exit 2).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from typing import Any
+
+import click
+
+from occlusion_cli import __version__
+from occlusion_cli.errors import OccludeError
+
+# name -> "module:attribute". Each subcommand lives in its own module under occlusion_cli.cli.
+SUBCOMMANDS: dict[str, str] = {
+    "info": "occlusion_cli.cli.info:info",
+    "segment": "occlusion_cli.cli.segment:segment",
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose subcommands are imported on first use, and whose library errors are
+    reported as one line instead of a traceback."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(SUBCOMMANDS) | set(super().list_commands(ctx)))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        target = SUBCOMMANDS.get(cmd_name)
+        if target is None:
+            return super().get_command(ctx, cmd_name)
+        module_name, attr = target.split(":")
+        return getattr(importlib.import_module(module_name), attr)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except OccludeError as exc:
+            raise click.ClickException(str(exc)) from exc
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="occlude")
+@click.option("-v", "--verbose", count=True, help="More log output on stderr (-vv for debug).")
+@click.option("-q", "--quiet", count=True, help="Less log output on stderr (errors only).")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="TOML file of defaults: one [table] per subcommand, keys named like its options "
+    "(e.g. [segment] tolerance = 0.02). Flags given on the command line override it.",
+)
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: int, config_path: str | None) -> None:
+    """occlude: offline analysis of point clouds logged by mobile robots.
+
+    Segment RGB-D frames, describe and classify objects with covariance descriptors, and
+    replay the aiming-point motion law on recorded or simulated runs.
+    """
+    level = logging.WARNING - 10 * verbose + 10 * quiet
+    logging.basicConfig(
+        level=max(logging.DEBUG, min(logging.CRITICAL, level)),
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    if config_path is not None:
+        from occlusion_cli.cli.config import load_default_map
+
+        try:
+            ctx.default_map = load_default_map(config_path, cli, ctx)
+        except OccludeError as exc:
+            raise click.ClickException(str(exc)) from exc
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        cli(prog_name="occlude")
+    except KeyboardInterrupt:
+        click.echo("occlude: interrupted", err=True)
+        sys.exit(130)

@@ -1,0 +1,48 @@
+"""Shared test fixtures.
+
+Real third-party recordings live in ``../shared/data`` beside the project root (or where
+``OCCLUDE_SHARED_DATA`` points). They are never copied into the repository. Under ``CI=true`` a
+missing file fails the test; elsewhere (a user's clone without ../shared) the test skips with
+the reason.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+def shared_root() -> Path:
+    """Where the shared real data lives."""
+    env = os.environ.get("OCCLUDE_SHARED_DATA")
+    return Path(env) if env else PROJECT_ROOT.parent / "shared" / "data"
+
+
+def reference_root() -> Path:
+    """Where peer programs' reference outputs live (``../shared/reference``)."""
+    return shared_root().parent / "reference"
+
+
+def _require(path: Path) -> Path:
+    if not path.exists():
+        message = f"shared test data not found: {path}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message + " (CI=true: missing shared data is a failure)")
+        pytest.skip(message)
+    return path
+
+
+@pytest.fixture
+def shared_data():
+    """``shared_data("pcl/office1.pcd")`` -> Path, failing under CI / skipping elsewhere."""
+    return lambda rel: _require(shared_root() / rel)
+
+
+@pytest.fixture
+def shared_reference():
+    """``shared_reference("core_milk/milk_default_c0.cov17")`` -> Path, like ``shared_data``."""
+    return lambda rel: _require(reference_root() / rel)
