@@ -1,0 +1,78 @@
+"""The command group: version, fast --help without heavy imports, TOML config checking."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from occlusion_cli import __version__
+from occlusion_cli.cli.config import load_default_map
+from occlusion_cli.cli.main import SUBCOMMANDS, cli
+from occlusion_cli.errors import ConfigError
+
+
+def test_version():
+    result = CliRunner().invoke(cli, ["--version"])
+    assert result.exit_code == 0
+    assert __version__ in result.output
+
+
+def test_help_lists_every_registered_subcommand_without_heavy_imports():
+    code = (
+        "import sys\n"
+        "from occlusion_cli.cli.main import cli\n"
+        "try:\n"
+        "    cli(['--help'], prog_name='occlude')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "heavy = [m for m in ('open3d', 'sklearn', 'matplotlib') if m in sys.modules]\n"
+        "print('HEAVY=' + ','.join(heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "HEAVY=\n" in out.stdout, out.stdout
+    for name in SUBCOMMANDS:
+        assert name in out.stdout
+
+
+def _toy_group() -> click.Group:
+    @click.group()
+    def group() -> None:
+        pass
+
+    @group.command()
+    @click.option("--tolerance", type=float, default=0.02)
+    @click.option("--min-size", type=int, default=10)
+    def seg(tolerance: float, min_size: int) -> None:
+        click.echo(f"{tolerance} {min_size}")
+
+    return group
+
+
+def test_config_maps_tables_to_subcommand_defaults(tmp_path):
+    group = _toy_group()
+    path = tmp_path / "c.toml"
+    path.write_text("[seg]\ntolerance = 0.05\nmin-size = 3\n")
+    ctx = click.Context(group)
+    assert load_default_map(str(path), group, ctx) == {"seg": {"tolerance": 0.05, "min_size": 3}}
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[nope]\nx = 1\n", "unknown table"),
+        ("[seg]\ntolerence = 1\n", "no option 'tolerence'"),
+        ("[seg\n", "not valid TOML"),
+        ("seg = 3\n", "must be a table"),
+    ],
+)
+def test_config_errors_name_the_file_and_the_problem(tmp_path, text, message):
+    group = _toy_group()
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_default_map(str(path), group, click.Context(group))
+    assert str(path) in str(info.value)
