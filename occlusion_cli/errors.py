@@ -64,3 +64,8 @@ class ModelFileError(OccludeError):
 
 class DatasetError(InputError):
     """A training or evaluation dataset is laid out wrongly or is empty."""
+
+
+class MotionError(OccludeError):
+    """The aiming-point law or a closed-loop simulation cannot run (no object points, bad
+    parameters, a camera mount that cannot see the circled objects)."""
