@@ -69,3 +69,8 @@ class DatasetError(InputError):
 class MotionError(OccludeError):
     """The aiming-point law or a closed-loop simulation cannot run (no object points, bad
     parameters, a camera mount that cannot see the circled objects)."""
+
+
+class BatchError(OccludeError):
+    """A batch run cannot start or continue: its output folder is locked, holds results of
+    another configuration, or the processing chain it needs is not available."""
