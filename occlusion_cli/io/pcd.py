@@ -1,0 +1,798 @@
+"""Reading and writing PCL's PCD files (ascii, binary and binary_compressed) as PointClouds.
+
+The format follows PCL's ``pcd_io.cpp`` (v0.7): a text header (``VERSION``, ``FIELDS``,
+``SIZE``, ``TYPE``, ``COUNT``, ``WIDTH``, ``HEIGHT``, ``VIEWPOINT``, ``POINTS``, ``DATA``) and
+then the data, as text rows (``ascii``), packed little-endian records (``binary``, one record
+per point: array of structures) or LZF-compressed columns (``binary_compressed``: uint32
+compressed size, uint32 uncompressed size, then LZF data that expands to every field's values
+for all points, one field after another).
+
+Mapping to :class:`~occlusion_cli.cloud.PointCloud` (see docs/pcd.md):
+
+- ``x y z`` -> ``points`` (float32 when all three are F4, else float64);
+- ``rgb`` / ``rgba`` (F4 float-packed or U4, 0xAARRGGBB) -> ``colors`` uint8 (N, 3); the alpha
+  byte of ``rgba`` goes to ``fields["alpha"]`` (uint8) so that it round-trips;
+- ``normal_x normal_y normal_z`` -> ``normals``;
+- every other field -> ``fields[name]`` in its source dtype, shape (N,) or (N, COUNT);
+- fields named ``_`` (PCL's padding) are dropped;
+- ``HEIGHT > 1`` -> ``shape = (HEIGHT, WIDTH)``; ``VIEWPOINT tx ty tz qw qx qy qz`` ->
+  ``sensor_pose`` (4, 4).
+
+Every problem with a file raises :class:`~occlusion_cli.errors.PCDError` naming the file. Sizes
+are checked against the file's length before anything is allocated, so a header that claims
+10^12 points fails at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import PCDError
+from occlusion_cli.io import lzf
+from occlusion_cli.io.atomic import atomic_write
+
+Encoding = Literal["ascii", "binary", "binary_compressed"]
+ENCODINGS: tuple[str, ...] = ("ascii", "binary", "binary_compressed")
+
+# A header longer than this is not a PCD header (it protects against random bytes without
+# newlines); real headers are a few hundred bytes.
+MAX_HEADER_BYTES = 1 << 20
+
+_KEYWORDS = (
+    "VERSION",
+    "FIELDS",
+    "COLUMNS",
+    "SIZE",
+    "TYPE",
+    "COUNT",
+    "WIDTH",
+    "HEIGHT",
+    "VIEWPOINT",
+    "POINTS",
+    "DATA",
+)
+
+# (TYPE, SIZE) -> numpy dtype, exactly the combinations PCL's getFieldType accepts.
+_DTYPES: dict[tuple[str, int], np.dtype] = {
+    ("I", 1): np.dtype("i1"),
+    ("I", 2): np.dtype("<i2"),
+    ("I", 4): np.dtype("<i4"),
+    ("I", 8): np.dtype("<i8"),
+    ("U", 1): np.dtype("u1"),
+    ("U", 2): np.dtype("<u2"),
+    ("U", 4): np.dtype("<u4"),
+    ("U", 8): np.dtype("<u8"),
+    ("F", 4): np.dtype("<f4"),
+    ("F", 8): np.dtype("<f8"),
+}
+
+_PAD = "_"
+_NORMALS = ("normal_x", "normal_y", "normal_z")
+_IDENTITY_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PCDHeader:
+    """A parsed PCD header.
+
+    ``fields``/``sizes``/``types``/``counts`` are parallel tuples in file order (padding
+    fields ``_`` included). ``viewpoint`` is PCL's (tx, ty, tz, qw, qx, qy, qz).
+    ``header_length`` is the byte offset where the data starts. For binary_compressed files
+    ``compressed_size``/``uncompressed_size`` are the two uint32 after the header (None for
+    other encodings, or when the file ends before them).
+    """
+
+    version: str
+    fields: tuple[str, ...]
+    sizes: tuple[int, ...]
+    types: tuple[str, ...]
+    counts: tuple[int, ...]
+    width: int
+    height: int
+    viewpoint: tuple[float, ...]
+    points: int
+    encoding: str
+    header_length: int
+    compressed_size: int | None = None
+    uncompressed_size: int | None = None
+
+    @property
+    def point_step(self) -> int:
+        """Bytes per point in the binary (AoS) layout, padding included."""
+        return sum(s * c for s, c in zip(self.sizes, self.counts, strict=True))
+
+    @property
+    def dtypes(self) -> tuple[np.dtype, ...]:
+        """The numpy dtype of each field (little-endian)."""
+        return tuple(_DTYPES[(t, s)] for t, s in zip(self.types, self.sizes, strict=True))
+
+    @property
+    def is_organized(self) -> bool:
+        return self.height > 1
+
+    def field_table(self) -> list[dict[str, object]]:
+        """One dict per field (padding excluded): name, type, size, count."""
+        return [
+            {"name": n, "type": t, "size": s, "count": c}
+            for n, t, s, c in zip(self.fields, self.types, self.sizes, self.counts, strict=True)
+            if n != _PAD
+        ]
+
+
+# --------------------------------------------------------------------------- header
+
+
+def _int_value(path: Path, key: str, token: str) -> int:
+    if not re.fullmatch(r"[+]?\d+", token):
+        raise PCDError(path, f"{key} value {token!r} is not a non-negative integer")
+    return int(token)
+
+
+def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
+    """Parse the header at the start of ``prefix`` (the file's first bytes)."""
+    if file_size == 0 or not prefix:
+        raise PCDError(path, "empty file (not a PCD file)")
+    entries: dict[str, list[str]] = {}
+    pos = 0
+    header_length = -1
+    first_keyword_seen = False
+    while pos < len(prefix):
+        end = prefix.find(b"\n", pos)
+        if end < 0:
+            break
+        raw_line = prefix[pos:end]
+        line_start = pos
+        pos = end + 1
+        try:
+            line = raw_line.decode("ascii")
+        except UnicodeDecodeError:
+            raise PCDError(
+                path, f"header line at byte {line_start} is not ASCII text (not a PCD file?)"
+            ) from None
+        tokens = line.split()
+        if not tokens or tokens[0].startswith("#"):
+            continue
+        key = tokens[0].upper()
+        if key not in _KEYWORDS:
+            what = "an unknown header line" if first_keyword_seen else "not a PCD header"
+            raise PCDError(path, f"{what}: {line.strip()[:60]!r}")
+        first_keyword_seen = True
+        if key == "COLUMNS":  # pre-0.7 spelling of FIELDS
+            key = "FIELDS"
+        if key in entries:
+            raise PCDError(path, f"header has {key} twice")
+        entries[key] = tokens[1:]
+        if key == "DATA":
+            header_length = pos
+            break
+    if header_length < 0:
+        if not first_keyword_seen:
+            raise PCDError(path, "not a PCD file (no PCD header found)")
+        if len(prefix) >= MAX_HEADER_BYTES:
+            raise PCDError(path, f"no DATA line in the first {MAX_HEADER_BYTES} bytes")
+        raise PCDError(path, "header ends without a DATA line (truncated or not a PCD file)")
+
+    names = entries.get("FIELDS")
+    if not names:
+        raise PCDError(path, "header has no FIELDS")
+    n_fields = len(names)
+    seen: set[str] = set()
+    for name in names:
+        if name != _PAD and name in seen:
+            raise PCDError(path, f"field {name!r} appears twice in FIELDS")
+        seen.add(name)
+
+    def per_field(key: str, default: list[str] | None) -> list[str]:
+        values = entries.get(key)
+        if values is None:
+            if default is None:
+                raise PCDError(path, f"header has no {key}")
+            return default
+        if len(values) != n_fields:
+            raise PCDError(path, f"{key} has {len(values)} entries but FIELDS has {n_fields}")
+        return values
+
+    # PCL defaults missing SIZE/TYPE to F4 (old files) and missing COUNT to 1.
+    sizes = [_int_value(path, "SIZE", v) for v in per_field("SIZE", ["4"] * n_fields)]
+    types = [v.upper() for v in per_field("TYPE", ["F"] * n_fields)]
+    counts = [_int_value(path, "COUNT", v) for v in per_field("COUNT", ["1"] * n_fields)]
+    for name, t, s in zip(names, types, sizes, strict=True):
+        if t not in ("F", "I", "U"):
+            raise PCDError(path, f"field {name!r} has unknown TYPE {t!r} (expected F, I or U)")
+        if (t, s) not in _DTYPES:
+            allowed = "4 or 8" if t == "F" else "1, 2, 4 or 8"
+            raise PCDError(path, f"field {name!r} has TYPE {t} with SIZE {s} (allowed: {allowed})")
+
+    def single_int(key: str) -> int | None:
+        values = entries.get(key)
+        if values is None:
+            return None
+        if len(values) != 1:
+            raise PCDError(path, f"{key} must have one value, got {' '.join(values)!r}")
+        return _int_value(path, key, values[0])
+
+    width = single_int("WIDTH")
+    height = single_int("HEIGHT")
+    points = single_int("POINTS")
+    if points is None:
+        # PCL requires POINTS; we accept its absence when WIDTH gives the count.
+        if width is None:
+            raise PCDError(path, "header has neither POINTS nor WIDTH")
+        points = width * (1 if height is None else height)
+    if width is None and height is None:
+        width, height = points, 1
+    elif height is None:
+        height = 1
+    elif width is None:
+        raise PCDError(path, f"header gives HEIGHT {height} but no WIDTH")
+    assert width is not None and height is not None
+    if width * height != points:
+        raise PCDError(path, f"POINTS {points} != WIDTH {width} x HEIGHT {height}")
+
+    viewpoint = _IDENTITY_VIEWPOINT
+    if "VIEWPOINT" in entries:
+        vp = entries["VIEWPOINT"]
+        if len(vp) != 7:
+            raise PCDError(path, f"VIEWPOINT needs 7 values (tx ty tz qw qx qy qz), got {len(vp)}")
+        try:
+            viewpoint = tuple(float(v) for v in vp)
+        except ValueError:
+            raise PCDError(path, f"VIEWPOINT has a non-numeric value: {' '.join(vp)!r}") from None
+        if not all(math.isfinite(v) for v in viewpoint):
+            raise PCDError(path, f"VIEWPOINT is not finite: {' '.join(vp)!r}")
+
+    data = entries["DATA"]
+    if len(data) != 1 or data[0].lower() not in ENCODINGS:
+        raise PCDError(
+            path,
+            f"unknown DATA encoding {' '.join(data)!r} (expected one of {', '.join(ENCODINGS)})",
+        )
+    encoding = data[0].lower()
+
+    version_tokens = entries.get("VERSION", [])
+    version = version_tokens[0] if version_tokens else ""
+
+    # PCL drops fields whose COUNT is 0 (they occupy no bytes).
+    keep = [i for i in range(n_fields) if counts[i] > 0]
+    compressed_size = uncompressed_size = None
+    if encoding == "binary_compressed" and len(prefix) >= header_length + 8:
+        compressed_size, uncompressed_size = (
+            int(v) for v in np.frombuffer(prefix, "<u4", count=2, offset=header_length)
+        )
+    return PCDHeader(
+        version=version,
+        fields=tuple(names[i] for i in keep),
+        sizes=tuple(sizes[i] for i in keep),
+        types=tuple(types[i] for i in keep),
+        counts=tuple(counts[i] for i in keep),
+        width=width,
+        height=height,
+        viewpoint=viewpoint,  # type: ignore[arg-type]
+        points=points,
+        encoding=encoding,
+        header_length=header_length,
+        compressed_size=compressed_size,
+        uncompressed_size=uncompressed_size,
+    )
+
+
+def _open(path: str | os.PathLike[str]) -> tuple[Path, object, int]:
+    p = Path(path)
+    try:
+        handle = open(p, "rb")
+    except FileNotFoundError:
+        raise PCDError(p, "no such file") from None
+    except IsADirectoryError:
+        raise PCDError(p, "is a directory, not a PCD file") from None
+    except OSError as exc:
+        raise PCDError(p, f"cannot open: {exc.strerror or exc}") from None
+    size = os.fstat(handle.fileno()).st_size
+    return p, handle, size
+
+
+def read_pcd_header(path: str | os.PathLike[str]) -> PCDHeader:
+    """Parse only the header of the PCD file at ``path`` (reads at most 1 MiB)."""
+    p, handle, size = _open(path)
+    with handle:  # type: ignore[attr-defined]
+        prefix = handle.read(MAX_HEADER_BYTES)  # type: ignore[attr-defined]
+    return _parse_header(p, prefix, size)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
+    """Read the PCD file at ``path`` into a :class:`PointCloud` (mapping: see module doc).
+
+    Raises :class:`PCDError` naming the file for anything malformed: not a PCD header, bad
+    TYPE/SIZE, POINTS != WIDTH x HEIGHT, truncated data, corrupt LZF data, ascii rows with
+    the wrong number of values, or a cloud without x y z.
+    """
+    p, handle, size = _open(path)
+    with handle:  # type: ignore[attr-defined]
+        prefix = handle.read(MAX_HEADER_BYTES)  # type: ignore[attr-defined]
+        header = _parse_header(p, prefix, size)
+        handle.seek(header.header_length)  # type: ignore[attr-defined]
+        available = size - header.header_length
+        if header.encoding == "binary":
+            columns = _read_binary(p, header, handle, available)
+        elif header.encoding == "binary_compressed":
+            columns = _read_compressed(p, header, handle, available)
+        else:
+            columns = _read_ascii(p, header, handle, available)
+    return _to_cloud(p, header, columns)
+
+
+def _read_exact(path: Path, handle: object, n: int, what: str) -> bytes:
+    data = handle.read(n)  # type: ignore[attr-defined]
+    if len(data) != n:
+        raise PCDError(path, f"truncated {what}: expected {n} bytes, file has {len(data)}")
+    return data
+
+
+def _read_binary(
+    path: Path, header: PCDHeader, handle: object, available: int
+) -> dict[str, np.ndarray]:
+    n = header.points
+    needed = n * header.point_step
+    if needed > available:
+        raise PCDError(
+            path,
+            f"truncated data: {n} points of {header.point_step} bytes need {needed} bytes, "
+            f"the file has {available} after the header",
+        )
+    raw = _read_exact(path, handle, needed, "binary data")
+    record = np.dtype(
+        {
+            "names": [f"f{i}" for i in range(len(header.fields))],
+            "formats": [
+                (dt, (c,)) if c > 1 else dt
+                for dt, c in zip(header.dtypes, header.counts, strict=True)
+            ],
+            "offsets": list(
+                np.cumsum([0] + [s * c for s, c in zip(header.sizes, header.counts, strict=True)])[
+                    :-1
+                ]
+            ),
+            "itemsize": header.point_step,
+        }
+    )
+    table = np.frombuffer(raw, dtype=record, count=n)
+    columns: dict[str, np.ndarray] = {}
+    for i, name in enumerate(header.fields):
+        if name != _PAD:
+            columns[name] = np.ascontiguousarray(table[f"f{i}"])  # a writable copy
+    return columns
+
+
+def _read_compressed(
+    path: Path, header: PCDHeader, handle: object, available: int
+) -> dict[str, np.ndarray]:
+    n = header.points
+    if available < 8:
+        raise PCDError(path, "truncated data: binary_compressed file ends before its size words")
+    compressed_size, uncompressed_size = (
+        int(v) for v in np.frombuffer(_read_exact(path, handle, 8, "size words"), "<u4")
+    )
+    # PCL's layout holds the non-padding fields only, one after another.
+    fields = [
+        (name, dt, c)
+        for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True)
+        if name != _PAD
+    ]
+    step = sum(dt.itemsize * c for _, dt, c in fields)
+    expected = n * step
+    if uncompressed_size != expected:
+        raise PCDError(
+            path,
+            f"binary_compressed data claims {uncompressed_size} uncompressed bytes, but "
+            f"{n} points of {step} bytes need {expected}",
+        )
+    if compressed_size > available - 8:
+        raise PCDError(
+            path,
+            f"truncated data: {compressed_size} compressed bytes announced, the file has "
+            f"{available - 8} after the header",
+        )
+    blob = _read_exact(path, handle, compressed_size, "compressed data")
+    try:
+        raw = lzf.decompress(blob, expected)
+    except lzf.LZFError as exc:
+        raise PCDError(path, f"corrupt LZF data: {exc}") from None
+    columns: dict[str, np.ndarray] = {}
+    offset = 0
+    for name, dt, c in fields:
+        values = np.frombuffer(raw, dtype=dt, count=n * c, offset=offset)
+        offset += n * c * dt.itemsize
+        columns[name] = (values.reshape(n, c) if c > 1 else values).copy()
+    return columns
+
+
+def _read_ascii(
+    path: Path, header: PCDHeader, handle: object, available: int
+) -> dict[str, np.ndarray]:
+    n = header.points
+    per_row = sum(header.counts)
+    # Each value needs at least one character and one separator: check before reading.
+    if n * per_row * 2 > available + 1:
+        raise PCDError(
+            path,
+            f"truncated data: {n} ascii rows of {per_row} values cannot fit in the "
+            f"{available} bytes after the header",
+        )
+    raw = handle.read()  # type: ignore[attr-defined]
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise PCDError(
+            path,
+            f"ascii data contains a non-ASCII byte at offset {header.header_length + exc.start}",
+        ) from None
+    rows = [line.split() for line in text.splitlines()]
+    rows = [r for r in rows if r]  # PCL skips empty lines
+    if len(rows) < n:
+        raise PCDError(path, f"truncated data: {len(rows)} ascii rows, header says {n} points")
+    rows = rows[:n]  # PCL ignores anything past POINTS rows
+    lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=n)
+    bad = np.flatnonzero(lengths != per_row)
+    if bad.size:
+        i = int(bad[0])
+        raise PCDError(path, f"ascii point {i + 1} has {lengths[i]} values, expected {per_row}")
+    table = np.array(rows, dtype=str).reshape(n, per_row)
+    columns: dict[str, np.ndarray] = {}
+    col = 0
+    for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True):
+        tokens = table[:, col : col + c]
+        col += c
+        if name == _PAD:
+            continue
+        values = _parse_tokens(path, name, tokens, dt)
+        columns[name] = values if c > 1 else values[:, 0]
+    return columns
+
+
+def _parse_tokens(path: Path, name: str, tokens: np.ndarray, dt: np.dtype) -> np.ndarray:
+    """Convert a (n, count) array of strings to dtype ``dt``, naming the first bad value."""
+    try:
+        if dt.kind == "f":
+            # Parse as float64 first: numpy parses to double anyway, and the writer emits
+            # float64-exact text so that float32 values round-trip bit for bit.
+            return tokens.astype(np.float64).astype(dt)
+        wide = tokens.astype(np.uint64 if dt.kind == "u" else np.int64)
+    except (ValueError, OverflowError):
+        for row, token in zip(*np.nonzero(np.ones(tokens.shape, bool)), strict=True):
+            value = tokens[row, token]
+            try:
+                float(value) if dt.kind == "f" else int(value)
+            except ValueError:
+                raise PCDError(
+                    path,
+                    f"ascii point {row + 1}: field {name!r} value {value!r} is "
+                    f"not a valid {dt.name}",
+                ) from None
+        raise PCDError(
+            path, f"ascii field {name!r} has a value out of range for {dt.name}"
+        ) from None
+    info = np.iinfo(dt)
+    if wide.size and (wide.min() < info.min or wide.max() > info.max):
+        raise PCDError(path, f"ascii field {name!r} has a value outside {dt.name}'s range")
+    return wide.astype(dt)
+
+
+def _quaternion_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
+    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    w, x, y, z = qw / norm, qx / norm, qy / norm, qz / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def viewpoint_to_pose(viewpoint: tuple[float, ...]) -> np.ndarray:
+    """PCL's VIEWPOINT (tx, ty, tz, qw, qx, qy, qz) -> (4, 4) pose matrix.
+
+    The quaternion is normalised; a zero quaternion raises ValueError.
+    """
+    tx, ty, tz, qw, qx, qy, qz = viewpoint
+    if qw * qw + qx * qx + qy * qy + qz * qz == 0.0:
+        raise ValueError("VIEWPOINT quaternion is zero")
+    pose = np.eye(4)
+    pose[:3, :3] = _quaternion_to_matrix(qw, qx, qy, qz)
+    pose[:3, 3] = (tx, ty, tz)
+    return pose
+
+
+def pose_to_viewpoint(pose: np.ndarray) -> tuple[float, ...]:
+    """(4, 4) rigid pose -> PCL's VIEWPOINT (tx, ty, tz, qw, qx, qy, qz), qw >= 0.
+
+    Raises ValueError if the rotation part is not orthonormal (VIEWPOINT stores rigid poses
+    only).
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    rot = pose[:3, :3]
+    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+        raise ValueError("sensor_pose is not a rigid transform")
+    # Shepperd's method: pick the largest diagonal combination for numerical stability.
+    trace = np.trace(rot)
+    candidates = [trace, rot[0, 0], rot[1, 1], rot[2, 2]]
+    k = int(np.argmax(candidates))
+    if k == 0:
+        s = math.sqrt(1.0 + trace) * 2
+        q = (
+            0.25 * s,
+            (rot[2, 1] - rot[1, 2]) / s,
+            (rot[0, 2] - rot[2, 0]) / s,
+            (rot[1, 0] - rot[0, 1]) / s,
+        )
+    elif k == 1:
+        s = math.sqrt(1.0 + rot[0, 0] - rot[1, 1] - rot[2, 2]) * 2
+        q = (
+            (rot[2, 1] - rot[1, 2]) / s,
+            0.25 * s,
+            (rot[0, 1] + rot[1, 0]) / s,
+            (rot[0, 2] + rot[2, 0]) / s,
+        )
+    elif k == 2:
+        s = math.sqrt(1.0 - rot[0, 0] + rot[1, 1] - rot[2, 2]) * 2
+        q = (
+            (rot[0, 2] - rot[2, 0]) / s,
+            (rot[0, 1] + rot[1, 0]) / s,
+            0.25 * s,
+            (rot[1, 2] + rot[2, 1]) / s,
+        )
+    else:
+        s = math.sqrt(1.0 - rot[0, 0] - rot[1, 1] + rot[2, 2]) * 2
+        q = (
+            (rot[1, 0] - rot[0, 1]) / s,
+            (rot[0, 2] + rot[2, 0]) / s,
+            (rot[1, 2] + rot[2, 1]) / s,
+            0.25 * s,
+        )
+    if q[0] < 0:
+        q = tuple(-v for v in q)
+    t = pose[:3, 3]
+    return (float(t[0]), float(t[1]), float(t[2])) + tuple(float(v) for v in q)
+
+
+def _color_bytes(path: Path, name: str, values: np.ndarray) -> np.ndarray:
+    """(N,) 4-byte rgb/rgba values -> (N, 4) uint8 in memory order B, G, R, A."""
+    if values.ndim != 1 or values.dtype.itemsize != 4:
+        raise PCDError(path, f"field {name!r} must be one 4-byte value per point (F4 or U4)")
+    return np.ascontiguousarray(values).view(np.uint8).reshape(-1, 4)
+
+
+def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> PointCloud:
+    missing = [c for c in ("x", "y", "z") if c not in columns]
+    if missing:
+        raise PCDError(
+            path, f"no {' '.join(missing)} field (fields: {' '.join(columns) or 'none'})"
+        )
+    xyz = [columns.pop(c) for c in ("x", "y", "z")]
+    if any(a.ndim != 1 for a in xyz):
+        raise PCDError(path, "x, y and z must have COUNT 1")
+    dtype = np.float32 if all(a.dtype == np.float32 for a in xyz) else np.float64
+    points = np.empty((header.points, 3), dtype=dtype)
+    for i, a in enumerate(xyz):
+        points[:, i] = a
+
+    colors = None
+    fields: dict[str, np.ndarray] = {}
+    if "rgb" in columns and "rgba" in columns:
+        raise PCDError(path, "has both rgb and rgba fields")
+    for name in ("rgb", "rgba"):
+        if name in columns:
+            bgra = _color_bytes(path, name, columns.pop(name))
+            colors = np.ascontiguousarray(bgra[:, 2::-1])
+            if name == "rgba":
+                if "alpha" in columns:
+                    raise PCDError(path, "has both rgba and an alpha field")
+                fields["alpha"] = bgra[:, 3].copy()
+
+    normals = None
+    present = [c for c in _NORMALS if c in columns]
+    if present:
+        if len(present) != 3:
+            absent = [c for c in _NORMALS if c not in columns]
+            raise PCDError(path, f"has {' '.join(present)} but not {' '.join(absent)}")
+        parts = [columns.pop(c) for c in _NORMALS]
+        if any(a.ndim != 1 for a in parts):
+            raise PCDError(path, "normal_x, normal_y and normal_z must have COUNT 1")
+        ndtype = np.float32 if all(a.dtype == np.float32 for a in parts) else np.float64
+        normals = np.stack(parts, axis=1).astype(ndtype, copy=False)
+
+    fields.update(columns)
+    try:
+        pose = viewpoint_to_pose(header.viewpoint)
+    except ValueError as exc:
+        raise PCDError(path, str(exc)) from None
+    return PointCloud(
+        points=points,
+        colors=colors,
+        normals=normals,
+        fields=fields,
+        shape=(header.height, header.width) if header.height > 1 else None,
+        sensor_pose=pose,
+    )
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _pcd_type(path: Path, name: str, dt: np.dtype) -> tuple[str, int]:
+    if dt.kind == "f" and dt.itemsize in (4, 8):
+        return "F", dt.itemsize
+    if dt.kind == "i" and dt.itemsize in (1, 2, 4, 8):
+        return "I", dt.itemsize
+    if dt.kind == "u" and dt.itemsize in (1, 2, 4, 8):
+        return "U", dt.itemsize
+    raise PCDError(
+        path,
+        f"field {name!r} has dtype {dt} which PCD cannot store "
+        "(use float32/64 or (u)int8/16/32/64)",
+    )
+
+
+def _layout(path: Path, cloud: PointCloud, encoding: str) -> list[tuple[str, np.ndarray, str]]:
+    """Fields to write as (name, values of shape (N, count) little-endian, TYPE)."""
+    n = len(cloud)
+    out: list[tuple[str, np.ndarray, str]] = []
+
+    def add(name: str, values: np.ndarray, force_type: str | None = None) -> None:
+        values = np.asarray(values)
+        if values.dtype == np.bool_:
+            values = values.astype(np.uint8)
+        values = values.reshape(n, -1) if values.ndim == 2 else values.reshape(n, 1)
+        if values.shape[1] == 0:
+            raise PCDError(path, f"field {name!r} has zero values per point")
+        t, size = _pcd_type(path, name, values.dtype)
+        out.append(
+            (
+                name,
+                np.ascontiguousarray(values.astype(values.dtype.newbyteorder("<"))),
+                force_type or t,
+            )
+        )
+
+    for i, axis in enumerate("xyz"):
+        add(axis, cloud.points[:, i])
+    fields = dict(cloud.fields)
+    if cloud.colors is not None:
+        alpha = fields.get("alpha")
+        bgra = np.zeros((n, 4), dtype=np.uint8)
+        bgra[:, 0] = cloud.colors[:, 2]
+        bgra[:, 1] = cloud.colors[:, 1]
+        bgra[:, 2] = cloud.colors[:, 0]
+        if alpha is not None and alpha.dtype == np.uint8 and alpha.ndim == 1:
+            del fields["alpha"]
+            bgra[:, 3] = alpha
+            add("rgba", bgra.view("<u4")[:, 0])
+        else:
+            # PCL's PointXYZRGB: float-packed F4 in binary; ascii writes it as U4 text because
+            # some packed colours are NaN floats (as PCL's writer does).
+            packed = bgra.view("<u4")[:, 0]
+            if encoding == "ascii":
+                add("rgb", packed)
+            else:
+                add("rgb", packed.view("<f4"))
+    if cloud.normals is not None:
+        for i, name in enumerate(_NORMALS):
+            add(name, cloud.normals[:, i])
+    for name, values in fields.items():
+        if not name or any(ch.isspace() for ch in name) or not name.isascii():
+            raise PCDError(path, f"field name {name!r} cannot be written to a PCD header")
+        if name == _PAD:
+            raise PCDError(path, "field name '_' is PCL's padding and would be dropped on read")
+        add(name, values)
+    return out
+
+
+def _header_text(
+    cloud: PointCloud, layout: list[tuple[str, np.ndarray, str]], encoding: str, path: Path
+) -> str:
+    n = len(cloud)
+    height, width = cloud.shape if cloud.shape is not None else (1, n)
+    try:
+        vp = pose_to_viewpoint(cloud.sensor_pose)
+    except ValueError as exc:
+        raise PCDError(path, f"cannot write VIEWPOINT: {exc}") from None
+    lines = [
+        "# .PCD v0.7 - Point Cloud Data file format",
+        "VERSION 0.7",
+        "FIELDS " + " ".join(name for name, _, _ in layout),
+        "SIZE " + " ".join(str(v.dtype.itemsize) for _, v, _ in layout),
+        "TYPE " + " ".join(t for _, _, t in layout),
+        "COUNT " + " ".join(str(v.shape[1]) for _, v, _ in layout),
+        f"WIDTH {width}",
+        f"HEIGHT {height}",
+        "VIEWPOINT " + " ".join(_format_float(v) for v in vp),
+        f"POINTS {n}",
+        f"DATA {encoding}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _format_float(value: float) -> str:
+    if value == int(value) and abs(value) < 1e15:
+        return str(int(value))
+    return repr(float(value))
+
+
+def write_pcd(
+    path: str | os.PathLike[str], cloud: PointCloud, encoding: Encoding | str = "binary_compressed"
+) -> None:
+    """Write ``cloud`` to ``path`` as PCD v0.7, atomically (temp file, then rename).
+
+    Fields written: x y z in the points' dtype; ``rgba`` (U4) when the cloud has colours and
+    a uint8 ``fields["alpha"]``, else ``rgb`` (float-packed F4, as PCL's PointXYZRGB);
+    normal_x/y/z; then every entry of ``fields`` (COUNT = its second dimension). WIDTH and
+    HEIGHT come from ``cloud.shape`` (unorganized: WIDTH N, HEIGHT 1); VIEWPOINT from
+    ``cloud.sensor_pose``. ``encoding`` is "binary_compressed" (LZF, as PCL), "binary" or
+    "ascii" (floats written with enough digits to read back bit for bit; NaN as ``nan``).
+    """
+    p = Path(path)
+    if encoding not in ENCODINGS:
+        raise PCDError(
+            p, f"unknown PCD encoding {encoding!r} (expected one of {', '.join(ENCODINGS)})"
+        )
+    layout = _layout(p, cloud, encoding)
+    header = _header_text(cloud, layout, encoding, p).encode("ascii")
+    with atomic_write(p, "wb") as handle:
+        handle.write(header)
+        if encoding == "binary":
+            handle.write(_aos_bytes(layout, len(cloud)))
+        elif encoding == "binary_compressed":
+            soa = b"".join(values.tobytes() for _, values, _ in layout)
+            if len(soa) >= 1 << 32:
+                raise PCDError(
+                    p, f"{len(soa)} bytes exceed binary_compressed's 4 GiB limit; use binary"
+                )
+            packed = lzf.compress(soa)
+            handle.write(np.array([len(packed), len(soa)], dtype="<u4").tobytes())
+            handle.write(packed)
+        else:
+            _write_ascii(handle, layout, len(cloud))
+
+
+def _aos_bytes(layout: list[tuple[str, np.ndarray, str]], n: int) -> bytes:
+    record = np.dtype(
+        {
+            "names": [f"f{i}" for i in range(len(layout))],
+            "formats": [
+                (v.dtype, (v.shape[1],)) if v.shape[1] > 1 else v.dtype for _, v, _ in layout
+            ],
+        }
+    )
+    table = np.empty(n, dtype=record)
+    for i, (_, values, _) in enumerate(layout):
+        table[f"f{i}"] = values if values.shape[1] > 1 else values[:, 0]
+    return table.tobytes()
+
+
+def _write_ascii(handle: object, layout: list[tuple[str, np.ndarray, str]], n: int) -> None:
+    columns: list[list[str]] = []
+    for _, values, _ in layout:
+        for k in range(values.shape[1]):
+            col = values[:, k]
+            if col.dtype.kind == "f":
+                # repr of the value as a Python float (float64) is exact for float32 and
+                # float64, so reading back gives the same bits (NaN payloads excepted).
+                columns.append([repr(v) for v in col.astype(np.float64).tolist()])
+            else:
+                columns.append([str(v) for v in col.tolist()])
+    if n == 0:
+        return
+    chunk = 65536
+    for start in range(0, n, chunk):
+        rows = zip(*(c[start : start + chunk] for c in columns), strict=True)
+        handle.write(("\n".join(" ".join(r) for r in rows) + "\n").encode("ascii"))  # type: ignore[attr-defined]
