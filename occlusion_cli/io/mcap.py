@@ -1,0 +1,1345 @@
+"""Streaming reader of MCAP recordings: point clouds, poses (odometry, tf) and velocity commands.
+
+Supported point-cloud messages (see docs/mcap.md):
+
+- ROS 2 ``sensor_msgs/msg/PointCloud2`` (CDR), ROS 1 ``sensor_msgs/PointCloud2`` (ros1
+  serialization): parsed by small parsers of our own, which slice the point blob out of the
+  message without copying it and hand it to :mod:`occlusion_cli.io.pointcloud2`;
+- ``foxglove.PointCloud`` in protobuf or JSON encoding.
+
+Poses come from ``tf2_msgs/TFMessage`` (``/tf`` and ``/tf_static``), ``nav_msgs/Odometry``
+(an odometry message is one more tf edge, header.frame_id -> child_frame_id) and
+``foxglove.FrameTransform(s)``; the chain from a cloud's frame to the world frame is resolved
+and interpolated (lerp + slerp) at the cloud's stamp. Commands come from ``geometry_msgs/Twist``
+and ``TwistStamped``.
+
+Memory is bounded by one chunk plus one message: chunks are read and decompressed one at a time
+(the summary's chunk index says which ones hold the selected topics and time window), and each
+cloud owns its arrays, so nothing of the file stays referenced. Poses and commands (small) are
+collected in a first pass over only the chunks that hold them.
+
+Every failure is an :class:`~occlusion_cli.errors.MCAPError` naming the file, the topic and the
+message index (0-based, per topic, in log-time order). With ``skip_bad=True`` a bad message, a
+corrupt chunk, an unsupported schema or a truncated tail is recorded in ``reader.skipped`` and
+reading goes on.
+"""
+
+from __future__ import annotations
+
+import base64
+import bisect
+import dataclasses
+import json
+import logging
+import os
+import struct
+import zlib
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import MCAPError, OccludeError
+from occlusion_cli.io.pointcloud2 import (
+    FOXGLOVE_TO_ROS,
+    ROS_DATATYPES,
+    PointCloudLayoutError,
+    PointField,
+    decode_points,
+)
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"\x89MCAP0\r\n"
+
+# Schema names after normalisation (ROS 2's "pkg/msg/Type" -> "pkg/Type").
+POINTCLOUD2 = "sensor_msgs/PointCloud2"
+FOXGLOVE_POINTCLOUD = "foxglove.PointCloud"
+CLOUD_TYPES = frozenset({POINTCLOUD2, FOXGLOVE_POINTCLOUD})
+TF_TYPES = frozenset({"tf2_msgs/TFMessage", "tf/tfMessage"})
+ODOMETRY_TYPES = frozenset({"nav_msgs/Odometry"})
+TWIST_TYPES = frozenset({"geometry_msgs/Twist", "geometry_msgs/TwistStamped"})
+FOXGLOVE_TF_TYPES = frozenset({"foxglove.FrameTransform", "foxglove.FrameTransforms"})
+POSE_TYPES = TF_TYPES | ODOMETRY_TYPES | FOXGLOVE_TF_TYPES
+
+# No chunk or record we read may claim more than this (a corrupt length must not allocate GBs).
+MAX_RECORD_BYTES = 2 * 2**30
+
+
+def normalize_type(schema_name: str) -> str:
+    """``sensor_msgs/msg/PointCloud2`` -> ``sensor_msgs/PointCloud2``; other names unchanged."""
+    parts = schema_name.split("/")
+    if len(parts) == 3 and parts[1] == "msg":
+        return f"{parts[0]}/{parts[2]}"
+    return schema_name
+
+
+# --------------------------------------------------------------------------------------------
+# Low-level records
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SchemaInfo:
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    schema_id: int
+    topic: str
+    message_encoding: str
+
+    @property
+    def key(self) -> tuple[int, str]:
+        return (self.id, self.topic)
+
+
+@dataclasses.dataclass
+class RawMessage:
+    """One message as stored: ``data`` is a view into the decompressed chunk (valid until the
+    next message is requested). ``index`` counts messages of this channel from 0."""
+
+    channel: ChannelInfo
+    schema: SchemaInfo | None
+    index: int
+    log_time_ns: int
+    publish_time_ns: int
+    data: memoryview
+
+
+@dataclasses.dataclass(frozen=True)
+class SkippedMessage:
+    """What ``skip_bad`` passed over: ``topic`` (or "" when unknown), ``index`` (message index
+    on that topic, None for a whole chunk or tail) and why."""
+
+    topic: str
+    index: int | None
+    reason: str
+
+
+class _Bad(Exception):
+    """Internal: a problem at a known place, turned into MCAPError / SkippedMessage."""
+
+    def __init__(self, topic: str, index: int | None, reason: str) -> None:
+        super().__init__(reason)
+        self.topic = topic
+        self.index = index
+        self.reason = reason
+
+    def describe(self) -> str:
+        where = self.topic or "<unknown topic>"
+        if self.index is not None:
+            where += f" message #{self.index}"
+        return f"{where}: {self.reason}"
+
+
+def _read_str(buf: memoryview | bytes, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise ValueError("string runs past the record")
+    return bytes(buf[pos : pos + n]).decode("utf-8", "replace"), pos + n
+
+
+def _parse_schema(body: memoryview) -> SchemaInfo:
+    (sid,) = struct.unpack_from("<H", body, 0)
+    name, pos = _read_str(body, 2)
+    encoding, pos = _read_str(body, pos)
+    (n,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    if pos + n > len(body):
+        raise ValueError("schema data runs past the record")
+    return SchemaInfo(sid, name, encoding, bytes(body[pos : pos + n]))
+
+
+def _parse_channel(body: memoryview) -> ChannelInfo:
+    cid, sid = struct.unpack_from("<HH", body, 0)
+    topic, pos = _read_str(body, 4)
+    encoding, pos = _read_str(body, pos)
+    return ChannelInfo(cid, sid, topic, encoding)
+
+
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_DATA_END = 7, 8, 15
+
+
+def _iter_records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
+    """(opcode, body) of each record in a decompressed chunk."""
+    pos, end = 0, len(buf)
+    while pos < end:
+        if pos + 9 > end:
+            raise ValueError(f"record header cut at byte {pos} of {end}")
+        op = buf[pos]
+        (length,) = struct.unpack_from("<Q", buf, pos + 1)
+        pos += 9
+        if pos + length > end:
+            raise ValueError(f"record of {length} bytes at byte {pos} runs past the chunk end {end}")
+        yield op, buf[pos : pos + length]
+        pos += length
+
+
+def _decompress(compression: str, data: memoryview, uncompressed_size: int, crc: int) -> memoryview:
+    if uncompressed_size > MAX_RECORD_BYTES:
+        raise ValueError(f"chunk claims {uncompressed_size} uncompressed bytes")
+    if compression == "":
+        out: bytes | memoryview = data
+    elif compression == "zstd":
+        import zstandard
+
+        out = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=uncompressed_size)
+    elif compression == "lz4":
+        import lz4.frame
+
+        out = lz4.frame.decompress(bytes(data))
+    else:
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    if len(out) != uncompressed_size:
+        raise ValueError(f"chunk decompressed to {len(out)} bytes, header says {uncompressed_size}")
+    if crc != 0 and zlib.crc32(out) != crc:
+        raise ValueError("chunk CRC mismatch (corrupt data)")
+    return memoryview(out)
+
+
+def _parse_chunk(body: memoryview) -> memoryview:
+    """The decompressed, CRC-checked records of a Chunk record body."""
+    _start, _end, usize, crc = struct.unpack_from("<QQQI", body, 0)
+    compression, pos = _read_str(body, 28)
+    (n,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if pos + n > len(body):
+        raise ValueError("chunk records run past the chunk record")
+    return _decompress(compression, body[pos : pos + n], usize, crc)
+
+
+@dataclasses.dataclass
+class _ChunkRef:
+    offset: int
+    length: int
+    start_ns: int
+    end_ns: int
+    message_index_offsets: dict[int, int]
+
+
+@dataclasses.dataclass
+class _Summary:
+    schemas: dict[int, SchemaInfo]
+    channels: dict[int, ChannelInfo]
+    chunks: list[_ChunkRef]
+    message_counts: dict[int, int]
+    start_ns: int | None
+    end_ns: int | None
+    message_count: int
+
+
+class _McapFile:
+    """An open MCAP file with its summary (when the file has an intact one)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self.fh: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise MCAPError(self.path, f"cannot open: {exc.strerror or exc}") from None
+        self.size = os.fstat(self.fh.fileno()).st_size
+        head = self.fh.read(8)
+        if head != MAGIC:
+            self.fh.close()
+            raise MCAPError(self.path, "not an MCAP file (bad magic bytes)")
+        self.profile = ""
+        try:
+            op, body = self._read_record_at(8)
+            if op == OP_HEADER:
+                self.profile, _ = _read_str(body, 0)
+        except (ValueError, struct.error):
+            pass
+        self.summary = self._read_summary()
+
+    def close(self) -> None:
+        self.fh.close()
+
+    def _read_record_at(self, offset: int) -> tuple[int, memoryview]:
+        self.fh.seek(offset)
+        head = self.fh.read(9)
+        if len(head) < 9:
+            raise ValueError(f"file ends inside a record header at byte {offset}")
+        op = head[0]
+        (length,) = struct.unpack_from("<Q", head, 1)
+        if length > min(MAX_RECORD_BYTES, self.size - offset - 9):
+            raise ValueError(f"record at byte {offset} claims {length} bytes, past the file end")
+        body = self.fh.read(length)
+        if len(body) != length:
+            raise ValueError(f"file ends inside a record at byte {offset}")
+        return op, memoryview(body)
+
+    def _read_summary(self) -> _Summary | None:
+        """The summary section, or None when missing or damaged (then we read linearly)."""
+        if self.size < 8 + 9 + 20 + 8:
+            return None
+        try:
+            self.fh.seek(self.size - 8)
+            if self.fh.read(8) != MAGIC:
+                return None
+            op, body = self._read_record_at(self.size - 8 - 9 - 20)
+            if op != OP_FOOTER:
+                return None
+            summary_start, _offset_start, _crc = struct.unpack_from("<QQI", body, 0)
+            if summary_start == 0:
+                return None
+            end = self.size - 8 - 9 - 20
+            schemas: dict[int, SchemaInfo] = {}
+            channels: dict[int, ChannelInfo] = {}
+            chunks: list[_ChunkRef] = []
+            counts: dict[int, int] = {}
+            start_ns = end_ns = None
+            total = 0
+            pos = summary_start
+            self.fh.seek(summary_start)
+            raw = memoryview(self.fh.read(end - summary_start))
+            for op, body in _iter_records(raw):
+                if op == OP_SCHEMA:
+                    s = _parse_schema(body)
+                    schemas[s.id] = s
+                elif op == OP_CHANNEL:
+                    c = _parse_channel(body)
+                    channels[c.id] = c
+                elif op == OP_CHUNK_INDEX:
+                    t0, t1, off, length, mlen = struct.unpack_from("<QQQQI", body, 0)
+                    p = 36
+                    offsets = {}
+                    for _ in range(mlen // 10):
+                        cid, moff = struct.unpack_from("<HQ", body, p)
+                        offsets[cid] = moff
+                        p += 10
+                    chunks.append(_ChunkRef(off, length, t0, t1, offsets))
+                elif op == 11:  # Statistics
+                    total, _s, _c, _a, _m, _ch, t0, t1, clen = struct.unpack_from(
+                        "<QHIIIIQQI", body, 0
+                    )
+                    start_ns, end_ns = t0, t1
+                    p = 46
+                    for _ in range(clen // 10):
+                        cid, cnt = struct.unpack_from("<HQ", body, p)
+                        counts[cid] = cnt
+                        p += 10
+            del pos
+            for ch in chunks:
+                if ch.offset + ch.length > summary_start:
+                    return None
+            return _Summary(schemas, channels, chunks, counts, start_ns, end_ns, total)
+        except (ValueError, struct.error, OSError):
+            log.warning("%s: summary section unreadable, reading the file linearly", self.path)
+            return None
+
+    # ---- message iteration ------------------------------------------------------------
+
+    def iter_messages(
+        self,
+        wanted: Callable[[ChannelInfo, SchemaInfo | None], bool],
+        start_ns: int | None,
+        end_ns: int | None,
+        on_bad: Callable[[_Bad], None],
+    ) -> Iterator[RawMessage]:
+        """Messages of wanted channels in [start_ns, end_ns) log time, in log-time order within
+        each chunk and chunks in start-time order. ``on_bad`` is called for a corrupt chunk or
+        truncated tail (it raises, or records and returns to go on)."""
+        if self.summary is not None and self.summary.chunks:
+            yield from self._iter_indexed(wanted, start_ns, end_ns, on_bad)
+        else:
+            yield from self._iter_linear(wanted, start_ns, end_ns, on_bad)
+
+    def _iter_indexed(self, wanted, start_ns, end_ns, on_bad) -> Iterator[RawMessage]:
+        s = self.summary
+        assert s is not None
+        schemas, channels = dict(s.schemas), dict(s.channels)
+        want = {cid: wanted(ch, schemas.get(ch.schema_id)) for cid, ch in channels.items()}
+        counters: dict[int, int] = defaultdict(int)
+        for ref in sorted(s.chunks, key=lambda c: (c.start_ns, c.offset)):
+            ids = [cid for cid in ref.message_index_offsets if want.get(cid, False)]
+            if ref.message_index_offsets and not ids:
+                continue
+            outside = (start_ns is not None and ref.end_ns < start_ns) or (
+                end_ns is not None and ref.start_ns >= end_ns
+            )
+            if outside:
+                if self._count_from_indexes(ref, ids, counters):
+                    continue
+            try:
+                op, body = self._read_record_at(ref.offset)
+                if op != OP_CHUNK:
+                    raise ValueError(f"no chunk record at byte {ref.offset}")
+                records = _parse_chunk(body)
+                msgs = []
+                for op, rec in _iter_records(records):
+                    if op == OP_MESSAGE:
+                        cid, _seq, lt, pt = struct.unpack_from("<HIQQ", rec, 0)
+                        msgs.append((lt, len(msgs), cid, pt, rec[22:]))
+                    elif op == OP_SCHEMA:
+                        sc = _parse_schema(rec)
+                        schemas.setdefault(sc.id, sc)
+                    elif op == OP_CHANNEL:
+                        c = _parse_channel(rec)
+                        if c.id not in channels:
+                            channels[c.id] = c
+                            want[c.id] = wanted(c, schemas.get(c.schema_id))
+            except (ValueError, struct.error, OSError) as exc:
+                topics = sorted({channels[c].topic for c in ids if c in channels})
+                first = {}
+                for cid in ids:
+                    first[cid] = counters[cid]
+                counted = self._count_from_indexes(ref, ids, counters)
+                where = ", ".join(
+                    f"{channels[c].topic} from message #{first[c]}" for c in ids if c in channels
+                ) or "unknown topics"
+                on_bad(
+                    _Bad(
+                        ", ".join(topics),
+                        first[ids[0]] if len(ids) == 1 else None,
+                        f"corrupt chunk at byte {ref.offset} ({where}"
+                        f"{'' if counted else '; later message indexes may be off'}): {exc}",
+                    )
+                )
+                continue
+            msgs.sort(key=lambda m: (m[0], m[1]))
+            for lt, _i, cid, pt, data in msgs:
+                if not want.get(cid, False):
+                    continue
+                index = counters[cid]
+                counters[cid] += 1
+                if (start_ns is not None and lt < start_ns) or (end_ns is not None and lt >= end_ns):
+                    continue
+                ch = channels[cid]
+                yield RawMessage(ch, schemas.get(ch.schema_id), index, lt, pt, data)
+            del msgs, records, body
+
+    def _count_from_indexes(self, ref: _ChunkRef, ids: list[int], counters: dict[int, int]) -> bool:
+        """Advance per-channel counters by a skipped chunk's message counts (MessageIndex
+        records); False when they cannot be read."""
+        try:
+            for cid in ids:
+                op, body = self._read_record_at(ref.message_index_offsets[cid])
+                if op != OP_MESSAGE_INDEX:
+                    return False
+                (_cid, nbytes) = struct.unpack_from("<HI", body, 0)
+                counters[cid] += nbytes // 16
+            return True
+        except (ValueError, struct.error, OSError):
+            return False
+
+    def _iter_linear(self, wanted, start_ns, end_ns, on_bad) -> Iterator[RawMessage]:
+        schemas: dict[int, SchemaInfo] = {}
+        channels: dict[int, ChannelInfo] = {}
+        want: dict[int, bool] = {}
+        counters: dict[int, int] = defaultdict(int)
+        last: list[tuple[str, int]] = []
+
+        def take(op: int, rec: memoryview) -> Iterator[RawMessage]:
+            if op == OP_MESSAGE:
+                cid, _seq, lt, pt = struct.unpack_from("<HIQQ", rec, 0)
+                ch = channels.get(cid)
+                if ch is None:
+                    raise ValueError(f"message on unknown channel id {cid}")
+                if not want[cid]:
+                    return
+                index = counters[cid]
+                counters[cid] += 1
+                last[:] = [(ch.topic, index)]
+                if (start_ns is not None and lt < start_ns) or (end_ns is not None and lt >= end_ns):
+                    return
+                yield RawMessage(ch, schemas.get(ch.schema_id), index, lt, pt, rec[22:])
+            elif op == OP_SCHEMA:
+                sc = _parse_schema(rec)
+                schemas[sc.id] = sc
+            elif op == OP_CHANNEL:
+                c = _parse_channel(rec)
+                channels[c.id] = c
+                want[c.id] = wanted(c, schemas.get(c.schema_id))
+
+        pos = 8
+        while True:
+            try:
+                op, body = self._read_record_at(pos)
+            except (ValueError, struct.error) as exc:
+                topic, index = last[0] if last else ("", None)
+                after = f"after {topic} message #{index}" if last else "before any selected message"
+                on_bad(_Bad(topic, None if index is None else index + 1, f"truncated or corrupt {after}: {exc}"))
+                return
+            pos += 9 + len(body)
+            if op == OP_DATA_END or op == OP_FOOTER:
+                return
+            try:
+                if op == OP_CHUNK:
+                    records = _parse_chunk(body)
+                    for cop, rec in _iter_records(records):
+                        yield from take(cop, rec)
+                else:
+                    yield from take(op, body)
+            except (ValueError, struct.error) as exc:
+                topic, index = last[0] if last else ("", None)
+                on_bad(
+                    _Bad(
+                        topic,
+                        None if index is None else index + 1,
+                        f"corrupt chunk at byte {pos - 9 - len(body)}"
+                        f"{f' after {topic} message #{index}' if last else ''}: {exc}",
+                    )
+                )
+
+
+# --------------------------------------------------------------------------------------------
+# Point-cloud message decoders
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _PC2:
+    stamp_ns: int
+    frame_id: str
+    height: int
+    width: int
+    fields: list[PointField]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: memoryview
+
+
+class _Cursor:
+    """Bounds-checked reading of a serialized message (ROS 1 or CDR, either byte order)."""
+
+    __slots__ = ("buf", "pos", "order", "origin", "align")
+
+    def __init__(self, buf: memoryview, pos: int, order: str, align: bool) -> None:
+        self.buf, self.pos, self.order, self.origin, self.align = buf, pos, order, pos, align
+
+    def _aligned(self, n: int) -> None:
+        if self.align:
+            self.pos += (-(self.pos - self.origin)) % n
+
+    def u8(self) -> int:
+        if self.pos + 1 > len(self.buf):
+            raise PointCloudLayoutError("message ends early")
+        v = self.buf[self.pos]
+        self.pos += 1
+        return v
+
+    def u32(self) -> int:
+        self._aligned(4)
+        if self.pos + 4 > len(self.buf):
+            raise PointCloudLayoutError("message ends early")
+        (v,) = struct.unpack_from(self.order + "I", self.buf, self.pos)
+        self.pos += 4
+        return v
+
+    def i32(self) -> int:
+        v = self.u32()
+        return v - (1 << 32) if v >= 1 << 31 else v
+
+    def blob(self) -> memoryview:
+        n = self.u32()
+        if self.pos + n > len(self.buf):
+            raise PointCloudLayoutError(f"a {n}-byte array runs past the message end")
+        out = self.buf[self.pos : self.pos + n]
+        self.pos += n
+        return out
+
+    def string(self) -> str:
+        raw = bytes(self.blob())
+        if self.align and raw.endswith(b"\x00"):  # CDR strings carry their terminator
+            raw = raw[:-1]
+        return raw.decode("utf-8", "replace")
+
+
+def _parse_pc2_body(c: _Cursor, ros1: bool) -> _PC2:
+    if ros1:
+        c.u32()  # seq
+        sec, nsec = c.u32(), c.u32()
+    else:
+        sec, nsec = c.i32(), c.u32()
+    frame_id = c.string()
+    height, width = c.u32(), c.u32()
+    nfields = c.u32()
+    if nfields > 10_000:
+        raise PointCloudLayoutError(f"{nfields} point fields is not plausible")
+    fields = []
+    for _ in range(nfields):
+        name = c.string()
+        offset = c.u32()
+        datatype = c.u8()
+        count = c.u32()
+        fields.append(PointField(name, offset, datatype, count))
+    is_bigendian = bool(c.u8())
+    point_step, row_step = c.u32(), c.u32()
+    data = c.blob()
+    return _PC2(sec * 1_000_000_000 + nsec, frame_id, height, width, fields, is_bigendian,
+                point_step, row_step, data)
+
+
+def parse_pointcloud2_cdr(buf: memoryview) -> _PC2:
+    """Parse a CDR-encoded ROS 2 sensor_msgs/msg/PointCloud2 (data is a view into ``buf``)."""
+    if len(buf) < 4:
+        raise PointCloudLayoutError("message shorter than the CDR header")
+    kind = buf[1]
+    if kind not in (0, 1):
+        raise PointCloudLayoutError(f"unsupported CDR representation 0x{buf[0]:02x}{kind:02x}")
+    return _parse_pc2_body(_Cursor(buf, 4, "<" if kind == 1 else ">", True), ros1=False)
+
+
+def parse_pointcloud2_ros1(buf: memoryview) -> _PC2:
+    """Parse a ROS 1 serialized sensor_msgs/PointCloud2 (data is a view into ``buf``)."""
+    return _parse_pc2_body(_Cursor(buf, 0, "<", False), ros1=True)
+
+
+def _pc2_to_cloud(m: _PC2) -> PointCloud:
+    return decode_points(
+        m.fields,
+        m.data,
+        width=m.width,
+        height=m.height,
+        point_step=m.point_step,
+        row_step=m.row_step,
+        is_bigendian=m.is_bigendian,
+        stamp_ns=m.stamp_ns,
+        frame_id=m.frame_id,
+    )
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion (x, y, z, w), normalised first."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def pose_matrix(translation: Iterable[float], quaternion_xyzw: Iterable[float]) -> np.ndarray:
+    """4x4 homogeneous transform from a translation (m) and a quaternion (x, y, z, w)."""
+    q = np.asarray(list(quaternion_xyzw), dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
+        raise ValueError(f"invalid quaternion {q}")
+    t = np.eye(4)
+    t[:3, :3] = _quat_to_matrix(q)
+    t[:3, 3] = list(translation)
+    return t
+
+
+def _foxglove_cloud(stamp_ns: int, frame_id: str, position, orientation, stride: int,
+                    fields: list[PointField], data: memoryview | bytes) -> PointCloud:
+    if stride <= 0:
+        raise PointCloudLayoutError(f"point_stride must be positive, got {stride}")
+    if len(data) % stride:
+        raise PointCloudLayoutError(
+            f"data holds {len(data)} bytes, not a multiple of point_stride {stride}"
+        )
+    cloud = decode_points(fields, data, width=len(data) // stride, height=1, point_step=stride,
+                          stamp_ns=stamp_ns, frame_id=frame_id)
+    pose = pose_matrix(position, orientation) if any(orientation) else np.eye(4)
+    if not np.allclose(pose, np.eye(4)):
+        # foxglove.PointCloud points are relative to ``pose`` in frame_id; the PointCloud model
+        # holds points in frame_id with the sensor at sensor_pose (PCD VIEWPOINT semantics).
+        rot, trans = pose[:3, :3], pose[:3, 3]
+        pts = (cloud.points.astype(np.float64) @ rot.T + trans).astype(cloud.points.dtype)
+        normals = None if cloud.normals is None else (cloud.normals @ rot.T).astype(cloud.normals.dtype)
+        cloud = cloud.replace(points=pts, normals=normals, sensor_pose=pose)
+    return cloud
+
+
+def _fox_fields(items: Iterable[tuple[str, int, int]]) -> list[PointField]:
+    out = []
+    for name, offset, ftype in items:
+        if ftype not in FOXGLOVE_TO_ROS:
+            raise PointCloudLayoutError(f"field {name!r} has unknown numeric type {ftype}")
+        out.append(PointField(name, int(offset), FOXGLOVE_TO_ROS[ftype], 1))
+    return out
+
+
+_FOX_TYPE_NAMES = {"UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT32": 6,
+                   "FLOAT32": 7, "FLOAT64": 8}
+
+
+def _json_cloud(buf: memoryview) -> PointCloud:
+    try:
+        msg = json.loads(bytes(buf))
+        ts = msg.get("timestamp") or {}
+        stamp = int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", ts.get("nanosec", 0)))
+        pose = msg.get("pose") or {}
+        p, o = pose.get("position") or {}, pose.get("orientation") or {}
+        items = []
+        for f in msg.get("fields", []):
+            t = f.get("type", 0)
+            t = _FOX_TYPE_NAMES.get(t, 0) if isinstance(t, str) else int(t)
+            items.append((str(f["name"]), int(f.get("offset", 0)), t))
+        data = base64.b64decode(msg.get("data", ""), validate=True)
+        return _foxglove_cloud(
+            stamp, str(msg.get("frame_id", "")),
+            [float(p.get(k, 0.0)) for k in "xyz"],
+            [float(o.get(k, 1.0 if k == "w" else 0.0)) for k in "xyzw"],
+            int(msg.get("point_stride", 0)), _fox_fields(items), data,
+        )
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        if isinstance(exc, PointCloudLayoutError):
+            raise
+        raise PointCloudLayoutError(f"bad JSON foxglove.PointCloud: {exc}") from None
+
+
+def _protobuf_decoder(schema: SchemaInfo) -> Callable[[bytes], Any]:
+    from mcap.records import Schema
+    from mcap_protobuf.decoder import DecoderFactory
+
+    dec = DecoderFactory().decoder_for(
+        "protobuf", Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
+    )
+    if dec is None:
+        raise ValueError("no protobuf decoder for this schema")
+    return dec
+
+
+def _cloud_decoder(channel: ChannelInfo, schema: SchemaInfo | None) -> Callable[[memoryview], PointCloud] | str:
+    """A function decoding this channel's messages to clouds, or the reason there is none."""
+    if schema is None:
+        return "channel has no schema"
+    kind = normalize_type(schema.name)
+    enc = channel.message_encoding
+    if kind == POINTCLOUD2 and enc == "cdr":
+        return lambda b: _pc2_to_cloud(parse_pointcloud2_cdr(b))
+    if kind == POINTCLOUD2 and enc == "ros1":
+        return lambda b: _pc2_to_cloud(parse_pointcloud2_ros1(b))
+    if kind == FOXGLOVE_POINTCLOUD and enc == "json":
+        return _json_cloud
+    if kind == FOXGLOVE_POINTCLOUD and enc == "protobuf":
+        try:
+            dec = _protobuf_decoder(schema)
+        except Exception as exc:  # protobuf raises many types for a bad descriptor set
+            return f"unreadable protobuf schema: {exc}"
+
+        def decode(b: memoryview) -> PointCloud:
+            try:
+                m = dec(bytes(b))
+            except Exception as exc:
+                raise PointCloudLayoutError(f"protobuf decode failed: {exc}") from None
+            return _foxglove_cloud(
+                m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos, m.frame_id,
+                [m.pose.position.x, m.pose.position.y, m.pose.position.z],
+                [m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w],
+                m.point_stride, _fox_fields((f.name, f.offset, f.type) for f in m.fields), m.data,
+            )
+
+        return decode
+    return (
+        f"unsupported schema {schema.name!r} (schema encoding {schema.encoding!r}, message "
+        f"encoding {enc!r}); supported: ROS 1/2 sensor_msgs/PointCloud2, foxglove.PointCloud "
+        "(protobuf or json)"
+    )
+
+
+def _generic_decoder(channel: ChannelInfo, schema: SchemaInfo) -> Callable[[bytes], Any]:
+    """The mcap support libraries' decoder for small messages (tf, odometry, twist)."""
+    from mcap.records import Schema
+
+    s = Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
+    enc = channel.message_encoding
+    if enc == "cdr":
+        from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+        dec = Ros2Factory().decoder_for(enc, s)
+    elif enc == "ros1":
+        from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+        dec = Ros1Factory().decoder_for(enc, s)
+    elif enc == "protobuf":
+        dec = _protobuf_decoder(schema)
+    elif enc == "json":
+        def dec(b: bytes) -> Any:
+            return json.loads(b)
+    else:
+        dec = None
+    if dec is None:
+        raise ValueError(f"no decoder for message encoding {enc!r}")
+    return dec
+
+
+# --------------------------------------------------------------------------------------------
+# Transforms: buffer, chain lookup, interpolation
+# --------------------------------------------------------------------------------------------
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
+    """Spherical interpolation of unit quaternions (x, y, z, w) at fraction u in [0, 1]."""
+    q0 = np.asarray(q0, dtype=np.float64) / np.linalg.norm(q0)
+    q1 = np.asarray(q1, dtype=np.float64) / np.linalg.norm(q1)
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:  # take the short way round
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + u * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(min(dot, 1.0))
+    s = np.sin(theta)
+    return (np.sin((1 - u) * theta) * q0 + np.sin(u * theta) * q1) / s
+
+
+@dataclasses.dataclass
+class _Edge:
+    parent: str
+    static: bool
+    stamps: list[int] = dataclasses.field(default_factory=list)
+    translations: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
+    rotations: list[tuple[float, float, float, float]] = dataclasses.field(default_factory=list)
+    _sorted: bool = True
+
+    def add(self, stamp_ns: int, t, q) -> None:
+        if self.stamps and stamp_ns < self.stamps[-1]:
+            self._sorted = False
+        self.stamps.append(int(stamp_ns))
+        self.translations.append(tuple(float(v) for v in t))
+        self.rotations.append(tuple(float(v) for v in q))
+
+    def at(self, stamp_ns: int, tolerance_ns: int) -> np.ndarray | None:
+        if not self._sorted:
+            order = sorted(range(len(self.stamps)), key=self.stamps.__getitem__)
+            self.stamps = [self.stamps[i] for i in order]
+            self.translations = [self.translations[i] for i in order]
+            self.rotations = [self.rotations[i] for i in order]
+            self._sorted = True
+        if self.static:
+            return pose_matrix(self.translations[-1], self.rotations[-1])
+        k = bisect.bisect_left(self.stamps, stamp_ns)
+        n = len(self.stamps)
+        if k < n and self.stamps[k] == stamp_ns:
+            return pose_matrix(self.translations[k], self.rotations[k])
+        if k == 0 or k == n:
+            j = 0 if k == 0 else n - 1
+            if abs(self.stamps[j] - stamp_ns) <= tolerance_ns:
+                return pose_matrix(self.translations[j], self.rotations[j])
+            return None
+        t0, t1 = self.stamps[k - 1], self.stamps[k]
+        u = (stamp_ns - t0) / (t1 - t0)
+        trans = (1 - u) * np.asarray(self.translations[k - 1]) + u * np.asarray(self.translations[k])
+        rot = slerp(np.asarray(self.rotations[k - 1]), np.asarray(self.rotations[k]), u)
+        return pose_matrix(trans, rot)
+
+
+class TransformBuffer:
+    """Timed transforms between frames (a tree: each child has one parent), like tf2's buffer.
+
+    An edge parent <- child holds samples (stamp_ns, translation m, quaternion xyzw); static
+    edges hold one that is valid at every time. :meth:`lookup` composes the chain between two
+    frames, interpolating each dynamic edge at the requested stamp (lerp for translation, slerp
+    for rotation) and never extrapolating beyond ``tolerance_ns`` past the first/last sample.
+    """
+
+    def __init__(self) -> None:
+        self.edges: dict[str, _Edge] = {}
+        self.conflicts = 0
+
+    def add(self, parent: str, child: str, stamp_ns: int, translation, rotation_xyzw, *, static: bool = False) -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        if not parent or not child or parent == child:
+            return
+        edge = self.edges.get(child)
+        if edge is None:
+            edge = self.edges[child] = _Edge(parent, static)
+        elif edge.parent != parent:
+            self.conflicts += 1  # tf allows re-parenting; we keep the first parent seen
+            return
+        if static:
+            edge.static = True
+            edge.stamps, edge.translations, edge.rotations = [], [], []
+        edge.add(stamp_ns, translation, rotation_xyzw)
+
+    def __len__(self) -> int:
+        return len(self.edges)
+
+    def frames(self) -> set[str]:
+        return set(self.edges) | {e.parent for e in self.edges.values()}
+
+    def root(self, frame: str) -> str:
+        """The top of the tree above ``frame``."""
+        frame = frame.lstrip("/")
+        seen = {frame}
+        while frame in self.edges:
+            frame = self.edges[frame].parent
+            if frame in seen:
+                break  # a cycle in the recorded tf: stop rather than loop
+            seen.add(frame)
+        return frame
+
+    def _to_root(self, frame: str, stamp_ns: int, tolerance_ns: int) -> dict[str, np.ndarray]:
+        """{ancestor: T_ancestor<-frame} for frame and each ancestor reachable at stamp_ns
+        (climbing stops at an edge with no sample close enough)."""
+        out = {frame: np.eye(4)}
+        acc = np.eye(4)
+        while frame in self.edges:
+            edge = self.edges[frame]
+            t = edge.at(stamp_ns, tolerance_ns)
+            if t is None:
+                break
+            acc = t @ acc
+            frame = edge.parent
+            if frame in out:
+                break  # a cycle in the recorded tf
+            out[frame] = acc
+        return out
+
+    def lookup(self, target: str, source: str, stamp_ns: int, tolerance_ns: int = 0) -> np.ndarray | None:
+        """T_target<-source (4, 4) at stamp_ns, or None when the frames are not connected or an
+        edge on the chain has no sample close enough."""
+        target, source = target.lstrip("/"), source.lstrip("/")
+        if target == source:
+            return np.eye(4)
+        up_s = self._to_root(source, stamp_ns, tolerance_ns)
+        up_t = self._to_root(target, stamp_ns, tolerance_ns)
+        for frame, t_frame_source in up_s.items():  # nearest common ancestor first
+            if frame in up_t:
+                return np.linalg.inv(up_t[frame]) @ t_frame_source
+        return None
+
+
+@dataclasses.dataclass
+class CommandTrack:
+    """Velocity commands over time: ``stamps_ns`` (sorted), ``v`` m/s (linear x), ``omega``
+    rad/s (angular z)."""
+
+    stamps_ns: list[int] = dataclasses.field(default_factory=list)
+    v: list[float] = dataclasses.field(default_factory=list)
+    omega: list[float] = dataclasses.field(default_factory=list)
+
+    def add(self, stamp_ns: int, v: float, omega: float) -> None:
+        k = bisect.bisect_right(self.stamps_ns, stamp_ns)
+        self.stamps_ns.insert(k, int(stamp_ns))
+        self.v.insert(k, float(v))
+        self.omega.insert(k, float(omega))
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    def at(self, stamp_ns: int, max_age_ns: int = 1_000_000_000) -> tuple[float, float] | None:
+        """The last command issued at or before stamp_ns (zero-order hold), if at most
+        ``max_age_ns`` old."""
+        k = bisect.bisect_right(self.stamps_ns, stamp_ns) - 1
+        if k < 0 or stamp_ns - self.stamps_ns[k] > max_age_ns:
+            return None
+        return self.v[k], self.omega[k]
+
+
+def _get(obj: Any, *names: str, default: Any = None) -> Any:
+    """Attribute or key lookup over decoded ROS 1 / ROS 2 / protobuf / JSON messages."""
+    for name in names:
+        if isinstance(obj, dict):
+            if name in obj:
+                return obj[name]
+        elif hasattr(obj, name):
+            return getattr(obj, name)
+    return default
+
+
+def _stamp_ns(stamp: Any) -> int:
+    if stamp is None:
+        return 0
+    sec = _get(stamp, "sec", "secs", "seconds", default=0)
+    nsec = _get(stamp, "nanosec", "nsecs", "nsec", "nanos", default=0)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def _vec(v: Any, keys: str) -> list[float]:
+    return [float(_get(v, k, default=0.0)) for k in keys]
+
+
+# --------------------------------------------------------------------------------------------
+# The reader
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class CloudMessage:
+    """A decoded cloud with where it came from: ``topic``, per-topic ``index``, ``log_time_ns``."""
+
+    topic: str
+    index: int
+    log_time_ns: int
+    cloud: PointCloud
+
+
+class MCAPReader:
+    """Stream point clouds (with poses) from an MCAP file.
+
+    Parameters
+    ----------
+    path: the .mcap file.
+    topics: cloud topics to read (exact names); default every point-cloud topic.
+    types: message types to read (``sensor_msgs/PointCloud2`` matches ROS 1 and ROS 2 spellings).
+    start_ns, end_ns: log-time window [start_ns, end_ns), integer nanoseconds.
+    every: keep every Nth message of each topic inside the window (1 = all).
+    skip_bad: record bad messages / chunks in ``skipped`` instead of raising.
+    world_frame: frame that ``world_pose`` maps into; default the root of the cloud frame's tf
+        tree. A cloud gets ``world_pose`` when the chain resolves at its stamp.
+    tf_tolerance_ns: how far before the first / after the last sample of a dynamic edge a
+        lookup may use that sample (no extrapolation beyond).
+    read_poses: collect tf / odometry / twist in a first pass (False: clouds only).
+
+    Iterating yields :class:`PointCloud`; :meth:`messages` yields :class:`CloudMessage`.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        topics: Iterable[str] | None = None,
+        types: Iterable[str] | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        every: int = 1,
+        skip_bad: bool = False,
+        world_frame: str | None = None,
+        tf_tolerance_ns: int = 0,
+        read_poses: bool = True,
+    ) -> None:
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
+        self.path = Path(path)
+        self.topics = None if topics is None else list(topics)
+        self.types = None if types is None else {normalize_type(t) for t in types}
+        self.start_ns, self.end_ns, self.every = start_ns, end_ns, every
+        self.skip_bad = skip_bad
+        self.world_frame = world_frame
+        self.tf_tolerance_ns = tf_tolerance_ns
+        self.read_poses = read_poses
+        self.skipped: list[SkippedMessage] = []
+        self.transforms = TransformBuffer()
+        self.commands = CommandTrack()
+        self._poses_loaded = False
+        self._file = _McapFile(self.path)
+        if self.topics is not None and self._file.summary is not None:
+            known = {c.topic for c in self._file.summary.channels.values()}
+            missing = [t for t in self.topics if t not in known]
+            if missing:
+                self._file.close()
+                raise MCAPError(
+                    self.path, f"no topic {', '.join(missing)} (topics: {', '.join(sorted(known))})"
+                )
+
+    # context manager
+    def __enter__(self) -> MCAPReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._file.close()
+
+    @property
+    def profile(self) -> str:
+        return self._file.profile
+
+    def _selected(self, channel: ChannelInfo, schema: SchemaInfo | None) -> bool:
+        kind = normalize_type(schema.name) if schema is not None else ""
+        if self.topics is not None and channel.topic not in self.topics:
+            return False
+        if self.types is not None:
+            return kind in self.types
+        if self.topics is not None:
+            return True  # named explicitly: an unsupported schema is reported, not ignored
+        return kind in CLOUD_TYPES
+
+    def cloud_topics(self) -> list[str]:
+        """Selected cloud topics known from the summary (empty for a file without one)."""
+        s = self._file.summary
+        if s is None:
+            return []
+        return sorted({c.topic for c in s.channels.values() if self._selected(c, s.schemas.get(c.schema_id))})
+
+    def _bad(self, bad: _Bad) -> None:
+        if not self.skip_bad:
+            raise MCAPError(self.path, bad.describe())
+        log.warning("%s: skipped %s", self.path, bad.describe())
+        self.skipped.append(SkippedMessage(bad.topic, bad.index, bad.reason))
+
+    # ---- poses -----------------------------------------------------------------------
+
+    def load_poses(self) -> None:
+        """First pass: read tf, tf_static, odometry and twist messages (all of the file)."""
+        if self._poses_loaded:
+            return
+        self._poses_loaded = True
+
+        def wanted(ch: ChannelInfo, schema: SchemaInfo | None) -> bool:
+            return schema is not None and normalize_type(schema.name) in POSE_TYPES | TWIST_TYPES
+
+        decoders: dict[int, Callable[[bytes], Any] | None] = {}
+        for raw in self._file.iter_messages(wanted, None, None, self._bad_pose):
+            ch, schema = raw.channel, raw.schema
+            assert schema is not None
+            if ch.id not in decoders:
+                try:
+                    decoders[ch.id] = _generic_decoder(ch, schema)
+                except Exception as exc:  # the support libraries raise their own types
+                    log.warning("%s: cannot decode %s (%s): %s", self.path, ch.topic, schema.name, exc)
+                    decoders[ch.id] = None
+            dec = decoders[ch.id]
+            if dec is None:
+                continue
+            try:
+                msg = dec(bytes(raw.data))
+                self._add_pose_message(normalize_type(schema.name), ch.topic, msg, raw.log_time_ns)
+            except Exception as exc:  # a damaged pose message costs one pose, not the run
+                self._bad_pose(_Bad(ch.topic, raw.index, f"undecodable {schema.name}: {exc}"))
+
+    def _bad_pose(self, bad: _Bad) -> None:
+        # Pose problems never stop cloud reading: clouds then simply lack world_pose.
+        log.warning("%s: pose data: %s", self.path, bad.describe())
+        self.skipped.append(SkippedMessage(bad.topic, bad.index, "pose data: " + bad.reason))
+
+    def _add_pose_message(self, kind: str, topic: str, msg: Any, log_time_ns: int) -> None:
+        if kind in TF_TYPES:
+            static = topic.rstrip("/").endswith("tf_static")
+            for tr in _get(msg, "transforms", default=[]) or []:
+                header = _get(tr, "header")
+                t = _get(tr, "transform")
+                self.transforms.add(
+                    str(_get(header, "frame_id", default="")),
+                    str(_get(tr, "child_frame_id", default="")),
+                    _stamp_ns(_get(header, "stamp")) or log_time_ns,
+                    _vec(_get(t, "translation"), "xyz"),
+                    _vec(_get(t, "rotation"), "xyzw"),
+                    static=static,
+                )
+        elif kind in ODOMETRY_TYPES:
+            header = _get(msg, "header")
+            pose = _get(_get(msg, "pose"), "pose")
+            self.transforms.add(
+                str(_get(header, "frame_id", default="")),
+                str(_get(msg, "child_frame_id", default="")),
+                _stamp_ns(_get(header, "stamp")) or log_time_ns,
+                _vec(_get(pose, "position"), "xyz"),
+                _vec(_get(pose, "orientation"), "xyzw"),
+            )
+        elif kind in FOXGLOVE_TF_TYPES:
+            items = _get(msg, "transforms", default=None)
+            for tr in [msg] if items is None else items:
+                self.transforms.add(
+                    str(_get(tr, "parent_frame_id", default="")),
+                    str(_get(tr, "child_frame_id", default="")),
+                    _stamp_ns(_get(tr, "timestamp")) or log_time_ns,
+                    _vec(_get(tr, "translation"), "xyz"),
+                    _vec(_get(tr, "rotation"), "xyzw"),
+                )
+        elif kind == "geometry_msgs/TwistStamped":
+            twist = _get(msg, "twist")
+            stamp = _stamp_ns(_get(_get(msg, "header"), "stamp")) or log_time_ns
+            self.commands.add(stamp, float(_get(_get(twist, "linear"), "x", default=0.0)),
+                              float(_get(_get(twist, "angular"), "z", default=0.0)))
+        elif kind == "geometry_msgs/Twist":
+            self.commands.add(log_time_ns, float(_get(_get(msg, "linear"), "x", default=0.0)),
+                              float(_get(_get(msg, "angular"), "z", default=0.0)))
+
+    def world_pose_at(self, frame_id: str, stamp_ns: int) -> np.ndarray | None:
+        """T_world<-frame_id (4, 4) at stamp_ns, or None when it does not resolve."""
+        world = self.world_frame or self.transforms.root(frame_id)
+        if world == frame_id.lstrip("/") and frame_id.lstrip("/") not in self.transforms.frames():
+            return None if self.world_frame is None else np.eye(4)
+        return self.transforms.lookup(world, frame_id, stamp_ns, self.tf_tolerance_ns)
+
+    # ---- clouds ----------------------------------------------------------------------
+
+    def messages(self) -> Iterator[CloudMessage]:
+        """Decoded clouds of the selected topics, in log-time order."""
+        if self.read_poses:
+            self.load_poses()
+        decoders: dict[int, Callable[[memoryview], PointCloud] | str] = {}
+        kept: dict[int, int] = defaultdict(int)
+        seen_topics: set[str] = set()
+        for raw in self._file.iter_messages(self._selected, self.start_ns, self.end_ns, self._bad):
+            ch = raw.channel
+            seen_topics.add(ch.topic)
+            n = kept[ch.id]
+            kept[ch.id] += 1
+            if n % self.every:
+                continue
+            dec = decoders.get(ch.id)
+            if dec is None:
+                dec = decoders[ch.id] = _cloud_decoder(ch, raw.schema)
+            if isinstance(dec, str):
+                self._bad(_Bad(ch.topic, raw.index, dec))
+                continue
+            try:
+                cloud = dec(raw.data)
+            except (PointCloudLayoutError, ValueError, struct.error) as exc:
+                self._bad(_Bad(ch.topic, raw.index, f"bad point cloud: {exc}"))
+                continue
+            if cloud.stamp_ns == 0:
+                cloud.stamp_ns = raw.log_time_ns
+            if self.read_poses and len(self.transforms):
+                wp = self.world_pose_at(cloud.frame_id, cloud.stamp_ns)
+                if wp is not None:
+                    cloud.world_pose = wp
+            yield CloudMessage(ch.topic, raw.index, raw.log_time_ns, cloud)
+        if self.topics is not None and self._file.summary is None:
+            missing = [t for t in self.topics if t not in seen_topics]
+            if missing:
+                raise MCAPError(self.path, f"no messages on topic {', '.join(missing)}")
+
+    def __iter__(self) -> Iterator[PointCloud]:
+        for m in self.messages():
+            yield m.cloud
+
+
+def read_mcap_clouds(path: str | os.PathLike[str], **options: Any) -> Iterator[PointCloud]:
+    """Stream the point clouds of an MCAP file (options as :class:`MCAPReader`)."""
+    with MCAPReader(path, **options) as reader:
+        yield from reader
+
+
+# --------------------------------------------------------------------------------------------
+# Summary for `occlude info`
+# --------------------------------------------------------------------------------------------
+
+
+def summarize_mcap(path: str | os.PathLike[str], *, inspect_clouds: bool = True) -> dict[str, Any]:
+    """What an MCAP file holds: profile, time span, per topic the type, encoding and message
+    count, and for point-cloud topics the fields (name, datatype, count) and sizes
+    (width x height, point_step) of their first message.
+
+    Times are integer ns; ``duration_s`` is float seconds. Counts come from the summary's
+    statistics when present, else from a linear pass.
+    """
+    f = _McapFile(path)
+    try:
+        s = f.summary
+        topics: dict[tuple[int, str], dict[str, Any]] = {}
+        problems: list[str] = []
+        start = end = None
+        total = 0
+        if s is not None and s.message_count:
+            for cid, ch in sorted(s.channels.items()):
+                sc = s.schemas.get(ch.schema_id)
+                topics[ch.key] = {
+                    "topic": ch.topic,
+                    "type": sc.name if sc else "",
+                    "message_encoding": ch.message_encoding,
+                    "messages": int(s.message_counts.get(cid, 0)),
+                }
+            start, end, total = s.start_ns, s.end_ns, s.message_count
+        else:
+            def note(bad: _Bad) -> None:
+                problems.append(bad.describe())
+
+            for raw in f.iter_messages(lambda c, sc: True, None, None, note):
+                ch = raw.channel
+                entry = topics.setdefault(ch.key, {
+                    "topic": ch.topic,
+                    "type": raw.schema.name if raw.schema else "",
+                    "message_encoding": ch.message_encoding,
+                    "messages": 0,
+                })
+                entry["messages"] += 1
+                total += 1
+                start = raw.log_time_ns if start is None else min(start, raw.log_time_ns)
+                end = raw.log_time_ns if end is None else max(end, raw.log_time_ns)
+        clouds = [k for k, v in topics.items() if normalize_type(v["type"]) in CLOUD_TYPES]
+        if inspect_clouds and clouds:
+            want_ids = {k[0] for k in clouds}
+            done: set[int] = set()
+
+            def ignore(bad: _Bad) -> None:
+                pass
+
+            def wanted(c: ChannelInfo, sc: SchemaInfo | None) -> bool:
+                return c.id in want_ids and c.id not in done
+
+            for raw in f.iter_messages(wanted, None, None, ignore):
+                key = raw.channel.key
+                if raw.channel.id in done:
+                    continue
+                done.add(raw.channel.id)
+                topics[key].update(_describe_cloud_message(raw))
+                if done == want_ids:
+                    break
+        out: dict[str, Any] = {
+            "path": str(path),
+            "format": "mcap",
+            "profile": f.profile,
+            "bytes": f.size,
+            "indexed": s is not None and bool(s.chunks),
+            "messages": total,
+            "start_ns": start,
+            "end_ns": end,
+            "duration_s": None if start is None or end is None else (end - start) / 1e9,
+            "topics": sorted(topics.values(), key=lambda t: t["topic"]),
+            "point_cloud_topics": sorted({topics[k]["topic"] for k in clouds}),
+        }
+        if problems:
+            out["problems"] = problems
+        return out
+    finally:
+        f.close()
+
+
+_ROS_TYPE_NAMES = {1: "int8", 2: "uint8", 3: "int16", 4: "uint16", 5: "int32", 6: "uint32",
+                   7: "float32", 8: "float64"}
+
+
+def _describe_cloud_message(raw: RawMessage) -> dict[str, Any]:
+    """Fields and sizes of one cloud message (without decoding its points)."""
+    kind = normalize_type(raw.schema.name) if raw.schema else ""
+    try:
+        if kind == POINTCLOUD2 and raw.channel.message_encoding in ("cdr", "ros1"):
+            parse = parse_pointcloud2_cdr if raw.channel.message_encoding == "cdr" else parse_pointcloud2_ros1
+            m = parse(raw.data)
+            return {
+                "frame_id": m.frame_id,
+                "width": m.width,
+                "height": m.height,
+                "organized": m.height > 1,
+                "point_step": m.point_step,
+                "points": m.width * m.height,
+                "fields": [
+                    {"name": f.name, "offset": f.offset,
+                     "datatype": _ROS_TYPE_NAMES.get(f.datatype, str(f.datatype)), "count": f.count}
+                    for f in m.fields
+                ],
+            }
+        dec = _cloud_decoder(raw.channel, raw.schema)
+        if isinstance(dec, str):
+            return {"problem": dec}
+        cloud = dec(raw.data)
+        return {
+            "frame_id": cloud.frame_id,
+            "width": len(cloud),
+            "height": 1,
+            "organized": False,
+            "points": len(cloud),
+            "fields": [{"name": n} for n in cloud.field_names()],
+        }
+    except (OccludeError, ValueError, struct.error) as exc:
+        return {"problem": f"message #{raw.index}: {exc}"}
+
+
+__all__ = [
+    "CLOUD_TYPES",
+    "CloudMessage",
+    "CommandTrack",
+    "MCAPReader",
+    "RawMessage",
+    "ROS_DATATYPES",
+    "SkippedMessage",
+    "TransformBuffer",
+    "normalize_type",
+    "parse_pointcloud2_cdr",
+    "parse_pointcloud2_ros1",
+    "pose_matrix",
+    "read_mcap_clouds",
+    "slerp",
+    "summarize_mcap",
+]
