@@ -1,0 +1,181 @@
+"""The filters that come before clustering: range crop, voxel downsampling, support-plane removal.
+
+Each filter is a pure function over arrays (metres) that returns masks or indices, so that the
+pipeline can map every result back to the input points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from occlusion_cli.errors import SegmentationError
+
+# Plane hypotheses are scored on a fixed random subsample of at most this many points (the
+# inlier fraction of a subsample of 10k estimates the full one to about +-0.5 %), then the
+# best one is refined on all points. Keeps RANSAC at a few tens of ms on a VGA frame.
+PLANE_SCORE_SAMPLE = 10_000
+# At most this many least-squares refinement rounds after RANSAC (it converges in 2-5).
+_REFINE_ROUNDS = 20
+
+
+def range_mask(
+    points: np.ndarray, min_range_m: float, max_range_m: float, sensor_pose: np.ndarray | None = None
+) -> np.ndarray:
+    """Points whose depth along the sensor's optical axis lies in [min_range_m, max_range_m].
+
+    ``points``: (N, 3) metres in the cloud's frame; ``sensor_pose``: (4, 4) pose of the sensor
+    in that frame (PCD VIEWPOINT; None or identity when the points are in the sensor frame).
+    Depth is the z coordinate in the sensor frame, as PCL's PassThrough filter on "z" uses it;
+    both limits are inclusive, like PassThrough. Non-finite points are never in range.
+    Returns bool (N,).
+    """
+    pts = np.asarray(points)
+    if sensor_pose is None or np.array_equal(sensor_pose, np.eye(4)):
+        depth = pts[:, 2]
+    else:
+        pose = np.asarray(sensor_pose, dtype=np.float64)
+        # z_sensor = (R^T (p - t))_z = (p - t) . R[:, 2]
+        depth = (pts - pose[:3, 3]) @ pose[:3, 2]
+    finite = np.all(np.isfinite(pts), axis=1)
+    with np.errstate(invalid="ignore"):
+        return finite & (depth >= min_range_m) & (depth <= max_range_m)
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the points of every occupied cube of side ``voxel_m`` by their centroid.
+
+    ``points``: (M, 3) finite metres. Voxels are aligned to the origin of the frame (as PCL's
+    VoxelGrid and Open3D's voxel_down_sample with the bounding-box corner are not; alignment
+    to the origin makes the result independent of the cloud's extent).
+    Returns ``(centroids (V, 3) float64, voxel_of_point (M,) int64)`` with voxels ordered by
+    their first point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if not (math.isfinite(voxel_m) and voxel_m > 0):
+        raise SegmentationError(f"voxel size must be a positive number of metres, got {voxel_m!r}")
+    if len(pts) == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    cells = np.floor(pts / voxel_m).astype(np.int64)
+    cells -= cells.min(axis=0)
+    dims = cells.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) > 2.0**62:
+        raise SegmentationError(f"voxel size {voxel_m} m is too small for the cloud's extent")
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    # Renumber voxels by first occurrence so the order follows the input.
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    voxel_of_point = rank[inverse.ravel()]
+    counts = np.bincount(voxel_of_point)
+    centroids = np.stack(
+        [np.bincount(voxel_of_point, weights=pts[:, k]) / counts for k in range(3)], axis=1
+    )
+    return centroids, voxel_of_point
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaneFit:
+    """A fitted plane ``a x + b y + c z + d = 0`` with unit normal (a, b, c).
+
+    ``coefficients``: (4,) float64, normal oriented towards the sensor origin (d > 0 when the
+    origin is off the plane). ``inliers``: bool (M,) over the points it was fitted to: points
+    strictly closer than the distance threshold.
+    """
+
+    coefficients: np.ndarray
+    inliers: np.ndarray
+
+    @property
+    def inlier_count(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+
+def _refine(points: np.ndarray) -> np.ndarray:
+    """Least-squares plane through ``points`` (M >= 3): centroid + smallest principal axis."""
+    centroid = points.mean(axis=0)
+    centered = points - centroid
+    _, vectors = np.linalg.eigh(centered.T @ centered)
+    normal = vectors[:, 0]
+    return np.r_[normal, -normal @ centroid]
+
+
+def fit_plane_ransac(
+    points: np.ndarray, distance_m: float, iterations: int = 1000, seed: int = 0
+) -> PlaneFit | None:
+    """The dominant plane of ``points`` by RANSAC, as PCL's SACSegmentation (SACMODEL_PLANE).
+
+    ``points``: (M, 3) finite metres. ``iterations`` random 3-point hypotheses (drawn from a
+    ``numpy.random.default_rng(seed)``, so the same seed gives the same plane) are scored by
+    the number of points strictly closer than ``distance_m`` on a subsample of at most
+    :data:`PLANE_SCORE_SAMPLE` points. The best is then refined as PCL's
+    ``optimizeCoefficients`` does (least-squares plane of its inliers among all points, inliers
+    re-selected), but repeated until the inlier set no longer changes: the fixed point hardly
+    depends on the winning hypothesis, so different seeds give the same plane on real data
+    (on the PCL milk scene, seeds 0-4 all give CORE's exact clusters). Returns None when there
+    are fewer than 3 points or no non-degenerate hypothesis.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if not (math.isfinite(distance_m) and distance_m > 0):
+        raise SegmentationError(f"plane distance must be a positive number of metres, got {distance_m!r}")
+    if iterations < 1:
+        raise SegmentationError(f"plane iterations must be >= 1, got {iterations}")
+    m = len(pts)
+    if m < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    sample = pts if m <= PLANE_SCORE_SAMPLE else pts[rng.choice(m, PLANE_SCORE_SAMPLE, replace=False)]
+    # Hypotheses: three distinct random points each (distinct indices, not necessarily
+    # distinct positions; coincident or collinear triples give a zero normal and are skipped).
+    triples = _distinct_triples(rng, m, iterations)
+    p0, p1, p2 = pts[triples[:, 0]], pts[triples[:, 1]], pts[triples[:, 2]]
+    normals = np.cross(p1 - p0, p2 - p0)
+    norms = np.linalg.norm(normals, axis=1)
+    scale = np.maximum(np.linalg.norm(p1 - p0, axis=1) * np.linalg.norm(p2 - p0, axis=1), 1e-300)
+    valid = norms > 1e-9 * scale
+    if not valid.any():
+        return None
+    normals = normals[valid] / norms[valid, None]
+    offsets = -np.einsum("ij,ij->i", normals, p0[valid])
+    best_count, best = -1, 0
+    # Score in blocks of hypotheses: (sample x block) distance matrix stays ~ 10k x 128.
+    # float32 is ample for scoring (micrometre resolution over metres) and 3x faster.
+    sample32 = sample.astype(np.float32)
+    normals32, offsets32 = normals.astype(np.float32), offsets.astype(np.float32)
+    for lo in range(0, len(normals), 128):
+        dist = np.abs(sample32 @ normals32[lo : lo + 128].T + offsets32[lo : lo + 128])
+        counts = (dist < distance_m).sum(axis=0)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best_count, best = int(counts[k]), lo + k
+    model = np.r_[normals[best], offsets[best]]
+    inliers = np.abs(pts @ model[:3] + model[3]) < distance_m
+    # Refit by least squares to the inliers and re-select them until the inlier set is stable
+    # (PCL refines once; iterating reaches a fixed point that hardly depends on which
+    # hypothesis won, so the plane, and what is left of the objects, is stable across seeds).
+    for _ in range(_REFINE_ROUNDS):
+        if np.count_nonzero(inliers) < 3:
+            break
+        refined = _refine(pts[inliers])
+        refined_inliers = np.abs(pts @ refined[:3] + refined[3]) < distance_m
+        changed = not np.array_equal(refined_inliers, inliers)
+        model, inliers = refined, refined_inliers
+        if not changed:
+            break
+    if model[3] < 0:  # orient the normal towards the origin (the sensor)
+        model = -model
+    return PlaneFit(coefficients=model, inliers=inliers)
+
+
+def _distinct_triples(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
+    """(n, 3) random index triples with three distinct entries each, from 0..m-1 (m >= 3)."""
+    a = rng.integers(0, m, n)
+    b = rng.integers(0, m - 1, n)
+    b += b >= a
+    c = rng.integers(0, m - 2, n)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    c += c >= lo
+    c += c >= hi
+    return np.stack([a, b, c], axis=1)
