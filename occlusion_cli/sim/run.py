@@ -1,0 +1,374 @@
+"""Simulated robot runs around a cluster, and isolated training views of single objects.
+
+A **run**: the robot starts at a pose and, each step, the simulated Xtion (on a
+:class:`~occlusion_cli.motion.frames.CameraMount`) renders a frame; the object points of that
+frame (ground-truth labels, as a perfect segmentation would give) are moved into the robot frame
+and fed to the aiming-point law of :mod:`occlusion_cli.motion.law`; the commanded (V, omega)
+drives the unicycle of :mod:`occlusion_cli.motion.simulate` for one step. Record k holds the pose
+at which frame k was taken and the command computed from frame k, exactly as
+``motion.simulate`` records, so replaying frame k's stored cloud (float32, optical frame) with
+the mount reproduces the command. A run can also follow a given path of poses instead.
+
+On disk (``write_run``)::
+
+    OUT/frames/frame_000000.pcd   organized cloud, optical frame, rgb + label + class_id
+    OUT/poses.csv                 per-step pose, stamp and commands
+    OUT/ground_truth.csv          per frame and object in view: visible / alone pixels
+    OUT/instances.csv             the scene's objects (ids, class, pose, size)
+    OUT/run.json                  sensor, mount, law parameters, class table, summary
+
+**Training views** (``write_training_views``): each instance alone on the floor, seen from many
+azimuths, distances and heights; every file holds one segment (the object's points only, the
+floor removed with the ground-truth labels) in the classifier's layout
+``OUT/<class>/<instance>/view_NNN.pcd``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import ConfigError
+from occlusion_cli.io.atomic import atomic_write_text
+from occlusion_cli.motion.frames import (
+    CameraMount,
+    camera_pose_in_robot,
+    camera_pose_in_world,
+    robot_pose_matrix,
+    robot_xy_to_world,
+    transform_points,
+    world_to_robot,
+)
+from occlusion_cli.motion.law import AimingParams, aiming_point
+from occlusion_cli.motion.simulate import unicycle_step
+from occlusion_cli.sim.objects import ObjectInstance
+from occlusion_cli.sim.scene import Floor, PlacedObject, Scene, yaw_pose
+from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
+
+POSES_COLUMNS = ("step", "stamp_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_rps",
+                 "object_points", "status", "aim_x_m", "aim_y_m", "centroid_x_m", "centroid_y_m")
+GROUND_TRUTH_COLUMNS = ("frame", "stamp_ns", "instance_id", "class_id", "class_name",
+                        "visible_pixels", "alone_pixels", "visible_fraction", "valid_points")
+
+
+def frame_rng(seed: int, step: int, stream: int = 0) -> np.random.Generator:
+    """The generator for frame ``step`` of a dataset made with ``seed`` (independent streams,
+    so that a frame's noise does not depend on how many frames came before)."""
+    return np.random.default_rng([int(seed), int(stream), int(step)])
+
+
+@dataclasses.dataclass
+class RunStep:
+    """One step: pose (3,) (x_m, y_m, yaw_rad) at which the frame was taken, the command
+    computed from it (m/s, rad/s), the frame, and the law's aim / centroid in the world (NaN
+    when nothing was seen)."""
+
+    step: int
+    stamp_ns: int
+    pose: np.ndarray
+    v_mps: float
+    omega_rps: float
+    frame: SensorFrame
+    object_points: int
+    status: str
+    aim_world: np.ndarray
+    centroid_world: np.ndarray
+
+
+@dataclasses.dataclass
+class RunResult:
+    scene: Scene
+    sensor: XtionSensor
+    mount: CameraMount
+    params: AimingParams | None
+    rate_hz: float
+    steps: list[RunStep]
+
+
+def start_pose_facing(scene: Scene, distance_m: float, bearing_deg: float, mount: CameraMount) -> np.ndarray:
+    """A robot pose (3,) at ``distance_m`` from the cluster centre, at ``bearing_deg`` (world,
+    from the centre), turned so that the mounted camera looks at the centre."""
+    c = scene.center_xy
+    phi = math.radians(bearing_deg)
+    x, y = c[0] + distance_m * math.cos(phi), c[1] + distance_m * math.sin(phi)
+    yaw = phi + math.pi - mount.yaw_rad  # camera heading = yaw + mount yaw = direction to C
+    return np.array([x, y, math.atan2(math.sin(yaw), math.cos(yaw))])
+
+
+def object_points_robot(cloud: PointCloud, mount: CameraMount) -> np.ndarray:
+    """The labelled (object) points of a frame, (M, 3) in the robot frame, from the stored
+    float32 optical-frame points, so that a replay from files computes the same thing."""
+    keep = (cloud.fields["label"] > 0) & cloud.finite_mask()
+    return transform_points(camera_pose_in_robot(mount), cloud.points[keep])
+
+
+def simulate_run(
+    scene: Scene,
+    sensor: XtionSensor,
+    start_pose: Sequence[float],
+    *,
+    seed: int,
+    n_steps: int = 100,
+    rate_hz: float = 5.0,
+    mount: CameraMount | None = None,
+    params: AimingParams | None = None,
+    path: np.ndarray | None = None,
+    start_stamp_ns: int = 0,
+) -> RunResult:
+    """Drive the robot for ``n_steps`` frames at ``rate_hz``.
+
+    Closed loop (``path`` None): the aiming-point law with ``params`` fed by each frame's
+    labelled points; when a frame shows no object, the law runs on the last points seen,
+    remembered in the world frame through odometry (status ``memory``); before anything was
+    seen the robot stands still (status ``lost``). With ``path`` (T, 3) of poses the robot
+    follows it (commands recorded as the velocities between successive poses).
+    """
+    mount = mount or CameraMount()
+    if not (rate_hz > 0 and math.isfinite(rate_hz)) or n_steps < 1:
+        raise ConfigError("a run needs rate_hz > 0 and n_steps >= 1")
+    dt = 1.0 / rate_hz
+    pose = np.asarray(start_pose, dtype=np.float64).reshape(3).copy()
+    if path is not None:
+        path = np.asarray(path, dtype=np.float64)
+        if path.ndim != 2 or path.shape[1] != 3 or len(path) < 1 or not np.all(np.isfinite(path)):
+            raise ConfigError("path must be finite poses of shape (T, 3): x_m, y_m, yaw_rad")
+        n_steps = len(path)
+    else:
+        params = params or AimingParams()
+    memory_world = np.empty((0, 3))
+    nan2 = np.full(2, np.nan)
+    steps: list[RunStep] = []
+    for k in range(n_steps):
+        if path is not None:
+            pose = path[k].copy()
+        stamp = start_stamp_ns + int(round(k * 1e9 / rate_hz))
+        cam = camera_pose_in_world(pose, mount)
+        frame = sensor.render(scene, cam, frame_rng(seed, k), stamp_ns=stamp)
+        pts = object_points_robot(frame.cloud, mount)
+        aim_w = cen_w = nan2
+        if path is not None:
+            status = "path"
+            if k + 1 < n_steps:
+                nxt = path[k + 1]
+                dyaw = math.atan2(math.sin(nxt[2] - pose[2]), math.cos(nxt[2] - pose[2]))
+                v = float(np.hypot(*(nxt[:2] - pose[:2]))) / dt
+                omega = dyaw / dt
+            else:
+                v = omega = 0.0
+        else:
+            assert params is not None
+            status = "ok"
+            feed = pts
+            if len(pts):
+                memory_world = transform_points(robot_pose_matrix(pose), pts)
+            elif len(memory_world):
+                feed = transform_points(world_to_robot(pose), memory_world)
+                status = "memory"
+            if len(feed):
+                law = aiming_point(feed, params)
+                v, omega = float(law.v), float(law.omega)
+                aim_w = robot_xy_to_world(law.aim, pose)[0]
+                cen_w = robot_xy_to_world(law.centroid, pose)[0]
+            else:
+                v = omega = 0.0
+                status = "lost"
+        steps.append(RunStep(k, stamp, pose.copy(), v, omega, frame, len(pts), status, aim_w, cen_w))
+        if path is None:
+            pose = unicycle_step(pose, v, omega, dt)
+            pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
+    return RunResult(scene, sensor, mount, params, rate_hz, steps)
+
+
+# --- tables and files -------------------------------------------------------------------
+
+
+def _csv_text(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(v) for v in row])
+    return buf.getvalue()
+
+
+def _cell(value: Any) -> Any:
+    if isinstance(value, (float, np.floating)):
+        if not math.isfinite(float(value)):
+            return ""  # not defined (nothing seen): an empty cell, never the text "nan"
+        return repr(float(value))
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def ground_truth_rows(steps: Sequence[RunStep], scene: Scene) -> list[list[Any]]:
+    """Per frame and object in view (alone_pixels > 0): the rows of ground_truth.csv."""
+    rows = []
+    for s in steps:
+        labels = s.frame.cloud.fields["label"]
+        valid_counts = np.bincount(labels.astype(np.int64), minlength=len(scene.objects) + 1)
+        for obj in scene.objects:
+            alone = s.frame.alone_pixels.get(obj.instance_id, 0)
+            if alone == 0:
+                continue
+            visible = s.frame.visible_pixels.get(obj.instance_id, 0)
+            rows.append([s.step, s.stamp_ns, obj.instance_id, obj.class_id, obj.obj.class_name,
+                         visible, alone, visible / alone, int(valid_counts[obj.instance_id])])
+    return rows
+
+
+def instance_rows(scene: Scene) -> tuple[list[str], list[list[Any]]]:
+    table = scene.instance_table()
+    columns = list(table[0]) if table else ["instance_id", "class_id", "class_name", "instance_name"]
+    return columns, [[row[c] for c in columns] for row in table]
+
+
+def visibility_summary(rows: Sequence[Sequence[Any]]) -> dict[str, Any]:
+    """Distribution of visible fractions over (frame, object) pairs of ground-truth rows."""
+    frac = np.array([r[7] for r in rows], dtype=np.float64)
+    if len(frac) == 0:
+        return {"pairs": 0}
+    q = np.quantile(frac, [0.1, 0.25, 0.5, 0.75, 0.9])
+    return {
+        "pairs": len(frac),
+        "mean": float(frac.mean()),
+        "p10": float(q[0]), "p25": float(q[1]), "median": float(q[2]), "p75": float(q[3]), "p90": float(q[4]),
+        "fully_visible": float(np.mean(frac >= 0.99)),
+        "below_half": float(np.mean(frac < 0.5)),
+        "histogram_edges": [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
+        "histogram": np.histogram(frac, bins=np.linspace(0, 1, 11))[0].tolist(),
+    }
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _json_text(value: Any) -> str:
+    return json.dumps(_plain(value), indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def write_run(result: RunResult, out_dir: str | Path, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write a run as PCD frames + poses.csv + ground_truth.csv + instances.csv + run.json.
+
+    Returns the summary that run.json holds (frames, classes, visibility distribution).
+    """
+    from occlusion_cli.io.pcd import write_pcd
+
+    out = Path(out_dir)
+    frames_dir = out / "frames"
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    pose_rows = []
+    for s in result.steps:
+        write_pcd(frames_dir / f"frame_{s.step:06d}.pcd", s.frame.cloud)
+        pose_rows.append([s.step, s.stamp_ns, s.pose[0], s.pose[1], s.pose[2], s.v_mps, s.omega_rps,
+                          s.object_points, s.status, s.aim_world[0], s.aim_world[1],
+                          s.centroid_world[0], s.centroid_world[1]])
+    atomic_write_text(out / "poses.csv", _csv_text(POSES_COLUMNS, pose_rows))
+    gt = ground_truth_rows(result.steps, result.scene)
+    atomic_write_text(out / "ground_truth.csv", _csv_text(GROUND_TRUTH_COLUMNS, gt))
+    cols, inst = instance_rows(result.scene)
+    atomic_write_text(out / "instances.csv", _csv_text(cols, inst))
+    summary = {
+        "kind": "run",
+        "frames": len(result.steps),
+        "rate_hz": result.rate_hz,
+        "classes": {str(i + 1): name for i, name in enumerate(result.scene.class_names)},
+        "instances": {str(o.instance_id): o.obj.class_name for o in result.scene.objects},
+        "sensor": dataclasses.asdict(result.sensor),
+        "mount": dataclasses.asdict(result.mount),
+        "law": None if result.params is None else dataclasses.asdict(result.params),
+        "frame_id": "camera_optical",
+        "visible_fraction": visibility_summary(gt),
+        **(meta or {}),
+    }
+    atomic_write_text(out / "run.json", _json_text(summary))
+    return summary
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewSampling:
+    """Where training views are taken from: ``n_views`` azimuths evenly spread (with jitter),
+    distances uniform in ``distance_m``, camera heights uniform in ``height_m`` (metres)."""
+
+    n_views: int = 12
+    distance_m: tuple[float, float] = (1.0, 2.0)
+    height_m: tuple[float, float] = (0.25, 0.7)
+
+
+def render_training_views(
+    obj: ObjectInstance, class_names: Sequence[str], sensor: XtionSensor, sampling: ViewSampling,
+    seed: int, stream: int, floor: Floor | None = None,
+) -> list[PointCloud]:
+    """The segments (unorganized clouds of the object's points only) of ``obj`` alone on the
+    floor, one per view; views where fewer than 50 points are returned are skipped."""
+    if obj.class_name not in class_names:
+        raise ConfigError(f"class {obj.class_name!r} is not in the class table")
+    placed = PlacedObject(1, list(class_names).index(obj.class_name) + 1, obj, yaw_pose(0.0, 0.0, 0.0))
+    scene = Scene([placed], list(class_names), floor or Floor(size_m=6.0))
+    rng = np.random.default_rng([int(seed), int(stream), 1_000_000])
+    target = np.array([0.0, 0.0, obj.mesh.extent_m[2] / 2])
+    segments = []
+    for k in range(sampling.n_views):
+        az = 2 * math.pi * (k + rng.uniform(-0.3, 0.3)) / sampling.n_views
+        dist = rng.uniform(*sampling.distance_m)
+        height = rng.uniform(*sampling.height_m)
+        horizontal = math.sqrt(max(dist**2 - (height - target[2]) ** 2, 0.25))
+        eye = np.array([horizontal * math.cos(az), horizontal * math.sin(az), height])
+        frame = sensor.render(scene, look_at(eye, target), frame_rng(seed, k, stream), stamp_ns=k, visibility=False)
+        cloud = frame.cloud
+        keep = (cloud.fields["label"] == 1) & cloud.finite_mask()
+        if np.count_nonzero(keep) >= 50:
+            segments.append(cloud.select(keep))
+    return segments
+
+
+def write_training_views(
+    objects: Sequence[ObjectInstance], class_names: Sequence[str], sensor: XtionSensor,
+    sampling: ViewSampling, seed: int, out_dir: str | Path, meta: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write ``OUT/<class>/<instance>/view_NNN.pcd`` for every object, plus
+    ``OUT/instances.csv`` and ``OUT/dataset.json``; returns the summary."""
+    from occlusion_cli.io.pcd import write_pcd
+
+    out = Path(out_dir)
+    rows = []
+    for i, obj in enumerate(objects):
+        segs = render_training_views(obj, class_names, sensor, sampling, seed, stream=i + 1)
+        for k, seg in enumerate(segs):
+            write_pcd(out / obj.class_name / obj.name / f"view_{k:03d}.pcd", seg)
+        ext = obj.mesh.extent_m
+        rows.append([obj.name, obj.class_name, len(segs), float(ext[0]), float(ext[1]), float(ext[2]),
+                     json.dumps(obj.params, sort_keys=True)])
+    atomic_write_text(out / "instances.csv", _csv_text(
+        ["instance_name", "class_name", "views", "size_x_m", "size_y_m", "size_z_m", "params"], rows))
+    summary = {
+        "kind": "training_views",
+        "classes": sorted({o.class_name for o in objects}),
+        "instances": len(objects),
+        "views": int(sum(r[2] for r in rows)),
+        "sensor": dataclasses.asdict(sensor),
+        "sampling": dataclasses.asdict(sampling),
+        **(meta or {}),
+    }
+    atomic_write_text(out / "dataset.json", _json_text(summary))
+    return summary
