@@ -1,0 +1,1 @@
+"""Per-point features and covariance descriptors: normals, covariances, SPD maths."""

@@ -1,0 +1,149 @@
+"""Surface normals per point, computed once per frame and oriented toward the sensor.
+
+A covariance descriptor needs a normal at every point of a segment. The normals are estimated
+over a *support* set of points (by default every finite point; CORE's convention is the
+range-filtered, plane-removed, NaN-free cloud) and only once per frame: a segment's normals
+then see the same neighbourhoods whichever segment they end up in, and the cost is paid once
+(CORE recomputed them for every cluster, about 2.2 s each).
+
+Points outside the support, with non-finite coordinates, or with fewer than
+``NormalParams.min_neighbours`` neighbours (the point itself included) get NaN normals, which
+the descriptor drops explicitly. open3d silently writes (0, 0, 1) for such points, so the
+neighbour count is checked here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import ConfigError
+
+NORMAL_METHODS = ("radius", "knn", "hybrid")
+
+
+@dataclasses.dataclass(frozen=True)
+class NormalParams:
+    """How normals are estimated.
+
+    - ``method``: ``"radius"`` (every neighbour within ``radius_m``; PCL's and CORE's way),
+      ``"knn"`` (the ``k`` nearest points) or ``"hybrid"`` (at most ``k`` within ``radius_m``;
+      much faster on dense clouds).
+    - ``radius_m``: neighbourhood radius in metres (radius, hybrid). CORE uses 0.03 m.
+    - ``k``: number of neighbours (knn) or the cap (hybrid).
+    - ``min_neighbours``: fewer neighbours than this (point included) -> NaN normal. Three
+      points are the fewest that define a plane (PCL returns NaN below that too).
+    """
+
+    method: str = "radius"
+    radius_m: float = 0.03
+    k: int = 30
+    min_neighbours: int = 3
+
+    def __post_init__(self) -> None:
+        if self.method not in NORMAL_METHODS:
+            raise ConfigError(f"normal method must be one of {', '.join(NORMAL_METHODS)}, not {self.method!r}")
+        if not (np.isfinite(self.radius_m) and self.radius_m > 0):
+            raise ConfigError(f"normal radius must be a positive number of metres, not {self.radius_m}")
+        if int(self.k) < 3:
+            raise ConfigError(f"normal k must be at least 3, not {self.k}")
+        if int(self.min_neighbours) < 3:
+            raise ConfigError(f"min_neighbours must be at least 3, not {self.min_neighbours}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> NormalParams:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown normal settings: {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+def _has_enough_neighbours(points: np.ndarray, params: NormalParams) -> np.ndarray:
+    """Boolean mask, shape (M,): whether each normal was estimated from at least
+    ``min_neighbours`` support points (the point itself included).
+
+    Only the ``min_neighbours`` nearest points within the radius are looked up, which is much
+    cheaper than counting a dense radius neighbourhood.
+    """
+    n = len(points)
+    need = int(params.min_neighbours)
+    if params.method == "knn":
+        return np.full(n, min(int(params.k), n) >= need)
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    dist, _ = tree.query(points, k=need, distance_upper_bound=params.radius_m)
+    return np.isfinite(np.asarray(dist).reshape(n, need)[:, -1])
+
+
+def estimate_normals(
+    points: np.ndarray,
+    params: NormalParams | None = None,
+    viewpoint: np.ndarray | None = None,
+    support: np.ndarray | None = None,
+) -> np.ndarray:
+    """Unit normals per point, oriented toward ``viewpoint``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), metres
+    params : NormalParams, default ``NormalParams()`` (radius 0.03 m)
+    viewpoint : ndarray, shape (3,), metres, default the origin (the sensor of a camera-frame
+        cloud). A normal n at p is flipped when ``dot(viewpoint - p, n) < 0``.
+    support : ndarray of bool, shape (N,), optional
+        The points normals are estimated over (and for). Default: every finite point.
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float64
+        NaN rows for points outside the support, non-finite, or with too few neighbours.
+    """
+    import open3d as o3d
+
+    params = params or NormalParams()
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    mask = np.all(np.isfinite(pts), axis=1)
+    if support is not None:
+        support = np.asarray(support, dtype=bool)
+        if support.shape != (len(pts),):
+            raise ValueError(f"support must have shape ({len(pts)},), got {support.shape}")
+        mask &= support
+    normals = np.full(pts.shape, np.nan)
+    index = np.flatnonzero(mask)
+    if len(index) < params.min_neighbours:
+        return normals
+    sub = pts[index]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub))
+    if params.method == "radius":
+        search = o3d.geometry.KDTreeSearchParamRadius(params.radius_m)
+    elif params.method == "knn":
+        search = o3d.geometry.KDTreeSearchParamKNN(int(params.k))
+    else:
+        search = o3d.geometry.KDTreeSearchParamHybrid(params.radius_m, int(params.k))
+    pcd.estimate_normals(search, fast_normal_computation=False)
+    est = np.asarray(pcd.normals, dtype=np.float64).copy()
+    flip = np.einsum("ij,ij->i", vp - sub, est) < 0
+    est[flip] *= -1.0
+    est[~_has_enough_neighbours(sub, params)] = np.nan
+    normals[index] = est
+    return normals
+
+
+def cloud_normals(
+    cloud: PointCloud, params: NormalParams | None = None, support: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`estimate_normals` for a cloud, oriented toward ``cloud.sensor_pose``'s translation.
+
+    Returns ndarray, shape (len(cloud), 3), NaN where no normal could be estimated.
+    """
+    return estimate_normals(cloud.points, params, cloud.sensor_pose[:3, 3], support)

@@ -1,0 +1,193 @@
+"""Covariance descriptors: hand-computed values, degenerate segments, and agreement with CORE."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pyriemann.geometry.distance import distance_logeuclid
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import ConfigError, MissingFieldError, SegmentTooSmallError
+from occlusion_cli.features.covariance import (
+    DescriptorConfig,
+    covariance_of_features,
+    describe,
+    feature_matrix,
+    parse_features,
+    segment_covariances,
+)
+from occlusion_cli.features.normals import NormalParams
+from occlusion_cli.features.spd import log_euclidean_vectors
+
+ALL = DescriptorConfig()
+
+
+def random_segment(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    pts = rng.normal([0.1, -0.2, 1.0], 0.05, size=(n, 3))
+    cols = rng.integers(0, 256, size=(n, 3)).astype(np.uint8)
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return pts, cols, nrm
+
+
+def floor_diag(config: DescriptorConfig, position_scale: float = 1.0) -> np.ndarray:
+    q = []
+    for name in config.features:
+        if name in "xyz":
+            q.append(config.position_resolution_m / position_scale)
+        elif name in "rgb":
+            q.append(config.colour_resolution / (255.0 if config.normalisation == "core" else 1.0))
+        else:
+            q.append(config.normal_resolution)
+    return np.diag(np.asarray(q) ** 2 / 12.0)
+
+
+def test_raw_covariance_is_numpy_cov_plus_the_resolution_floor():
+    pts, cols, nrm = random_segment(200, 0)
+    feats = feature_matrix(pts, cols, nrm, ALL)
+    expected = np.cov(np.c_[pts, cols.astype(float), nrm], rowvar=False) + floor_diag(ALL)
+    assert np.allclose(covariance_of_features(feats, ALL), expected, rtol=1e-12, atol=1e-15)
+
+
+def test_core_normalisation_divides_positions_by_largest_raw_coordinate_and_colour_by_255():
+    cfg = DescriptorConfig(normalisation="core")
+    pts, cols, nrm = random_segment(200, 1)
+    scale = np.abs(pts).max()
+    expected = np.cov(np.c_[pts / scale, cols / 255.0, nrm], rowvar=False) + floor_diag(cfg, scale)
+    got = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_one_repeated_point_gives_exactly_the_floor():
+    pts = np.tile([[0.3, 0.1, 0.9]], (5, 1))
+    cols = np.tile([[10, 20, 30]], (5, 1)).astype(np.uint8)
+    nrm = np.tile([[0.0, 0.0, -1.0]], (5, 1))
+    cov = covariance_of_features(feature_matrix(pts, cols, nrm, ALL), ALL)
+    assert np.allclose(cov, floor_diag(ALL), rtol=1e-12, atol=0)
+    # hand value: log of a 1 mm floor is log(1e-6 / 12)
+    assert log_euclidean_vectors(cov[None])[0, 0] == pytest.approx(np.log(1e-6 / 12))
+
+
+def test_nan_rows_are_dropped_and_too_small_segments_raise():
+    pts, cols, nrm = random_segment(50, 2)
+    nrm[:10] = np.nan
+    pts[10:12] = np.nan
+    feats = feature_matrix(pts, cols, nrm, ALL)
+    clean = feature_matrix(pts[12:], cols[12:], nrm[12:], ALL)
+    assert np.allclose(covariance_of_features(feats, ALL), covariance_of_features(clean, ALL))
+    with pytest.raises(SegmentTooSmallError, match="segment 7: 2 valid points \\(of 6\\)"):
+        covariance_of_features(feats[8:14], ALL, segment="segment 7")
+
+
+@st.composite
+def degenerate_segments(draw):
+    """Collinear, single-colour, 3-point, duplicated, planar-with-constant-normal segments."""
+    kind = draw(st.sampled_from(["collinear", "one colour", "three points", "duplicated", "plane"]))
+    n = 3 if kind == "three points" else draw(st.integers(3, 40))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    pts, cols, nrm = random_segment(n, seed)
+    if kind == "collinear":
+        t = rng.uniform(-1, 1, size=(n, 1))
+        pts = np.array([0.2, 0.0, 1.0]) + t * rng.normal(size=3)
+    elif kind == "one colour":
+        cols[:] = cols[0]
+    elif kind == "duplicated":
+        pts[:] = pts[0]
+        cols[:] = cols[0]
+        nrm[:] = nrm[0]
+    elif kind == "plane":
+        pts[:, 2] = 1.0
+        nrm[:] = [0.0, 0.0, -1.0]
+    scale = draw(st.sampled_from([1e-3, 1.0, 50.0]))  # tiny, normal and far-away coordinates
+    return pts * scale, cols, nrm
+
+
+@settings(max_examples=60, deadline=None)
+@given(segment=degenerate_segments(), normalisation=st.sampled_from(["raw", "core"]),
+       features=st.sampled_from(["xyz,rgb,normals", "xyz,normals", "xyz", "rgb"]))
+def test_degenerate_segments_give_finite_spd_descriptors(segment, normalisation, features):
+    pts, cols, nrm = segment
+    cfg = DescriptorConfig(features=features, normalisation=normalisation)
+    cov = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    vec = log_euclidean_vectors(cov[None])
+    assert vec.shape == (1, cfg.vector_length)
+    assert np.all(np.isfinite(vec))
+
+
+def test_segment_covariances_groups_labels_and_computes_normals_once():
+    rng = np.random.default_rng(3)
+    g = np.mgrid[0:20, 0:20].reshape(2, -1).T * 0.004
+    a = np.c_[g, np.full(400, 1.0)]
+    b = np.c_[g + 0.5, 1.2 + 0.3 * g[:, 0]]
+    pts = np.vstack([a, b, [[np.nan] * 3]])
+    cols = rng.integers(0, 256, size=(len(pts), 3)).astype(np.uint8)
+    labels = np.r_[np.full(400, 4), np.full(400, 9), -1]
+    cloud = PointCloud(pts, colors=cols)
+    cfg = DescriptorConfig(normals=NormalParams(radius_m=0.015))
+    ids, covs = segment_covariances(cloud, labels, cfg)
+    assert ids.tolist() == [4, 9]
+    # a flat segment has (almost) constant normals: their variance is at the floor
+    assert covs[0][6:, 6:].max() < 1e-6
+    ids2, vecs = describe(cloud, labels, cfg)
+    assert np.allclose(vecs, log_euclidean_vectors(covs))
+    # identity against pyRiemann on these real-geometry segments
+    assert np.linalg.norm(vecs[0] - vecs[1]) == pytest.approx(distance_logeuclid(covs[0], covs[1]), rel=1e-9)
+    # too small segments: raise, or skip when asked
+    labels[:398] = -1
+    with pytest.raises(SegmentTooSmallError, match="segment 4"):
+        segment_covariances(cloud, labels, DescriptorConfig(features="xyz,rgb", min_points=3))
+    ids3, _ = segment_covariances(cloud, labels, DescriptorConfig(features="xyz,rgb", min_points=3), skip_small=True)
+    assert ids3.tolist() == [9]
+
+
+def test_config_validation_and_round_trip():
+    assert parse_features("normals, xyz") == ("x", "y", "z", "nx", "ny", "nz")
+    with pytest.raises(ConfigError, match="unknown descriptor feature"):
+        parse_features("xyz,depth")
+    with pytest.raises(ConfigError):
+        DescriptorConfig(normalisation="zscore")
+    cfg = DescriptorConfig(features="xyz,normals", normalisation="core", normals=NormalParams(method="knn", k=12))
+    assert DescriptorConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.vector_length == 21
+    with pytest.raises(MissingFieldError, match="colour"):
+        segment_covariances(PointCloud(np.zeros((5, 3))), np.zeros(5, int), DescriptorConfig())
+
+
+@pytest.mark.shared_data
+def test_core_milk_descriptors_agree_with_the_authors_engine(shared_data, shared_reference):
+    """CORE's settings: normals radius 0.03 m over the range-filtered (0 < z < 1.5),
+    plane-removed (0.015 m), NaN-free cloud, oriented to the origin; CORE's normalisation."""
+    from occlusion_cli.io.pcd import read_pcd
+    from occlusion_cli.segment.filters import fit_plane_ransac, range_mask
+
+    cloud = read_pcd(shared_data("pcl/milk_cartoon_all_small_clorox.pcd"))
+    in_range = range_mask(cloud.points, 0.0, 1.5) & (cloud.points[:, 2] > 0)
+    kept = np.flatnonzero(in_range)
+    plane = fit_plane_ransac(cloud.points[kept], 0.015)
+    support = np.zeros(len(cloud), bool)
+    support[kept[~plane.inliers]] = True
+    labels = np.full(len(cloud), -1)
+    theirs = []
+    for k in range(3):
+        pixels = np.loadtxt(shared_reference(f"core_milk/milk_default_c{k}.pixels.txt"), dtype=np.int64)
+        labels[pixels] = k
+        theirs.append(np.loadtxt(shared_reference(f"core_milk/milk_default_c{k}.cov17")))
+    theirs = np.asarray(theirs)
+    cfg = DescriptorConfig(normalisation="core", normals=NormalParams(method="radius", radius_m=0.03))
+    ids, ours = describe(cloud, labels, cfg, normal_support=support)
+    assert ids.tolist() == [0, 1, 2]
+    ours_vs_core = np.linalg.norm(ours - theirs, axis=1)
+    between = [np.linalg.norm(theirs[i] - theirs[j]) for i, j in [(0, 1), (0, 2), (1, 2)]]
+    print(f"\nlog-Euclidean distance ours vs CORE per cluster: {np.round(ours_vs_core, 4).tolist()}")
+    print(f"between CORE's objects: {np.round(between, 4).tolist()}; 5 % of smallest: {0.05 * min(between):.4f}")
+    assert np.all(ours_vs_core < 0.05 * min(between))
+    # the raw log(C) matrices agree too, and the distance identity holds on real segments
+    logc0 = np.loadtxt(shared_reference("core_milk/milk_default_c0.logC.txt"))
+    from occlusion_cli.features.spd import unvectorize
+
+    assert np.linalg.norm(unvectorize(ours[0]) - logc0) == pytest.approx(ours_vs_core[0], rel=1e-6)
