@@ -248,6 +248,8 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
             raise PCDError(path, f"VIEWPOINT has a non-numeric value: {' '.join(vp)!r}") from None
         if not all(math.isfinite(v) for v in viewpoint):
             raise PCDError(path, f"VIEWPOINT is not finite: {' '.join(vp)!r}")
+        if not any(viewpoint[3:]):
+            raise PCDError(path, "VIEWPOINT quaternion (qw qx qy qz) is zero")
 
     data = entries["DATA"]
     if len(data) != 1 or data[0].lower() not in ENCODINGS:
@@ -648,19 +650,20 @@ def _layout(path: Path, cloud: PointCloud, encoding: str) -> list[tuple[str, np.
     n = len(cloud)
     out: list[tuple[str, np.ndarray, str]] = []
 
-    def add(name: str, values: np.ndarray, force_type: str | None = None) -> None:
+    def add(name: str, values: np.ndarray) -> None:
         values = np.asarray(values)
         if values.dtype == np.bool_:
             values = values.astype(np.uint8)
-        values = values.reshape(n, -1) if values.ndim == 2 else values.reshape(n, 1)
+        if values.ndim == 1:
+            values = values.reshape(n, 1)
         if values.shape[1] == 0:
             raise PCDError(path, f"field {name!r} has zero values per point")
-        t, size = _pcd_type(path, name, values.dtype)
+        pcd_type, _ = _pcd_type(path, name, values.dtype)
         out.append(
             (
                 name,
                 np.ascontiguousarray(values.astype(values.dtype.newbyteorder("<"))),
-                force_type or t,
+                pcd_type,
             )
         )
 

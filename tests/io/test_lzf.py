@@ -1,0 +1,98 @@
+"""LZF: the pure-Python reference against the C library (python-lzf), hand-made streams, and
+corrupt input."""
+
+from __future__ import annotations
+
+import lzf as clzf
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from occlusion_cli.io import lzf
+
+# Byte strings with repetitions (so that back-references occur) and without.
+_data = st.one_of(
+    st.binary(max_size=3000),
+    st.lists(
+        st.sampled_from([b"a", b"ab", b"xyz\x00", b"\xff" * 7, bytes(range(40))]), max_size=300
+    ).map(b"".join),
+)
+
+
+def test_hand_made_stream_decodes_to_the_hand_computed_bytes():
+    # literal "ab" (ctrl 1), then a back-reference of 4 bytes 2 back (ctrl (4-2)<<5, offset 1):
+    # the overlapping copy repeats "ab" twice.
+    stream = bytes([1]) + b"ab" + bytes([2 << 5, 1])
+    assert lzf.decompress_py(stream, 6) == b"ababab"
+    assert lzf.decompress(stream, 6) == b"ababab"
+    # A long reference: length byte follows a ctrl with length field 7 (7 + 10 + 2 = 19 bytes).
+    long_ref = bytes([0]) + b"z" + bytes([(7 << 5), 10, 0])
+    assert lzf.decompress_py(long_ref, 20) == b"z" * 20
+
+
+@settings(max_examples=60, deadline=None)
+@given(_data)
+def test_reference_decoder_reads_what_the_c_library_writes(data):
+    packed = clzf.compress(data, len(data) + len(data) // 32 + 16) if data else b""
+    assert lzf.decompress_py(packed, len(data)) == data
+
+
+@settings(max_examples=60, deadline=None)
+@given(_data)
+def test_c_library_reads_what_the_reference_encoder_writes(data):
+    packed = lzf.compress_py(data)
+    if data:
+        assert clzf.decompress(packed, len(data)) == data
+    assert lzf.decompress_py(packed, len(data)) == data
+    assert lzf.decompress(lzf.compress(data), len(data)) == data
+
+
+def test_reference_encoder_compresses_repetitive_data():
+    data = np.zeros(10_000, dtype=np.float32).tobytes()
+    assert len(lzf.compress_py(data)) < len(data) // 20
+
+
+def test_both_decoders_agree_on_a_real_pcd_block(shared_data):
+    raw = shared_data("pcl/milk_color.pcd").read_bytes()
+    start = raw.index(b"DATA binary_compressed\n") + len(b"DATA binary_compressed\n")
+    compressed, uncompressed = np.frombuffer(raw, "<u4", count=2, offset=start)
+    block = raw[start + 8 : start + 8 + int(compressed)]
+    assert lzf.decompress_py(block, int(uncompressed)) == clzf.decompress(block, int(uncompressed))
+
+
+@pytest.mark.parametrize(
+    "stream, size, problem",
+    [
+        (bytes([5]) + b"ab", 6, "runs past the end"),  # literal of 6 with 2 bytes left
+        (bytes([0]) + b"a" + bytes([2 << 5, 5]), 5, "back-reference"),  # 6 back from position 1
+        (bytes([0]) + b"a" + bytes([7 << 5]), 10, "length byte missing"),
+        (bytes([0]) + b"a" + bytes([1 << 5]), 10, "offset byte missing"),
+        (bytes([2]) + b"abc", 2, "more than the expected"),
+        (bytes([2]) + b"abc", 5, "expands to 3 bytes"),
+    ],
+)
+def test_corrupt_streams_raise_lzf_error_in_the_reference(stream, size, problem):
+    with pytest.raises(lzf.LZFError, match=problem):
+        lzf.decompress_py(stream, size)
+
+
+@pytest.mark.parametrize(
+    "stream, size",
+    [
+        (bytes([5]) + b"ab", 6),
+        (bytes([0]) + b"a" + bytes([2 << 5, 5]), 5),
+        (bytes([2]) + b"abc", 2),
+        (bytes([2]) + b"abc", 5),
+        (b"", 4),
+    ],
+)
+def test_corrupt_streams_raise_lzf_error_in_the_wrapper(stream, size):
+    with pytest.raises(lzf.LZFError):
+        lzf.decompress(stream, size)
+
+
+def test_impossible_expansion_is_refused_before_decompressing():
+    # 10 bytes can never expand to a gigabyte: refused without allocating the output.
+    with pytest.raises(lzf.LZFError, match="cannot expand"):
+        lzf.decompress(b"\x00" * 10, 1 << 30)
