@@ -1,0 +1,1 @@
+"""Learning on covariance descriptors: the SVM estimator, safe model files, datasets, evaluation."""

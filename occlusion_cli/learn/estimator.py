@@ -1,0 +1,457 @@
+"""The paper's classifier: an RBF SVM on log-Euclidean covariance vectors.
+
+:class:`LogEuclideanSVC` takes the vectors of :func:`occlusion_cli.features.spd.log_euclidean_vectors`
+(shape (n, d (d + 1) / 2)). Because Euclidean distances between those vectors equal
+``||log C1 - log C2||_F``, the RBF kernel on them is exactly the paper's
+``exp(-gamma d^2(C1, C2))`` (eq. 16).
+
+Training uses scikit-learn's libsvm ``SVC``; the fitted model is then kept as plain arrays
+(support vectors, dual coefficients, intercepts, Platt sigmoids) and prediction is computed
+from those arrays in numpy. That is what makes the model file (:mod:`.modelfile`) exact and
+pickle-free: a loaded model runs the very same code on the very same numbers.
+
+Probabilities follow libsvm's method (scikit-learn 1.9 deprecated ``SVC(probability=True)``,
+so it is done here): one Platt sigmoid per class pair fitted on cross-validated decision
+values (Lin, Lin & Weng 2007), then pairwise coupling (Wu, Lin & Weng 2004, method 2).
+They are needed to fuse views later. As in libsvm, :meth:`predict` uses the pairwise votes,
+so in rare borderline cases ``argmax(predict_proba)`` can differ from ``predict``.
+
+:func:`grid_search` chooses C and gamma by cross-validation and reports the search space,
+every score and the chosen values.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.utils.multiclass import check_classification_targets
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+DEFAULT_C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
+# Multiples of the data's own scale (scikit-learn's gamma="scale" = 1 / (n_features * X.var())).
+DEFAULT_GAMMA_FACTORS = (1 / 16, 1 / 4, 1.0, 4.0, 16.0)
+
+
+def scale_gamma(X: np.ndarray) -> float:
+    """scikit-learn's ``gamma="scale"``: 1 / (n_features * X.var()), or 1 for constant X."""
+    var = float(np.asarray(X, dtype=np.float64).var())
+    return 1.0 / (X.shape[1] * var) if var > 0 else 1.0
+
+
+def class_pairs(n_classes: int) -> list[tuple[int, int]]:
+    """libsvm's one-vs-one pair order: (0, 1), (0, 2), ..., (1, 2), ..."""
+    return [(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)]
+
+
+def rbf_kernel_sq(X: np.ndarray, Y: np.ndarray, gamma: float) -> np.ndarray:
+    """``exp(-gamma ||x - y||^2)``, shape (len(X), len(Y)); differences taken exactly."""
+    from scipy.spatial.distance import cdist
+
+    return np.exp(-gamma * cdist(X, Y, "sqeuclidean"))
+
+
+def sigmoid_fit(decision: np.ndarray, positive: np.ndarray) -> tuple[float, float]:
+    """Platt's sigmoid P(positive | f) = 1 / (1 + exp(A f + B)), fitted by Newton's method with
+    backtracking (Lin, Lin & Weng 2007, the algorithm in libsvm). Shapes (n,), (n,) bool."""
+    f = np.asarray(decision, dtype=np.float64)
+    pos = np.asarray(positive, dtype=bool)
+    prior1 = float(pos.sum())
+    prior0 = float(len(pos) - prior1)
+    t = np.where(pos, (prior1 + 1.0) / (prior1 + 2.0), 1.0 / (prior0 + 2.0))
+    a, b = 0.0, float(np.log((prior0 + 1.0) / (prior1 + 1.0)))
+
+    def objective(a_: float, b_: float) -> float:
+        z = f * a_ + b_
+        return float(np.sum(np.where(z >= 0, t * z + np.log1p(np.exp(-np.abs(z))),
+                                     (t - 1.0) * z + np.log1p(np.exp(-np.abs(z))))))
+
+    fval = objective(a, b)
+    for _ in range(100):
+        z = f * a + b
+        p = np.where(z >= 0, np.exp(-np.abs(z)) / (1.0 + np.exp(-np.abs(z))), 1.0 / (1.0 + np.exp(-np.abs(z))))
+        q = 1.0 - p
+        d2 = p * q
+        h11 = 1e-12 + float(np.sum(f * f * d2))
+        h22 = 1e-12 + float(np.sum(d2))
+        h21 = float(np.sum(f * d2))
+        d1 = t - p
+        g1 = float(np.sum(f * d1))
+        g2 = float(np.sum(d1))
+        if abs(g1) < 1e-5 and abs(g2) < 1e-5:
+            break
+        det = h11 * h22 - h21 * h21
+        da = -(h22 * g1 - h21 * g2) / det
+        db = -(-h21 * g1 + h11 * g2) / det
+        gd = g1 * da + g2 * db
+        step = 1.0
+        while step >= 1e-10:
+            new_a, new_b = a + step * da, b + step * db
+            new_f = objective(new_a, new_b)
+            if new_f < fval + 1e-4 * step * gd:
+                a, b, fval = new_a, new_b, new_f
+                break
+            step /= 2.0
+        if step < 1e-10:
+            break
+    return a, b
+
+
+def sigmoid_predict(decision: np.ndarray, a: float, b: float) -> np.ndarray:
+    """1 / (1 + exp(a f + b)), computed without overflow; shape of ``decision``."""
+    z = np.asarray(decision, dtype=np.float64) * a + b
+    e = np.exp(-np.abs(z))
+    return np.where(z >= 0, e / (1.0 + e), 1.0 / (1.0 + e))
+
+
+def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
+    """Class probabilities from pairwise ones (Wu, Lin & Weng 2004, method 2, as in libsvm).
+
+    ``r``: shape (n, n_pairs), r[:, p] = P(class i | i or j) for pair p = (i, j) in
+    :func:`class_pairs` order. Returns shape (n, n_classes), rows summing to 1.
+    """
+    n = len(r)
+    k = n_classes  # two classes go through the same iteration, as in libsvm
+    R = np.zeros((n, k, k))  # R[:, i, j] = P(i | i or j)
+    for p, (i, j) in enumerate(class_pairs(k)):
+        R[:, i, j] = r[:, p]
+        R[:, j, i] = 1.0 - r[:, p]
+    RT = R.transpose(0, 2, 1)  # RT[:, t, j] = r_jt
+    Q = -RT * R  # Q[t, j] = -r_jt r_tj off the diagonal
+    idx = np.arange(k)
+    Q[:, idx, idx] = np.sum(RT**2, axis=2)  # Q[t, t] = sum_j r_jt^2 (R's diagonal is zero)
+    out = np.empty((n, k))
+    eps = 0.005 / k
+    for s in range(n):  # k is small; the loop mirrors libsvm's per-sample iteration
+        q = Q[s]
+        p = np.full(k, 1.0 / k)
+        for _ in range(max(100, k)):
+            qp = q @ p
+            pqp = float(p @ qp)
+            if np.max(np.abs(qp - pqp)) < eps:
+                break
+            for t in range(k):
+                diff = (-qp[t] + pqp) / q[t, t]
+                p[t] += diff
+                pqp = (pqp + diff * (diff * q[t, t] + 2 * qp[t])) / (1 + diff) / (1 + diff)
+                qp = (qp + diff * q[t]) / (1 + diff)
+                p /= 1 + diff
+        out[s] = p
+    return out
+
+
+class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
+    """RBF support-vector classifier on log-Euclidean covariance vectors.
+
+    Parameters
+    ----------
+    C : float, default 1.0
+        Soft-margin penalty.
+    gamma : float or "scale", default "scale"
+        RBF width in ``exp(-gamma ||v1 - v2||^2)`` = ``exp(-gamma ||log C1 - log C2||_F^2)``;
+        "scale" means 1 / (n_features * X.var()) of the training vectors.
+    class_weight : dict, "balanced" or None
+        Per-class multipliers of C (keys are class labels), for imbalanced data.
+    probability : bool, default True
+        Fit Platt sigmoids so that :meth:`predict_proba` works (costs ``probability_cv``
+        extra fits).
+    probability_cv : int, default 5
+        Folds of the internal stratified cross-validation for the sigmoids (fewer if a class
+        has fewer samples).
+    tol : float, default 1e-3
+        libsvm stopping tolerance.
+    random_state : int or None, default 0
+        Seeds the folds of the probability cross-validation.
+
+    Attributes (after fit)
+    ----------------------
+    classes_ : ndarray, shape (n_classes,)
+    gamma_ : float
+    support_vectors_ : ndarray, shape (n_sv, n_features)
+    n_support_ : ndarray of int, shape (n_classes,), support vectors per class (grouped in order)
+    dual_coef_ : ndarray, shape (n_classes - 1, n_sv), libsvm's layout
+    intercept_ : ndarray, shape (n_pairs,), libsvm's sign: pair (i, j) decides i when
+        ``sum coef K + intercept > 0``
+    prob_a_, prob_b_ : ndarray, shape (n_pairs,), Platt sigmoids (absent without probability)
+    n_features_in_ : int
+    """
+
+    def __init__(
+        self,
+        C: float = 1.0,
+        gamma: float | str = "scale",
+        class_weight: dict | str | None = None,
+        probability: bool = True,
+        probability_cv: int = 5,
+        tol: float = 1e-3,
+        random_state: int | None = 0,
+    ) -> None:
+        self.C = C
+        self.gamma = gamma
+        self.class_weight = class_weight
+        self.probability = probability
+        self.probability_cv = probability_cv
+        self.tol = tol
+        self.random_state = random_state
+
+    # -- fitting ---------------------------------------------------------------------------
+    def _resolve_gamma(self, X: np.ndarray) -> float:
+        if isinstance(self.gamma, str):
+            if self.gamma != "scale":
+                raise ValueError(f"gamma must be a positive float or 'scale', not {self.gamma!r}")
+            return scale_gamma(X)
+        if not isinstance(self.gamma, numbers.Real) or not self.gamma > 0:
+            raise ValueError(f"gamma must be a positive float or 'scale', not {self.gamma!r}")
+        return float(self.gamma)
+
+    def _svc(self, gamma: float, n_classes: int) -> Any:
+        from sklearn.svm import SVC
+
+        weight: dict | str | None
+        if isinstance(self.class_weight, dict):
+            unknown = set(self.class_weight) - set(self.classes_.tolist())
+            if unknown:
+                raise ValueError(f"class_weight names unknown classes: {sorted(map(str, unknown))}")
+            weight = {i: float(self.class_weight.get(c, 1.0)) for i, c in enumerate(self.classes_.tolist())}
+        else:
+            weight = self.class_weight
+        return SVC(kernel="rbf", C=self.C, gamma=gamma, class_weight=weight, tol=self.tol)
+
+    @staticmethod
+    def _arrays_from_svc(svc: Any, n_classes: int) -> dict[str, np.ndarray]:
+        dual = np.array(svc.dual_coef_, dtype=np.float64)
+        intercept = np.array(svc.intercept_, dtype=np.float64)
+        if n_classes == 2:  # scikit-learn flips the binary sign; keep libsvm's for every k
+            dual, intercept = -dual, -intercept
+        return {
+            "support_vectors": np.array(svc.support_vectors_, dtype=np.float64),
+            "n_support": np.array(svc.n_support_, dtype=np.int64),
+            "dual_coef": dual,
+            "intercept": intercept,
+        }
+
+    def fit(self, X: Any, y: Any) -> LogEuclideanSVC:
+        """Fit on vectors ``X`` (n, n_features) and labels ``y`` (n,). Returns self."""
+        X, y = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y)
+        self.classes_, y_enc = np.unique(y, return_inverse=True)
+        n_classes = len(self.classes_)
+        if n_classes < 2:
+            raise ValueError(f"The number of classes has to be greater than one; got {n_classes} class")
+        if not isinstance(self.C, numbers.Real) or not self.C > 0:
+            raise ValueError(f"C must be a positive float, not {self.C!r}")
+        self.gamma_ = self._resolve_gamma(X)
+        svc = self._svc(self.gamma_, n_classes).fit(X, y_enc)
+        arrays = self._arrays_from_svc(svc, n_classes)
+        self.support_vectors_ = arrays["support_vectors"]
+        self.n_support_ = arrays["n_support"]
+        self.dual_coef_ = arrays["dual_coef"]
+        self.intercept_ = arrays["intercept"]
+        if self.probability:
+            self.prob_a_, self.prob_b_ = self._fit_sigmoids(X, y_enc, n_classes)
+        return self
+
+    def _fit_sigmoids(self, X: np.ndarray, y_enc: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
+        from sklearn.model_selection import StratifiedKFold
+
+        counts = np.bincount(y_enc, minlength=n_classes)
+        n_splits = int(min(self.probability_cv, counts.min()))
+        if n_splits < 2:
+            raise ValueError(
+                "probability calibration needs at least 2 samples of every class "
+                f"(smallest class has {counts.min()}); use probability=False"
+            )
+        folds = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
+        decision = np.zeros((len(X), len(class_pairs(n_classes))))
+        for train, test in folds.split(X, y_enc):
+            svc = self._svc(self.gamma_, n_classes).fit(X[train], y_enc[train])
+            arrays = self._arrays_from_svc(svc, n_classes)
+            decision[test] = _ovo_decision(
+                X[test], arrays["support_vectors"], arrays["n_support"], arrays["dual_coef"],
+                arrays["intercept"], self.gamma_,
+            )
+        prob_a = np.zeros(decision.shape[1])
+        prob_b = np.zeros(decision.shape[1])
+        for p, (i, j) in enumerate(class_pairs(n_classes)):
+            rows = (y_enc == i) | (y_enc == j)
+            prob_a[p], prob_b[p] = sigmoid_fit(decision[rows, p], y_enc[rows] == i)
+        return prob_a, prob_b
+
+    # -- prediction ------------------------------------------------------------------------
+    def decision_ovo(self, X: Any) -> np.ndarray:
+        """Pairwise decision values, shape (n, n_pairs); > 0 favours the first class of the pair."""
+        check_is_fitted(self, "support_vectors_")
+        X = validate_data(self, X, dtype=np.float64, reset=False)
+        return _ovo_decision(X, self.support_vectors_, self.n_support_, self.dual_coef_, self.intercept_, self.gamma_)
+
+    def decision_function(self, X: Any) -> np.ndarray:
+        """scikit-learn's convention: shape (n,) for two classes (> 0 means ``classes_[1]``),
+        else (n, n_classes) one-vs-rest scores (votes plus a bounded confidence)."""
+        dec = self.decision_ovo(X)
+        k = len(self.classes_)
+        if k == 2:
+            return -dec[:, 0]
+        votes = np.zeros((len(dec), k))
+        conf = np.zeros((len(dec), k))
+        for p, (i, j) in enumerate(class_pairs(k)):
+            votes[:, i] += dec[:, p] > 0
+            votes[:, j] += dec[:, p] <= 0
+            conf[:, i] += dec[:, p]
+            conf[:, j] -= dec[:, p]
+        return votes + conf / (3 * (np.abs(conf) + 1))
+
+    def predict(self, X: Any) -> np.ndarray:
+        """Class labels by libsvm's pairwise vote (ties -> the lower class index); shape (n,)."""
+        dec = self.decision_ovo(X)
+        k = len(self.classes_)
+        votes = np.zeros((len(dec), k), dtype=np.int64)
+        for p, (i, j) in enumerate(class_pairs(k)):
+            votes[:, i] += dec[:, p] > 0
+            votes[:, j] += dec[:, p] <= 0
+        return self.classes_[np.argmax(votes, axis=1)]
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """Class probabilities, shape (n, n_classes), columns in ``classes_`` order."""
+        check_is_fitted(self, "support_vectors_")
+        if not hasattr(self, "prob_a_"):
+            from sklearn.exceptions import NotFittedError
+
+            raise NotFittedError("this model was fitted with probability=False")
+        dec = self.decision_ovo(X)
+        r = np.clip(sigmoid_predict(dec, self.prob_a_, self.prob_b_), 1e-7, 1 - 1e-7)
+        return pairwise_coupling(r, len(self.classes_))
+
+    def predict_log_proba(self, X: Any) -> np.ndarray:
+        return np.log(self.predict_proba(X))
+
+    def __sklearn_tags__(self) -> Any:
+        tags = super().__sklearn_tags__()
+        tags.input_tags.sparse = False
+        return tags
+
+
+def _ovo_decision(
+    X: np.ndarray,
+    support_vectors: np.ndarray,
+    n_support: np.ndarray,
+    dual_coef: np.ndarray,
+    intercept: np.ndarray,
+    gamma: float,
+) -> np.ndarray:
+    """libsvm's one-vs-one decision values from the model arrays; shape (n, n_pairs)."""
+    K = rbf_kernel_sq(X, support_vectors, gamma)
+    k = len(n_support)
+    start = np.concatenate([[0], np.cumsum(n_support)])
+    out = np.empty((len(X), len(class_pairs(k))))
+    for p, (i, j) in enumerate(class_pairs(k)):
+        si = slice(start[i], start[i + 1])
+        sj = slice(start[j], start[j + 1])
+        out[:, p] = K[:, si] @ dual_coef[j - 1, si] + K[:, sj] @ dual_coef[i, sj] + intercept[p]
+    return out
+
+
+def grid_search(
+    X: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray | None = None,
+    *,
+    C_grid: tuple[float, ...] | list[float] | None = None,
+    gamma_grid: tuple[float, ...] | list[float] | None = None,
+    cv: int | str = 5,
+    scoring: str = "accuracy",
+    class_weight: dict | str | None = None,
+    probability: bool = True,
+    random_state: int | None = 0,
+) -> tuple[LogEuclideanSVC, dict[str, Any]]:
+    """Choose C and gamma by cross-validated grid search, then refit on all data.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, n_features); y : ndarray, shape (n,)
+    groups : ndarray, shape (n,), optional
+        Instance or scene of each sample. With groups, folds never split a group
+        (``GroupKFold``, or ``LeaveOneGroupOut`` when ``cv="logo"``); without, stratified
+        k-fold. Groups matter: the same physical object seen twice is not independent data.
+    C_grid, gamma_grid : sequences of positive floats
+        Default C in 0.1..1000 and gamma = the data's scale gamma times 1/16..16.
+    cv : int or "logo"
+    scoring : a scikit-learn scorer name ("accuracy", "balanced_accuracy", "f1_macro", ...)
+
+    Returns
+    -------
+    (fitted LogEuclideanSVC with the chosen C and gamma, report dict with the search space,
+    the protocol, every mean/std score, and the chosen values)
+    """
+    from sklearn.model_selection import GridSearchCV, GroupKFold, LeaveOneGroupOut, StratifiedKFold
+
+    X = np.asarray(X, dtype=np.float64)
+    y = np.asarray(y)
+    base_gamma = scale_gamma(X)
+    c_values = [float(c) for c in (C_grid if C_grid is not None else DEFAULT_C_GRID)]
+    gamma_values = (
+        [float(g) for g in gamma_grid]
+        if gamma_grid is not None
+        else [base_gamma * f for f in DEFAULT_GAMMA_FACTORS]
+    )
+    if not c_values or not gamma_values or min(c_values) <= 0 or min(gamma_values) <= 0:
+        raise ValueError("C and gamma grids must be non-empty lists of positive numbers")
+    _, counts = np.unique(y, return_counts=True)
+    if groups is not None:
+        groups = np.asarray(groups)
+        n_groups = len(np.unique(groups))
+        if n_groups < 2:
+            raise ValueError("cross-validation by group needs at least two groups")
+        if cv == "logo":
+            splitter: Any = LeaveOneGroupOut()
+            protocol = {"kind": "leave-one-group-out", "n_splits": n_groups}
+        else:
+            n_splits = min(int(cv), n_groups)
+            splitter = GroupKFold(n_splits=n_splits)
+            protocol = {"kind": "group-k-fold", "n_splits": n_splits}
+    else:
+        if cv == "logo":
+            raise ValueError('cv="logo" needs groups')
+        n_splits = int(min(int(cv), counts.min()))
+        if n_splits < 2:
+            raise ValueError("cross-validation needs at least 2 samples of every class")
+        splitter = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=random_state)
+        protocol = {"kind": "stratified-k-fold", "n_splits": n_splits}
+    search = GridSearchCV(
+        LogEuclideanSVC(class_weight=class_weight, probability=False),
+        {"C": c_values, "gamma": gamma_values},
+        scoring=scoring,
+        cv=splitter,
+        refit=False,
+        error_score="raise",
+    )
+    search.fit(X, y, groups=groups)
+    res = search.cv_results_
+    results = [
+        {
+            "C": float(params["C"]),
+            "gamma": float(params["gamma"]),
+            "mean_score": float(res["mean_test_score"][i]),
+            "std_score": float(res["std_test_score"][i]),
+        }
+        for i, params in enumerate(res["params"])
+    ]
+    best = search.best_params_
+    model = LogEuclideanSVC(
+        C=float(best["C"]),
+        gamma=float(best["gamma"]),
+        class_weight=class_weight,
+        probability=probability,
+        random_state=random_state,
+    ).fit(X, y)
+    report = {
+        "search_space": {"C": c_values, "gamma": gamma_values, "gamma_scale": base_gamma},
+        "protocol": protocol,
+        "scoring": scoring,
+        "results": results,
+        "best_params": {"C": float(best["C"]), "gamma": float(best["gamma"])},
+        "best_score": float(search.best_score_),
+        "n_samples": int(len(y)),
+    }
+    return model, report

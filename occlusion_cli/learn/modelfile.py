@@ -1,0 +1,305 @@
+"""Model files that are safe to share: a JSON manifest plus numeric arrays, never pickle.
+
+Format (``format = "occlude-covariance-svm"``, ``format_version = 1``): a NumPy ``.npz``
+archive (a ZIP of ``.npy`` files) read with ``np.load(..., allow_pickle=False)``, so loading a
+file can never run code. Entries:
+
+- ``manifest``: uint8 array holding UTF-8 JSON:
+  ``format``, ``format_version``, ``created_utc``, ``classes`` (list of str or int),
+  ``estimator`` (``type`` and the parameters C, gamma, class_weight, probability, ...),
+  ``descriptor`` (:meth:`DescriptorConfig.to_dict`: features, normalisation, normal settings,
+  resolution floor, min_points), ``versions`` (occlude, numpy, scipy, scikit-learn, python),
+  ``training_set`` (``sha256``, ``n_samples``, ``class_counts``), ``arrays`` (name -> shape and
+  dtype, checked on load) and ``extra`` (free JSON, e.g. the cross-validation report).
+- ``support_vectors`` float64 (n_sv, m); ``n_support`` int64 (n_classes,);
+  ``dual_coef`` float64 (n_classes - 1, n_sv); ``intercept`` float64 (n_pairs,) — libsvm's
+  layout and sign (see :class:`~occlusion_cli.learn.estimator.LogEuclideanSVC`);
+  ``prob_a``, ``prob_b`` float64 (n_pairs,) when the model has probabilities.
+
+A loaded model predicts with the same arrays and the same numpy code as the model that was
+saved, so predictions and probabilities are identical (tested across processes). A file of
+another format version, with inconsistent arrays, or whose descriptor configuration differs
+from the one the caller expects raises :class:`ModelFileError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import io
+import json
+import os
+import platform
+import zipfile
+from typing import Any
+
+import numpy as np
+
+from occlusion_cli.errors import ConfigError, ModelFileError
+from occlusion_cli.features.covariance import DescriptorConfig
+from occlusion_cli.io.atomic import atomic_write_bytes
+from occlusion_cli.learn.estimator import LogEuclideanSVC, class_pairs
+
+FORMAT_NAME = "occlude-covariance-svm"
+FORMAT_VERSION = 1
+# Cap on the manifest so a hostile file cannot make us parse gigabytes of JSON.
+MAX_MANIFEST_BYTES = 16 * 1024 * 1024
+
+
+@dataclasses.dataclass
+class TrainedModel:
+    """What a model file holds: the fitted estimator and everything needed to trust it."""
+
+    estimator: LogEuclideanSVC
+    descriptor: DescriptorConfig
+    training_set: dict[str, Any]
+    versions: dict[str, str]
+    created_utc: str = ""
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def classes(self) -> list[Any]:
+        return self.estimator.classes_.tolist()
+
+
+def training_set_sha256(X: np.ndarray, y: np.ndarray) -> str:
+    """SHA-256 (hex) of a training set: the shape, the vectors as little-endian float64 in row
+    order, then the labels as UTF-8 text, one a line. ``X`` (n, m), ``y`` (n,)."""
+    X = np.ascontiguousarray(np.asarray(X, dtype="<f8"))
+    h = hashlib.sha256()
+    h.update(f"{X.shape[0]}x{X.shape[1]}\n".encode())
+    h.update(X.tobytes())
+    h.update("\n".join(str(v) for v in np.asarray(y).tolist()).encode())
+    return h.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that shaped the model."""
+    import scipy
+    import sklearn
+
+    from occlusion_cli import __version__
+
+    return {
+        "occlude": __version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "scikit-learn": sklearn.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _jsonable_label(value: Any) -> str | int:
+    if isinstance(value, (str, np.str_)):
+        return str(value)
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return int(value)
+    raise ModelFileError(f"class labels must be strings or integers to be saved, not {type(value).__name__}")
+
+
+def save_model(
+    path: str | os.PathLike[str],
+    estimator: LogEuclideanSVC,
+    descriptor: DescriptorConfig,
+    training_sha256: str,
+    *,
+    class_counts: dict[str, int] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Write a fitted ``estimator`` and its ``descriptor`` configuration to ``path`` (atomic).
+
+    ``training_sha256`` comes from :func:`training_set_sha256`; ``extra`` is any JSON
+    (for example the cross-validation report).
+    """
+    if not hasattr(estimator, "support_vectors_"):
+        raise ModelFileError(f"{os.fspath(path)}: the estimator is not fitted")
+    if estimator.support_vectors_.shape[1] != descriptor.vector_length:
+        raise ModelFileError(
+            f"{os.fspath(path)}: the estimator expects {estimator.support_vectors_.shape[1]} numbers "
+            f"but the descriptor has {descriptor.vector_length}"
+        )
+    arrays: dict[str, np.ndarray] = {
+        "support_vectors": np.asarray(estimator.support_vectors_, dtype=np.float64),
+        "n_support": np.asarray(estimator.n_support_, dtype=np.int64),
+        "dual_coef": np.asarray(estimator.dual_coef_, dtype=np.float64),
+        "intercept": np.asarray(estimator.intercept_, dtype=np.float64),
+    }
+    if hasattr(estimator, "prob_a_"):
+        arrays["prob_a"] = np.asarray(estimator.prob_a_, dtype=np.float64)
+        arrays["prob_b"] = np.asarray(estimator.prob_b_, dtype=np.float64)
+    class_weight = estimator.class_weight
+    if isinstance(class_weight, dict):
+        class_weight = [[_jsonable_label(k), float(v)] for k, v in class_weight.items()]
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "classes": [_jsonable_label(c) for c in estimator.classes_.tolist()],
+        "estimator": {
+            "type": "LogEuclideanSVC",
+            "kernel": "rbf on log-Euclidean vectors: exp(-gamma ||log C1 - log C2||_F^2)",
+            "C": float(estimator.C),
+            "gamma": float(estimator.gamma_),
+            "class_weight": class_weight,
+            "probability": bool(hasattr(estimator, "prob_a_")),
+            "probability_cv": int(estimator.probability_cv),
+            "tol": float(estimator.tol),
+            "random_state": estimator.random_state,
+            "n_features_in": int(estimator.n_features_in_),
+        },
+        "descriptor": descriptor.to_dict(),
+        "versions": package_versions(),
+        "training_set": {
+            "sha256": str(training_sha256),
+            "n_samples": None if class_counts is None else int(sum(class_counts.values())),
+            "class_counts": class_counts,
+        },
+        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
+        "extra": extra or {},
+    }
+    text = json.dumps(manifest, indent=2, allow_nan=False)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, manifest=np.frombuffer(text.encode("utf-8"), dtype=np.uint8), **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _fail(path: str, problem: str) -> ModelFileError:
+    return ModelFileError(f"{path}: {problem}")
+
+
+def load_model(
+    path: str | os.PathLike[str], expect_descriptor: DescriptorConfig | None = None
+) -> TrainedModel:
+    """Read a model file written by :func:`save_model`, checking everything it claims.
+
+    ``expect_descriptor``: when given, the file's descriptor configuration must equal it.
+    Raises :class:`ModelFileError` (naming ``path``) for an unreadable file, another format or
+    format version, missing or inconsistent arrays, or a descriptor mismatch.
+    """
+    name = os.fspath(path)
+    try:
+        archive = np.load(name, allow_pickle=False)
+    except FileNotFoundError:
+        raise _fail(name, "no such model file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise _fail(name, f"not an occlude model file ({exc})") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise _fail(name, "not an occlude model file (a bare .npy array, not an archive)")
+    with archive:
+        try:
+            if "manifest" not in archive.files:
+                raise _fail(name, "not an occlude model file (no manifest)")
+            raw = archive["manifest"]
+            if raw.dtype != np.uint8 or raw.ndim != 1 or raw.size > MAX_MANIFEST_BYTES:
+                raise _fail(name, "the manifest is not a UTF-8 JSON byte array")
+            try:
+                manifest = json.loads(raw.tobytes().decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise _fail(name, f"the manifest is not valid JSON ({exc})") from None
+            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+                raise _fail(name, f"not an occlude model file (format is not {FORMAT_NAME!r})")
+            version = manifest.get("format_version")
+            if version != FORMAT_VERSION:
+                raise _fail(
+                    name, f"model format version {version!r}; this occlude reads version {FORMAT_VERSION}"
+                )
+            declared = manifest.get("arrays")
+            if not isinstance(declared, dict):
+                raise _fail(name, "the manifest does not list its arrays")
+            arrays: dict[str, np.ndarray] = {}
+            for key, spec in declared.items():
+                if key not in archive.files:
+                    raise _fail(name, f"array {key!r} is listed but missing")
+                arr = archive[key]
+                if list(arr.shape) != spec.get("shape") or str(arr.dtype) != spec.get("dtype"):
+                    raise _fail(name, f"array {key!r} has shape {arr.shape} {arr.dtype}, manifest says "
+                                f"{spec.get('shape')} {spec.get('dtype')}")
+                arrays[key] = arr
+        except ValueError as exc:  # e.g. an object array inside: refused by allow_pickle=False
+            raise _fail(name, f"unreadable array ({exc})") from None
+    try:
+        descriptor = DescriptorConfig.from_dict(manifest["descriptor"])
+    except (KeyError, TypeError, ConfigError) as exc:
+        raise _fail(name, f"bad descriptor configuration ({exc})") from None
+    if expect_descriptor is not None and descriptor != expect_descriptor:
+        mine, theirs = expect_descriptor.to_dict(), descriptor.to_dict()
+        diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+        raise _fail(
+            name,
+            "descriptor configuration differs from the one requested ("
+            + "; ".join(f"{k}: file {theirs.get(k)!r}, requested {mine[k]!r}" for k in diff) + ")",
+        )
+    estimator = _rebuild_estimator(name, manifest, arrays, descriptor)
+    return TrainedModel(
+        estimator=estimator,
+        descriptor=descriptor,
+        training_set=dict(manifest.get("training_set") or {}),
+        versions=dict(manifest.get("versions") or {}),
+        created_utc=str(manifest.get("created_utc", "")),
+        extra=dict(manifest.get("extra") or {}),
+    )
+
+
+def _rebuild_estimator(
+    name: str, manifest: dict[str, Any], arrays: dict[str, np.ndarray], descriptor: DescriptorConfig
+) -> LogEuclideanSVC:
+    try:
+        params = manifest["estimator"]
+        classes = manifest["classes"]
+        if params.get("type") != "LogEuclideanSVC":
+            raise _fail(name, f"unknown estimator type {params.get('type')!r}")
+        for key in ("support_vectors", "n_support", "dual_coef", "intercept"):
+            if key not in arrays:
+                raise _fail(name, f"array {key!r} is missing")
+        sv, n_support = arrays["support_vectors"], arrays["n_support"]
+        dual, intercept = arrays["dual_coef"], arrays["intercept"]
+        k = len(classes)
+        n_pairs = len(class_pairs(k))
+        problems = []
+        if k < 2 or len({str(c) for c in classes}) != k:
+            problems.append("classes must be at least two distinct labels")
+        if sv.ndim != 2 or sv.shape[1] != descriptor.vector_length:
+            problems.append(f"support vectors must have {descriptor.vector_length} columns")
+        if n_support.shape != (k,) or int(n_support.sum()) != len(sv) or np.any(n_support < 0):
+            problems.append("n_support does not match the classes and support vectors")
+        if dual.shape != (k - 1, len(sv)) or intercept.shape != (n_pairs,):
+            problems.append("dual_coef / intercept shapes do not match the classes")
+        has_prob = bool(params.get("probability"))
+        if has_prob and (arrays.get("prob_a", np.empty(0)).shape != (n_pairs,)
+                         or arrays.get("prob_b", np.empty(0)).shape != (n_pairs,)):
+            problems.append("prob_a / prob_b missing or of the wrong shape")
+        if not all(np.all(np.isfinite(a)) for a in arrays.values() if a.dtype.kind == "f"):
+            problems.append("arrays contain NaN or inf")
+        gamma = float(params["gamma"])
+        if not (np.isfinite(gamma) and gamma > 0):
+            problems.append(f"gamma must be positive, got {gamma}")
+        if problems:
+            raise _fail(name, "inconsistent model: " + "; ".join(problems))
+        class_weight = params.get("class_weight")
+        if isinstance(class_weight, list):
+            class_weight = {label: float(w) for label, w in class_weight}
+        est = LogEuclideanSVC(
+            C=float(params["C"]),
+            gamma=gamma,
+            class_weight=class_weight,
+            probability=has_prob,
+            probability_cv=int(params.get("probability_cv", 5)),
+            tol=float(params.get("tol", 1e-3)),
+            random_state=params.get("random_state"),
+        )
+    except ModelFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _fail(name, f"bad estimator description ({exc})") from None
+    est.classes_ = np.asarray(classes)
+    est.gamma_ = gamma
+    est.n_features_in_ = int(sv.shape[1])
+    est.support_vectors_ = sv
+    est.n_support_ = n_support
+    est.dual_coef_ = dual
+    est.intercept_ = intercept
+    if has_prob:
+        est.prob_a_ = arrays["prob_a"]
+        est.prob_b_ = arrays["prob_b"]
+    return est
