@@ -22,6 +22,7 @@ from occlusion_cli.errors import OccludeError
 SUBCOMMANDS: dict[str, str] = {
     "info": "occlusion_cli.cli.info:info",
     "segment": "occlusion_cli.cli.segment:segment",
+    "simulate": "occlusion_cli.cli.simulate:simulate",
 }
 
 

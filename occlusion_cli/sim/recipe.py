@@ -1,0 +1,227 @@
+"""TOML recipes for the simulator's named datasets, and the one function that makes them.
+
+A recipe names a dataset and says what to simulate; ``--seed`` picks the instance. Two kinds:
+
+``kind = "run"``: a cluster on the floor and a robot circling it::
+
+    [dataset]
+    name = "paper6"
+    kind = "run"
+    description = "..."
+    [objects]
+    classes = ["coffee_can", "paper_towel_roll", "shoe", "space_shuttle", "mug", "ball"]
+    [[objects.mesh]]                 # optional user meshes, added to the cluster
+    class = "ycb_can"                # its class name (appended to the class table)
+    path = "../shared/data/meshes/ycb/YcbMasterChefCan/textured_simple_reoriented.obj"
+    scale = 1.0                      # file units -> metres; up_axis = "z" | "y" | "x"
+    [scene]
+    layout = "packed"                # packed | row | ring | scatter
+    spacing_m = 0.10                 # gap between footprints
+    touch_fraction = 0.0             # share of objects slid into contact
+    [sensor]                         # any XtionSensor field: width, height, dropout, ...
+    width = 320
+    height = 240
+    [mount]                          # CameraMount: yaw_deg (default 90), height_m, pitch_deg
+    height_m = 0.3
+    [run]
+    steps = 120
+    rate_hz = 5.0
+    start_distance_m = 2.0           # from the cluster centre, camera facing it
+    start_bearing_deg = -90.0
+    [law]                            # any AimingParams field: k_v, k_w, d0_m, r0_m, ...
+
+``kind = "training_views"``: every class alone, ``instances_per_class`` instances, each seen
+from ``[views]`` ``n_views`` viewpoints (``distance_m``, ``height_m`` ranges).
+
+Class ids: the eight built-in classes keep their ids 1-8 in every dataset (so a model trained
+on one dataset reads the ids of another), user-mesh classes follow from 9. Instances are drawn
+from streams seeded by (seed, dataset name), so two recipes with the same seed still hold
+different instances (a training set and a test run never share an object by accident).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occlusion_cli.errors import ConfigError, InputError
+from occlusion_cli.sim.objects import ObjectInstance, class_names, make_object
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+KINDS = ("run", "training_views")
+_SECTIONS = {"dataset", "objects", "scene", "sensor", "mount", "run", "law", "views"}
+
+
+@dataclasses.dataclass
+class Recipe:
+    """A parsed recipe: its tables as plain dicts, and the file it came from."""
+
+    name: str
+    kind: str
+    description: str
+    tables: dict[str, dict[str, Any]]
+    path: Path | None = None
+
+    def table(self, key: str) -> dict[str, Any]:
+        return dict(self.tables.get(key, {}))
+
+
+def load_recipe(path: str | os.PathLike[str]) -> Recipe:
+    """Read and check a recipe file; :class:`ConfigError` / :class:`InputError` name the file."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(p, "recipe file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(p, f"not a valid TOML recipe: {exc}") from None
+    return parse_recipe(data, p)
+
+
+def parse_recipe(data: dict[str, Any], path: Path | None = None) -> Recipe:
+    where = f"{path}: " if path else ""
+    unknown = set(data) - _SECTIONS
+    if unknown:
+        raise ConfigError(f"{where}unknown recipe tables {sorted(unknown)} (known: {sorted(_SECTIONS)})")
+    ds = data.get("dataset", {})
+    name = ds.get("name")
+    kind = ds.get("kind")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{where}[dataset] needs a name")
+    if kind not in KINDS:
+        raise ConfigError(f"{where}[dataset] kind must be one of {KINDS}, got {kind!r}")
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    classes = tables.get("objects", {}).get("classes", [])
+    known = class_names()
+    for c in classes:
+        if c not in known:
+            raise ConfigError(f"{where}unknown object class {c!r} (built in: {', '.join(known)})")
+    return Recipe(name, kind, str(ds.get("description", "")), tables, path)
+
+
+def _sub_seed(seed: int, name: str, *more: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), zlib.crc32(name.encode("utf-8")), *more])
+
+
+def _mesh_objects(recipe: Recipe) -> list[tuple[str, ObjectInstance]]:
+    from occlusion_cli.sim.meshes import load_mesh_object
+
+    out = []
+    base = recipe.path.parent if recipe.path else Path.cwd()
+    for i, spec in enumerate(recipe.table("objects").get("mesh", [])):
+        try:
+            cls, rel = spec["class"], spec["path"]
+        except (KeyError, TypeError):
+            raise ConfigError(f"{recipe.path}: [[objects.mesh]] {i} needs class and path") from None
+        mesh_path = Path(os.path.expandvars(rel))
+        if not mesh_path.is_absolute():
+            mesh_path = base / mesh_path
+        obj = load_mesh_object(
+            mesh_path, cls, f"{cls}_{i:03d}", scale=float(spec.get("scale", 1.0)),
+            up_axis=spec.get("up_axis"), color=tuple(spec.get("color", (170, 170, 170))),
+        )
+        out.append((cls, obj))
+    return out
+
+
+def class_table(recipe: Recipe) -> list[str]:
+    """The dataset's class names in id order: the built-ins, then user-mesh classes."""
+    names = class_names()
+    for spec in recipe.table("objects").get("mesh", []):
+        cls = spec.get("class") if isinstance(spec, dict) else None
+        if cls and cls not in names:
+            names.append(cls)
+    return names
+
+
+def _build(cls: type, table: dict[str, Any], what: str, renames: dict[str, tuple[str, Any]] | None = None) -> Any:
+    table = dict(table)
+    for key, (target, convert) in (renames or {}).items():
+        if key in table:
+            table[target] = convert(table.pop(key))
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(table) - fields
+    if unknown:
+        raise ConfigError(f"[{what}] unknown keys {sorted(unknown)} (known: {sorted(fields)})")
+    try:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[{what}] {exc}") from None
+
+
+def make_dataset(
+    recipe: Recipe, seed: int, out_dir: str | os.PathLike[str], *, steps: int | None = None,
+    sensor_overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Simulate ``recipe`` with ``seed`` into ``out_dir``; returns the dataset summary."""
+    from occlusion_cli.motion.frames import CameraMount
+    from occlusion_cli.motion.law import AimingParams
+    from occlusion_cli.sim.run import (
+        ViewSampling,
+        simulate_run,
+        start_pose_facing,
+        write_run,
+        write_training_views,
+    )
+    from occlusion_cli.sim.scene import Scene, place_cluster
+    from occlusion_cli.sim.sensor import XtionSensor
+
+    sensor = _build(XtionSensor, {**recipe.table("sensor"), **(sensor_overrides or {})}, "sensor")
+    names = class_table(recipe)
+    meta = {"dataset": recipe.name, "description": recipe.description, "seed": int(seed)}
+    objects_t = recipe.table("objects")
+    classes = list(objects_t.get("classes", []))
+    meshes = _mesh_objects(recipe)
+
+    if recipe.kind == "training_views":
+        per_class = int(objects_t.get("instances_per_class", 4))
+        if per_class < 1 or (not classes and not meshes):
+            raise ConfigError(f"{recipe.path}: training views need classes and instances_per_class >= 1")
+        objs = []
+        for ci, cls in enumerate(classes):
+            for j in range(per_class):
+                objs.append(make_object(cls, _sub_seed(seed, recipe.name, 1, ci, j), f"{cls}_{j:03d}"))
+        objs += [obj for _, obj in meshes]
+        sampling = _build(ViewSampling, recipe.table("views"), "views")
+        return write_training_views(objs, names, sensor, sampling, seed, out_dir, meta)
+
+    scene_t = recipe.table("scene")
+    count = int(scene_t.pop("count", len(classes)))
+    if count < len(classes):
+        classes = classes[:count]
+    elif count > len(classes):
+        if not classes:
+            raise ConfigError(f"{recipe.path}: [scene] count needs [objects] classes to draw from")
+        pick = _sub_seed(seed, recipe.name, 2)
+        classes = classes + [classes[int(i)] for i in pick.integers(len(classes), size=count - len(classes))]
+    objs = [make_object(c, _sub_seed(seed, recipe.name, 1, i), f"{c}_{i:03d}") for i, c in enumerate(classes)]
+    objs += [obj for _, obj in meshes]
+    layout_rng = _sub_seed(seed, recipe.name, 3)
+    try:
+        placed = place_cluster(objs, layout_rng, names, **scene_t)
+    except TypeError as exc:
+        raise ConfigError(f"[scene] {exc}") from None
+    scene = Scene(placed, names)
+    mount = _build(CameraMount, recipe.table("mount"), "mount", {
+        "yaw_deg": ("yaw_rad", math.radians), "pitch_deg": ("pitch_rad", math.radians)})
+    params = _build(AimingParams, recipe.table("law"), "law")
+    run_t = recipe.table("run")
+    known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg"}
+    if set(run_t) - known_run:
+        raise ConfigError(f"[run] unknown keys {sorted(set(run_t) - known_run)} (known: {sorted(known_run)})")
+    start = start_pose_facing(scene, float(run_t.get("start_distance_m", 2.0)),
+                              float(run_t.get("start_bearing_deg", -90.0)), mount)
+    result = simulate_run(scene, sensor, start, seed=seed, n_steps=int(steps or run_t.get("steps", 120)),
+                          rate_hz=float(run_t.get("rate_hz", 5.0)), mount=mount, params=params)
+    return write_run(result, out_dir, meta)
