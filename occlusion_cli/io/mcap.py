@@ -1016,6 +1016,8 @@ class MCAPReader:
         self.tf_tolerance_ns = tf_tolerance_ns
         self.read_poses = read_poses
         self.skipped: list[SkippedMessage] = []
+        # Pose messages that could not be used (clouds then lack world_pose); never fatal.
+        self.pose_problems: list[SkippedMessage] = []
         self.transforms = TransformBuffer()
         self.commands = CommandTrack()
         self._poses_loaded = False
@@ -1099,7 +1101,7 @@ class MCAPReader:
     def _bad_pose(self, bad: _Bad) -> None:
         # Pose problems never stop cloud reading: clouds then simply lack world_pose.
         log.warning("%s: pose data: %s", self.path, bad.describe())
-        self.skipped.append(SkippedMessage(bad.topic, bad.index, "pose data: " + bad.reason))
+        self.pose_problems.append(SkippedMessage(bad.topic, bad.index, bad.reason))
 
     def _add_pose_message(self, kind: str, topic: str, msg: Any, log_time_ns: int) -> None:
         if kind in TF_TYPES:

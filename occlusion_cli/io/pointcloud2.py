@@ -255,7 +255,8 @@ def encode_points(
     """Lay a cloud out as a little-endian PointCloud2 blob: (fields, point_step, data bytes).
 
     ``x y z`` are float32 (float64 when the cloud's points are float64), colours become a
-    packed uint32 ``rgb`` field (PCL/Foxglove convention 0x00RRGGBB + alpha byte), normals
+    packed uint32 ``rgba`` field (0xAARRGGBB) when the cloud has a uint8 ``alpha`` field, else
+    ``rgb`` (0xFFRRGGBB, which Foxglove and PCL read as 0xRRGGBB), normals
     ``normal_x/y/z``, then the chosen ``fields`` (default: all) with count > 1 for (N, k)
     arrays. Datatypes that ROS lacks (int64, bool) are refused.
     """
@@ -264,9 +265,14 @@ def encode_points(
     columns: list[tuple[str, np.dtype, int, np.ndarray]] = [
         (c, pdt, 1, cloud.points[:, i]) for i, c in enumerate("xyz")
     ]
+    alpha = cloud.fields.get("alpha")
+    keep_alpha = alpha is not None and alpha.dtype == np.uint8 and alpha.ndim == 1
     if cloud.colors is not None:
-        alpha = cloud.fields.get("alpha")
-        columns.append(("rgb", np.dtype("<u4"), 1, pack_rgb(cloud.colors, alpha)))
+        # As the PCD writer: "rgba" carries a uint8 alpha field, else "rgb" with alpha 255.
+        columns.append(
+            ("rgba" if keep_alpha else "rgb", np.dtype("<u4"), 1,
+             pack_rgb(cloud.colors, alpha if keep_alpha else None))
+        )
     if cloud.normals is not None:
         ndt = np.dtype("<f8") if cloud.normals.dtype == np.float64 else np.dtype("<f4")
         for i, a in enumerate("xyz"):
@@ -274,7 +280,7 @@ def encode_points(
     names = list(cloud.fields) if field_names is None else list(field_names)
     for name in names:
         arr = cloud.field(name)
-        if name == "alpha" and cloud.colors is not None:
+        if name == "alpha" and cloud.colors is not None and keep_alpha:
             continue
         base = arr.dtype.newbyteorder("<")
         if base == np.dtype(bool):
