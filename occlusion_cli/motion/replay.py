@@ -1,0 +1,413 @@
+"""Replay a recorded run through the aiming-point law, and re-simulate it with other settings.
+
+A **run** is a folder of PCD frames plus a poses table (:mod:`occlusion_cli.io.poses`). Each
+frame's cloud is in the camera's optical frame (``--points-frame`` can say robot or world).
+For every frame the object points are selected (:func:`select_object_points`), moved into the
+robot frame with the mount, and fed to the law; the recomputed (V, omega) is compared with the
+logged commands. Frames without object points use the same ``on_lost`` rule as the closed loop
+(:mod:`occlusion_cli.motion.simulate`), so a run recorded by that loop replays exactly.
+
+**What-if**: the object points of all frames, accumulated in the world frame through the
+recorded poses (and thinned on a voxel grid), become the objects of a new closed loop that
+starts at the recorded start pose and runs as long as the recording, with other parameters.
+
+Other recording formats plug in through :func:`open_run`, which returns any iterable of
+:class:`RunFrame`; an MCAP reader only has to yield those.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.errors import MotionError, PosesError
+from occlusion_cli.io.poses import PosesTable, read_poses
+from occlusion_cli.motion.frames import (
+    CameraMount,
+    camera_pose_in_robot,
+    robot_pose_matrix,
+    robot_xy_to_world,
+    transform_points,
+    world_to_robot,
+)
+from occlusion_cli.motion.law import AimingParams, aiming_point
+from occlusion_cli.motion.simulate import ON_LOST, SimulationResult
+from occlusion_cli.motion.visibility import FieldOfView
+
+SELECT_METHODS = ("auto", "cluster", "label", "height", "all")
+POINTS_FRAMES = ("camera", "robot", "world")
+
+
+@dataclasses.dataclass
+class RunFrame:
+    """One recorded frame: its cloud, the robot pose and the logged commands (NaN if none)."""
+
+    index: int
+    name: str
+    stamp_ns: int
+    pose: np.ndarray
+    v_logged: float
+    omega_logged: float
+    load: Callable[[], PointCloud]
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSelection:
+    """How the object points are picked from a frame's cloud.
+
+    - ``method``: ``"auto"`` (default): a ``cluster`` field -> points with cluster >= 0; else a
+      ``label`` field -> points with label > ``background_label``; else ``"height"``.
+      ``"height"``: points whose depth lies in [min_range_m, max_range_m] and which stand at
+      least ``min_height_m`` above the ground plane (robot z = 0, known from the mount): the
+      floor a circling robot sees is removed without fitting a plane. ``"all"``: every finite
+      point (clouds that already hold only objects).
+    """
+
+    method: str = "auto"
+    background_label: int = 0
+    min_range_m: float = 0.8
+    max_range_m: float = 3.5
+    min_height_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.method not in SELECT_METHODS:
+            raise MotionError(f"object selection must be one of {SELECT_METHODS}, got {self.method!r}")
+        if not (0 <= self.min_range_m < self.max_range_m):
+            raise MotionError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
+
+
+def cloud_to_robot(
+    cloud: PointCloud, pose: np.ndarray, mount: CameraMount, points_frame: str = "camera"
+) -> np.ndarray:
+    """All points of ``cloud`` in the robot frame, (N, 3) float64 (NaN rows kept)."""
+    if points_frame == "camera":
+        return transform_points(camera_pose_in_robot(mount), cloud.points)
+    if points_frame == "robot":
+        return np.asarray(cloud.points, dtype=np.float64)
+    if points_frame == "world":
+        return transform_points(world_to_robot(pose), cloud.points)
+    raise MotionError(f"points frame must be one of {POINTS_FRAMES}, got {points_frame!r}")
+
+
+def select_object_points(
+    cloud: PointCloud,
+    pose: np.ndarray,
+    mount: CameraMount,
+    selection: ObjectSelection | None = None,
+    points_frame: str = "camera",
+) -> tuple[np.ndarray, str]:
+    """The frame's object points in the robot frame, (M, 3), and the method actually used."""
+    selection = selection or ObjectSelection()
+    method = selection.method
+    if method == "auto":
+        method = "cluster" if "cluster" in cloud.fields else "label" if "label" in cloud.fields else "height"
+    keep = cloud.finite_mask()
+    if method in ("cluster", "label"):
+        values = np.asarray(cloud.field(method))
+        values = values[:, 0] if values.ndim == 2 else values
+        keep &= values >= 0 if method == "cluster" else values > selection.background_label
+    robot_pts = cloud_to_robot(cloud.select(keep), pose, mount, points_frame)
+    if method == "height":
+        optical = transform_points(np.linalg.inv(camera_pose_in_robot(mount)), robot_pts)
+        depth = optical[:, 2]
+        robot_pts = robot_pts[
+            (depth >= selection.min_range_m)
+            & (depth <= selection.max_range_m)
+            & (robot_pts[:, 2] >= selection.min_height_m)
+        ]
+    return robot_pts, method
+
+
+def _frame_files(folder: Path, table: PosesTable | None, n_rows: int) -> list[Path]:
+    candidates = sorted(folder.glob("*.pcd")) or sorted((folder / "frames").glob("*.pcd"))
+    if len(candidates) != n_rows:
+        raise PosesError(
+            folder / "poses.csv",
+            f"no 'frame' column, and the {len(candidates)} PCD files found do not pair with its {n_rows} rows",
+        )
+    return candidates
+
+
+def open_run(path: str | os.PathLike[str], poses_name: str = "poses.csv") -> list[RunFrame]:
+    """The frames of a recording, in time order.
+
+    ``path``: a folder holding ``poses_name`` and the PCD frames it names (``frame`` column,
+    relative to the folder). Without a ``frame`` column the table's rows are paired in order
+    with the sorted ``*.pcd`` files of the folder (or of its ``frames/`` subfolder); the counts
+    must match. MCAP recordings will come through here too; for now they are refused.
+    """
+    from occlusion_cli.io.pcd import read_pcd
+
+    folder = Path(path)
+    if folder.is_file() and folder.suffix.lower() == ".mcap":
+        raise MotionError(f"{folder}: MCAP runs are not supported by replay-trajectory yet; use a folder of PCD frames + {poses_name}")
+    if not folder.is_dir():
+        raise MotionError(f"{folder}: not a run folder (expected PCD frames + {poses_name})")
+    table = read_poses(folder / poses_name, require_frame=False)
+    if table.frames:
+        files = [folder / name for name in table.frames]
+        for i, file in enumerate(files):
+            if not file.is_file():
+                raise PosesError(folder / poses_name, f"row for frame {table.frames[i]!r}: no such file {file}")
+    else:
+        files = _frame_files(folder, table, len(table))
+    nan = math.nan
+    return [
+        RunFrame(
+            index=i,
+            name=file.name,
+            stamp_ns=int(table.stamps_ns[i]),
+            pose=table.poses[i].copy(),
+            v_logged=float(table.v[i]) if table.v is not None else nan,
+            omega_logged=float(table.omega[i]) if table.omega is not None else nan,
+            load=(lambda f=file: read_pcd(f)),
+        )
+        for i, file in enumerate(files)
+    ]
+
+
+@dataclasses.dataclass
+class ReplayStep:
+    """The law recomputed for one recorded frame (world frame unless said; NaN = undefined)."""
+
+    index: int
+    name: str
+    stamp_ns: int
+    pose: np.ndarray
+    n_points: int
+    status: str
+    method: str
+    centroid_world: np.ndarray
+    aim_world: np.ndarray
+    r_m: float
+    d_m: float
+    theta_rad: float
+    inside: bool
+    v: float
+    omega: float
+    v_logged: float
+    omega_logged: float
+    object_points_world: np.ndarray
+
+    @property
+    def v_error(self) -> float:
+        return self.v - self.v_logged
+
+    @property
+    def omega_error(self) -> float:
+        return self.omega - self.omega_logged
+
+
+def replay_frames(
+    frames: Iterable[RunFrame],
+    params: AimingParams,
+    mount: CameraMount,
+    *,
+    selection: ObjectSelection | None = None,
+    points_frame: str = "camera",
+    on_lost: str = "memory",
+) -> Iterator[ReplayStep]:
+    """Recompute the law for every frame (lazily, one cloud in memory at a time)."""
+    if on_lost not in ON_LOST:
+        raise MotionError(f"on_lost must be one of {ON_LOST}, got {on_lost!r}")
+    memory_world = np.empty((0, 3))
+    last = (0.0, 0.0)
+    nan2 = np.full(2, np.nan)
+    for frame in frames:
+        cloud = frame.load()
+        pts, method = select_object_points(cloud, frame.pose, mount, selection, points_frame)
+        status = "ok"
+        feed = pts
+        world_pts = transform_points(robot_pose_matrix(frame.pose), pts)
+        if len(pts):
+            memory_world = world_pts
+        elif on_lost == "memory" and len(memory_world):
+            feed = transform_points(world_to_robot(frame.pose), memory_world)
+            status = "memory"
+        aim_w = cen_w = nan2
+        r = d = theta = math.nan
+        inside = False
+        if len(feed):
+            law = aiming_point(feed, params)
+            v, omega = float(law.v), float(law.omega)
+            aim_w = robot_xy_to_world(law.aim, frame.pose)[0]
+            cen_w = robot_xy_to_world(law.centroid, frame.pose)[0]
+            r, d, theta, inside = law.r, law.d, law.theta, law.inside
+        else:
+            v, omega = last if on_lost == "hold" else (0.0, 0.0)
+            status = "lost"
+        last = (v, omega)
+        yield ReplayStep(
+            index=frame.index,
+            name=frame.name,
+            stamp_ns=frame.stamp_ns,
+            pose=frame.pose,
+            n_points=len(pts),
+            status=status,
+            method=method,
+            centroid_world=cen_w,
+            aim_world=aim_w,
+            r_m=r,
+            d_m=d,
+            theta_rad=theta,
+            inside=inside,
+            v=v,
+            omega=omega,
+            v_logged=frame.v_logged,
+            omega_logged=frame.omega_logged,
+            object_points_world=world_pts,
+        )
+
+
+def accumulate_objects(steps: Iterable[ReplayStep], voxel_m: float = 0.02) -> np.ndarray:
+    """Object points of all steps, world frame, one point per ``voxel_m`` cube: (N, 3)."""
+    chunks = [s.object_points_world for s in steps if len(s.object_points_world)]
+    if not chunks:
+        raise MotionError("no frame of the run has object points: nothing to circle")
+    pts = np.concatenate(chunks)
+    if voxel_m <= 0:
+        return pts
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    sums = np.zeros((len(first), 3))
+    np.add.at(sums, inverse.reshape(-1), pts)
+    counts = np.bincount(inverse.reshape(-1), minlength=len(first))
+    return sums / counts[:, None]
+
+
+def command_errors(steps: list[ReplayStep]) -> dict[str, object]:
+    """RMS and max |error| of the recomputed vs logged commands, over frames that logged both."""
+    v_err = np.array([s.v_error for s in steps])
+    w_err = np.array([s.omega_error for s in steps])
+    ok = np.isfinite(v_err) & np.isfinite(w_err)
+    if not ok.any():
+        return {"compared_frames": 0, "v_rms_mps": None, "omega_rms_rps": None, "v_max_abs_mps": None, "omega_max_abs_rps": None}
+    return {
+        "compared_frames": int(ok.sum()),
+        "v_rms_mps": float(np.sqrt(np.mean(v_err[ok] ** 2))),
+        "omega_rms_rps": float(np.sqrt(np.mean(w_err[ok] ** 2))),
+        "v_max_abs_mps": float(np.max(np.abs(v_err[ok]))),
+        "omega_max_abs_rps": float(np.max(np.abs(w_err[ok]))),
+    }
+
+
+def reference_circle(objects_world: np.ndarray, params: AimingParams) -> tuple[np.ndarray, float, float]:
+    """Centre C (2,), radius r and d_m of the circle the law aims for around all the objects
+    (their ground projection, centroid as in ``params.centroid``)."""
+    from occlusion_cli.motion.law import convex_hull_2d, polygon_centroid
+
+    xy = np.asarray(objects_world, dtype=np.float64)[:, :2]
+    hull = convex_hull_2d(xy)
+    centre = xy.mean(axis=0) if params.centroid == "points" else polygon_centroid(hull)
+    d_m = float(np.max(np.hypot(*(hull - centre).T)))
+    return centre, d_m + params.d0_m, d_m
+
+
+def write_simulation_run(
+    result: SimulationResult, folder: str | os.PathLike[str], *, dtype: str = "float64", encoding: str = "binary"
+) -> Path:
+    """Write a closed-loop run as a replayable recording: one PCD per step (the points that
+    fed the law, in the camera optical frame, with a ``cluster`` field of 0), ``poses.csv``
+    with the logged commands, and ``run.json`` with the law parameters and the mount.
+
+    ``dtype`` "float64" keeps the points exact, so a replay reproduces the commands to
+    rounding; "float32" is what real cameras store. Returns the folder.
+    """
+    import json
+
+    from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.io.pcd import write_pcd
+    from occlusion_cli.io.poses import write_poses
+    from occlusion_cli.motion.frames import world_to_camera
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    names = []
+    for rec in result.records:
+        name = f"frame_{rec.step:06d}.pcd"
+        optical = transform_points(world_to_camera(rec.pose, result.mount), rec.visible_world).astype(dtype)
+        cloud = PointCloud(points=optical, fields={"cluster": np.zeros(len(optical), dtype=np.int32)},
+                           stamp_ns=rec.stamp_ns, frame_id="camera_optical")
+        write_pcd(out / name, cloud, encoding=encoding)
+        names.append(name)
+    commands = result.commands
+    write_poses(out / "poses.csv", PosesTable(frames=names, stamps_ns=result.stamps_ns, poses=result.poses,
+                                              v=commands[:, 0], omega=commands[:, 1]))
+    meta = {"law": dataclasses.asdict(result.params), "mount": dataclasses.asdict(result.mount),
+            "rate_hz": result.rate_hz, "on_lost": result.on_lost}
+    atomic_write_text(out / "run.json", json.dumps(meta, indent=2))
+    return out
+
+
+def load_run_settings(folder: str | os.PathLike[str]) -> dict[str, object]:
+    """Law parameters, mount, rate and on_lost rule recorded in ``folder/run.json`` (keys
+    ``law``, ``mount``, ``rate_hz``, ``on_lost``), each present only if the file has it.
+    No file -> {}. Unreadable or invalid values -> :class:`MotionError` naming the file."""
+    import json
+
+    path = Path(folder) / "run.json"
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MotionError(f"{path}: cannot read run settings: {exc}") from None
+    out: dict[str, object] = {}
+    try:
+        if isinstance(meta.get("law"), dict):
+            out["params"] = AimingParams(**meta["law"])
+        if isinstance(meta.get("mount"), dict):
+            mount = dict(meta["mount"])
+            if "offset_m" in mount:
+                mount["offset_m"] = tuple(float(v) for v in mount["offset_m"])
+            out["mount"] = CameraMount(**mount)
+    except (TypeError, ValueError) as exc:
+        raise MotionError(f"{path}: invalid law or mount settings: {exc}") from None
+    if meta.get("on_lost") in ON_LOST:
+        out["on_lost"] = meta["on_lost"]
+    return out
+
+
+def recorded_rate_hz(stamps_ns: np.ndarray, default_hz: float = 30.0) -> float:
+    """The frame rate of a recording: 1 / median stamp interval (``default_hz`` for one frame)."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if len(stamps) < 2:
+        return default_hz
+    return 1e9 / float(np.median(np.diff(stamps)))
+
+
+def what_if(
+    steps: list[ReplayStep],
+    params: AimingParams,
+    mount: CameraMount,
+    *,
+    fov: FieldOfView | None = None,
+    on_lost: str = "memory",
+    voxel_m: float = 0.02,
+) -> SimulationResult:
+    """Re-simulate the closed loop around the recorded objects (accumulated in the world) from
+    the recorded start pose, for as many steps as the recording, at its frame rate."""
+    from occlusion_cli.motion.simulate import simulate
+
+    if not steps:
+        raise MotionError("the run has no frames")
+    objects = accumulate_objects(steps, voxel_m)
+    stamps = np.array([s.stamp_ns for s in steps], dtype=np.int64)
+    return simulate(
+        objects,
+        steps[0].pose,
+        params,
+        mount=mount,
+        n_steps=len(steps),
+        rate_hz=recorded_rate_hz(stamps),
+        fov=fov,
+        on_lost=on_lost,
+        start_stamp_ns=int(stamps[0]),
+        keep_visible=False,
+    )
