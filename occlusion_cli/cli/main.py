@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, str] = {
     "info": "occlusion_cli.cli.info:info",
     "segment": "occlusion_cli.cli.segment:segment",
     "simulate": "occlusion_cli.cli.simulate:simulate",
+    "replay-trajectory": "occlusion_cli.cli.replay:replay_trajectory",
 }
 
 
