@@ -26,9 +26,11 @@ are checked against the file's length before anything is allocated, so a header 
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Literal
 
@@ -438,6 +440,10 @@ def _read_ascii(
             path,
             f"ascii data contains a non-ASCII byte at offset {header.header_length + exc.start}",
         ) from None
+    columns = _read_ascii_fast(path, header, text)
+    if columns is not None:
+        return columns
+    # The exact path: slower, and names the first bad row or value.
     rows = [line.split() for line in text.splitlines()]
     rows = [r for r in rows if r]  # PCL skips empty lines
     if len(rows) < n:
@@ -461,13 +467,64 @@ def _read_ascii(
     return columns
 
 
+def _read_ascii_fast(path: Path, header: PCDHeader, text: str) -> dict[str, np.ndarray] | None:
+    """numpy's C parser for the common case; None when the exact path must decide.
+
+    Every value goes through float64, which is exact for floats and for integers of up to
+    4 bytes; 8-byte integer fields and any irregular row or value take the exact path.
+    """
+    n = header.points
+    per_row = sum(header.counts)
+    if n == 0 or any(dt.kind != "f" and dt.itemsize > 4 for dt in header.dtypes):
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # blank lines and empty input warn; both are fine
+            table = np.loadtxt(
+                io.StringIO(text), dtype=np.float64, max_rows=n, ndmin=2, comments=None
+            )
+    except ValueError:
+        return None
+    if table.shape != (n, per_row):
+        return None
+    columns: dict[str, np.ndarray] = {}
+    col = 0
+    for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True):
+        values = table[:, col : col + c]
+        col += c
+        if name == _PAD:
+            continue
+        if dt.kind == "f":
+            converted = _narrow_float(path, name, values, dt)
+        else:
+            info = np.iinfo(dt)
+            with np.errstate(invalid="ignore"):
+                integral = np.all(values == np.floor(values))
+            if not integral or values.min() < info.min or values.max() > info.max:
+                return None
+            converted = values.astype(dt)
+        columns[name] = np.ascontiguousarray(converted if c > 1 else converted[:, 0])
+    return columns
+
+
+def _narrow_float(path: Path, name: str, values: np.ndarray, dt: np.dtype) -> np.ndarray:
+    """float64 -> ``dt``, refusing finite values that overflow to infinity (no silent inf)."""
+    with np.errstate(over="ignore"):
+        out = values.astype(dt)
+    overflow = np.isinf(out) & np.isfinite(values)
+    if overflow.any():
+        row = int(np.argwhere(overflow)[0][0])
+        raise PCDError(path, f"ascii point {row + 1}: field {name!r} value overflows {dt.name}")
+    return out
+
+
 def _parse_tokens(path: Path, name: str, tokens: np.ndarray, dt: np.dtype) -> np.ndarray:
     """Convert a (n, count) array of strings to dtype ``dt``, naming the first bad value."""
     try:
         if dt.kind == "f":
             # Parse as float64 first: numpy parses to double anyway, and the writer emits
             # float64-exact text so that float32 values round-trip bit for bit.
-            return tokens.astype(np.float64).astype(dt)
+            return _narrow_float(path, name, tokens.astype(np.float64), dt)
         wide = tokens.astype(np.uint64 if dt.kind == "u" else np.int64)
     except (ValueError, OverflowError):
         for row, token in zip(*np.nonzero(np.ones(tokens.shape, bool)), strict=True):
@@ -477,7 +534,7 @@ def _parse_tokens(path: Path, name: str, tokens: np.ndarray, dt: np.dtype) -> np
             except ValueError:
                 raise PCDError(
                     path,
-                    f"ascii point {row + 1}: field {name!r} value {value!r} is "
+                    f"ascii point {row + 1}: field {name!r} value {str(value)!r} is "
                     f"not a valid {dt.name}",
                 ) from None
         raise PCDError(

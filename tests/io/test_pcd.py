@@ -543,6 +543,15 @@ def _compressed_payload(n: int) -> bytes:
         (_GOOD_HEADER.format(n=2, enc="ascii").encode() + b"1 2 3\n4 5 6 7\n", "point 2 has 4 values"),
         (_GOOD_HEADER.format(n=2, enc="ascii").encode() + b"1 2 3\n4 five 6\n", "'five'"),
         (_GOOD_HEADER.format(n=3, enc="ascii").encode() + b"1 2 3\n4 5 6\n", "truncated"),
+        (_GOOD_HEADER.format(n=1, enc="ascii").encode() + b"1 2 1e40\n", "overflows float32"),
+        (
+            _GOOD_HEADER.format(n=1, enc="ascii").replace("TYPE F F F", "TYPE F F U").encode() + b"1 2 3.5\n",
+            "'3.5' is not a valid uint32",
+        ),
+        (
+            _GOOD_HEADER.format(n=1, enc="ascii").replace("TYPE F F F", "TYPE F F I").encode() + b"1 2 -3000000000\n",
+            "out of range|outside",
+        ),
         (
             _GOOD_HEADER.format(n=1, enc="ascii").replace("FIELDS x y z", "FIELDS x y q").encode() + b"1 2 3\n",
             "no z field",
