@@ -274,6 +274,9 @@ def segment_params(options: Mapping[str, Any]) -> Any:
 
 def _mcap_writer():
     try:
+        import foxglove_schemas_protobuf  # noqa: F401  (the writer needs both at write time)
+        import mcap_protobuf.writer  # noqa: F401
+
         from occlusion_cli.io import mcap_writer
     except ImportError as exc:
         raise ChainUnavailableError(f"annotated MCAP output (occlusion_cli.io.mcap_writer) is not available: {exc}") from exc
@@ -356,10 +359,19 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
                 segment_rows.append(row)
             frame_rows.append(frame_row(index, cloud, n_segments=len(seg.clusters)))
             if annotated is not None:
-                annotated.add(cloud, seg, segment_rows[first_row:])
-    finally:
+                rows = [r for r in segment_rows[first_row:] if r.get("label") is not None]
+                annotated.write_frame(
+                    cloud,
+                    seg.labels,
+                    segment_classes={int(r["segment_id"]): r["label"] for r in rows},
+                    segment_scores={int(r["segment_id"]): r["confidence"] for r in rows},
+                )
+    except BaseException as exc:
         if annotated is not None:
-            annotated.close()
+            annotated.abort(type(exc), exc, exc.__traceback__)
+        raise
+    if annotated is not None:
+        annotated.close()
     if len(position_frames) > 1:
         # Mixed frames (some clouds with poses, some without) cannot be fused meaningfully.
         raise BatchError(f"{context.recording.path}: frames are in different frames ({', '.join(sorted(position_frames))}); cannot fuse objects")
@@ -381,5 +393,11 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     )
 
 
+ANNOTATED_MCAP_NAME = "annotated.mcap"
+
+
 def _annotated_writer(context: Any, classes: Sequence[str]) -> Any:
-    raise ChainUnavailableError("annotated MCAP output is not wired in yet")
+    """The annotated-MCAP writer of a recording (Foxglove-ready segments and classes), writing
+    into the recording's temporary folder."""
+    writer = _mcap_writer()
+    return writer.ResultMCAPWriter(context.work_dir / ANNOTATED_MCAP_NAME, class_names=list(classes), background_label=-1)

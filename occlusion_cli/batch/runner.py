@@ -334,11 +334,13 @@ def run_batch(
             raise InputError(config.model_path, "no such model file")
         model_hash = hash_file(config.model_path)
     options = config.options(model_hash)
-    cfg_hash = configuration_hash(options, config.processor)
     if config.processor == DEFAULT_PROCESSOR:
-        from occlusion_cli.batch.chain import check_available
+        from occlusion_cli.batch.chain import check_available, segment_params
 
+        # Hash every parameter, defaults included: a changed default is a changed configuration.
+        options["segment"] = dataclasses.asdict(segment_params(options))
         check_available(options)  # one clear error now rather than one per recording
+    cfg_hash = configuration_hash(options, config.processor)
 
     with locked_output(out):
         for action in clean_leftovers(out):

@@ -1,0 +1,265 @@
+"""`occlude batch`: segment, describe and classify every frame of many recordings, resumably,
+on a local process pool or a Dask cluster. A thin layer over :mod:`occlusion_cli.batch.runner`.
+
+Progress (recordings, frames, rate, time left) goes to stderr: one redrawn line on a terminal,
+plain lines otherwise; the JSON summary goes to stdout; exit code 1 if any recording failed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from typing import IO, Any
+
+import click
+
+log = logging.getLogger(__name__)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(max(0.0, seconds)))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}"
+
+
+class BatchProgress:
+    """Progress on ``stream``: recordings done / to run, frames done / total, frames per second
+    and time left. Redraws one line on a terminal; prints a line per finished recording (and at
+    most every ``interval_s`` for frames) otherwise."""
+
+    def __init__(self, stream: IO[str] | None = None, interval_s: float = 10.0) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.interval_s = interval_s if not self.tty else 0.1
+        self._running: dict[str, int] = {}
+        self._frames_finished = 0
+        self._done = 0
+        self._to_run = 0
+        self._recordings = 0
+        self._frames_total: int | None = None
+        self._t0 = time.monotonic()
+        self._last_draw = 0.0
+
+    def start(self, recordings: int, to_run: int, frames_total: int | None) -> None:
+        self._recordings, self._to_run, self._frames_total = recordings, to_run, frames_total
+        self._t0 = time.monotonic()
+        skipped = recordings - to_run
+        self._line(f"batch: {recordings} recording(s), {skipped} already done, {to_run} to process"
+                   + (f" ({frames_total} frames)" if frames_total is not None else ""), final=True)
+
+    def frames(self, slug: str, frames_done: int) -> None:
+        self._running[slug] = frames_done
+        self._draw()
+
+    def recording_done(self, result: Any) -> None:
+        self._running.pop(result.slug, None)
+        self._frames_finished += result.frames
+        self._done += 1
+        status = "ok" if result.status == "ok" else f"FAILED ({result.error_type})"
+        self._draw(force=True, note=f"{result.input_path}: {status}")
+
+    def finish(self, summary: Any) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+    def _frames_done(self) -> int:
+        return self._frames_finished + sum(self._running.values())
+
+    def status_text(self) -> str:
+        elapsed = time.monotonic() - self._t0
+        frames = self._frames_done()
+        rate = frames / elapsed if elapsed > 0 else 0.0
+        parts = [f"{self._done}/{self._to_run} recordings"]
+        if self._frames_total is not None:
+            parts.append(f"{frames}/{self._frames_total} frames")
+            left = (self._frames_total - frames) / rate if rate > 0 else None
+        else:
+            parts.append(f"{frames} frames")
+            per_recording = elapsed / self._done if self._done else None
+            left = per_recording * (self._to_run - self._done) if per_recording else None
+        parts.append(f"{rate:.2f} frames/s")
+        parts.append(f"elapsed {_duration(elapsed)}")
+        parts.append("left " + (_duration(left) if left is not None else "?"))
+        return ", ".join(parts)
+
+    def _draw(self, force: bool = False, note: str | None = None) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_draw < self.interval_s:
+            return
+        self._last_draw = now
+        if self.tty:
+            if note:
+                self._line(note, final=True)
+            bar_width = 24
+            fraction = self._done / self._to_run if self._to_run else 1.0
+            if self._frames_total:
+                fraction = min(1.0, self._frames_done() / self._frames_total)
+            filled = int(round(bar_width * fraction))
+            self.stream.write("\r\x1b[K[" + "#" * filled + "." * (bar_width - filled) + "] " + self.status_text())
+            self.stream.flush()
+        else:
+            text = self.status_text()
+            self._line(f"batch: {text}" + (f" | {note}" if note else ""), final=True)
+
+    def _line(self, text: str, final: bool) -> None:
+        if self.tty:
+            self.stream.write("\r\x1b[K" + text + "\n")
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+class _Silent:
+    def start(self, *args: Any) -> None: ...
+    def frames(self, *args: Any) -> None: ...
+    def recording_done(self, *args: Any) -> None: ...
+    def finish(self, *args: Any) -> None: ...
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops the batch like Ctrl-C: workers are stopped, temporary files removed,
+    finished recordings stay in the catalog."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (embedded use): leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@click.command("batch")
+@click.argument("inputs", nargs=-1, required=True)
+@click.option("--model", "model_path", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="Classifier model file (from `occlude train`).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Output folder: catalog.parquet and recordings/<name>/*.parquet; created if missing.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Local worker processes (default: the number of CPUs), or with --local-cluster "
+              "the number of Dask workers (default 2). One BLAS/OpenMP thread per worker.")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run on this Dask distributed scheduler. Workers must see the inputs and --out "
+              "at the same paths (a shared file system).")
+@click.option("--local-cluster", is_flag=True,
+              help="Run on a Dask LocalCluster started for this batch (one thread per worker).")
+@click.option("--mcap", "write_mcap", is_flag=True,
+              help="Also write recordings/<name>/annotated.mcap (segments and classes for Foxglove).")
+@click.option("--topic", default=None, help="Point-cloud topic to read from MCAP recordings (default: all).")
+@click.option("--overwrite", is_flag=True,
+              help="Redo recordings whose results came from another input content, configuration "
+              "or model (without it such a batch refuses to start).")
+@click.option("--min-range", type=click.FloatRange(min=0), default=None,
+              help="Segmentation: near limit along the optical axis, metres (default 0.8).")
+@click.option("--max-range", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Segmentation: far limit along the optical axis, metres (default 3.5).")
+@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Segmentation: voxel-grid side, metres (default: none).")
+@click.option("--plane/--no-plane", "remove_plane", default=None,
+              help="Segmentation: remove the dominant plane (default: yes).")
+@click.option("--plane-distance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Segmentation: RANSAC inlier threshold, metres (default 0.015).")
+@click.option("--plane-iterations", type=click.IntRange(min=1), default=None,
+              help="Segmentation: RANSAC hypotheses (default 1000).")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Segmentation: RANSAC seed (default 0).")
+@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Segmentation: clustering tolerance, metres (default 0.02).")
+@click.option("--min-size", type=click.IntRange(min=1), default=None,
+              help="Segmentation: smallest cluster kept, input points (default 100).")
+@click.option("--max-size", type=click.IntRange(min=0), default=None,
+              help="Segmentation: largest cluster kept, input points; 0 = no limit (default 75000).")
+@click.option("--object-radius", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Fusion: a segment joins an object whose mean position is closer than this, "
+              "metres (default 0.10).")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="Progress on stderr.")
+def batch(
+    inputs: tuple[str, ...],
+    model_path: str,
+    out_dir: str,
+    workers: int | None,
+    scheduler: str | None,
+    local_cluster: bool,
+    write_mcap: bool,
+    topic: str | None,
+    overwrite: bool,
+    min_range: float | None,
+    max_range: float | None,
+    voxel: float | None,
+    remove_plane: bool | None,
+    plane_distance: float | None,
+    plane_iterations: int | None,
+    seed: int | None,
+    tolerance: float | None,
+    min_size: int | None,
+    max_size: int | None,
+    object_radius: float | None,
+    progress: bool,
+) -> None:
+    """Process many recordings: INPUT is an .mcap file, a folder of .pcd frames, a .pcd file, a
+    glob pattern (quoted: 'runs/*.mcap') or a text file listing one of those per line.
+
+    Every frame is segmented, each segment described and classified, and segments are fused
+    across frames into objects. Per recording: frames, segments and objects as Parquet under
+    OUT/recordings/; over all recordings: OUT/catalog.parquet. Rerunning the same command
+    skips what is done and finishes what is not.
+    """
+    import os
+
+    from occlusion_cli.batch.backends import DaskBackend, LocalPoolBackend
+    from occlusion_cli.batch.chain import DEFAULT_OBJECT_RADIUS_M
+    from occlusion_cli.batch.runner import BatchConfig, run_batch
+    from occlusion_cli.cli.output import echo_json
+
+    if scheduler is not None and local_cluster:
+        raise click.UsageError("give either --scheduler or --local-cluster, not both")
+    if scheduler is not None and workers is not None:
+        raise click.UsageError("--workers does not apply to --scheduler (the cluster has its own workers)")
+    if scheduler is not None and "://" not in scheduler:
+        raise click.BadParameter(f"expected an address like tcp://host:8786, got {scheduler!r}", param_hint="--scheduler")
+    segment = {
+        "min_range_m": min_range,
+        "max_range_m": max_range,
+        "voxel_m": voxel,
+        "remove_plane": remove_plane,
+        "plane_distance_m": plane_distance,
+        "plane_iterations": plane_iterations,
+        "seed": seed,
+        "tolerance_m": tolerance,
+        "min_cluster_size": min_size,
+        "max_cluster_size": (None if max_size == 0 else max_size) if max_size is not None else None,
+    }
+    segment = {k: v for k, v in segment.items() if v is not None or (k == "max_cluster_size" and max_size == 0)}
+    config = BatchConfig(
+        model_path=model_path,
+        segment=segment,
+        object_radius_m=DEFAULT_OBJECT_RADIUS_M if object_radius is None else object_radius,
+        write_mcap=write_mcap,
+        topic=topic,
+    )
+    if scheduler is not None:
+        backend: Any = DaskBackend(scheduler=scheduler)
+    elif local_cluster:
+        backend = DaskBackend(workers=workers or 2)
+    else:
+        backend = LocalPoolBackend(workers or os.cpu_count() or 1)
+    listener: Any = BatchProgress() if progress else _Silent()
+    with _sigterm_as_interrupt():
+        summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener)
+    echo_json(summary.to_dict())
+    for failure in summary.failures:
+        path, error = failure["input_path"] or "", failure["error"] or ""
+        log.error("%s", error if error.startswith(path) else f"{path}: {error}")
+    if not summary.ok:
+        raise click.exceptions.Exit(1)
