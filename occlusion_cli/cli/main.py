@@ -20,7 +20,9 @@ from occlusion_cli.errors import OccludeError
 
 # name -> "module:attribute". Each subcommand lives in its own module under occlusion_cli.cli.
 SUBCOMMANDS: dict[str, str] = {
+    "batch": "occlusion_cli.cli.batch:batch",
     "info": "occlusion_cli.cli.info:info",
+    "ingest": "occlusion_cli.cli.ingest:ingest",
     "segment": "occlusion_cli.cli.segment:segment",
     "simulate": "occlusion_cli.cli.simulate:simulate",
     "replay-trajectory": "occlusion_cli.cli.replay:replay_trajectory",
