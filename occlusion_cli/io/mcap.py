@@ -1045,6 +1045,12 @@ class MCAPReader:
     def profile(self) -> str:
         return self._file.profile
 
+    @property
+    def start_time_ns(self) -> int | None:
+        """Log time of the first message (from the summary), or None without a summary."""
+        s = self._file.summary
+        return None if s is None or not s.message_count else s.start_ns
+
     def _selected(self, channel: ChannelInfo, schema: SchemaInfo | None) -> bool:
         kind = normalize_type(schema.name) if schema is not None else ""
         if self.topics is not None and channel.topic not in self.topics:

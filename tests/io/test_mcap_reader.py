@@ -253,7 +253,7 @@ def test_ouster_ros1_and_ros2_give_identical_arrays(shared_data) -> None:
     b = list(MCAPReader(ros2))
     assert len(a) == len(b) == 2
     raw = _raw_cloud_bytes(ros1, "ros1")
-    for ca, cb, (msg, blob) in zip(a, b, raw):
+    for ca, cb, (msg, blob) in zip(a, b, raw, strict=True):
         assert ca.shape == cb.shape == (64, 2048)
         assert ca.field_names() == cb.field_names() == ["x", "y", "z", *OUSTER_FIELDS]
         np.testing.assert_array_equal(ca.points, cb.points)
@@ -342,7 +342,7 @@ def test_ros2_padded_and_bigendian_read_back_exactly(tmp_path: Path, bigendian: 
     _write_ros2(path, clouds)
     got = list(MCAPReader(path))
     assert len(got) == 3
-    for cloud, (pts, inten), k in zip(got, data, range(3)):
+    for cloud, (pts, inten), k in zip(got, data, range(3), strict=True):
         np.testing.assert_array_equal(cloud.points, pts)
         np.testing.assert_array_equal(cloud.fields["intensity"], inten.astype(np.uint16))
         assert cloud.stamp_ns == 10**9 * (k + 1) + 5 and cloud.frame_id == "cam"
@@ -374,7 +374,7 @@ def test_ros1_fixture_reads_back_exactly(tmp_path: Path, bigendian: bool) -> Non
             w.add_message(cid, log_time=100 + k, publish_time=100 + k, data=_ros1_pc2_bytes(1_500_000_000 * 10**9 + k, "velodyne", blob, len(p), bigendian=bigendian))
         w.finish()
     got = list(MCAPReader(path))
-    for cloud, (pts, inten), k in zip(got, data, range(2)):
+    for cloud, (pts, inten), k in zip(got, data, range(2), strict=True):
         np.testing.assert_array_equal(cloud.points, pts)
         np.testing.assert_array_equal(cloud.fields["intensity"], inten.astype(np.uint16))
         assert cloud.stamp_ns == 1_500_000_000 * 10**9 + k and cloud.frame_id == "velodyne"

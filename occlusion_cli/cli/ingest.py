@@ -1,0 +1,183 @@
+"""`occlude ingest RUN.mcap --out DIR`: a recording's point clouds as PCD frames + poses.csv.
+
+Writes ``DIR/000000.pcd``, ``DIR/000001.pcd``, ... (binary_compressed by default, points in the
+cloud's own frame, organized clouds kept organized) and ``DIR/poses.csv`` in the format of
+:mod:`occlusion_cli.io.poses` (frame, stamp_ns, x, y, yaw, and v, omega when the recording has
+Twist commands), plus the extra columns ``cloud_frame tx ty tz qx qy qz qw`` with the full
+transform world <- cloud frame, which :mod:`occlusion_cli.io.frames` reads back as
+``world_pose``. Only frames whose pose resolves get a row. Prints a JSON summary on stdout.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import click
+
+log = logging.getLogger(__name__)
+
+FRAME_NAME = re.compile(r"^\d{6}\.pcd$")
+
+
+def parse_time(value: str | None, recording_start_ns: int | None, name: str) -> int | None:
+    """``--start`` / ``--end``: integer ns (absolute log time) or seconds from the recording's
+    start with an ``s`` suffix (``2.5s``)."""
+    if value is None:
+        return None
+    text = value.strip()
+    try:
+        if text.endswith("s"):
+            if recording_start_ns is None:
+                raise click.BadParameter("relative times need a recording with a summary; give ns", param_hint=name)
+            return recording_start_ns + round(float(text[:-1]) * 1e9)
+        return int(text)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is neither integer ns nor seconds like '2.5s'", param_hint=name) from None
+
+
+def _yaw(t: Any) -> float:
+    return math.atan2(float(t[1, 0]), float(t[0, 0]))
+
+
+def _quaternion(rot: Any) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (3, 3) (Shepperd's method, numerically stable)."""
+    import numpy as np
+
+    m = np.asarray(rot, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+    return q
+
+
+@click.command("ingest")
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for the PCD frames and poses.csv (created if missing).")
+@click.option("--topic", default=None, help="Point-cloud topic to ingest (default: the only one).")
+@click.option("--type", "msg_type", default=None,
+              help="Choose the cloud topic by message type instead, e.g. sensor_msgs/PointCloud2.")
+@click.option("--start", default=None, help="First log time: integer ns, or seconds from the start like 2.5s.")
+@click.option("--end", default=None, help="End log time (exclusive): integer ns, or seconds like 10s.")
+@click.option("--every", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Keep every Nth cloud.")
+@click.option("--skip-bad", is_flag=True, help="Skip undecodable clouds / corrupt chunks and report them.")
+@click.option("--world-frame", default=None, help="World frame of the poses (default: root of the tf tree).")
+@click.option("--base-frame", default="base_link", show_default=True,
+              help="Robot frame whose planar pose fills x, y, yaw (the cloud's frame if absent from tf).")
+@click.option("--tf-tolerance-ms", default=0.0, show_default=True, type=click.FloatRange(min=0),
+              help="How far past the first/last tf sample a pose may still be used.")
+@click.option("--encoding", default="binary_compressed", show_default=True,
+              type=click.Choice(["binary_compressed", "binary", "ascii"]), help="PCD encoding.")
+@click.option("--overwrite", is_flag=True, help="Replace frames and poses.csv left in --out by an earlier run.")
+def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | None, start: str | None,
+           end: str | None, every: int, skip_bad: bool, world_frame: str | None, base_frame: str,
+           tf_tolerance_ms: float, encoding: str, overwrite: bool) -> None:
+    """Convert the point clouds of RECORDING (.mcap) into PCD frames plus a poses table.
+
+    Every other command then works on DIR (or on the .mcap directly). Skipped messages are
+    listed in the JSON summary and logged on stderr.
+    """
+    import numpy as np
+
+    from occlusion_cli.errors import InputError
+    from occlusion_cli.io.mcap import MCAPReader
+    from occlusion_cli.io.pcd import write_pcd
+    from occlusion_cli.io.poses import PosesTable, write_poses
+
+    if topic and msg_type:
+        raise click.UsageError("give --topic or --type, not both")
+    stale = [p for p in out_dir.glob("*") if FRAME_NAME.match(p.name) or p.name == "poses.csv"] if out_dir.exists() else []
+    if stale and not overwrite:
+        raise InputError(out_dir, f"already holds {len(stale)} frame/poses files (use --overwrite)")
+    reader = MCAPReader(recording, topics=[topic] if topic else None, types=[msg_type] if msg_type else None,
+                        every=every, skip_bad=skip_bad, world_frame=world_frame,
+                        tf_tolerance_ns=round(tf_tolerance_ms * 1e6))
+    with reader:
+        start_ns = parse_time(start, reader.start_time_ns, "--start")
+        end_ns = parse_time(end, reader.start_time_ns, "--end")
+        reader.start_ns, reader.end_ns = start_ns, end_ns
+        topics = reader.cloud_topics()
+        if len(topics) > 1:
+            raise click.UsageError(f"{recording} has several point-cloud topics ({', '.join(topics)}); choose one with --topic")
+        if topics:
+            reader.topics = topics
+        for p in stale:
+            p.unlink()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        rows: list[dict[str, Any]] = []
+        written = 0
+        unordered = 0
+        for msg in reader.messages():
+            cloud = msg.cloud
+            name = f"{written:06d}.pcd"
+            write_pcd(out_dir / name, cloud, encoding)
+            written += 1
+            if cloud.world_pose is None:
+                continue
+            base = None
+            if base_frame in reader.transforms.frames():
+                world = world_frame or reader.transforms.root(cloud.frame_id)
+                base = reader.transforms.lookup(world, base_frame, cloud.stamp_ns, reader.tf_tolerance_ns)
+            planar = cloud.world_pose if base is None else base
+            if rows and cloud.stamp_ns <= rows[-1]["stamp_ns"]:
+                unordered += 1  # the table needs strictly increasing stamps
+                continue
+            command = reader.commands.at(cloud.stamp_ns) if len(reader.commands) else None
+            rows.append({
+                "frame": name, "stamp_ns": cloud.stamp_ns,
+                "pose": (float(planar[0, 3]), float(planar[1, 3]), _yaw(planar)),
+                "command": command, "full": cloud.world_pose, "cloud_frame": cloud.frame_id,
+            })
+        if rows:
+            table = PosesTable(
+                frames=[r["frame"] for r in rows],
+                stamps_ns=np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
+                poses=np.array([r["pose"] for r in rows]),
+                v=np.array([r["command"][0] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
+                omega=np.array([r["command"][1] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
+            )
+            write_poses(out_dir / "poses.csv", table)
+            _append_full_poses(out_dir / "poses.csv", rows)
+    from occlusion_cli.cli.output import echo_json
+
+    if unordered:
+        log.warning("%d frames left out of poses.csv: their stamps were not increasing", unordered)
+    echo_json({
+        "input": str(recording),
+        "topic": topics[0] if topics else None,
+        "out": str(out_dir),
+        "frames": written,
+        "poses": len(rows),
+        "frames_without_pose": written - len(rows),
+        "skipped": [{"topic": s.topic, "index": s.index, "reason": s.reason} for s in reader.skipped],
+    })
+
+
+def _append_full_poses(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Add the cloud_frame and full world <- cloud transform columns to a written poses.csv
+    (io.poses ignores extra columns; io.frames reads them)."""
+    from occlusion_cli.io.atomic import atomic_write_text
+
+    lines = path.read_text(encoding="utf-8").splitlines()
+    out = [lines[0] + ",cloud_frame,tx,ty,tz,qx,qy,qz,qw"]
+    for line, row in zip(lines[1:], rows, strict=True):
+        t = row["full"]
+        q = _quaternion(t[:3, :3])
+        cells = [row["cloud_frame"].replace(",", "_")] + [repr(float(v)) for v in (*t[:3, 3], *q)]
+        out.append(line + "," + ",".join(cells))
+    atomic_write_text(path, "\n".join(out) + "\n")
