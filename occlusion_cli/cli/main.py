@@ -23,7 +23,6 @@ SUBCOMMANDS: dict[str, str] = {
     "batch": "occlusion_cli.cli.batch:batch",
     "info": "occlusion_cli.cli.info:info",
     "ingest": "occlusion_cli.cli.ingest:ingest",
-    "ingest": "occlusion_cli.cli.ingest:ingest",
     "segment": "occlusion_cli.cli.segment:segment",
     "simulate": "occlusion_cli.cli.simulate:simulate",
     "replay-trajectory": "occlusion_cli.cli.replay:replay_trajectory",
