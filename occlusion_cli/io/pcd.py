@@ -32,7 +32,7 @@ import os
 import re
 import warnings
 from pathlib import Path
-from typing import Literal
+from typing import IO, BinaryIO, Literal
 
 import numpy as np
 
@@ -239,7 +239,7 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
     if width * height != points:
         raise PCDError(path, f"POINTS {points} != WIDTH {width} x HEIGHT {height}")
 
-    viewpoint = _IDENTITY_VIEWPOINT
+    viewpoint: tuple[float, ...] = _IDENTITY_VIEWPOINT
     if "VIEWPOINT" in entries:
         vp = entries["VIEWPOINT"]
         if len(vp) != 7:
@@ -279,7 +279,7 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
         counts=tuple(counts[i] for i in keep),
         width=width,
         height=height,
-        viewpoint=viewpoint,  # type: ignore[arg-type]
+        viewpoint=viewpoint,
         points=points,
         encoding=encoding,
         header_length=header_length,
@@ -288,7 +288,7 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
     )
 
 
-def _open(path: str | os.PathLike[str]) -> tuple[Path, object, int]:
+def _open(path: str | os.PathLike[str]) -> tuple[Path, BinaryIO, int]:
     p = Path(path)
     try:
         handle = open(p, "rb")
@@ -305,8 +305,8 @@ def _open(path: str | os.PathLike[str]) -> tuple[Path, object, int]:
 def read_pcd_header(path: str | os.PathLike[str]) -> PCDHeader:
     """Parse only the header of the PCD file at ``path`` (reads at most 1 MiB)."""
     p, handle, size = _open(path)
-    with handle:  # type: ignore[attr-defined]
-        prefix = handle.read(MAX_HEADER_BYTES)  # type: ignore[attr-defined]
+    with handle:
+        prefix = handle.read(MAX_HEADER_BYTES)
     return _parse_header(p, prefix, size)
 
 
@@ -321,10 +321,10 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
     the wrong number of values, or a cloud without x y z.
     """
     p, handle, size = _open(path)
-    with handle:  # type: ignore[attr-defined]
-        prefix = handle.read(MAX_HEADER_BYTES)  # type: ignore[attr-defined]
+    with handle:
+        prefix = handle.read(MAX_HEADER_BYTES)
         header = _parse_header(p, prefix, size)
-        handle.seek(header.header_length)  # type: ignore[attr-defined]
+        handle.seek(header.header_length)
         available = size - header.header_length
         if header.encoding == "binary":
             columns = _read_binary(p, header, handle, available)
@@ -335,15 +335,15 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
     return _to_cloud(p, header, columns)
 
 
-def _read_exact(path: Path, handle: object, n: int, what: str) -> bytes:
-    data = handle.read(n)  # type: ignore[attr-defined]
+def _read_exact(path: Path, handle: BinaryIO, n: int, what: str) -> bytes:
+    data = handle.read(n)
     if len(data) != n:
         raise PCDError(path, f"truncated {what}: expected {n} bytes, file has {len(data)}")
     return data
 
 
 def _read_binary(
-    path: Path, header: PCDHeader, handle: object, available: int
+    path: Path, header: PCDHeader, handle: BinaryIO, available: int
 ) -> dict[str, np.ndarray]:
     n = header.points
     needed = n * header.point_step
@@ -378,7 +378,7 @@ def _read_binary(
 
 
 def _read_compressed(
-    path: Path, header: PCDHeader, handle: object, available: int
+    path: Path, header: PCDHeader, handle: BinaryIO, available: int
 ) -> dict[str, np.ndarray]:
     n = header.points
     if available < 8:
@@ -421,7 +421,7 @@ def _read_compressed(
 
 
 def _read_ascii(
-    path: Path, header: PCDHeader, handle: object, available: int
+    path: Path, header: PCDHeader, handle: BinaryIO, available: int
 ) -> dict[str, np.ndarray]:
     n = header.points
     per_row = sum(header.counts)
@@ -432,7 +432,7 @@ def _read_ascii(
             f"truncated data: {n} ascii rows of {per_row} values cannot fit in the "
             f"{available} bytes after the header",
         )
-    raw = handle.read()  # type: ignore[attr-defined]
+    raw = handle.read()
     try:
         text = raw.decode("ascii")
     except UnicodeDecodeError as exc:
@@ -440,9 +440,9 @@ def _read_ascii(
             path,
             f"ascii data contains a non-ASCII byte at offset {header.header_length + exc.start}",
         ) from None
-    columns = _read_ascii_fast(path, header, text)
-    if columns is not None:
-        return columns
+    fast = _read_ascii_fast(path, header, text)
+    if fast is not None:
+        return fast
     # The exact path: slower, and names the first bad row or value.
     rows = [line.split() for line in text.splitlines()]
     rows = [r for r in rows if r]  # PCL skips empty lines
@@ -618,10 +618,9 @@ def pose_to_viewpoint(pose: np.ndarray) -> tuple[float, ...]:
             (rot[1, 2] + rot[2, 1]) / s,
             0.25 * s,
         )
-    if q[0] < 0:
-        q = tuple(-v for v in q)
+    sign = -1.0 if q[0] < 0 else 1.0
     t = pose[:3, 3]
-    return (float(t[0]), float(t[1]), float(t[2])) + tuple(float(v) for v in q)
+    return (float(t[0]), float(t[1]), float(t[2])) + tuple(sign * float(v) for v in q)
 
 
 def _color_bytes(path: Path, name: str, values: np.ndarray) -> np.ndarray:
@@ -839,7 +838,7 @@ def _aos_bytes(layout: list[tuple[str, np.ndarray, str]], n: int) -> bytes:
     return table.tobytes()
 
 
-def _write_ascii(handle: object, layout: list[tuple[str, np.ndarray, str]], n: int) -> None:
+def _write_ascii(handle: IO[bytes], layout: list[tuple[str, np.ndarray, str]], n: int) -> None:
     columns: list[list[str]] = []
     for _, values, _ in layout:
         for k in range(values.shape[1]):
@@ -855,4 +854,4 @@ def _write_ascii(handle: object, layout: list[tuple[str, np.ndarray, str]], n: i
     chunk = 65536
     for start in range(0, n, chunk):
         rows = zip(*(c[start : start + chunk] for c in columns), strict=True)
-        handle.write(("\n".join(" ".join(r) for r in rows) + "\n").encode("ascii"))  # type: ignore[attr-defined]
+        handle.write(("\n".join(" ".join(r) for r in rows) + "\n").encode("ascii"))
