@@ -109,9 +109,37 @@ def describe_pcd(path: Path) -> dict[str, Any]:
     return record
 
 
-# kind -> describer. MCAP recordings register here when their reader lands.
+def describe_mcap(path: Path) -> dict[str, Any]:
+    """The `info` record of one MCAP recording: profile, time span, per topic the type and
+    message count, and for point-cloud topics the fields and sizes (raises MCAPError)."""
+    from occlusion_cli.io.mcap import summarize_mcap
+
+    return summarize_mcap(path)
+
+
+def render_mcap_table(record: dict[str, Any]) -> str:
+    """A human-readable block for an MCAP record: key/value rows, then one row per topic."""
+    rows = [(key, _cell(value)) for key, value in record.items() if key != "topics"]
+    text = format_table(["property", "value"], rows)
+    topic_rows = [
+        [
+            t["topic"],
+            t["type"],
+            t["messages"],
+            f"{t['width']}x{t['height']}" if "width" in t else "-",
+            " ".join(f["name"] for f in t.get("fields", [])) or "-",
+        ]
+        for t in record.get("topics", [])
+    ]
+    if topic_rows:
+        text += "\n\n" + format_table(["topic", "type", "messages", "size", "fields"], topic_rows)
+    return text
+
+
+# kind -> describer.
 DESCRIBERS: dict[str, Callable[[Path], dict[str, Any]]] = {
     "pcd": describe_pcd,
+    "mcap": describe_mcap,
 }
 
 
@@ -136,6 +164,8 @@ def _cell(value: Any) -> str:
 
 def render_table(record: dict[str, Any]) -> str:
     """A human-readable block for one record: key/value rows, then the fields table."""
+    if record.get("format") == "mcap":
+        return render_mcap_table(record)
     rows = [(key, _cell(value)) for key, value in record.items() if key != "fields"]
     text = format_table(["property", "value"], rows)
     fields = record.get("fields")
