@@ -96,3 +96,20 @@ def test_impossible_expansion_is_refused_before_decompressing():
     # 10 bytes can never expand to a gigabyte: refused without allocating the output.
     with pytest.raises(lzf.LZFError, match="cannot expand"):
         lzf.decompress(b"\x00" * 10, 1 << 30)
+
+
+def test_pcd_reads_and_writes_with_the_pure_python_fallback(shared_data, tmp_path, monkeypatch):
+    from occlusion_cli.io.pcd import read_pcd, write_pcd
+
+    path = shared_data("pcl/milk_color.pcd")
+    fast = read_pcd(path)
+    monkeypatch.setattr(lzf, "_clzf", None)
+    assert not lzf.have_c_lzf()
+    slow = read_pcd(path)
+    assert slow.points.tobytes() == fast.points.tobytes()
+    assert np.array_equal(slow.colors, fast.colors)
+    out = tmp_path / "py.pcd"
+    write_pcd(out, fast.select(np.arange(500)))  # written by compress_py
+    monkeypatch.undo()
+    back = read_pcd(out)  # decoded by the C library
+    assert back.points.tobytes() == fast.points[:500].tobytes()
