@@ -15,7 +15,7 @@ from typing import Any
 
 import click
 
-from occlusion_cli.segment.pipeline import SegmentParams
+from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
 
@@ -27,41 +27,106 @@ def _output_path(out_dir: Path, source: Path) -> Path:
 
 
 @click.command("segment")
-@click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Directory for the labeled clouds (<name>.clusters.pcd); created if missing.")
-@click.option("--min-range", type=click.FloatRange(min=0), default=_D.min_range_m, show_default=True,
-              help="Near limit of the crop along the sensor's optical axis (z), metres. "
-              "0.8 is the Xtion's near limit; tabletop scenes closer than that need 0.")
-@click.option("--max-range", type=click.FloatRange(min=0, min_open=True), default=_D.max_range_m,
-              show_default=True, help="Far limit of the crop along the optical axis, metres.")
-@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Voxel-grid side in metres before plane fit and clustering (default: none). "
-              "Every input point takes its voxel's label.")
-@click.option("--plane/--no-plane", "remove_plane", default=_D.remove_plane, show_default=True,
-              help="Remove the dominant plane (table, floor) by RANSAC before clustering.")
-@click.option("--plane-distance", type=click.FloatRange(min=0, min_open=True),
-              default=_D.plane_distance_m, show_default=True,
-              help="RANSAC inlier threshold: distance to the plane, metres (strict).")
-@click.option("--plane-iterations", type=click.IntRange(min=1), default=_D.plane_iterations,
-              show_default=True, help="RANSAC hypotheses (count).")
-@click.option("--seed", type=click.IntRange(min=0), default=_D.seed, show_default=True,
-              help="RANSAC random seed; the same seed gives the same result.")
-@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=_D.tolerance_m,
-              show_default=True, help="Clustering tolerance, metres: neighbours are strictly "
-              "closer than this (as PCL's radius search).")
-@click.option("--min-size", type=click.IntRange(min=1), default=_D.min_cluster_size,
-              show_default=True, help="Smallest cluster kept, in input points.")
-@click.option("--max-size", type=click.IntRange(min=0), default=_D.max_cluster_size,
-              show_default=True, help="Largest cluster kept, in input points (0 = no limit).")
-@click.option("--truth-field", default=None,
-              help="Per-point ground-truth field (e.g. label in mOSD) to score the result against.")
-@click.option("--background", default="0-9", show_default=True,
-              help="Truth values that are not segments (mOSD: 0 invalid, 1-9 table); "
-              "comma-separated integers and ranges a-b.")
-@click.option("--merge-parts", is_flag=True,
-              help="Score per object (truth // 10 for values >= 10, mOSD's object id) instead of "
-              "per disjoint part (the raw truth value, the default).")
+@click.argument(
+    "files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Directory for the labeled clouds (<name>.clusters.pcd); created if missing.",
+)
+@click.option(
+    "--min-range",
+    type=click.FloatRange(min=0),
+    default=_D.min_range_m,
+    show_default=True,
+    help="Near limit of the crop along the sensor's optical axis (z), metres. "
+    "0.8 is the Xtion's near limit; tabletop scenes closer than that need 0.",
+)
+@click.option(
+    "--max-range",
+    type=click.FloatRange(min=0, min_open=True),
+    default=_D.max_range_m,
+    show_default=True,
+    help="Far limit of the crop along the optical axis, metres.",
+)
+@click.option(
+    "--voxel",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Voxel-grid side in metres before plane fit and clustering (default: none). "
+    "Every input point takes its voxel's label.",
+)
+@click.option(
+    "--plane/--no-plane",
+    "remove_plane",
+    default=_D.remove_plane,
+    show_default=True,
+    help="Remove the dominant plane (table, floor) by RANSAC before clustering.",
+)
+@click.option(
+    "--plane-distance",
+    type=click.FloatRange(min=0, min_open=True),
+    default=_D.plane_distance_m,
+    show_default=True,
+    help="RANSAC inlier threshold: distance to the plane, metres (strict).",
+)
+@click.option(
+    "--plane-iterations",
+    type=click.IntRange(min=1),
+    default=_D.plane_iterations,
+    show_default=True,
+    help="RANSAC hypotheses (count).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=_D.seed,
+    show_default=True,
+    help="RANSAC random seed; the same seed gives the same result.",
+)
+@click.option(
+    "--tolerance",
+    type=click.FloatRange(min=0, min_open=True),
+    default=_D.tolerance_m,
+    show_default=True,
+    help="Clustering tolerance, metres: neighbours are strictly "
+    "closer than this (as PCL's radius search).",
+)
+@click.option(
+    "--min-size",
+    type=click.IntRange(min=1),
+    default=_D.min_cluster_size,
+    show_default=True,
+    help="Smallest cluster kept, in input points.",
+)
+@click.option(
+    "--max-size",
+    type=click.IntRange(min=0),
+    default=_D.max_cluster_size,
+    show_default=True,
+    help="Largest cluster kept, in input points (0 = no limit).",
+)
+@click.option(
+    "--truth-field",
+    default=None,
+    help="Per-point ground-truth field (e.g. label in mOSD) to score the result against.",
+)
+@click.option(
+    "--background",
+    default="0-9",
+    show_default=True,
+    help="Truth values that are not segments (mOSD: 0 invalid, 1-9 table); "
+    "comma-separated integers and ranges a-b.",
+)
+@click.option(
+    "--merge-parts",
+    is_flag=True,
+    help="Score per object (truth // 10 for values >= 10, mOSD's object id) instead of "
+    "per disjoint part (the raw truth value, the default).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def segment(
     files: tuple[Path, ...],
@@ -115,7 +180,7 @@ def segment(
 
     outputs = [_output_path(out_dir, f) for f in files]
     seen: dict[Path, Path] = {}
-    for source, target in zip(files, outputs):
+    for source, target in zip(files, outputs, strict=True):
         if target in seen:
             raise click.UsageError(f"{seen[target]} and {source} would both be written to {target}")
         seen[target] = source
@@ -126,7 +191,7 @@ def segment(
 
     results: list[dict[str, Any]] = []
     reports = []
-    for source, target in zip(files, outputs):
+    for source, target in zip(files, outputs, strict=True):
         t0 = time.perf_counter()
         cloud = read_pcd(source)
         t_read = time.perf_counter() - t0
@@ -137,7 +202,9 @@ def segment(
                 raise OccludeError(f"{source}: truth field {truth_field!r} has COUNT > 1")
             if truth.dtype.kind == "f":
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
-                    raise OccludeError(f"{source}: truth field {truth_field!r} is not integer-valued")
+                    raise OccludeError(
+                        f"{source}: truth field {truth_field!r} is not integer-valued"
+                    )
         seg = segment_cloud(cloud, params)
         if "cluster" in cloud.fields:
             log.warning("%s: replacing its existing 'cluster' field", source)

@@ -66,7 +66,9 @@ def _components_from_pairs(pts: np.ndarray, tol: float) -> np.ndarray:
     diff = pts[pairs[:, 0]] - pts[pairs[:, 1]]
     pairs = pairs[(diff * diff).sum(axis=1) < tol * tol]
     n = len(pts)
-    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    graph = coo_matrix(
+        (np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n)
+    )
     return connected_components(graph, directed=False)[1].astype(np.int64)
 
 
@@ -95,7 +97,9 @@ class _UnionFind:
             self.parent[max(ra, rb)] = min(ra, rb)
 
 
-def _validate(points: np.ndarray, tolerance_m: float, min_size: int, max_size: int | None) -> np.ndarray:
+def _validate(
+    points: np.ndarray, tolerance_m: float, min_size: int, max_size: int | None
+) -> np.ndarray:
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise SegmentationError(f"points must have shape (M, 3), got {pts.shape}")
@@ -104,8 +108,12 @@ def _validate(points: np.ndarray, tolerance_m: float, min_size: int, max_size: i
     pts = pts.astype(np.float64, copy=False)
     if not np.all(np.isfinite(pts)):
         raise SegmentationError("points contain NaN or infinite coordinates; drop them first")
-    if not (isinstance(tolerance_m, (int, float)) and math.isfinite(tolerance_m) and tolerance_m > 0):
-        raise SegmentationError(f"tolerance_m must be a positive finite number, got {tolerance_m!r}")
+    if not (
+        isinstance(tolerance_m, (int, float)) and math.isfinite(tolerance_m) and tolerance_m > 0
+    ):
+        raise SegmentationError(
+            f"tolerance_m must be a positive finite number, got {tolerance_m!r}"
+        )
     if min_size < 1:
         raise SegmentationError(f"min_size must be >= 1, got {min_size}")
     if max_size is not None and max_size < min_size:
@@ -289,7 +297,9 @@ def _cells_touch(
     if bool(((diff * diff).sum(axis=1) < tol2).any()):
         return True
     # The tree's nearest may differ from ours only at the exact boundary: check all within it.
-    for j, cand in zip(np.flatnonzero(close), tree.query_ball_point(pb[close], margin)):
+    for j, cand in zip(
+        np.flatnonzero(close), tree.query_ball_point(pb[close], margin), strict=True
+    ):
         if cand:
             diff = pa[cand] - pb[j]
             if bool(((diff * diff).sum(axis=1) < tol2).any()):
@@ -297,7 +307,9 @@ def _cells_touch(
     return False
 
 
-def order_labels(components: np.ndarray, min_size: int = 1, max_size: int | None = None) -> np.ndarray:
+def order_labels(
+    components: np.ndarray, min_size: int = 1, max_size: int | None = None
+) -> np.ndarray:
     """Number components by size (largest first, ties by smallest point index); drop sizes
     outside [min_size, max_size] as -1.
 

@@ -22,7 +22,10 @@ _REFINE_ROUNDS = 20
 
 
 def range_mask(
-    points: np.ndarray, min_range_m: float, max_range_m: float, sensor_pose: np.ndarray | None = None
+    points: np.ndarray,
+    min_range_m: float,
+    max_range_m: float,
+    sensor_pose: np.ndarray | None = None,
 ) -> np.ndarray:
     """Points whose depth along the sensor's optical axis lies in [min_range_m, max_range_m].
 
@@ -119,14 +122,18 @@ def fit_plane_ransac(
     """
     pts = np.asarray(points, dtype=np.float64)
     if not (math.isfinite(distance_m) and distance_m > 0):
-        raise SegmentationError(f"plane distance must be a positive number of metres, got {distance_m!r}")
+        raise SegmentationError(
+            f"plane distance must be a positive number of metres, got {distance_m!r}"
+        )
     if iterations < 1:
         raise SegmentationError(f"plane iterations must be >= 1, got {iterations}")
     m = len(pts)
     if m < 3:
         return None
     rng = np.random.default_rng(seed)
-    sample = pts if m <= PLANE_SCORE_SAMPLE else pts[rng.choice(m, PLANE_SCORE_SAMPLE, replace=False)]
+    sample = (
+        pts if m <= PLANE_SCORE_SAMPLE else pts[rng.choice(m, PLANE_SCORE_SAMPLE, replace=False)]
+    )
     # Hypotheses: three distinct random points each (distinct indices, not necessarily
     # distinct positions; coincident or collinear triples give a zero normal and are skipped).
     triples = _distinct_triples(rng, m, iterations)

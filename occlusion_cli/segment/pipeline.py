@@ -10,85 +10,17 @@ let later stages (normals over the filtered cloud, as CORE computes them) reuse 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any
 
 import numpy as np
 
 from occlusion_cli.cloud import PointCloud
-from occlusion_cli.errors import ConfigError
 from occlusion_cli.segment.euclidean import connected_cells, order_labels
 from occlusion_cli.segment.filters import fit_plane_ransac, range_mask, voxel_downsample
+from occlusion_cli.segment.params import SegmentParams
 
-
-@dataclasses.dataclass(frozen=True)
-class SegmentParams:
-    """Parameters of :func:`segment_cloud`; lengths in metres, sizes in input points.
-
-    - ``min_range_m``, ``max_range_m``: keep points whose depth along the sensor's optical axis
-      (z in the sensor frame) is within these limits, inclusive. Default 0.8-3.5 m, the Asus
-      Xtion's specified working range (closer returns are missing or unreliable). Tabletop
-      recordings closer than 0.8 m (the PCL milk scene: 0.5-0.8 m) need ``min_range_m=0``.
-    - ``voxel_m``: side of the voxel grid applied before plane fitting and clustering, or None
-      (default) for no downsampling. Each input point takes its voxel's label.
-    - ``remove_plane``: remove the dominant plane (the table or floor) before clustering.
-    - ``plane_distance_m``: RANSAC inlier threshold (strict). Default 0.015 m, as CORE.
-    - ``plane_iterations``: RANSAC hypotheses. Default 1000: with a plane holding 20 % of the
-      points the chance of never drawing three of its points is 0.992**1000 = 3e-4.
-    - ``seed``: RANSAC random seed; the same seed gives the same result.
-    - ``tolerance_m``: Euclidean clustering tolerance; neighbours are *strictly* closer than
-      this (PCL's radius search). Default 0.02 m: twice the Xtion's point spacing at 3.5 m
-      (about 7 mm) plus its depth noise there, so far objects do not fall apart, while
-      objects 2 cm apart stay separate.
-    - ``min_cluster_size``, ``max_cluster_size``: clusters with fewer / more input points are
-      dropped (label -1). Defaults 100 (a 10 cm object at 3.5 m still has ~200 points) and
-      75,000 (CORE's upper limit; a quarter of a VGA frame is a wall, not an object).
-      ``max_cluster_size=None`` means no upper limit. Sizes count input points, also when
-      voxel downsampling is on, so the same limits work with and without it.
-    """
-
-    min_range_m: float = 0.8
-    max_range_m: float = 3.5
-    voxel_m: float | None = None
-    remove_plane: bool = True
-    plane_distance_m: float = 0.015
-    plane_iterations: int = 1000
-    seed: int = 0
-    tolerance_m: float = 0.02
-    min_cluster_size: int = 100
-    max_cluster_size: int | None = 75_000
-
-    def __post_init__(self) -> None:
-        def positive(name: str, value: float) -> None:
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"segment: {name} must be a positive number, got {value!r}")
-
-        for name in ("min_range_m", "max_range_m"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"segment: {name} must be a number >= 0, got {value!r}")
-        if self.max_range_m <= self.min_range_m:
-            raise ConfigError(
-                f"segment: max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})"
-            )
-        if self.voxel_m is not None:
-            positive("voxel_m", self.voxel_m)
-        positive("plane_distance_m", self.plane_distance_m)
-        positive("tolerance_m", self.tolerance_m)
-        for name in ("plane_iterations", "min_cluster_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"segment: {name} must be an integer >= 1, got {value!r}")
-        if self.max_cluster_size is not None and (
-            not isinstance(self.max_cluster_size, int) or self.max_cluster_size < self.min_cluster_size
-        ):
-            raise ConfigError(
-                f"segment: max_cluster_size ({self.max_cluster_size}) must be an integer "
-                f">= min_cluster_size ({self.min_cluster_size})"
-            )
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"segment: seed must be an integer >= 0, got {self.seed!r}")
+__all__ = ["ClusterInfo", "SegmentParams", "Segmentation", "segment_cloud"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,7 +115,13 @@ def _cluster_infos(points: np.ndarray, labels: np.ndarray) -> list[ClusterInfo]:
     np.minimum.at(lo, lab, pts)
     np.maximum.at(hi, lab, pts)
     return [
-        ClusterInfo(id=i, point_count=int(counts[i]), centroid=sums[i] / counts[i], bbox_min=lo[i], bbox_max=hi[i])
+        ClusterInfo(
+            id=i,
+            point_count=int(counts[i]),
+            centroid=sums[i] / counts[i],
+            bbox_min=lo[i],
+            bbox_max=hi[i],
+        )
         for i in range(k)
     ]
 

@@ -81,7 +81,9 @@ class ScoreReport:
         return self.found[threshold] / self.n_segments if self.n_segments else float("nan")
 
     def precision(self, threshold: float) -> float:
-        return self.matched_clusters[threshold] / self.n_clusters if self.n_clusters else float("nan")
+        return (
+            self.matched_clusters[threshold] / self.n_clusters if self.n_clusters else float("nan")
+        )
 
     def f1(self, threshold: float) -> float:
         p, r = self.precision(threshold), self.recall(threshold)
@@ -93,7 +95,9 @@ class ScoreReport:
         out: dict[str, Any] = {
             "segments": self.n_segments,
             "clusters": self.n_clusters,
-            "mean_best_iou": float(np.mean([s.best_iou for s in self.segments])) if self.segments else None,
+            "mean_best_iou": float(np.mean([s.best_iou for s in self.segments]))
+            if self.segments
+            else None,
         }
         for t in THRESHOLDS:
             key = f"iou{int(round(t * 100))}"
@@ -130,7 +134,9 @@ def score_segmentation(
     bg = np.isin(truth, np.fromiter(background, dtype=np.int64))
     if merge_parts:
         truth = np.where(truth >= 10, truth // 10, truth)
-    seg_values, seg_index = np.unique(np.where(bg, np.iinfo(np.int64).min, truth), return_inverse=True)
+    seg_values, seg_index = np.unique(
+        np.where(bg, np.iinfo(np.int64).min, truth), return_inverse=True
+    )
     seg_index = seg_index.ravel()
     has_bg = bool(bg.any())
     # Segment index s in 0..S-1 for foreground points, -1 for background.
@@ -151,7 +157,9 @@ def score_segmentation(
     for s in range(n_seg):
         if n_clu and inter[:, s].max() > 0:
             c = int(np.argmax(iou[:, s]))
-            segments.append(SegmentScore(int(seg_values[s]), int(seg_sizes[s]), float(iou[c, s]), c))
+            segments.append(
+                SegmentScore(int(seg_values[s]), int(seg_sizes[s]), float(iou[c, s]), c)
+            )
         else:
             segments.append(SegmentScore(int(seg_values[s]), int(seg_sizes[s]), 0.0, -1))
     found = {t: int((iou >= t).any(axis=0).sum()) if n_clu else 0 for t in THRESHOLDS}

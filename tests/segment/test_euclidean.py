@@ -13,7 +13,9 @@ from occlusion_cli.segment import euclidean
 from occlusion_cli.segment.euclidean import euclidean_clusters
 
 
-def brute_force_labels(points: np.ndarray, tol: float, min_size: int = 1, max_size: int | None = None) -> np.ndarray:
+def brute_force_labels(
+    points: np.ndarray, tol: float, min_size: int = 1, max_size: int | None = None
+) -> np.ndarray:
     """Reference: i ~ j iff sum((p_i - p_j)**2) < tol**2 (PCL's strict radius search), chained;
     clusters outside [min_size, max_size] -> -1; numbered by size desc, ties by smallest index."""
     n = len(points)
@@ -26,7 +28,7 @@ def brute_force_labels(points: np.ndarray, tol: float, min_size: int = 1, max_si
 
     diff = points[:, None, :] - points[None, :, :]
     close = (diff * diff).sum(axis=2) < tol * tol
-    for i, j in zip(*np.nonzero(np.triu(close, 1))):
+    for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
         ri, rj = find(int(i)), find(int(j))
         if ri != rj:
             parent[max(ri, rj)] = min(ri, rj)
@@ -34,7 +36,11 @@ def brute_force_labels(points: np.ndarray, tol: float, min_size: int = 1, max_si
     members: dict[int, list[int]] = {}
     for i, r in enumerate(roots):
         members.setdefault(r, []).append(i)
-    groups = [g for g in members.values() if len(g) >= min_size and (max_size is None or len(g) <= max_size)]
+    groups = [
+        g
+        for g in members.values()
+        if len(g) >= min_size and (max_size is None or len(g) <= max_size)
+    ]
     groups.sort(key=lambda g: (-len(g), g[0]))
     labels = np.full(n, -1, dtype=np.int32)
     for k, g in enumerate(groups):
@@ -128,9 +134,7 @@ def test_chain_joins_far_ends_and_isolated_points_stay_alone():
 def test_size_limits_and_order():
     # Clusters of 1, 2 and 5 points far apart; sizes 2..4 keep only the pair.
     pts = np.array(
-        [[0, 0, 0]]
-        + [[10, 0, 0], [10.001, 0, 0]]
-        + [[20 + 0.001 * i, 0, 0] for i in range(5)],
+        [[0, 0, 0]] + [[10, 0, 0], [10.001, 0, 0]] + [[20 + 0.001 * i, 0, 0] for i in range(5)],
         dtype=float,
     )
     assert list(euclidean_clusters(pts, 0.01, 2, 4)) == [-1, 0, 0, -1, -1, -1, -1, -1]

@@ -10,7 +10,9 @@ from occlusion_cli.segment.filters import fit_plane_ransac, range_mask, voxel_do
 
 
 def test_range_mask_inclusive_limits_and_nan():
-    pts = np.array([[0, 0, 0.79], [0, 0, 0.8], [1, 2, 2.0], [0, 0, 3.5], [0, 0, 3.51], [0, np.nan, 1.0]])
+    pts = np.array(
+        [[0, 0, 0.79], [0, 0, 0.8], [1, 2, 2.0], [0, 0, 3.5], [0, 0, 3.51], [0, np.nan, 1.0]]
+    )
     assert list(range_mask(pts, 0.8, 3.5)) == [False, True, True, True, False, False]
 
 
@@ -38,7 +40,9 @@ def test_voxel_downsample_centroids_by_hand():
     )
     centroids, voxel_of = voxel_downsample(pts, 0.05)
     assert list(voxel_of) == [0, 0, 1, 2, 2]
-    np.testing.assert_allclose(centroids, [[0.02, 0.01, 0.015], [-0.01, 0.0, 0.0], [0.065, 0.02, 0.005]])
+    np.testing.assert_allclose(
+        centroids, [[0.02, 0.01, 0.015], [-0.01, 0.0, 0.0], [0.065, 0.02, 0.005]]
+    )
     with pytest.raises(SegmentationError):
         voxel_downsample(pts, 0.0)
 

@@ -12,7 +12,7 @@ from occlusion_cli.segment import SegmentParams, segment_cloud
 
 
 def _grid(lo, hi, step=0.01):
-    axes = [np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi)]
+    axes = [np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi, strict=True)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
@@ -65,7 +65,9 @@ def test_generated_scene_clusters_are_the_objects():
 
 def test_near_range_zero_keeps_the_near_blob():
     cloud, idx = make_scene()
-    seg = segment_cloud(cloud, SegmentParams(min_range_m=0.0, tolerance_m=0.02, min_cluster_size=50))
+    seg = segment_cloud(
+        cloud, SegmentParams(min_range_m=0.0, tolerance_m=0.02, min_cluster_size=50)
+    )
     assert len(seg.clusters) == 4
     assert len(set(seg.labels[idx["near"]])) == 1 and seg.labels[idx["near"][0]] >= 0
 
@@ -74,7 +76,9 @@ def test_near_range_zero_keeps_the_near_blob():
 def test_voxel_labels_map_back_to_every_point(voxel_m):
     cloud, idx = make_scene()
     plain = segment_cloud(cloud, SegmentParams(tolerance_m=0.025, min_cluster_size=50))
-    voxel = segment_cloud(cloud, SegmentParams(tolerance_m=0.025, min_cluster_size=50, voxel_m=voxel_m))
+    voxel = segment_cloud(
+        cloud, SegmentParams(tolerance_m=0.025, min_cluster_size=50, voxel_m=voxel_m)
+    )
     assert voxel.labels.shape == (len(cloud),)
     # Objects are far apart compared with the voxel size: same partition of the input points.
     np.testing.assert_array_equal(voxel.labels, plain.labels)
@@ -83,7 +87,9 @@ def test_voxel_labels_map_back_to_every_point(voxel_m):
 
 def test_without_plane_removal_the_wall_is_a_cluster():
     cloud, idx = make_scene()
-    seg = segment_cloud(cloud, SegmentParams(remove_plane=False, tolerance_m=0.02, min_cluster_size=50))
+    seg = segment_cloud(
+        cloud, SegmentParams(remove_plane=False, tolerance_m=0.02, min_cluster_size=50)
+    )
     assert seg.plane_coefficients is None and not seg.plane_mask.any()
     np.testing.assert_array_equal(seg.cluster_indices(0), idx["plane"])
 
@@ -113,7 +119,11 @@ def core_milk_ious(seg, shared_reference) -> tuple[list[float], list[int]]:
     """Per cluster, the best IoU (on organized pixel indices) with one of CORE's clusters, and
     which of CORE's clusters that is."""
     ref = [
-        set(np.loadtxt(shared_reference(f"core_milk/milk_default_c{k}.pixels.txt"), dtype=np.int64).tolist())
+        set(
+            np.loadtxt(
+                shared_reference(f"core_milk/milk_default_c{k}.pixels.txt"), dtype=np.int64
+            ).tolist()
+        )
         for k in range(3)
     ]
     assert [len(r) for r in ref] == [13_354, 13_272, 10_426]
@@ -134,6 +144,8 @@ def test_milk_scene_matches_core(seed, shared_data, shared_reference):
     seg = segment_cloud(cloud, SegmentParams(seed=seed, **CORE_MILK))
     assert len(seg.clusters) == 3
     ious, which = core_milk_ious(seg, shared_reference)
-    print(f"seed {seed}: cluster sizes {[c.point_count for c in seg.clusters]}, IoU with CORE {ious}")
+    print(
+        f"seed {seed}: cluster sizes {[c.point_count for c in seg.clusters]}, IoU with CORE {ious}"
+    )
     assert min(ious) >= 0.97
     assert sorted(which) == [0, 1, 2]  # each of CORE's clusters matched by a different one

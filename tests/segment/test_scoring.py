@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -41,7 +43,7 @@ def test_combine_is_a_micro_average():
     both = combine_reports([a, b])
     assert both.n_segments == 8 and both.recall(0.5) == 0.5
     assert both.precision(0.5) == 0.75 and both.merges == 1
-    assert b.to_dict()["iou50"]["precision"] != b.to_dict()["iou50"]["precision"]  # NaN: no clusters
+    assert math.isnan(b.precision(0.5))  # no clusters: precision undefined
 
 
 def test_parse_label_set():
