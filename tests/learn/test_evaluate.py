@@ -1,0 +1,92 @@
+"""Metrics by hand, protocols on synthetic groups, and leave-one-scene-out on real mOSD scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from occlusion_cli.features.covariance import DescriptorConfig
+from occlusion_cli.features.normals import NormalParams
+from occlusion_cli.learn.dataset import DescriptorTable, load_dataset
+from occlusion_cli.learn.evaluate import (
+    classification_metrics,
+    cross_validate,
+    write_confusion_csv,
+    write_confusion_png,
+)
+
+BOX_SCENES = [0, 5, 10]  # mOSD learn 0-16: boxes
+CYLINDER_SCENES = [33, 38, 40, 44]  # mOSD learn 33-44: cylindric objects
+
+
+def test_metrics_by_hand():
+    y_true = ["a", "a", "a", "b", "b", "c"]
+    y_pred = ["a", "a", "b", "b", "c", "c"]
+    m = classification_metrics(np.array(y_true), np.array(y_pred))
+    assert m["confusion_matrix"] == [[2, 1, 0], [0, 1, 1], [0, 0, 1]]
+    assert m["accuracy"] == pytest.approx(4 / 6)
+    assert m["per_class"]["a"] == {"precision": 1.0, "recall": pytest.approx(2 / 3), "f1": pytest.approx(0.8), "support": 3}
+    assert m["per_class"]["b"]["precision"] == pytest.approx(0.5)
+    assert m["balanced_accuracy"] == pytest.approx((2 / 3 + 1 / 2 + 1) / 3)
+    assert m["majority_baseline"] == pytest.approx(0.5)
+
+
+def leaky_table(seed: int = 0) -> DescriptorTable:
+    """Each group is one 'object' whose samples are near-duplicates; classes barely differ
+    between objects. k-fold sees every object in training, leave-one-group-out does not."""
+    rng = np.random.default_rng(seed)
+    vecs, classes, groups = [], [], []
+    for g in range(12):
+        centre = rng.normal(0, 1, 6)
+        for _ in range(8):
+            vecs.append(centre + rng.normal(0, 0.01, 6))
+            classes.append("even" if g % 2 == 0 else "odd")
+            groups.append(f"obj{g}")
+    n = len(vecs)
+    return DescriptorTable(np.asarray(vecs), np.asarray(classes), np.asarray(groups),
+                           np.array([f"s{i}" for i in range(n)]), np.array(["mem"] * n))
+
+
+def test_grouped_protocol_exposes_what_kfold_hides(tmp_path):
+    table = leaky_table()
+    kfold = cross_validate(table, "kfold", C=100.0, gamma=1.0)
+    grouped = cross_validate(table, "group", C=100.0, gamma=1.0)
+    assert kfold["accuracy"] > 0.95  # memorised near-duplicates
+    assert grouped["accuracy"] < 0.8  # labels are random per object: no real signal
+    assert grouped["n_folds"] == 12 and grouped["protocol"] == "leave-one-group-out"
+    write_confusion_csv(grouped, tmp_path / "cm.csv")
+    lines = (tmp_path / "cm.csv").read_text().splitlines()
+    assert lines[0] == "true\\predicted,even,odd"
+    assert sum(int(v) for line in lines[1:] for v in line.split(",")[1:]) == 96
+    write_confusion_png(grouped, tmp_path / "cm.png")
+    assert (tmp_path / "cm.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def mosd_manifest(tmp_path, shared_data) -> str:
+    lines = ['object_labels = "mosd"']
+    for scenes, cls in [(BOX_SCENES, "box"), (CYLINDER_SCENES, "cylinder")]:
+        for s in scenes:
+            lines += ["[[scene]]", f'file = "{shared_data(f"mosd/learn{s}.pcd")}"', f'class = "{cls}"']
+    path = tmp_path / "mosd.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_mosd_boxes_against_cylinders_leave_one_scene_out(tmp_path, shared_data):
+    manifest = mosd_manifest(tmp_path, shared_data)
+    results = {}
+    for name, features in [("with colour", "xyz,rgb,normals"), ("without colour", "xyz,normals")]:
+        config = DescriptorConfig(features=features, normals=NormalParams(method="hybrid", radius_m=0.03, k=30))
+        table = load_dataset(manifest, config)
+        assert table.class_counts() == {"box": 6, "cylinder": 15}  # ground-truth objects of these scenes
+        report = cross_validate(table, "group")  # nested grid search inside each training part
+        results[name] = report
+        print(f"\nmOSD box vs cylinder, leave-one-scene-out ({name}): accuracy {report['accuracy']:.3f}, "
+              f"balanced {report['balanced_accuracy']:.3f}, majority baseline {report['majority_baseline']:.3f}, "
+              f"{report['n_folds']} scenes")
+    for report in results.values():
+        assert report["n_folds"] == 7
+        assert report["accuracy"] > report["majority_baseline"] + 0.1
+        assert report["balanced_accuracy"] > 0.75  # chance is 0.5
