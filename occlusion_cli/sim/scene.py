@@ -161,6 +161,24 @@ def _min_gap_to(fp: np.ndarray, others: Sequence[np.ndarray]) -> float:
     return min((polygon_gap(fp, o) for o in others), default=math.inf)
 
 
+def _clear(fp: np.ndarray, others: Sequence[np.ndarray], wanted_m: float) -> bool:
+    """True if ``fp`` is at least ``wanted_m`` from every polygon in ``others``.
+
+    Bounding circles first (their gap is also a lower bound of the distance), SAT only for
+    the near ones.
+    """
+    c = fp.mean(axis=0)
+    r = float(np.linalg.norm(fp - c, axis=1).max())
+    for o in others:
+        co = o.mean(axis=0)
+        ro = float(np.linalg.norm(o - co, axis=1).max())
+        if float(np.linalg.norm(c - co)) - r - ro >= wanted_m:
+            continue
+        if polygon_gap(fp, o) < wanted_m:
+            return False
+    return True
+
+
 def _footprint_at(obj: ObjectInstance, x: float, y: float, yaw: float) -> np.ndarray:
     pose = yaw_pose(x, y, yaw)
     return obj.mesh.footprint() @ pose[:2, :2].T + pose[:2, 3]
@@ -223,16 +241,16 @@ def place_cluster(
             target = np.mean(positions, axis=0)
             direction = np.array([math.cos(theta), math.sin(theta)])
             # March in from far away, then bisect the last step to the wanted gap.
-            step = 0.01
+            step = 0.02
             reach = max(float(np.linalg.norm(f - target, axis=1).max()) for f in placed_fps)
             own = float(np.linalg.norm(objects[i].mesh.footprint(), axis=1).max()) + float(np.linalg.norm(offsets[i]))
             t = reach + own + gaps[i] + 2 * step
-            while t > 0 and _min_gap_to(fp_at(i, *(target + direction * (t - step))), placed_fps) >= gaps[i]:
+            while t > 0 and _clear(fp_at(i, *(target + direction * (t - step))), placed_fps, gaps[i]):
                 t -= step
             lo, hi = t - step, t  # gap(hi) >= wanted, gap(lo) < wanted
-            for _ in range(20):
+            for _ in range(16):
                 mid = (lo + hi) / 2
-                if _min_gap_to(fp_at(i, *(target + direction * mid)), placed_fps) >= gaps[i]:
+                if _clear(fp_at(i, *(target + direction * mid)), placed_fps, gaps[i]):
                     hi = mid
                 else:
                     lo = mid
@@ -255,26 +273,34 @@ def place_cluster(
             while _min_gap_to(fp_at(i, *positions[i]), [fp_at(j, *positions[j]) for j in range(i)]) < gaps[i] - 1e-9:
                 positions = positions[:i] + [(x, y + 0.002) for x, y in positions[i:]]
     elif layout == "ring":
-        radius = 0.05
         angles = np.arange(n) * 2 * math.pi / max(n, 1)
-        while True:
-            pts = [(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]
-            fps = [fp_at(i, *pts[i]) for i in range(n)]
-            ok = all(
-                polygon_gap(fps[i], fps[j]) >= max(gaps[i], gaps[j])
-                for i in range(n) for j in range(i + 1, n)
-            )
-            if ok or n < 2:
-                break
-            radius += 0.005
-        positions = pts
+
+        def ring_at(radius: float) -> list[tuple[float, float]]:
+            return [(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]
+
+        def ring_ok(radius: float) -> bool:
+            fps = [fp_at(i, *p) for i, p in enumerate(ring_at(radius))]
+            return all(_clear(fps[i], fps[:i], max(gaps[: i + 1])) for i in range(1, n))
+
+        # Grow until feasible, then bisect down (the last feasible radius is kept).
+        hi = 0.05
+        while n > 1 and not ring_ok(hi):
+            hi *= 1.5
+        lo = hi / 1.5 if n > 1 and hi > 0.05 else 0.0
+        for _ in range(14 if n > 1 else 0):
+            mid = (lo + hi) / 2
+            if ring_ok(mid):
+                hi = mid
+            else:
+                lo = mid
+        positions = ring_at(hi)
     else:  # scatter
         for i in range(n):
             for _attempt in range(2000):
                 r = spread_m * math.sqrt(rng.uniform())
                 a = rng.uniform(-math.pi, math.pi)
                 p = (cx + r * math.cos(a), cy + r * math.sin(a))
-                if _min_gap_to(fp_at(i, *p), placed_fps) >= gaps[i]:
+                if _clear(fp_at(i, *p), placed_fps, gaps[i]):
                     break
             else:
                 raise ConfigError(f"cannot scatter {n} objects {spacing_m} m apart within {spread_m} m")

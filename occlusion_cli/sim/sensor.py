@@ -13,8 +13,9 @@ Depth, in this order (each step is why real Xtion frames look the way they do):
 3. axial noise, Gaussian with sigma_z = a + b (z - z0)^2, a = 0.0012 m, b = 0.0019 m^-1,
    z0 = 0.4 m (Nguyen, Izadi and Lovell 2012);
 4. disparity quantisation: the sensor measures disparity d = fx * baseline / z in steps of
-   ``disparity_step_px`` (1/8 pixel, baseline 0.075 m, as Kinect-class devices), so the depth
-   step grows as z^2 / (fx * baseline) * step (about 2.9 mm at 1 m, 2.6 cm at 3 m at VGA);
+   ``disparity_step_px`` (1/8 pixel, baseline 0.075 m, as Kinect-class devices) on its native
+   640-pixel-wide depth image (fx = 577.3 px, whatever output resolution is chosen), so the
+   depth step grows as z^2 / (fx * baseline) * step: 2.9 mm at 1 m, 1.2 cm at 2 m, 2.6 cm at 3 m;
 5. measured depth outside 0.8-3.5 m -> NaN.
 
 Colour is the surface texture times Lambertian shading from a light at the camera, plus
@@ -144,6 +145,7 @@ class XtionSensor:
     noise_z0_m: float = 0.4
     baseline_m: float = 0.075
     disparity_step_px: float = 0.125
+    native_width_px: int = 640
     dropout: float = 0.003
     grazing_cos: float = 0.08
     color_noise: float = 3.0
@@ -183,9 +185,16 @@ class XtionSensor:
         """Axial noise standard deviation (metres) at depth ``z_m`` (Nguyen et al. 2012)."""
         return self.noise_a_m + self.noise_b_per_m * (np.asarray(z_m) - self.noise_z0_m) ** 2
 
+    @property
+    def disparity_fx(self) -> float:
+        """Focal length (pixels) of the native ``native_width_px`` depth image, in which the
+        disparity is measured: quantisation does not change when a lower output resolution
+        is chosen for speed."""
+        return (self.native_width_px / 2) / math.tan(math.radians(self.hfov_deg) / 2)
+
     def depth_step_m(self, z_m: np.ndarray) -> np.ndarray:
-        """Depth quantisation step (metres) at depth ``z_m``: z^2 step / (fx baseline)."""
-        return np.asarray(z_m) ** 2 * self.disparity_step_px / (self.fx * self.baseline_m)
+        """Depth quantisation step (metres) at depth ``z_m``: z^2 step / (fx_native baseline)."""
+        return np.asarray(z_m) ** 2 * self.disparity_step_px / (self.disparity_fx * self.baseline_m)
 
     def pixel_directions(self) -> np.ndarray:
         """(H*W, 3) ray directions in the optical frame with z = 1, row-major."""
@@ -246,7 +255,7 @@ class XtionSensor:
 
         z = z_true + self.sigma_z_m(z_true) * gauss[hi]
         if self.disparity_step_px > 0:
-            fb = self.fx * self.baseline_m
+            fb = self.disparity_fx * self.baseline_m
             with np.errstate(divide="ignore"):
                 q = np.round(fb / z / self.disparity_step_px) * self.disparity_step_px
                 z = np.where(q > 0, fb / q, np.inf)
