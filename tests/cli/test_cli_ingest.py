@@ -1,0 +1,251 @@
+"""`occlude ingest` end to end: PCD frames + poses.csv from MCAP recordings, read back through
+the PCD reader, the poses reader and the frames entry point; flags, refusals, --skip-bad.
+
+Truths: the real Ouster recording's known layout and tf_static, and hand-computed odometry
+poses of a generated ROS 2 recording.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from occlusion_cli.cli.main import cli
+from occlusion_cli.io.frames import open_frames
+from occlusion_cli.io.mcap import MCAPReader
+from occlusion_cli.io.pcd import read_pcd
+from occlusion_cli.io.poses import read_poses
+
+PC2 = """std_msgs/Header header
+uint32 height
+uint32 width
+PointField[] fields
+bool    is_bigendian
+uint32  point_step
+uint32  row_step
+uint8[] data
+bool is_dense
+================================================================================
+MSG: sensor_msgs/PointField
+string name
+uint32 offset
+uint8  datatype
+uint32 count
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+ODOM = """std_msgs/Header header
+string child_frame_id
+geometry_msgs/PoseWithCovariance pose
+geometry_msgs/TwistWithCovariance twist
+================================================================================
+MSG: geometry_msgs/PoseWithCovariance
+Pose pose
+float64[36] covariance
+================================================================================
+MSG: geometry_msgs/Pose
+Point position
+Quaternion orientation
+================================================================================
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w
+================================================================================
+MSG: geometry_msgs/TwistWithCovariance
+Twist twist
+float64[36] covariance
+================================================================================
+MSG: geometry_msgs/Twist
+Vector3 linear
+Vector3 angular
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+TWIST_STAMPED = """std_msgs/Header header
+geometry_msgs/Twist twist
+================================================================================
+MSG: geometry_msgs/Twist
+Vector3 linear
+Vector3 angular
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+FIELDS = [{"name": c, "offset": 4 * i, "datatype": 7, "count": 1} for i, c in enumerate("xyz")]
+S = 10**9
+
+
+def _stamp(t: int) -> dict:
+    return {"sec": t // S, "nanosec": t % S}
+
+
+def _cloud_msg(t: int, n: int, seed: int, frame: str = "base_link", short: bool = False) -> dict:
+    pts = np.random.default_rng(seed).normal(size=(n, 3)).astype("<f4")
+    data = pts.tobytes()[: -12 if short else None]
+    return {"header": {"stamp": _stamp(t), "frame_id": frame}, "height": 1, "width": n, "fields": FIELDS,
+            "is_bigendian": False, "point_step": 12, "row_step": 12 * n, "data": data, "is_dense": True}
+
+
+def _recording(path: Path, *, clouds: int = 6, bad: int | None = None, second_topic: bool = False) -> None:
+    """Clouds every second from t = 1 s on /points (frame base_link), odometry odom <- base_link
+    at 0.5 s steps moving 1 m/s along x with yaw = 0.1 rad/s * t, TwistStamped commands."""
+    from mcap_ros2.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        pc = w.register_msgdef("sensor_msgs/msg/PointCloud2", PC2)
+        odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOM)
+        cmd = w.register_msgdef("geometry_msgs/msg/TwistStamped", TWIST_STAMPED)
+        zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+        for k in range(2 * clouds + 3):
+            t = k * S // 2
+            yaw = 0.1 * t / S
+            w.write_message("/odom", odom, {
+                "header": {"stamp": _stamp(t), "frame_id": "odom"}, "child_frame_id": "base_link",
+                "pose": {"pose": {"position": {"x": t / S, "y": 0.0, "z": 0.0},
+                                  "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}},
+                         "covariance": [0.0] * 36},
+                "twist": {"twist": {"linear": zero, "angular": zero}, "covariance": [0.0] * 36}}, log_time=t)
+            w.write_message("/cmd_vel", cmd, {"header": {"stamp": _stamp(t), "frame_id": ""},
+                                              "twist": {"linear": {"x": 1.0, "y": 0.0, "z": 0.0},
+                                                        "angular": {"x": 0.0, "y": 0.0, "z": 0.1 * k}}}, log_time=t)
+        for k in range(clouds):
+            t = (k + 1) * S
+            w.write_message("/points", pc, _cloud_msg(t, 50 + k, k, short=(k == bad)), log_time=t)
+            if second_topic:
+                w.write_message("/other", pc, _cloud_msg(t, 10, k), log_time=t)
+        w.finish()
+
+
+def _run(*args: str) -> tuple[int, str, str]:
+    result = CliRunner().invoke(cli, list(args), catch_exceptions=False)
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_ingest_real_ouster_recording(tmp_path: Path, shared_data) -> None:
+    src = shared_data("mcap/ouster_os1_64_ros1.mcap")
+    out = tmp_path / "frames"
+    code, stdout, _ = _run("ingest", str(src), "--out", str(out))
+    assert code == 0
+    summary = json.loads(stdout)
+    assert summary["frames"] == 2 and summary["poses"] == 2 and summary["topic"] == "/os1_cloud_node/points"
+    originals = list(MCAPReader(src))
+    for k, original in enumerate(originals):
+        frame = read_pcd(out / f"{k:06d}.pcd")
+        assert frame.shape == (64, 2048)
+        np.testing.assert_array_equal(frame.points, original.points)
+        for name, values in original.fields.items():
+            np.testing.assert_array_equal(frame.fields[name], values)
+    table = read_poses(out / "poses.csv")
+    assert table.frames == ["000000.pcd", "000001.pcd"]
+    assert table.stamps_ns.tolist() == [c.stamp_ns for c in originals]
+    # no base_link in this recording: the lidar frame's pose, 180 deg about z, is used
+    np.testing.assert_allclose(table.poses[:, 2], math.pi)
+    # the folder reads back with the full world <- lidar transform
+    again = list(open_frames(out))
+    np.testing.assert_allclose(again[0].world_pose, originals[0].world_pose, atol=1e-12)
+
+
+def test_ingest_poses_commands_window_and_every(tmp_path: Path) -> None:
+    rec = tmp_path / "run.mcap"
+    _recording(rec)
+    out = tmp_path / "out"
+    code, stdout, _ = _run("ingest", str(rec), "--out", str(out), "--start", "1.5s", "--end", str(6 * S), "--every", "2")
+    assert code == 0, stdout
+    assert json.loads(stdout)["frames"] == 2  # clouds at 2, 3, 4, 5 s; every 2nd -> 2 s and 4 s
+    table = read_poses(out / "poses.csv")
+    assert table.stamps_ns.tolist() == [2 * S, 4 * S]
+    np.testing.assert_allclose(table.poses, [[2.0, 0.0, 0.2], [4.0, 0.0, 0.4]], atol=1e-12)
+    assert table.v.tolist() == [1.0, 1.0]
+    np.testing.assert_allclose(table.omega, [0.1 * 4, 0.1 * 8])  # command k is issued at k/2 s
+    assert len(read_pcd(out / "000001.pcd")) == 50 + 3
+
+
+def test_refuses_existing_output_and_picks_topics(tmp_path: Path) -> None:
+    rec = tmp_path / "two.mcap"
+    _recording(rec, clouds=2, second_topic=True)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["ingest", str(rec), "--out", str(out)])
+    assert result.exit_code == 2 and "/other, /points" in result.stderr
+    assert _run("ingest", str(rec), "--out", str(out), "--topic", "/other")[0] == 0
+    code, _, stderr = _run("ingest", str(rec), "--out", str(out), "--topic", "/points")
+    assert code == 1 and "use --overwrite" in stderr
+    code, stdout, _ = _run("ingest", str(rec), "--out", str(out), "--topic", "/points", "--overwrite")
+    assert code == 0 and json.loads(stdout)["frames"] == 2
+    assert len(read_pcd(out / "000000.pcd")) == 50
+    code, _, stderr = _run("ingest", str(rec), "--out", str(out), "--topic", "/nope", "--overwrite")
+    assert code == 1 and "no topic /nope" in stderr
+
+
+def test_skip_bad_reports_and_goes_on(tmp_path: Path) -> None:
+    rec = tmp_path / "bad.mcap"
+    _recording(rec, clouds=4, bad=2)
+    code, _, stderr = _run("ingest", str(rec), "--out", str(tmp_path / "a"))
+    assert code == 1
+    assert "/points message #2: bad point cloud: data holds" in stderr
+    assert len(stderr.strip().splitlines()) == 1  # one clean line, no traceback
+    code, stdout, _ = _run("ingest", str(rec), "--out", str(tmp_path / "b"), "--skip-bad")
+    assert code == 0
+    summary = json.loads(stdout)
+    assert summary["frames"] == 3
+    assert [(s["topic"], s["index"]) for s in summary["skipped"]] == [("/points", 2)]
+
+
+def test_bad_time_flag_is_a_usage_error(tmp_path: Path) -> None:
+    rec = tmp_path / "run.mcap"
+    _recording(rec, clouds=1)
+    result = CliRunner().invoke(cli, ["ingest", str(rec), "--out", str(tmp_path / "o"), "--start", "soon"])
+    assert result.exit_code == 2 and "--start" in result.stderr
+
+
+def test_info_describes_an_mcap(tmp_path: Path) -> None:
+    rec = tmp_path / "run.mcap"
+    _recording(rec, clouds=3)
+    code, stdout, _ = _run("info", str(rec))
+    assert code == 0
+    (record,) = json.loads(stdout)
+    topics = {t["topic"]: t for t in record["topics"]}
+    assert topics["/points"]["messages"] == 3 and topics["/odom"]["messages"] == 9
+    assert [f["name"] for f in topics["/points"]["fields"]] == ["x", "y", "z"]
+    assert record["point_cloud_topics"] == ["/points"] and record["duration_s"] == pytest.approx(4.0)
+    assert _run("info", str(rec), "--table")[0] == 0
+
