@@ -138,7 +138,7 @@ XYZI_FIELDS = [
 def _xyzi_blob(points: np.ndarray, intensity: np.ndarray, bigendian: bool = False, step: int = 20) -> bytes:
     order = ">" if bigendian else "<"
     out = bytearray()
-    for p, i in zip(points, intensity):
+    for p, i in zip(points, intensity, strict=True):
         rec = bytearray(b"\x55" * step)
         struct.pack_into(order + "fff", rec, 0, *p)
         struct.pack_into(order + "H", rec, 16, int(i))
@@ -208,7 +208,7 @@ def _write_ros2(path: Path, clouds: list[tuple[int, dict]], *, tf=(), tf_static=
                 parent, child, trans, yaw = item
                 msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": parent},
                        "child_frame_id": child,
-                       "pose": {"pose": {"position": dict(zip("xyz", trans)), "orientation": _yaw_quat(yaw)},
+                       "pose": {"pose": {"position": dict(zip("xyz", trans, strict=True)), "orientation": _yaw_quat(yaw)},
                                 "covariance": [0.0] * 36},
                        "twist": {"twist": {"linear": {"x": 0, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": 0}},
                                  "covariance": [0.0] * 36}}
@@ -227,7 +227,7 @@ def _write_ros2(path: Path, clouds: list[tuple[int, dict]], *, tf=(), tf_static=
 def _tf(t: int, parent: str, child: str, trans, yaw: float) -> dict:
     return {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": parent},
             "child_frame_id": child,
-            "transform": {"translation": dict(zip("xyz", trans)), "rotation": _yaw_quat(yaw)}}
+            "transform": {"translation": dict(zip("xyz", trans, strict=True)), "rotation": _yaw_quat(yaw)}}
 
 
 # ------------------------------------------------------------------------------------------
