@@ -20,6 +20,10 @@ from occlusion_cli.errors import OccludeError
 
 # name -> "module:attribute". Each subcommand lives in its own module under occlusion_cli.cli.
 SUBCOMMANDS: dict[str, str] = {
+    "classify": "occlusion_cli.cli.classify:classify",
+    "describe": "occlusion_cli.cli.describe:describe",
+    "evaluate": "occlusion_cli.cli.evaluate:evaluate",
+    "train": "occlusion_cli.cli.train:train",
     "batch": "occlusion_cli.cli.batch:batch",
     "info": "occlusion_cli.cli.info:info",
     "ingest": "occlusion_cli.cli.ingest:ingest",

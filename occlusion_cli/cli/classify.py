@@ -1,0 +1,106 @@
+"""`occlude classify MODEL FRAME... --out DIR`: segment frames and name every segment.
+
+Per frame: Euclidean segmentation (the options of `occlude segment`), normals once over the
+filtered cloud (in range, plane removed), one covariance descriptor per cluster, then the
+SVM's label and class probabilities. Prints JSON (per frame, per segment: id, point count,
+centroid, class, probability of that class, probabilities of all classes) and writes
+``<name>.classified.pcd`` with every input field plus int32 ``cluster`` (-1 = none) and int32
+``class`` (index into the model's classes, listed in the JSON; -1 = not classified).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from occlusion_cli.cli.describe import check_writable
+from occlusion_cli.segment.params import SegmentParams
+
+log = logging.getLogger(__name__)
+_D = SegmentParams()
+
+
+@click.command("classify")
+@click.argument("model_path", metavar="MODEL", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("files", metavar="FRAME...", nargs=-1, required=True,
+                type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Directory for <name>.classified.pcd files.")
+@click.option("--min-range", type=click.FloatRange(min=0), default=_D.min_range_m, show_default=True,
+              help="Near limit along the optical axis, metres (tabletop scenes closer than 0.8 m need 0).")
+@click.option("--max-range", type=click.FloatRange(min=0, min_open=True), default=_D.max_range_m,
+              show_default=True, help="Far limit along the optical axis, metres.")
+@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Voxel side for segmentation, metres (descriptors always use every point).")
+@click.option("--plane/--no-plane", "remove_plane", default=True, show_default=True,
+              help="Remove the dominant plane before clustering.")
+@click.option("--plane-distance", type=click.FloatRange(min=0, min_open=True), default=_D.plane_distance_m,
+              show_default=True, help="RANSAC inlier threshold, metres.")
+@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=_D.tolerance_m,
+              show_default=True, help="Clustering tolerance, metres.")
+@click.option("--min-size", type=click.IntRange(min=1), default=_D.min_cluster_size, show_default=True,
+              help="Smallest cluster, points.")
+@click.option("--max-size", type=click.IntRange(min=0), default=_D.max_cluster_size, show_default=True,
+              help="Largest cluster, points (0 = no limit).")
+@click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, min_range: float, max_range: float,
+             voxel: float | None, remove_plane: bool, plane_distance: float, tolerance: float,
+             min_size: int, max_size: int, overwrite: bool) -> None:
+    """Segment each FRAME and label every segment with MODEL's classes and probabilities."""
+    import time
+
+    import numpy as np
+
+    from occlusion_cli.cli.output import echo_json
+    from occlusion_cli.errors import ConfigError
+    from occlusion_cli.features.covariance import describe
+    from occlusion_cli.io.pcd import read_pcd, write_pcd
+    from occlusion_cli.learn.modelfile import load_model
+    from occlusion_cli.segment import segment_cloud
+
+    outputs = [out_dir / f"{f.stem}.classified.pcd" for f in files]
+    for path in outputs:
+        check_writable(path, overwrite)
+    try:
+        params = SegmentParams(min_range_m=min_range, max_range_m=max_range, voxel_m=voxel,
+                               remove_plane=remove_plane, plane_distance_m=plane_distance, tolerance_m=tolerance,
+                               min_cluster_size=min_size, max_cluster_size=max_size or None)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc)) from None
+    trained = load_model(model_path)
+    est = trained.estimator
+    classes = [str(c) for c in est.classes_.tolist()]
+    frames = []
+    for source, target in zip(files, outputs, strict=True):
+        start = time.perf_counter()
+        cloud = read_pcd(source)
+        seg = segment_cloud(cloud, params)
+        ids, vectors = describe(cloud, seg.labels, trained.descriptor, normal_support=seg.kept, skip_small=True)
+        segments = []
+        class_of_point = np.full(len(cloud), -1, dtype=np.int32)
+        if len(ids):
+            predicted = est.predict(vectors)
+            proba = est.predict_proba(vectors) if hasattr(est, "prob_a_") else None
+            for row, seg_id in enumerate(ids.tolist()):
+                index = seg.cluster_indices(seg_id)
+                cls = str(predicted[row])
+                class_of_point[index] = classes.index(cls)
+                pts = cloud.points[index].astype(np.float64)
+                pts = pts[np.all(np.isfinite(pts), axis=1)]
+                entry = {"id": int(seg_id), "n_points": int(len(index)), "centroid_m": pts.mean(axis=0),
+                         "class": cls}
+                if proba is not None:
+                    entry["probability"] = float(proba[row, classes.index(cls)])
+                    entry["probabilities"] = dict(zip(classes, proba[row].tolist(), strict=True))
+                segments.append(entry)
+        skipped = sorted(set(range(len(seg.clusters))) - set(ids.tolist()))
+        if skipped:
+            log.warning("%s: clusters %s have too few valid points to describe", source, skipped)
+        labelled = cloud.with_fields(cluster=seg.labels.astype(np.int32), **{"class": class_of_point})
+        write_pcd(target, labelled)
+        frames.append({"file": str(source), "out": str(target), "n_clusters": len(seg.clusters),
+                       "unclassified_clusters": skipped, "segments": segments,
+                       "seconds": round(time.perf_counter() - start, 3)})
+    echo_json({"model": str(model_path), "classes": classes, "frames": frames})

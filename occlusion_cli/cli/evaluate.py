@@ -1,0 +1,71 @@
+"""`occlude evaluate MODEL DATASET --out DIR`: accuracy, per-class precision/recall/F1 and the
+confusion matrix (JSON, CSV and PNG).
+
+Protocols: ``held-out`` (default: the trained model on DATASET, which it must not have seen),
+``group`` (leave-one-instance-out / leave-one-scene-out cross-validation of the model's
+configuration on DATASET) and ``kfold``. Cross-validation reuses the model's descriptor
+settings and its C and gamma, or re-runs the grid search inside every training part with
+``--search``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from occlusion_cli.cli.describe import check_writable
+
+
+@click.command("evaluate")
+@click.argument("model_path", metavar="MODEL", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("dataset", type=click.Path(exists=True, path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Directory for metrics.json, confusion.csv and confusion.png.")
+@click.option("--protocol", type=click.Choice(["held-out", "group", "kfold"]), default="held-out",
+              show_default=True, help="held-out test set, leave-one-group-out, or stratified k-fold.")
+@click.option("--k", type=click.IntRange(min=2), default=5, show_default=True, help="Folds for kfold.")
+@click.option("--search", is_flag=True, help="Cross-validation: grid-search C and gamma in every "
+              "training part instead of using the model's.")
+@click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: int, search: bool,
+             overwrite: bool) -> None:
+    """Score MODEL (or its configuration) on the labelled DATASET."""
+    from occlusion_cli.cli.output import echo_json, to_json
+    from occlusion_cli.errors import DatasetError
+    from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.learn.dataset import load_dataset
+    from occlusion_cli.learn.evaluate import (
+        cross_validate,
+        evaluate_model,
+        write_confusion_csv,
+        write_confusion_png,
+    )
+    from occlusion_cli.learn.modelfile import load_model
+
+    outputs = {name: out_dir / name for name in ("metrics.json", "confusion.csv", "confusion.png")}
+    for path in outputs.values():
+        check_writable(path, overwrite)
+    trained = load_model(model_path)
+    table = load_dataset(dataset, trained.descriptor)
+    est = trained.estimator
+    try:
+        if protocol == "held-out":
+            report = evaluate_model(est, table)
+        else:
+            report = cross_validate(
+                table, "group" if protocol == "group" else "kfold", k=k,
+                C=None if search else est.C, gamma=None if search else est.gamma_,
+                class_weight=est.class_weight,
+            )
+    except ValueError as exc:
+        raise DatasetError(dataset, f"cannot evaluate: {exc}") from None
+    report.update({"model": str(model_path), "dataset": str(dataset)})
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(outputs["metrics.json"], to_json(report) + "\n")
+    write_confusion_csv(report, outputs["confusion.csv"])
+    write_confusion_png(report, outputs["confusion.png"])
+    summary = {key: report[key] for key in ("protocol", "n_samples", "accuracy", "balanced_accuracy",
+                                            "majority_baseline", "classes", "per_class", "confusion_matrix")}
+    summary["outputs"] = {name: str(path) for name, path in outputs.items()}
+    echo_json(summary)

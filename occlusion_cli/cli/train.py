@@ -1,0 +1,103 @@
+"""`occlude train DATASET --model MODEL.npz`: fit the covariance SVM with a grid search.
+
+C and gamma are chosen by cross-validation over the search space (printed in the report):
+grouped by instance/scene by default (leave-one-group-out), or stratified k-fold with
+``--cv N``. The model file is pickle-free (docs/classification.md); the JSON report (stdout,
+and ``--report FILE``) lists the search space, every score and the chosen values.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from occlusion_cli.cli.describe import check_writable, config_from_options, descriptor_options
+
+log = logging.getLogger(__name__)
+
+
+def _floats(text: str | None, name: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint=name) from None
+    if not values or min(values) <= 0:
+        raise click.BadParameter("values must be positive numbers", param_hint=name)
+    return values
+
+
+@click.command("train")
+@click.argument("dataset", type=click.Path(exists=True, path_type=Path))
+@click.option("--model", "model_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Model file to write (.npz).")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the cross-validation report as JSON here.")
+@descriptor_options
+@click.option("--cv", default="group", show_default=True,
+              help="Grid-search protocol: 'group' (leave-one-instance/scene-out) or a number k "
+              "(stratified k-fold).")
+@click.option("--C", "c_grid", default=None, help="Comma-separated C values (default 0.1,1,10,100,1000).")
+@click.option("--gamma", "gamma_grid", default=None,
+              help="Comma-separated gamma values (default: the data's scale gamma x 1/16..16).")
+@click.option("--scoring", default="accuracy", show_default=True,
+              help="scikit-learn scorer for the search (accuracy, balanced_accuracy, f1_macro, ...).")
+@click.option("--class-weight", type=click.Choice(["none", "balanced"]), default="none", show_default=True,
+              help="Weight classes inversely to their frequency (imbalanced data).")
+@click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+def train(dataset: Path, model_path: Path, report_path: Path | None, features: str, normalisation: str,
+          normal_method: str, normal_radius: float, normal_k: int, cv: str, c_grid: str | None,
+          gamma_grid: str | None, scoring: str, class_weight: str, overwrite: bool) -> None:
+    """Train a covariance-descriptor SVM on DATASET and save it to a model file."""
+    import time
+
+    import numpy as np
+
+    from occlusion_cli.cli.output import echo_json, to_json
+    from occlusion_cli.errors import DatasetError
+    from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.learn.dataset import load_dataset
+    from occlusion_cli.learn.estimator import grid_search
+    from occlusion_cli.learn.modelfile import save_model, training_set_sha256
+
+    check_writable(model_path, overwrite)
+    if report_path is not None:
+        check_writable(report_path, overwrite)
+    if cv != "group" and not cv.isdigit():
+        raise click.BadParameter("must be 'group' or a number of folds", param_hint="--cv")
+    config = config_from_options(features, normalisation, normal_method, normal_radius, normal_k)
+    start = time.perf_counter()
+    table = load_dataset(dataset, config)
+    t_describe = time.perf_counter() - start
+    if len(np.unique(table.classes)) < 2:
+        raise DatasetError(dataset, f"training needs at least two classes, found {table.class_counts()}")
+    groups = table.groups if cv == "group" else None
+    try:
+        model, report = grid_search(
+            table.vectors, table.classes, groups,
+            C_grid=_floats(c_grid, "--C"), gamma_grid=_floats(gamma_grid, "--gamma"),
+            cv="logo" if cv == "group" else int(cv), scoring=scoring,
+            class_weight=None if class_weight == "none" else class_weight,
+        )
+    except ValueError as exc:
+        raise DatasetError(dataset, f"cannot cross-validate: {exc}") from None
+    t_train = time.perf_counter() - start - t_describe
+    report.update({
+        "dataset": str(dataset),
+        "model": str(model_path),
+        "class_counts": table.class_counts(),
+        "n_groups": int(len(np.unique(table.groups))),
+        "descriptor": config.to_dict(),
+        "seconds": {"describe": round(t_describe, 3), "train": round(t_train, 3)},
+    })
+    digest = training_set_sha256(table.vectors, table.classes)
+    report["training_set_sha256"] = digest
+    save_model(model_path, model, config, digest, class_counts=table.class_counts(), extra={"cv_report": report})
+    if report_path is not None:
+        atomic_write_text(report_path, to_json(report) + "\n")
+    log.info("chose C=%g gamma=%g (%s %.3f)", report["best_params"]["C"], report["best_params"]["gamma"],
+             scoring, report["best_score"])
+    echo_json(report)

@@ -1,0 +1,123 @@
+"""describe / train / evaluate / classify through the real click group, on data made in tmp_path."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+from click.testing import CliRunner
+
+from occlusion_cli.cli.main import cli
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.io.pcd import read_pcd, write_pcd
+
+NORMALS = ["--normal-method", "knn", "--normal-k", "10"]
+
+
+def ball(rng, centre, radius, n=400):
+    d = rng.normal(size=(n, 3))
+    return np.asarray(centre) + radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def slab(rng, centre, size, n=400):
+    return np.asarray(centre) + rng.uniform(-0.5, 0.5, size=(n, 3)) * np.asarray(size)
+
+
+def object_cloud(rng, kind, centre):
+    pts = ball(rng, centre, 0.04) if kind == "ball" else slab(rng, centre, [0.08, 0.08, 0.01])
+    colour = (220, 40, 40) if kind == "ball" else (40, 40, 220)
+    cols = np.clip(rng.normal(colour, 8, size=(len(pts), 3)), 0, 255).astype(np.uint8)
+    return pts.astype(np.float32), cols
+
+
+def make_folder_dataset(root, seed=0):
+    rng = np.random.default_rng(seed)
+    for kind in ("ball", "slab"):
+        for inst in range(3):
+            for view in range(3):
+                pts, cols = object_cloud(rng, kind, rng.normal([0, 0, 1.0], 0.1))
+                write_pcd(root / kind / f"{kind}{inst}" / f"v{view}.pcd", PointCloud(pts, colors=cols))
+
+
+def make_frame(path, seed=1):
+    """A table plane at y = 0.2 (camera y down) with one ball and one slab standing on it."""
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(-0.4, 0.4, size=(6000, 2))
+    table = np.c_[g[:, 0], np.full(len(g), 0.2), 1.0 + g[:, 1]].astype(np.float32)
+    table_cols = np.full((len(table), 3), 128, np.uint8)
+    b, bc = object_cloud(rng, "ball", [-0.15, 0.15, 1.0])
+    s, sc = object_cloud(rng, "slab", [0.15, 0.185, 1.0])
+    write_pcd(path, PointCloud(np.vstack([table, b, s]), colors=np.vstack([table_cols, bc, sc])))
+    return len(table), len(b)
+
+
+def run(args):
+    result = CliRunner().invoke(cli, args, catch_exceptions=False)
+    return result
+
+
+def test_describe_train_evaluate_classify(tmp_path):
+    data = tmp_path / "data"
+    make_folder_dataset(data)
+    table = tmp_path / "table.csv"
+    r = run(["describe", str(data), "--out", str(table), *NORMALS])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["n_segments"] == 18 and summary["class_counts"] == {"ball": 9, "slab": 9}
+    rows = list(csv.reader(table.open()))
+    assert rows[0][:4] == ["class", "group", "instance", "source"] and len(rows[0]) == 4 + 45
+    assert len(rows) == 19 and all(np.isfinite(float(v)) for v in rows[1][4:])
+    # nothing is overwritten without --overwrite
+    r = run(["describe", str(data), "--out", str(table), *NORMALS])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+
+    model = tmp_path / "model.npz"
+    report_file = tmp_path / "cv.json"
+    r = run(["train", str(data), "--model", str(model), "--report", str(report_file), *NORMALS,
+             "--C", "1,10", "--gamma", "0.01,0.1"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.stdout)
+    assert report["protocol"] == {"kind": "leave-one-group-out", "n_splits": 6}
+    assert report["search_space"]["C"] == [1.0, 10.0] and len(report["results"]) == 4
+    assert report["best_score"] > 0.9  # red spheres vs blue slabs are easy
+    assert json.loads(report_file.read_text())["best_params"] == report["best_params"]
+
+    test_data = tmp_path / "test"
+    make_folder_dataset(test_data, seed=7)
+    out = tmp_path / "eval"
+    r = run(["evaluate", str(model), str(test_data), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    metrics = json.loads(r.stdout)
+    assert metrics["accuracy"] > 0.9 and metrics["per_class"]["ball"]["support"] == 9
+    assert (out / "confusion.png").exists() and (out / "confusion.csv").read_text().startswith("true\\predicted")
+    r = run(["evaluate", str(model), str(test_data), "--out", str(out), "--protocol", "group", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["protocol"] == "leave-one-group-out"
+
+    frame = tmp_path / "frame.pcd"
+    n_table, n_ball = make_frame(frame)
+    r = run(["classify", str(model), str(frame), "--out", str(tmp_path / "cls"), "--min-range", "0",
+             "--tolerance", "0.02", "--min-size", "100"])
+    assert r.exit_code == 0, r.output
+    result = json.loads(r.stdout)
+    segs = result["frames"][0]["segments"]
+    assert len(segs) == 2
+    by_x = sorted(segs, key=lambda s: s["centroid_m"][0])
+    assert [s["class"] for s in by_x] == ["ball", "slab"]
+    assert all(0.5 < s["probability"] <= 1 for s in segs)
+    labelled = read_pcd(tmp_path / "cls" / "frame.classified.pcd")
+    cls = labelled.field("class")
+    assert (cls[n_table:n_table + n_ball] == result["classes"].index("ball")).mean() > 0.95
+    assert set(np.unique(labelled.field("cluster")[:n_table]).tolist()) <= {-1}
+
+
+def test_model_with_another_descriptor_is_refused_cleanly(tmp_path):
+    r = run(["evaluate", str(tmp_path / "missing.npz"), str(tmp_path), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2  # click: path does not exist
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"garbage")
+    data = tmp_path / "data"
+    data.mkdir()
+    r = CliRunner().invoke(cli, ["classify", str(bad), str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "bad.npz" in r.output and "Traceback" not in r.output
