@@ -28,7 +28,7 @@ Two modes differ only in when d is replaced by r + r_0:
   It also gates the speed by the bearing alpha of A: V *= clip(2 cos(alpha), 0, 1), i.e. full
   speed while |alpha| <= 60 deg, turning in place when A is behind the robot (|alpha| >= 90
   deg). Without the gate a robot inside the circle and facing the objects drives into them
-  while it turns round (measured: 2.7 cm from an object point, docs/motion.md). On the circle
+  while it turns round (measured: 3 mm from an object point, docs/motion.md). On the circle
   alpha = theta_0 / 2 (18 deg with the defaults), so the gate does not change the steady state.
 
 Optional saturation clips V to [0, v_max] and omega to [-w_max, w_max] independently, like a
