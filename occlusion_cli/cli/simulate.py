@@ -12,7 +12,7 @@ log = logging.getLogger(__name__)
 
 # Files a previous `simulate` wrote, removed by --overwrite before writing again (so that a
 # shorter run leaves no stale frames behind). Nothing else in the folder is touched.
-_OWN_PATTERNS = ("frames/frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv",
+_OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv",
                  "instances.csv", "run.json", "dataset.json")
 
 

@@ -11,8 +11,8 @@ the mount reproduces the command. A run can also follow a given path of poses in
 
 On disk (``write_run``)::
 
-    OUT/frames/frame_000000.pcd   organized cloud, optical frame, rgb + label + class_id
-    OUT/poses.csv                 per-step pose, stamp and commands
+    OUT/frame_000000.pcd          organized cloud, optical frame, rgb + label + class_id
+    OUT/poses.csv                 per-step frame name, robot pose, commands, camera pose
     OUT/ground_truth.csv          per frame and object in view: visible / alone pixels
     OUT/instances.csv             the scene's objects (ids, class, pose, size)
     OUT/run.json                  sensor, mount, law parameters, class table, summary
@@ -54,7 +54,11 @@ from occlusion_cli.sim.objects import ObjectInstance
 from occlusion_cli.sim.scene import Floor, PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
 
-POSES_COLUMNS = ("step", "stamp_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_rps",
+# poses.csv: the columns of occlusion_cli.io.poses (frame, stamp_ns, x/y/yaw, v/omega in their
+# unit-suffixed spellings), the camera's full world pose (tx..qw, the columns io.frames reads as
+# world <- cloud frame), then what the law saw and computed.
+POSES_COLUMNS = ("frame", "step", "stamp_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_rps",
+                 "tx", "ty", "tz", "qx", "qy", "qz", "qw",
                  "object_points", "status", "aim_x_m", "aim_y_m", "centroid_x_m", "centroid_y_m")
 GROUND_TRUTH_COLUMNS = ("frame", "stamp_ns", "instance_id", "class_id", "class_name",
                         "visible_pixels", "alone_pixels", "visible_fraction", "valid_points")
@@ -272,15 +276,17 @@ def write_run(result: RunResult, out_dir: str | Path, meta: dict[str, Any] | Non
 
     Returns the summary that run.json holds (frames, classes, visibility distribution).
     """
-    from occlusion_cli.io.pcd import write_pcd
+    from occlusion_cli.io.pcd import pose_to_viewpoint, write_pcd
 
     out = Path(out_dir)
-    frames_dir = out / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     pose_rows = []
     for s in result.steps:
-        write_pcd(frames_dir / f"frame_{s.step:06d}.pcd", s.frame.cloud)
-        pose_rows.append([s.step, s.stamp_ns, s.pose[0], s.pose[1], s.pose[2], s.v_mps, s.omega_rps,
+        name = f"frame_{s.step:06d}.pcd"
+        write_pcd(out / name, s.frame.cloud)
+        tx, ty, tz, qw, qx, qy, qz = pose_to_viewpoint(s.frame.cloud.world_pose)
+        pose_rows.append([name, s.step, s.stamp_ns, s.pose[0], s.pose[1], s.pose[2], s.v_mps, s.omega_rps,
+                          tx, ty, tz, qx, qy, qz, qw,
                           s.object_points, s.status, s.aim_world[0], s.aim_world[1],
                           s.centroid_world[0], s.centroid_world[1]])
     atomic_write_text(out / "poses.csv", _csv_text(POSES_COLUMNS, pose_rows))

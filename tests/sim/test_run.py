@@ -60,7 +60,7 @@ def test_same_seed_same_bytes_different_seed_different(tmp_path):
     assert ha == hb
     assert len(ha) == 4 + 4  # frames + poses, ground truth, instances, run.json
     assert ha["instances.csv"] != hc["instances.csv"]
-    assert ha["frames/frame_000000.pcd"] != hc["frames/frame_000000.pcd"]
+    assert ha["frame_000000.pcd"] != hc["frame_000000.pcd"]
 
 
 def test_logged_commands_are_the_law_on_the_stored_frames(tmp_path):
@@ -72,7 +72,7 @@ def test_logged_commands_are_the_law_on_the_stored_frames(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 6
     for row in rows:
-        cloud = read_pcd(tmp_path / "frames" / f"frame_{int(row['step']):06d}.pcd")
+        cloud = read_pcd(tmp_path / row["frame"])
         keep = (cloud.fields["label"] > 0) & cloud.finite_mask()
         pts = transform_points(camera_pose_in_robot(mount), cloud.points[keep])
         law = aiming_point(pts, AimingParams())
@@ -154,3 +154,22 @@ def test_training_views_layout_and_floor_removed(tmp_path):
         w = transform_points(s.world_pose, s.points)
         assert np.all(w >= v.min(axis=0) - 0.03) and np.all(w <= v.max(axis=0) + 0.03)
         assert np.ptp(w[:, 2]) > 0.6 * ext[2]
+
+
+def test_run_folder_reads_back_through_the_common_entry_point(tmp_path):
+    """The run folder is a real-log folder: io.frames yields its clouds with the camera pose."""
+    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.io.poses import read_poses
+
+    res = _run(8, steps=3)
+    write_run(res, tmp_path)
+    table = read_poses(tmp_path / "poses.csv")
+    assert table.frames == [f"frame_{k:06d}.pcd" for k in range(3)]
+    assert table.poses == pytest.approx(np.array([s.pose for s in res.steps]))
+    assert table.v == pytest.approx([s.v_mps for s in res.steps])
+    clouds = list(open_frames(tmp_path))
+    assert len(clouds) == 3
+    for cloud, step in zip(clouds, res.steps, strict=True):
+        assert cloud.stamp_ns == step.stamp_ns
+        assert cloud.world_pose == pytest.approx(step.frame.cloud.world_pose, abs=1e-9)
+        assert np.array_equal(cloud.fields["label"], step.frame.cloud.fields["label"])
