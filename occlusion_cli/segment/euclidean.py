@@ -170,13 +170,6 @@ def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
                 _first_hit(spts[:, axis] == value[cell_of_sorted], cell_of_sorted)
             ]
 
-    # Directional extremes only need computing for cells holding more than one point.
-    multi_cells = np.flatnonzero(counts > 1)
-    multi_idx = np.flatnonzero(counts[cell_of_sorted] > 1)
-    multi_pts = spts[multi_idx]
-    multi_cell_of = np.repeat(np.arange(len(multi_cells)), counts[multi_cells])
-    multi_starts = np.r_[0, np.cumsum(counts[multi_cells])[:-1]].astype(np.int64)
-
     edges_a: list[np.ndarray] = []
     edges_b: list[np.ndarray] = []
     pending_a: list[np.ndarray] = []
@@ -197,14 +190,12 @@ def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
         if len(a) == 0:
             continue
         # Points of a reaching furthest towards b and of b towards a along the offset.
-        far_idx, near_idx = starts.copy(), starts.copy()
-        if len(multi_cells):
-            proj = multi_pts @ (offset / np.linalg.norm(offset))
-            far_idx[multi_cells] = multi_idx[_arg_reduce(proj, multi_starts, multi_cell_of, True)]
-            near_idx[multi_cells] = multi_idx[_arg_reduce(proj, multi_starts, multi_cell_of, False)]
+        direction = offset / np.linalg.norm(offset)
+        far_idx = _directional_extreme(spts, starts, counts, a, direction, largest=True)
+        near_idx = _directional_extreme(spts, starts, counts, b, direction, largest=False)
         for lo in range(0, len(a), _CHUNK):
             ca, cb = a[lo : lo + _CHUNK], b[lo : lo + _CHUNK]
-            d = spts[far_idx[ca]] - spts[near_idx[cb]]
+            d = spts[far_idx[lo : lo + _CHUNK]] - spts[near_idx[lo : lo + _CHUNK]]
             accept = (d * d).sum(axis=1) < tol2
             rest = ~accept
             if rest.any():
@@ -246,13 +237,33 @@ def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
     return comp[cell_of_point].astype(np.int64)
 
 
-def _arg_reduce(
-    values: np.ndarray, starts: np.ndarray, cell_of_sorted: np.ndarray, largest: bool
+def _directional_extreme(
+    spts: np.ndarray,
+    starts: np.ndarray,
+    counts: np.ndarray,
+    cells: np.ndarray,
+    direction: np.ndarray,
+    *,
+    largest: bool,
 ) -> np.ndarray:
-    """Index (into the sorted points) of each cell's largest / smallest ``values`` entry."""
+    """For each of ``cells`` (may repeat), the sorted-point index of its point with the largest
+    (smallest) projection on ``direction``; only the points of multi-point cells are visited."""
+    out = starts[cells].copy()
+    multi = np.flatnonzero(counts[cells] > 1)
+    if len(multi) == 0:
+        return out
+    uniq, inverse = np.unique(cells[multi], return_inverse=True)
+    lengths = counts[uniq]
+    seg_starts = np.r_[0, np.cumsum(lengths)[:-1]]
+    # Indices of all points of the cells in ``uniq``, cell after cell.
+    gather = np.repeat(starts[uniq] - seg_starts, lengths) + np.arange(int(lengths.sum()))
+    proj = spts[gather] @ direction
     reduce = np.maximum if largest else np.minimum
-    best = reduce.reduceat(values, starts)
-    return _first_hit(values == best[cell_of_sorted], cell_of_sorted)
+    best = reduce.reduceat(proj, seg_starts)
+    seg_of = np.repeat(np.arange(len(uniq)), lengths)
+    first = _first_hit(proj == best[seg_of], seg_of)
+    out[multi] = gather[first][inverse.ravel()]
+    return out
 
 
 def _first_hit(hit: np.ndarray, cell_of_sorted: np.ndarray) -> np.ndarray:
