@@ -376,7 +376,7 @@ class _McapFile:
                 if op != OP_CHUNK:
                     raise ValueError(f"no chunk record at byte {ref.offset}")
                 records = _parse_chunk(body)
-                msgs = []
+                msgs: list[tuple[int, int, int, int, memoryview]] = []
                 for op, rec in _iter_records(records):
                     if op == OP_MESSAGE:
                         cid, _seq, lt, pt = struct.unpack_from("<HIQQ", rec, 0)
@@ -802,8 +802,10 @@ class _Edge:
         if self.stamps and stamp_ns < self.stamps[-1]:
             self._sorted = False
         self.stamps.append(int(stamp_ns))
-        self.translations.append(tuple(float(v) for v in t))
-        self.rotations.append(tuple(float(v) for v in q))
+        tx, ty, tz = (float(v) for v in t)
+        qx, qy, qz, qw = (float(v) for v in q)
+        self.translations.append((tx, ty, tz))
+        self.rotations.append((qx, qy, qz, qw))
 
     def at(self, stamp_ns: int, tolerance_ns: int) -> np.ndarray | None:
         if not self._sorted:

@@ -209,7 +209,7 @@ class ResultMCAPWriter:
             name = segment_classes.get(seg)
             score = segment_scores.get(seg)
             text = f"{seg}" + (f": {name}" if name else "") + (f" {score:.2f}" if score is not None else "")
-            color = PALETTE[seg % len(PALETTE)] / 255.0
+            color = [float(v) / 255.0 for v in PALETTE[seg % len(PALETTE)]]
             _add_box_entity(update, f"segment/{seg}", cloud.frame_id, stamp, seg_pts, text, color,
                             {"label": str(seg), "class": name or "", "points": str(len(seg_pts))})
         if aiming is not None:
@@ -253,7 +253,7 @@ def _rgba(msg: Any, rgb: Sequence[float], a: float) -> None:
 
 
 def _add_box_entity(update: Any, entity_id: str, frame_id: str, stamp: int, pts: np.ndarray,
-                    text: str, color: np.ndarray, metadata: Mapping[str, str]) -> None:
+                    text: str, color: Sequence[float], metadata: Mapping[str, str]) -> None:
     if len(pts) == 0:
         return
     lo, hi = pts.min(axis=0), pts.max(axis=0)

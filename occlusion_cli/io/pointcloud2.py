@@ -192,11 +192,13 @@ def decode_points(
         rows = np.frombuffer(buf, dtype=np.uint8).reshape(height, row_step)[:, : width * point_step]
         records = np.frombuffer(np.ascontiguousarray(rows).data, dtype=dtype, count=width * height)
     n = width * height
+    layout = dtype.fields
+    assert layout is not None  # a structured dtype always has fields
 
     for c in "xyz":
-        if dtype.fields[c][0].shape != ():
+        if layout[c][0].shape != ():
             raise PointCloudLayoutError(f"field {c!r} must have count 1")
-    coord_dtypes = {dtype.fields[c][0].base.newbyteorder("=") for c in "xyz"}
+    coord_dtypes = {layout[c][0].base.newbyteorder("=") for c in "xyz"}
     pdt = np.float32 if coord_dtypes == {np.dtype(np.float32)} else np.float64
     points = np.empty((n, 3), dtype=pdt)
     for i, c in enumerate("xyz"):
@@ -207,7 +209,7 @@ def decode_points(
     for key in ("rgb", "rgba"):
         if key not in names:
             continue
-        base = dtype.fields[key][0]
+        base = layout[key][0]
         if base.shape != () or base.itemsize != 4:
             raise PointCloudLayoutError(f"field {key!r} must be one 4-byte value (packed colour)")
         # Reinterpret the four bytes as an integer in the message's byte order: the float
@@ -222,9 +224,8 @@ def decode_points(
             extra[key] = packed  # both rgb and rgba present: keep the second one raw
     normals = None
     if {"normal_x", "normal_y", "normal_z"} <= names:
-        ndt = np.result_type(*(dtype.fields[f"normal_{a}"][0].base for a in "xyz"))
-        ndt = np.float32 if ndt == np.float32 else np.float64
-        normals = np.empty((n, 3), dtype=ndt)
+        common = np.result_type(*(layout[f"normal_{a}"][0].base for a in "xyz"))
+        normals = np.empty((n, 3), dtype=np.float32 if common == np.float32 else np.float64)
         for i, a in enumerate("xyz"):
             normals[:, i] = records[f"normal_{a}"]
     handled = {"x", "y", "z", "rgb", "rgba"}
