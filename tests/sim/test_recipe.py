@@ -1,0 +1,101 @@
+"""Recipes: every datasets/*.toml parses and makes its dataset; occlusion levels are ordered."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from occlusion_cli.errors import ConfigError, InputError
+from occlusion_cli.sim.objects import class_names
+from occlusion_cli.sim.recipe import class_table, load_recipe, make_dataset, parse_recipe
+
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
+RECIPES = sorted(DATASETS.glob("*.toml"))
+
+
+def test_the_required_recipes_exist():
+    names = {p.stem for p in RECIPES}
+    assert {"paper6", "paper6_train", "clutter_low", "clutter_medium", "clutter_high"} <= names
+    paper = load_recipe(DATASETS / "paper6.toml")
+    classes = paper.table("objects")["classes"]
+    assert len(classes) == 6
+    assert {"coffee_can", "paper_towel_roll", "shoe", "space_shuttle"} <= set(classes)
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
+def test_every_recipe_parses(path):
+    recipe = load_recipe(path)
+    assert recipe.name == path.stem
+    assert recipe.description
+    # built-in class ids are stable across datasets
+    assert class_table(recipe)[:8] == class_names()
+
+
+def _levels(tmp_path: Path, seed: int) -> dict[str, float]:
+    out = {}
+    for level in ("low", "medium", "high"):
+        recipe = load_recipe(DATASETS / f"clutter_{level}.toml")
+        summary = make_dataset(recipe, seed, tmp_path / level, steps=8,
+                               sensor_overrides={"width": 160, "height": 120})
+        out[level] = summary["visible_fraction"]["mean"]
+    return out
+
+
+def test_occlusion_levels_are_ordered(tmp_path):
+    """Measured visible fractions: low > medium > high clutter (8 frames each)."""
+    levels = _levels(tmp_path, 0)
+    assert levels["low"] > levels["medium"] > levels["high"]
+    assert levels["low"] > 0.85 and levels["high"] < 0.75
+    rows = list(csv.DictReader(open(tmp_path / "high" / "ground_truth.csv", newline="")))
+    frac = np.array([float(r["visible_fraction"]) for r in rows])
+    assert np.all((frac >= 0) & (frac <= 1))
+    meta = json.loads((tmp_path / "high" / "run.json").read_text())
+    assert meta["dataset"] == "clutter_high" and meta["seed"] == 0 and meta["frames"] == 8
+
+
+def test_training_recipe_makes_the_class_folders(tmp_path):
+    data = {
+        "dataset": {"name": "tiny", "kind": "training_views", "description": "t"},
+        "objects": {"classes": ["ball", "bottle"], "instances_per_class": 2},
+        "views": {"n_views": 2},
+        "sensor": {"width": 160, "height": 120},
+    }
+    summary = make_dataset(parse_recipe(data), 1, tmp_path)
+    dirs = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.glob("*/*") if p.is_dir())
+    assert dirs == ["ball/ball_000", "ball/ball_001", "bottle/bottle_000", "bottle/bottle_001"]
+    assert summary["views"] == len(list(tmp_path.rglob("*.pcd"))) >= 6
+
+
+def test_same_seed_different_dataset_names_draw_different_instances(tmp_path):
+    base = {"objects": {"classes": ["mug"], "instances_per_class": 1}, "views": {"n_views": 1},
+            "sensor": {"width": 80, "height": 60}}
+    a = make_dataset(parse_recipe({**base, "dataset": {"name": "a", "kind": "training_views"}}), 0, tmp_path / "a")
+    b = make_dataset(parse_recipe({**base, "dataset": {"name": "b", "kind": "training_views"}}), 0, tmp_path / "b")
+    assert a["instances"] == b["instances"] == 1
+    ia = (tmp_path / "a" / "instances.csv").read_text()
+    ib = (tmp_path / "b" / "instances.csv").read_text()
+    assert ia != ib
+
+
+def test_bad_recipes(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[dataset\nname=")
+    with pytest.raises(InputError, match="bad.toml"):
+        load_recipe(bad)
+    with pytest.raises(InputError, match="not found"):
+        load_recipe(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match="kind"):
+        parse_recipe({"dataset": {"name": "x", "kind": "movie"}})
+    with pytest.raises(ConfigError, match="unknown object class"):
+        parse_recipe({"dataset": {"name": "x", "kind": "run"}, "objects": {"classes": ["teapot"]}})
+    with pytest.raises(ConfigError, match="unknown recipe tables"):
+        parse_recipe({"dataset": {"name": "x", "kind": "run"}, "lights": {}})
+    run = {"dataset": {"name": "x", "kind": "run"}, "objects": {"classes": ["ball"]}}
+    with pytest.raises(ConfigError, match=r"\[sensor\] unknown keys"):
+        make_dataset(parse_recipe({**run, "sensor": {"fov": 3}}), 0, tmp_path / "o")
+    with pytest.raises(ConfigError, match=r"\[run\] unknown keys"):
+        make_dataset(parse_recipe({**run, "run": {"laps": 3}}), 0, tmp_path / "o")
