@@ -20,8 +20,8 @@ Every descriptor is SPD, finite and well defined:
   q^2 / 12, so the covariance of the measured features is ``C + diag(q^2 / 12)`` (expressed in
   the chosen normalisation's units). The diagonal is strictly positive, so the result is SPD
   for any segment — collinear, one colour, planar, three points or one point repeated — and
-  the change is negligible for real objects (on CORE's milk clusters the floor is three orders
-  of magnitude below the smallest eigenvalue). Unlike ``eps * trace / d * I``, the floor is
+  the change is small for real objects (on CORE's milk clusters it moves the descriptors by at
+  most 0.005 log-Euclidean units, against 3.4 or more between the objects). Unlike ``eps * trace / d * I``, the floor is
   per feature, so it does not let the large colour variance (0-255 units) swamp positions.
 """
 

@@ -18,7 +18,7 @@ from occlusion_cli.features.covariance import (
     parse_features,
     segment_covariances,
 )
-from occlusion_cli.features.normals import NormalParams
+from occlusion_cli.features.normals import NormalParams, cloud_normals
 from occlusion_cli.features.spd import log_euclidean_vectors
 
 ALL = DescriptorConfig()
@@ -179,13 +179,21 @@ def test_core_milk_descriptors_agree_with_the_authors_engine(shared_data, shared
         theirs.append(np.loadtxt(shared_reference(f"core_milk/milk_default_c{k}.cov17")))
     theirs = np.asarray(theirs)
     cfg = DescriptorConfig(normalisation="core", normals=NormalParams(method="radius", radius_m=0.03))
-    ids, ours = describe(cloud, labels, cfg, normal_support=support)
+    normals = cloud_normals(cloud, cfg.normals, support)  # once, shared by both checks below
+    ids, ours = describe(cloud, labels, cfg, normals=normals)
     assert ids.tolist() == [0, 1, 2]
     ours_vs_core = np.linalg.norm(ours - theirs, axis=1)
     between = [np.linalg.norm(theirs[i] - theirs[j]) for i, j in [(0, 1), (0, 2), (1, 2)]]
     print(f"\nlog-Euclidean distance ours vs CORE per cluster: {np.round(ours_vs_core, 4).tolist()}")
     print(f"between CORE's objects: {np.round(between, 4).tolist()}; 5 % of smallest: {0.05 * min(between):.4f}")
     assert np.all(ours_vs_core < 0.05 * min(between))
+    # without the resolution floor the computation is CORE's exactly (up to float rounding)
+    no_floor = DescriptorConfig(normalisation="core", normals=cfg.normals, position_resolution_m=1e-9,
+                                normal_resolution=1e-9, colour_resolution=1e-9)
+    _, bare = describe(cloud, labels, no_floor, normals=normals)
+    bare_vs_core = np.linalg.norm(bare - theirs, axis=1)
+    print(f"without the resolution floor: {bare_vs_core.tolist()}")
+    assert np.all(bare_vs_core < 1e-4)
     # the raw log(C) matrices agree too, and the distance identity holds on real segments
     logc0 = np.loadtxt(shared_reference("core_milk/milk_default_c0.logC.txt"))
     from occlusion_cli.features.spd import unvectorize
