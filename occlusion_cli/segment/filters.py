@@ -17,8 +17,14 @@ from occlusion_cli.errors import SegmentationError
 # inlier fraction of a subsample of 10k estimates the full one to about +-0.5 %), then the
 # best one is refined on all points. Keeps RANSAC at a few tens of ms on a VGA frame.
 PLANE_SCORE_SAMPLE = 10_000
-# At most this many least-squares refinement rounds after RANSAC (it converges in 2-5).
+# At most this many least-squares refinement rounds after RANSAC (it converges in 2-10).
 _REFINE_ROUNDS = 20
+# Refinement rounds run first on a subsample of this many points, then on all of them.
+_REFINE_SAMPLE = 30_000
+# Hypotheses are scored in blocks of this many; RANSAC stops after the block at which an
+# all-inlier sample has been drawn with this probability (PCL's default is 0.99).
+_BLOCK = 64
+_CONFIDENCE = 0.99999
 
 
 def range_mask(
@@ -111,9 +117,10 @@ def fit_plane_ransac(
     """The dominant plane of ``points`` by RANSAC, as PCL's SACSegmentation (SACMODEL_PLANE).
 
     ``points``: (M, 3) finite metres. ``iterations`` random 3-point hypotheses (drawn from a
-    ``numpy.random.default_rng(seed)``, so the same seed gives the same plane) are scored by
-    the number of points strictly closer than ``distance_m`` on a subsample of at most
-    :data:`PLANE_SCORE_SAMPLE` points. The best is then refined as PCL's
+    ``numpy.random.default_rng(seed)``, so the same seed gives the same plane) at most are
+    scored by the number of points strictly closer than ``distance_m`` on a subsample of at
+    most :data:`PLANE_SCORE_SAMPLE` points, stopping early (as PCL does) once an all-inlier
+    sample has been drawn with probability 0.99999 given the best inlier ratio. The best is then refined as PCL's
     ``optimizeCoefficients`` does (least-squares plane of its inliers among all points, inliers
     re-selected), but repeated until the inlier set no longer changes: the fixed point hardly
     depends on the winning hypothesis, so different seeds give the same plane on real data
@@ -151,17 +158,40 @@ def fit_plane_ransac(
     # float32 is ample for scoring (micrometre resolution over metres) and 3x faster.
     sample32 = sample.astype(np.float32)
     normals32, offsets32 = normals.astype(np.float32), offsets.astype(np.float32)
-    for lo in range(0, len(normals), 128):
-        dist = np.abs(sample32 @ normals32[lo : lo + 128].T + offsets32[lo : lo + 128])
+    for lo in range(0, len(normals), _BLOCK):
+        dist = np.abs(sample32 @ normals32[lo : lo + _BLOCK].T + offsets32[lo : lo + _BLOCK])
         counts = (dist < distance_m).sum(axis=0)
         k = int(np.argmax(counts))
         if counts[k] > best_count:
             best_count, best = int(counts[k]), lo + k
+        # Adaptive stop (as PCL's RANSAC, with a stricter confidence): enough hypotheses were
+        # drawn that one of them was all-inlier with probability _CONFIDENCE.
+        ratio = best_count / len(sample)
+        if ratio >= 1.0 or (
+            ratio > 0 and lo + _BLOCK >= math.log(1 - _CONFIDENCE) / math.log1p(-(ratio**3))
+        ):
+            break
     model = np.r_[normals[best], offsets[best]]
-    inliers = np.abs(pts @ model[:3] + model[3]) < distance_m
     # Refit by least squares to the inliers and re-select them until the inlier set is stable
     # (PCL refines once; iterating reaches a fixed point that hardly depends on which
     # hypothesis won, so the plane, and what is left of the objects, is stable across seeds).
+    # Most rounds run on a subsample; the last ones on all points decide the final set.
+    if m > _REFINE_SAMPLE:
+        model, _ = _refine_to_fixed_point(
+            pts[rng.choice(m, _REFINE_SAMPLE, replace=False)], model, distance_m
+        )
+    model, inliers = _refine_to_fixed_point(pts, model, distance_m)
+    if model[3] < 0:  # orient the normal towards the origin (the sensor)
+        model = -model
+    return PlaneFit(coefficients=model, inliers=inliers)
+
+
+def _refine_to_fixed_point(
+    pts: np.ndarray, model: np.ndarray, distance_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Alternate inlier selection (strict ``< distance_m``) and least-squares refit, at most
+    :data:`_REFINE_ROUNDS` times, until the inliers stop changing. Returns (model, inliers)."""
+    inliers = np.abs(pts @ model[:3] + model[3]) < distance_m
     for _ in range(_REFINE_ROUNDS):
         if np.count_nonzero(inliers) < 3:
             break
@@ -171,9 +201,7 @@ def fit_plane_ransac(
         model, inliers = refined, refined_inliers
         if not changed:
             break
-    if model[3] < 0:  # orient the normal towards the origin (the sensor)
-        model = -model
-    return PlaneFit(coefficients=model, inliers=inliers)
+    return model, inliers
 
 
 def _distinct_triples(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
