@@ -85,3 +85,18 @@ def test_ransac_degenerate_inputs():
     assert fit_plane_ransac(np.zeros((10, 3)), 0.01) is None  # all coincident: no plane
     with pytest.raises(SegmentationError):
         fit_plane_ransac(np.zeros((10, 3)), -1.0)
+
+
+@pytest.mark.parametrize("n_plane", [2_000, 8_000])  # 8k + 24k: refinement subsample path too
+def test_ransac_finds_a_minority_plane(n_plane):
+    # The plane holds a quarter of the points (1000 hypotheses then miss it with probability
+    # (1 - 0.25**3)**1000 = 1e-7); clutter is spread through a 1 m cube above it.
+    rng = np.random.default_rng(11)
+    xy = rng.uniform(-0.5, 0.5, size=(n_plane, 2))
+    plane = np.column_stack([xy, np.full(n_plane, 2.0) + rng.uniform(-0.003, 0.003, n_plane)])
+    clutter = rng.uniform([-0.5, -0.5, 0.9], [0.5, 0.5, 1.9], size=(3 * n_plane, 3))
+    fit = fit_plane_ransac(np.concatenate([plane, clutter]), 0.01, 1000, seed=0)
+    assert fit is not None
+    assert fit.inliers[:n_plane].all()
+    assert abs(abs(fit.coefficients[2]) - 1.0) < 1e-4
+    assert abs(abs(fit.coefficients[3]) - 2.0) < 2e-3
