@@ -45,12 +45,12 @@ def descriptor_options(func: Callable[..., Any]) -> Callable[..., Any]:
 def config_from_options(features: str, normalisation: str, normal_method: str, normal_radius: float,
                         normal_k: int) -> Any:
     from occlusion_cli.errors import ConfigError
-    from occlusion_cli.features.covariance import DescriptorConfig
+    from occlusion_cli.features.covariance import DescriptorConfig, parse_features
     from occlusion_cli.features.normals import NormalParams
 
     try:
         return DescriptorConfig(
-            features=features, normalisation=normalisation,
+            features=parse_features(features), normalisation=normalisation,
             normals=NormalParams(method=normal_method, radius_m=normal_radius, k=normal_k),
         )
     except ConfigError as exc:

@@ -124,6 +124,7 @@ def estimate_normals(
         return normals
     sub = pts[index]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub))
+    search: Any
     if params.method == "radius":
         search = o3d.geometry.KDTreeSearchParamRadius(params.radius_m)
     elif params.method == "knn":

@@ -140,7 +140,7 @@ def log_euclidean_vectors(matrices: np.ndarray) -> np.ndarray:
     return vectorize_log(logm_spd(matrices))
 
 
-def log_euclidean_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def log_euclidean_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray | float:
     """The log-Euclidean distance ``||log A - log B||_F`` (paper eq. 16).
 
     Parameters

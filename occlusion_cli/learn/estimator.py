@@ -99,7 +99,7 @@ def sigmoid_fit(decision: np.ndarray, positive: np.ndarray) -> tuple[float, floa
     return a, b
 
 
-def sigmoid_predict(decision: np.ndarray, a: float, b: float) -> np.ndarray:
+def sigmoid_predict(decision: np.ndarray, a: float | np.ndarray, b: float | np.ndarray) -> np.ndarray:
     """1 / (1 + exp(a f + b)), computed without overflow; shape of ``decision``."""
     z = np.asarray(decision, dtype=np.float64) * a + b
     e = np.exp(-np.abs(z))
@@ -115,9 +115,9 @@ def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
     n = len(r)
     k = n_classes  # two classes go through the same iteration, as in libsvm
     R = np.zeros((n, k, k))  # R[:, i, j] = P(i | i or j)
-    for p, (i, j) in enumerate(class_pairs(k)):
-        R[:, i, j] = r[:, p]
-        R[:, j, i] = 1.0 - r[:, p]
+    for pair, (i, j) in enumerate(class_pairs(k)):
+        R[:, i, j] = r[:, pair]
+        R[:, j, i] = 1.0 - r[:, pair]
     RT = R.transpose(0, 2, 1)  # RT[:, t, j] = r_jt
     Q = -RT * R  # Q[t, j] = -r_jt r_tj off the diagonal
     idx = np.arange(k)
@@ -177,6 +177,17 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
     prob_a_, prob_b_ : ndarray, shape (n_pairs,), Platt sigmoids (absent without probability)
     n_features_in_ : int
     """
+
+    # Fitted attributes, declared for type checkers only (set by fit, never by __init__).
+    classes_: np.ndarray
+    gamma_: float
+    support_vectors_: np.ndarray
+    n_support_: np.ndarray
+    dual_coef_: np.ndarray
+    intercept_: np.ndarray
+    prob_a_: np.ndarray
+    prob_b_: np.ndarray
+    n_features_in_: int
 
     def __init__(
         self,

@@ -128,7 +128,7 @@ def save_model(
     if hasattr(estimator, "prob_a_"):
         arrays["prob_a"] = np.asarray(estimator.prob_a_, dtype=np.float64)
         arrays["prob_b"] = np.asarray(estimator.prob_b_, dtype=np.float64)
-    class_weight = estimator.class_weight
+    class_weight: Any = estimator.class_weight
     if isinstance(class_weight, dict):
         class_weight = [[_jsonable_label(k), float(v)] for k, v in class_weight.items()]
     manifest = {
@@ -160,7 +160,8 @@ def save_model(
     }
     text = json.dumps(manifest, indent=2, allow_nan=False)
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, manifest=np.frombuffer(text.encode("utf-8"), dtype=np.uint8), **arrays)
+    entries: dict[str, Any] = {"manifest": np.frombuffer(text.encode("utf-8"), dtype=np.uint8), **arrays}
+    np.savez_compressed(buffer, **entries)
     atomic_write_bytes(path, buffer.getvalue())
 
 
