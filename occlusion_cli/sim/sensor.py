@@ -241,9 +241,10 @@ class XtionSensor:
         n = len(dirs_cam)
 
         # Fixed-size draws: the same number of random numbers whatever the scene holds.
-        gauss = rng.standard_normal(n)
-        lost = rng.uniform(size=n) < self.dropout
-        color_gauss = rng.standard_normal((n, 3))
+        # float32 draws: half the time of float64, and far finer than the noise they model.
+        gauss = rng.standard_normal(n, dtype=np.float32)
+        lost = rng.random(n, dtype=np.float32) < self.dropout
+        color_gauss = rng.standard_normal((n, 3), dtype=np.float32)
 
         geom_all = hit["geometry_ids"]
         hi = np.flatnonzero(geom_all != INVALID)  # only pixels with a hit are worked on
@@ -282,9 +283,11 @@ class XtionSensor:
                 on_floor[:, 2] = 0.0  # float noise about z = 0 would flip 3-D texture cells
                 col[sel] = scene.floor.texture.colors(on_floor)
         col *= (self.ambient + (1.0 - self.ambient) * cos_inc)[:, None]
-        colors_f = self.color_noise * color_gauss
-        colors_f[hi] += col
-        colors = np.clip(np.round(colors_f), 0, 255).astype(np.uint8)
+        colors_f = color_gauss
+        colors_f *= np.float32(self.color_noise)
+        colors_f[hi] += col.astype(np.float32)
+        np.round(colors_f, out=colors_f)
+        colors = np.clip(colors_f, 0, 255, out=colors_f).astype(np.uint8)
 
         label = np.zeros(n, dtype=np.uint32)
         class_id = np.zeros(n, dtype=np.uint16)
