@@ -1,10 +1,10 @@
 """`occlude describe DATASET --out TABLE.csv`: covariance descriptors of a dataset's segments.
 
 DATASET is a ``DATASET/<class>/<instance>/*.pcd`` folder or a ``.toml`` scene manifest
-(docs/classification.md). The table has one row per segment: ``class, group, instance,
-source`` and the d (d + 1) / 2 numbers ``v0 ...`` of its log-Euclidean vector (45 for all
-nine features). A JSON summary goes to stdout. Also defines the descriptor options shared by
-`train`.
+(docs/classification.md). The table has one row per segment: ``id`` (row number), ``class``,
+``group``, ``instance``, ``source`` and the d (d + 1) / 2 numbers ``v0 ...`` of its
+log-Euclidean vector (45 for all nine features). A JSON summary goes to stdout. Also defines
+the descriptor options shared by `train`.
 """
 
 from __future__ import annotations
@@ -67,9 +67,9 @@ def table_csv(table: Any) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     m = table.vectors.shape[1]
-    writer.writerow(["class", "group", "instance", "source"] + [f"v{i}" for i in range(m)])
+    writer.writerow(["id", "class", "group", "instance", "source"] + [f"v{i}" for i in range(m)])
     for k in range(len(table)):
-        writer.writerow([table.classes[k], table.groups[k], table.instances[k], table.sources[k]]
+        writer.writerow([k, table.classes[k], table.groups[k], table.instances[k], table.sources[k]]
                         + [repr(float(v)) for v in table.vectors[k]])
     return buffer.getvalue()
 

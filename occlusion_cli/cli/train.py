@@ -98,6 +98,10 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, features: s
     save_model(model_path, model, config, digest, class_counts=table.class_counts(), extra={"cv_report": report})
     if report_path is not None:
         atomic_write_text(report_path, to_json(report) + "\n")
+    edges = [name for name, edge in report["at_grid_edge"].items() if edge]
+    if edges:
+        log.warning("chosen %s on the edge of the search grid; consider widening it (--C / --gamma)",
+                    " and ".join(edges))
     log.info("chose C=%g gamma=%g (%s %.3f)", report["best_params"]["C"], report["best_params"]["gamma"],
              scoring, report["best_score"])
     echo_json(report)

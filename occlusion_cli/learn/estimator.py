@@ -463,6 +463,11 @@ def grid_search(
         "results": results,
         "best_params": {"C": float(best["C"]), "gamma": float(best["gamma"])},
         "best_score": float(search.best_score_),
+        # A choice on the edge of the grid suggests the best value may lie outside it.
+        "at_grid_edge": {
+            "C": len(c_values) > 1 and float(best["C"]) in (min(c_values), max(c_values)),
+            "gamma": len(gamma_values) > 1 and float(best["gamma"]) in (min(gamma_values), max(gamma_values)),
+        },
         "n_samples": int(len(y)),
     }
     return model, report

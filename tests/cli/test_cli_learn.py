@@ -66,8 +66,8 @@ def test_describe_train_evaluate_classify(tmp_path):
     summary = json.loads(r.stdout)
     assert summary["n_segments"] == 18 and summary["class_counts"] == {"ball": 9, "slab": 9}
     rows = list(csv.reader(table.open()))
-    assert rows[0][:4] == ["class", "group", "instance", "source"] and len(rows[0]) == 4 + 45
-    assert len(rows) == 19 and all(np.isfinite(float(v)) for v in rows[1][4:])
+    assert rows[0][:5] == ["id", "class", "group", "instance", "source"] and len(rows[0]) == 5 + 45
+    assert len(rows) == 19 and all(np.isfinite(float(v)) for v in rows[1][5:])
     # nothing is overwritten without --overwrite
     r = run(["describe", str(data), "--out", str(table), *NORMALS])
     assert r.exit_code == 2 and "--overwrite" in r.output

@@ -135,6 +135,7 @@ def test_grid_search_reports_space_and_choice_and_respects_groups():
     assert report["best_score"] == pytest.approx(best["mean_score"])
     assert (model.C, model.gamma) == (report["best_params"]["C"], report["best_params"]["gamma"])
     assert hasattr(model, "prob_a_")
+    assert report["at_grid_edge"] == {"C": True, "gamma": True}  # a 2 x 2 grid: every choice is an edge
     _, report2 = grid_search(X, y, cv=3)
     assert report2["protocol"]["kind"] == "stratified-k-fold" and len(report2["results"]) == 25
     # vectors are unvectorisable back to the symmetric logs (sanity of the inputs used here)
