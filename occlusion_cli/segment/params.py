@@ -14,7 +14,8 @@ class SegmentParams:
     """Parameters of :func:`segment_cloud`; lengths in metres, sizes in input points.
 
     - ``min_range_m``, ``max_range_m``: keep points whose depth along the sensor's optical axis
-      (z in the sensor frame) is within these limits, inclusive. Default 0.8-3.5 m, the Asus
+      (the z coordinate of camera-frame points, as PCL's PassThrough on "z") is within these
+      limits, inclusive. Default 0.8-3.5 m, the Asus
       Xtion's specified working range (closer returns are missing or unreliable). Tabletop
       recordings closer than 0.8 m (the PCL milk scene: 0.5-0.8 m) need ``min_range_m=0``.
     - ``voxel_m``: side of the voxel grid applied before plane fitting and clustering, or None

@@ -129,8 +129,10 @@ def _cluster_infos(points: np.ndarray, labels: np.ndarray) -> list[ClusterInfo]:
 def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Segmentation:
     """Segment ``cloud`` into Euclidean clusters (see the module doc and :class:`SegmentParams`).
 
-    Works on organized and unorganized clouds; NaN points are never clustered. Returns a
-    :class:`Segmentation` over the N input points.
+    Works on organized and unorganized clouds; NaN points are never clustered. The range crop
+    uses the z coordinate of the points as stored (the sensor's optical axis for camera-frame
+    clouds); ``cloud.sensor_pose`` is not applied. Returns a :class:`Segmentation` over the N
+    input points.
     """
     params = params or SegmentParams()
     t_start = time.perf_counter()
@@ -138,7 +140,10 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     n = len(cloud)
 
     t = time.perf_counter()
-    in_range = range_mask(cloud.points, params.min_range_m, params.max_range_m, cloud.sensor_pose)
+    # Depth = z of the points' own frame, as PCL's PassThrough (and CORE) use it. The PCD
+    # VIEWPOINT is not applied: PCL's writers set it inconsistently (office1.pcd says "rotated
+    # 180 deg about x" while its points are plainly optical-frame, z = depth 1.8-5.4 m).
+    in_range = range_mask(cloud.points, params.min_range_m, params.max_range_m)
     range_idx = np.flatnonzero(in_range)
     pts = cloud.points[range_idx].astype(np.float64)
     timings["crop"] = time.perf_counter() - t

@@ -149,3 +149,15 @@ def test_milk_scene_matches_core(seed, shared_data, shared_reference):
     )
     assert min(ious) >= 0.97
     assert sorted(which) == [0, 1, 2]  # each of CORE's clusters matched by a different one
+
+
+def test_range_crop_ignores_the_pcd_viewpoint():
+    # PCL's office1.pcd carries VIEWPOINT 0 0 0 0 1 0 0 (180 deg about x) on optical-frame
+    # points; the crop must still use the stored z, as PCL's PassThrough does.
+    cloud, idx = make_scene()
+    flipped = cloud.replace(sensor_pose=np.diag([1.0, -1.0, -1.0, 1.0]))
+    params = SegmentParams(tolerance_m=0.02, min_cluster_size=50)
+    np.testing.assert_array_equal(
+        segment_cloud(flipped, params).labels, segment_cloud(cloud, params).labels
+    )
+    assert segment_cloud(flipped, params).in_range[idx["big"]].all()
