@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import base64
 import bisect
+import contextlib
 import dataclasses
+import io
 import json
 import logging
 import os
@@ -189,16 +191,23 @@ def _iter_records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
 def _decompress(compression: str, data: memoryview, uncompressed_size: int, crc: int) -> memoryview:
     if uncompressed_size > MAX_RECORD_BYTES:
         raise ValueError(f"chunk claims {uncompressed_size} uncompressed bytes")
+    out: bytes | memoryview
     if compression == "":
-        out: bytes | memoryview = data
-    elif compression == "zstd":
-        import zstandard
+        out = data
+    elif compression in ("zstd", "lz4"):
+        try:
+            if compression == "zstd":
+                import zstandard
 
-        out = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=uncompressed_size)
-    elif compression == "lz4":
-        import lz4.frame
+                out = zstandard.ZstdDecompressor().decompress(
+                    bytes(data), max_output_size=uncompressed_size
+                )
+            else:
+                import lz4.frame
 
-        out = lz4.frame.decompress(bytes(data))
+                out = lz4.frame.decompress(bytes(data))
+        except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError: corrupt data
+            raise ValueError(f"{compression} decompression failed: {exc}") from None
     else:
         raise ValueError(f"unsupported chunk compression {compression!r}")
     if len(out) != uncompressed_size:
@@ -743,20 +752,33 @@ def _cloud_decoder(channel: ChannelInfo, schema: SchemaInfo | None) -> Callable[
     )
 
 
+@contextlib.contextmanager
+def _silenced() -> Iterator[None]:
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        yield
+
+
 def _generic_decoder(channel: ChannelInfo, schema: SchemaInfo) -> Callable[[bytes], Any]:
     """The mcap support libraries' decoder for small messages (tf, odometry, twist)."""
     from mcap.records import Schema
 
     s = Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
     enc = channel.message_encoding
+    # The ROS support libraries print parse problems of a bad schema; the library must not
+    # print (stdout carries the CLI's JSON), so their output is swallowed and the exception
+    # they raise is reported instead.
+    quiet = _silenced()
     if enc == "cdr":
         from mcap_ros2.decoder import DecoderFactory as Ros2Factory
 
-        dec = Ros2Factory().decoder_for(enc, s)
+        with quiet:
+            dec = Ros2Factory().decoder_for(enc, s)
     elif enc == "ros1":
         from mcap_ros1.decoder import DecoderFactory as Ros1Factory
 
-        dec = Ros1Factory().decoder_for(enc, s)
+        with quiet:
+            dec = Ros1Factory().decoder_for(enc, s)
     elif enc == "protobuf":
         dec = _protobuf_decoder(schema)
     elif enc == "json":
@@ -846,9 +868,19 @@ class TransformBuffer:
         self.conflicts = 0
 
     def add(self, parent: str, child: str, stamp_ns: int, translation, rotation_xyzw, *, static: bool = False) -> None:
+        """Add a sample of parent <- child; ValueError for a non-finite or non-unit transform."""
         parent, child = parent.lstrip("/"), child.lstrip("/")
         if not parent or not child or parent == child:
             return
+        t = np.asarray(list(translation), dtype=np.float64)
+        q = np.asarray(list(rotation_xyzw), dtype=np.float64)
+        if t.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise ValueError(f"non-finite transform {parent} <- {child}")
+        with np.errstate(over="ignore"):  # a corrupt 1e300 component is refused, not warned
+            norm = float(np.linalg.norm(q))
+        if not 0.5 < norm < 2.0:
+            # ROS requires unit quaternions; far from unit means a corrupt or unset rotation
+            raise ValueError(f"transform {parent} <- {child} has a non-unit quaternion {q.tolist()}")
         edge = self.edges.get(child)
         if edge is None:
             edge = self.edges[child] = _Edge(parent, static)

@@ -618,3 +618,37 @@ def test_not_an_mcap_file(tmp_path: Path) -> None:
     path.write_bytes(b"hello world, not mcap")
     with pytest.raises(MCAPError, match="not an MCAP file"):
         MCAPReader(path)
+
+
+def test_damaged_files_give_mcap_errors_only(tmp_path: Path) -> None:
+    """Seeded random damage (flipped bytes, cuts) anywhere past the magic: reading raises only
+    MCAPError, and with skip_bad reading a file that opens never raises at all."""
+    import random
+
+    base = tmp_path / "base.mcap"
+    _posed_run(base)
+    raw = base.read_bytes()
+    rng = random.Random(1234)
+    damaged = tmp_path / "damaged.mcap"
+    outcomes = {"ok": 0, "error": 0}
+    for _ in range(300):
+        data = bytearray(raw)
+        if rng.random() < 0.3:
+            data = data[: rng.randrange(8, len(data))]
+        else:
+            for _ in range(rng.randint(1, 4)):
+                data[rng.randrange(8, len(data))] = rng.randrange(256)
+        damaged.write_bytes(bytes(data))
+        try:
+            list(MCAPReader(damaged))
+            summarize_mcap(damaged)
+            outcomes["ok"] += 1
+        except MCAPError as exc:
+            assert str(exc).startswith(str(damaged))
+            outcomes["error"] += 1
+        try:
+            reader = MCAPReader(damaged, skip_bad=True)
+        except MCAPError:
+            continue
+        list(reader)
+    assert outcomes["error"] > 30 and outcomes["ok"] > 30  # both kinds of damage were exercised
