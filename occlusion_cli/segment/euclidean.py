@@ -109,7 +109,9 @@ def _validate(
     if not np.all(np.isfinite(pts)):
         raise SegmentationError("points contain NaN or infinite coordinates; drop them first")
     if not (
-        isinstance(tolerance_m, (int, float)) and math.isfinite(tolerance_m) and tolerance_m > 0
+        isinstance(tolerance_m, (int, float, np.floating, np.integer))
+        and math.isfinite(tolerance_m)
+        and tolerance_m > 0
     ):
         raise SegmentationError(
             f"tolerance_m must be a positive finite number, got {tolerance_m!r}"
@@ -127,7 +129,7 @@ def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
     ``points``: ndarray (M, 3), finite, metres. Returns int64 (M,) ids in 0..K-1; points with
     equal ids are joined by a chain of steps each strictly shorter than ``tolerance_m``.
     """
-    pts = np.asarray(points, dtype=np.float64)
+    pts = _validate(points, tolerance_m, 1, None)
     m = len(pts)
     if m == 0:
         return np.zeros(0, dtype=np.int64)
@@ -370,5 +372,5 @@ def euclidean_clusters(
         Cluster id per point: 0 for the largest kept cluster, 1 for the next, ... (ties by the
         smallest point index), -1 for points in dropped clusters.
     """
-    pts = _validate(points, tolerance_m, min_size, max_size)
-    return order_labels(connected_cells(pts, float(tolerance_m)), min_size, max_size)
+    _validate(points, tolerance_m, min_size, max_size)
+    return order_labels(connected_cells(points, float(tolerance_m)), min_size, max_size)
