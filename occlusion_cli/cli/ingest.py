@@ -114,6 +114,8 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         topics = reader.cloud_topics()
         if len(topics) > 1:
             raise click.UsageError(f"{recording} has several point-cloud topics ({', '.join(topics)}); choose one with --topic")
+        if not topics and reader.has_summary:
+            raise InputError(recording, "has no point-cloud topic to ingest (see `occlude info`)")
         if topics:
             reader.topics = topics
         for p in stale:

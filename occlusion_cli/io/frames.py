@@ -142,6 +142,9 @@ class FrameSource:
                         self.path,
                         f"has {len(topics)} point-cloud topics ({', '.join(topics)}); choose one",
                     )
+                if not topics and self.reader.has_summary:
+                    self.reader.close()
+                    raise InputError(self.path, "has no point-cloud topic (see `occlude info`)")
                 self.topic = topics[0] if topics else None
                 if topics:
                     self.reader.topics = topics

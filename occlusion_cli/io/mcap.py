@@ -1080,6 +1080,11 @@ class MCAPReader:
         return self._file.profile
 
     @property
+    def has_summary(self) -> bool:
+        """Whether the file has an intact summary (channels known before reading)."""
+        return self._file.summary is not None
+
+    @property
     def start_time_ns(self) -> int | None:
         """Log time of the first message (from the summary), or None without a summary."""
         s = self._file.summary

@@ -249,3 +249,18 @@ def test_info_describes_an_mcap(tmp_path: Path) -> None:
     assert record["point_cloud_topics"] == ["/points"] and record["duration_s"] == pytest.approx(4.0)
     assert _run("info", str(rec), "--table")[0] == 0
 
+
+
+def test_recording_without_clouds_is_refused(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    rec = tmp_path / "nocloud.mcap"
+    with open(rec, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cid = w.register_channel("/log", "json", 0)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
+        w.finish()
+    code, _, stderr = _run("ingest", str(rec), "--out", str(tmp_path / "o"))
+    assert code == 1 and "no point-cloud topic" in stderr
+    assert not (tmp_path / "o").exists()

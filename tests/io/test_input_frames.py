@@ -83,3 +83,17 @@ def test_mcap_input_with_one_cloud_topic(shared_data) -> None:
     (cloud,) = source
     assert cloud.shape == (64, 2048)
     assert cloud.world_pose is not None and math.isclose(cloud.world_pose[2, 3], 0.03618)
+
+
+def test_mcap_without_cloud_topic_is_refused(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "log.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cid = w.register_channel("/log", "json", 0)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
+        w.finish()
+    with pytest.raises(InputError, match="no point-cloud topic"):
+        open_frames(path)
