@@ -10,8 +10,9 @@ calling thread for each finished recording (the runner records it in the catalog
 - :class:`LocalPoolBackend`: ``workers`` spawned processes. A worker sets
   ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` to 1 before anything
   imports numpy or open3d, and caps the loaded thread pools with threadpoolctl; it dies with
-  the parent (Linux ``PR_SET_PDEATHSIG``), removing its temporary output folder, so killing
-  the batch never leaves a worker writing behind the next run's back.
+  the parent (Linux ``PR_SET_PDEATHSIG`` sends it SIGTERM, on which it removes its temporary
+  output folder and exits), so killing the batch never leaves a worker writing behind the next
+  run's back.
 - :class:`DaskBackend`: a Dask distributed cluster, given by its scheduler address
   (``tcp://host:8786``) or a :class:`distributed.LocalCluster` started here. Workers must see
   the inputs and the output folder at the same paths (a shared file system).
@@ -85,9 +86,15 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _raise_system_exit(signum: int, frame: Any) -> None:
-    # SystemExit unwinds the running job, whose `finally` removes its temporary folder.
-    raise SystemExit(128 + signum)
+def _exit_on_signal(signum: int, frame: Any) -> None:
+    # Not SystemExit: ProcessPoolExecutor's worker loop catches BaseException from a job and
+    # goes back to waiting for the next one, which never comes once the parent is dead (the
+    # worker holds both ends of its queue's pipe, so it never sees EOF). Remove the running
+    # job's temporary folder ourselves and leave at once.
+    from occlusion_cli.batch import tasks
+
+    tasks.remove_work_dir()
+    os._exit(128 + signum)
 
 
 def _init_pool_worker(progress_queue: Any, parent_pid: int) -> None:
@@ -95,7 +102,7 @@ def _init_pool_worker(progress_queue: Any, parent_pid: int) -> None:
     for name in THREAD_ENV_VARS:
         os.environ[name] = "1"
     _die_with_parent(parent_pid)
-    signal.signal(signal.SIGTERM, _raise_system_exit)
+    signal.signal(signal.SIGTERM, _exit_on_signal)
     # The parent handles Ctrl-C for the whole batch; a worker stops when the parent says so.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     limit_threads()

@@ -20,7 +20,8 @@ Tables (pyarrow; column units in names):
   segment has no descriptor, else null).
 - objects: ``object_id`` int32, ``n_frames`` int32, ``first_frame``, ``last_frame`` int32,
   ``position_x_m`` .. ``position_z_m`` (mean, fusion frame), ``position_frame`` str,
-  ``label`` str, ``confidence`` float64, ``prob_<class>`` float64.
+  ``label`` str, ``votes`` int32 (segments that said ``label``), ``confidence`` float64 (mean
+  probability of ``label``), ``prob_<class>`` float64 (mean over the object's segments).
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def objects_schema(classes: Sequence[str]):
         ("position_z_m", pa.float64()),
         ("position_frame", pa.string()),
         ("label", pa.string()),
+        ("votes", pa.int32()),
         ("confidence", pa.float64()),
     ]
     fields += [(name, pa.float64()) for name in _prob_columns(classes)]
@@ -199,7 +201,11 @@ def objects_rows(segment_rows: Sequence[Mapping[str, Any]], classes: Sequence[st
         probs = np.array([[m[p] for p in prob_names] for m in members], dtype=np.float64).mean(axis=0)
         pos = np.array([[m["position_x_m"], m["position_y_m"], m["position_z_m"]] for m in members]).mean(axis=0)
         frames = [int(m["frame_index"]) for m in members]
-        best = int(np.argmax(probs))
+        votes = np.array([sum(1 for m in members if m.get("label") == c) for c in classes])
+        # Majority of the per-view labels; ties go to the higher mean probability. (Hard votes,
+        # not the arg-max of mean probabilities: Platt probabilities of a model trained on few
+        # samples can sit near 1/k while its decisions are right.)
+        best = max(range(len(classes)), key=lambda c: (votes[c], probs[c]))
         row = {
             "object_id": oid,
             "n_frames": len(set(frames)),
@@ -210,6 +216,7 @@ def objects_rows(segment_rows: Sequence[Mapping[str, Any]], classes: Sequence[st
             "position_z_m": float(pos[2]),
             "position_frame": position_frame,
             "label": classes[best],
+            "votes": int(votes[best]),
             "confidence": float(probs[best]),
         }
         row.update({name: float(v) for name, v in zip(prob_names, probs, strict=True)})

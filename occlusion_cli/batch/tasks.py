@@ -62,6 +62,18 @@ _frame_reporter: Callable[[str, int], None] | None = None
 _REPORT_INTERVAL_S = 0.25
 
 
+# The temporary output folder of the job running in this process, so that a signal handler
+# can remove it before the process exits (see backends._exit_on_signal).
+_work_dir: Path | None = None
+
+
+def remove_work_dir() -> None:
+    """Remove the running job's temporary output folder, if any (for signal handlers)."""
+    work_dir = _work_dir
+    if work_dir is not None:
+        shutil.rmtree(work_dir, ignore_errors=True)
+
+
 def set_frame_reporter(reporter: Callable[[str, int], None] | None) -> None:
     """Install the function that forwards frame progress from this worker to the parent."""
     global _frame_reporter
@@ -286,6 +298,8 @@ def run_recording(job: RecordingJob) -> RecordingResult:
     recordings = Path(job.out_dir) / RECORDINGS_DIR
     tmp = recordings / f".{job.slug}{TMP_MARK}{uuid.uuid4().hex[:8]}"
     timed: _TimedFrames | None = None
+    global _work_dir
+    _work_dir = tmp
     try:
         tmp.mkdir(parents=True)
         processor = load_processor(job.processor)
@@ -312,8 +326,9 @@ def run_recording(job: RecordingJob) -> RecordingResult:
         if timed is not None:
             result.frames = timed.count
     finally:
-        # Reached on success too (tmp is gone then), and on SystemExit from a stop signal.
+        # Reached on success too (tmp is gone then) and on KeyboardInterrupt / SystemExit.
         shutil.rmtree(tmp, ignore_errors=True)
+        _work_dir = None
     if timed is not None:
         result.seconds_read = timed.seconds_read
     result.seconds_total = time.perf_counter() - t0

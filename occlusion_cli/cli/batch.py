@@ -122,13 +122,17 @@ class _Silent:
     def finish(self, *args: Any) -> None: ...
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the main thread is, unwinding like Ctrl-C."""
+
+
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
     """SIGTERM stops the batch like Ctrl-C: workers are stopped, temporary files removed,
     finished recordings stay in the catalog."""
 
     def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        raise _Terminated
 
     try:
         previous = signal.signal(signal.SIGTERM, handler)
@@ -255,8 +259,15 @@ def batch(
     else:
         backend = LocalPoolBackend(workers or os.cpu_count() or 1)
     listener: Any = BatchProgress() if progress else _Silent()
-    with _sigterm_as_interrupt():
-        summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener)
+    try:
+        with _sigterm_as_interrupt():
+            summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener)
+    except KeyboardInterrupt as exc:
+        # Not click's "Aborted!" (exit 1): say what state the output folder is in, and exit
+        # like a process stopped by the signal (128 + SIGINT / SIGTERM).
+        click.echo("occlude batch: interrupted; finished recordings are in the catalog, "
+                   "run the same command again to process the rest", err=True)
+        raise click.exceptions.Exit(143 if isinstance(exc, _Terminated) else 130) from None
     echo_json(summary.to_dict())
     for failure in summary.failures:
         path, error = failure["input_path"] or "", failure["error"] or ""

@@ -1,0 +1,82 @@
+"""The segment -> describe -> classify -> fuse chain, checked against the scenes' ground truth."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from occlusion_cli.batch.catalog import PCD_FOLDER, Recording
+from occlusion_cli.batch.chain import fuse_objects, objects_rows
+from occlusion_cli.batch.synthetic import synthetic_segment_params
+from occlusion_cli.batch.tasks import DEFAULT_PROCESSOR, RecordingJob, run_recording
+from occlusion_cli.errors import BatchError
+
+
+def test_fuse_objects_joins_nearby_segments_of_different_frames():
+    frames = np.array([0, 0, 1, 1, 2])
+    positions = np.array(
+        [[0, 0, 1.0], [0.5, 0, 1.0], [0.52, 0, 1.01], [0.03, 0, 1.0], [2.0, 0, 1.0]], dtype=float
+    )
+    ids = fuse_objects(frames, positions, np.zeros((5, 2)), radius_m=0.1)
+    assert ids.tolist() == [0, 1, 1, 0, 2]
+
+
+def test_fuse_objects_never_puts_two_segments_of_one_frame_in_one_object():
+    frames = np.array([0, 0])
+    positions = np.array([[0, 0, 1.0], [0.01, 0, 1.0]])
+    assert fuse_objects(frames, positions, np.zeros((2, 1)), radius_m=0.5).tolist() == [0, 1]
+
+
+def test_fuse_objects_rejects_a_bad_radius():
+    with pytest.raises(BatchError, match="radius"):
+        fuse_objects(np.zeros(1, int), np.zeros((1, 3)), np.zeros((1, 1)), radius_m=0.0)
+
+
+def _members(labels_probs):
+    return [
+        {"object_id": 0, "frame_index": f, "position_x_m": 1.0, "position_y_m": 0.0, "position_z_m": 1.0 + 0.1 * f,
+         "label": label, "prob_box": pb, "prob_cylinder": 1 - pb}
+        for f, (label, pb) in enumerate(labels_probs)
+    ]
+
+
+def test_object_class_is_the_majority_of_its_views():
+    # Two views say cylinder, one says box with high probability: the majority wins.
+    (obj,) = objects_rows(_members([("box", 0.9), ("cylinder", 0.45), ("cylinder", 0.4)]), ["box", "cylinder"], "sensor")
+    assert obj["label"] == "cylinder"
+    assert obj["votes"] == 2
+    assert obj["confidence"] == pytest.approx((0.55 + 0.6 + 0.1) / 3)
+    assert obj["position_z_m"] == pytest.approx(1.1)
+    assert (obj["n_frames"], obj["first_frame"], obj["last_frame"]) == (3, 0, 2)
+
+
+def test_tied_votes_go_to_the_higher_mean_probability():
+    (obj,) = objects_rows(_members([("box", 0.9), ("cylinder", 0.4)]), ["box", "cylinder"], "sensor")
+    assert obj["label"] == "box"  # mean box 0.65 > cylinder 0.35
+    assert obj["votes"] == 1
+
+
+def test_chain_finds_every_object_with_its_class_and_position(tmp_path, make_recordings, synthetic_model):
+    (folder,), (scene,) = make_recordings(1, frames=3, seed=3)
+    rec = Recording(os.fspath(folder), PCD_FOLDER)
+    options = {"model_path": os.fspath(synthetic_model), "model_hash": "x", "segment": synthetic_segment_params()}
+    job = RecordingJob(rec, "h", 0, "c", os.fspath(tmp_path / "out"), options, DEFAULT_PROCESSOR, "r")
+    result = run_recording(job)
+    assert result.status == "ok", result.error
+    objects = pq.read_table(job.final_dir / "objects.parquet").to_pylist()
+    segments = pq.read_table(job.final_dir / "segments.parquet")
+    assert len(objects) == len(scene)
+    assert segments.num_rows == 3 * len(scene)
+    assert all(len(d) == 45 for d in segments.column("descriptor").to_pylist())
+    for truth in scene:
+        # The object nearest the true footprint centre has the true class and was seen in
+        # every frame; its centroid lies inside the object's footprint.
+        dist = [np.hypot(o["position_x_m"] - truth.center_x_m, o["position_z_m"] - truth.center_z_m) for o in objects]
+        found = objects[int(np.argmin(dist))]
+        assert min(dist) < truth.size_m[0] / 2
+        assert found["label"] == truth.kind
+        assert found["n_frames"] == 3
+        assert found["prob_box"] + found["prob_cylinder"] == pytest.approx(1.0)

@@ -1,0 +1,91 @@
+"""The per-recording job: outputs written atomically, failures reported, never raised."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pyarrow.parquet as pq
+
+from occlusion_cli.batch.catalog import MCAP, PCD_FOLDER, Recording, hash_recording
+from occlusion_cli.batch.tasks import (
+    FRAME_SUMMARY_PROCESSOR,
+    RecordingJob,
+    place_folder,
+    read_manifest,
+    run_recording,
+)
+from occlusion_cli.io.pcd import read_pcd
+
+
+def _job(path, out, kind=PCD_FOLDER, processor=FRAME_SUMMARY_PROCESSOR):
+    rec = Recording(os.fspath(path), kind)
+    input_hash, size = hash_recording(rec)
+    return RecordingJob(rec, input_hash, size, "blake2b:cfg", os.fspath(out), {}, processor, "run-1")
+
+
+def _all_names(root):
+    return sorted(p.name for p in root.rglob("*"))
+
+
+def test_frame_summary_job_writes_complete_folder(tmp_path, make_recordings):
+    (folder,), _ = make_recordings(1, frames=3)
+    out = tmp_path / "out"
+    job = _job(folder, out)
+    result = run_recording(job)
+    assert result.status == "ok", result.error
+    assert result.frames == 3 and result.segments == 0
+    final = out / "recordings" / job.slug
+    assert sorted(p.name for p in final.iterdir()) == [
+        "frames.parquet", "objects.parquet", "recording.json", "segments.parquet",
+    ]
+    frames = pq.read_table(final / "frames.parquet").to_pylist()
+    truth = [read_pcd(p) for p in sorted(folder.glob("*.pcd"))]
+    assert [f["n_points"] for f in frames] == [len(c) for c in truth]
+    assert [f["stamp_ns"] for f in frames] == [c.stamp_ns for c in truth]
+    manifest = read_manifest(final)
+    assert manifest["input_hash"] == job.input_hash and manifest["config_hash"] == "blake2b:cfg"
+    assert not [n for n in _all_names(out) if ".tmp" in n]
+
+
+def test_bad_recording_is_reported_not_raised_and_leaves_nothing(tmp_path, make_recordings):
+    (folder,), _ = make_recordings(1, frames=2)
+    bad = sorted(folder.glob("*.pcd"))[1]
+    bad.write_bytes(b"VERSION .7\nFIELDS x y\nthis is not a PCD file\n")
+    out = tmp_path / "out"
+    result = run_recording(_job(folder, out))
+    assert result.status == "failed"
+    assert result.error_type == "PCDError"
+    assert bad.name in result.error
+    assert result.frames == 1  # the first frame was read before the bad one
+    assert _all_names(out) == ["recordings"]
+
+
+def test_missing_mcap_fails_with_its_path(tmp_path):
+    path = tmp_path / "gone.mcap"
+    path.write_bytes(b"not an mcap at all")
+    result = run_recording(_job(path, tmp_path / "out", kind=MCAP))
+    assert result.status == "failed"
+    assert "gone.mcap" in result.error
+
+
+def test_place_folder_replaces_an_older_result(tmp_path):
+    final = tmp_path / "rec"
+    final.mkdir()
+    (final / "old.txt").write_text("old")
+    new = tmp_path / ".rec.tmp-1"
+    new.mkdir()
+    (new / "new.txt").write_text("new")
+    place_folder(new, final)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
+    assert sorted(p.name for p in final.iterdir()) == ["new.txt"]
+
+
+def test_manifest_is_json_with_the_job_identity(tmp_path, make_recordings):
+    (folder,), _ = make_recordings(1, frames=1)
+    job = _job(folder, tmp_path / "out")
+    run_recording(job)
+    data = json.loads((job.final_dir / "recording.json").read_text())
+    assert data["input_path"] == os.fspath(folder)
+    assert data["run_id"] == "run-1"
+    assert data["frames"] == 1
