@@ -27,3 +27,15 @@ def test_failure_midway_keeps_old_file_and_leaves_no_temp(tmp_path):
 def test_rejects_append_mode(tmp_path):
     with pytest.raises(ValueError), atomic_write(tmp_path / "x", "a"):
         pass
+
+
+def test_output_gets_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "out.bin", b"x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "out.bin").stat().st_mode) == 0o644
