@@ -14,7 +14,16 @@ from typing import IO, Any
 
 
 def _current_umask() -> int:
-    mask = os.umask(0)
+    # Linux reports the umask without changing it; os.umask() would briefly change it for
+    # every thread of the process.
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
