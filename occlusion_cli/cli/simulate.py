@@ -13,7 +13,7 @@ log = logging.getLogger(__name__)
 # Files a previous `simulate` wrote, removed by --overwrite before writing again (so that a
 # shorter run leaves no stale frames behind). Nothing else in the folder is touched.
 _OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv",
-                 "instances.csv", "run.json", "dataset.json")
+                 "instances.csv", "run.json", "dataset.json", "run.mcap")
 
 
 @click.command("simulate")
@@ -27,9 +27,11 @@ _OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv
               help="Number of frames of a run (overrides the recipe's [run] steps).")
 @click.option("--width", default=None, type=click.IntRange(min=16), help="Image width in pixels (overrides [sensor]).")
 @click.option("--height", default=None, type=click.IntRange(min=12), help="Image height in pixels (overrides [sensor]).")
+@click.option("--mcap/--no-mcap", "write_mcap", default=False, show_default=True,
+              help="Also write a run as OUT/run.mcap (ROS 2 PointCloud2 with label, Odometry, Twist, tf).")
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in --out.")
 def simulate(recipe_path: str, seed: int, out_dir: str, steps: int | None, width: int | None,
-             height: int | None, overwrite: bool) -> None:
+             height: int | None, write_mcap: bool, overwrite: bool) -> None:
     """Simulate a dataset: a circling robot run (PCD frames + poses.csv + ground truth) or
     isolated training views (OUT/<class>/<instance>/*.pcd). Prints a JSON summary."""
     from occlusion_cli.cli.output import echo_json
@@ -44,7 +46,7 @@ def simulate(recipe_path: str, seed: int, out_dir: str, steps: int | None, width
         p.unlink()
     overrides = {k: v for k, v in (("width", width), ("height", height)) if v is not None}
     start = time.perf_counter()
-    summary = make_dataset(recipe, seed, out, steps=steps, sensor_overrides=overrides)
+    summary = make_dataset(recipe, seed, out, steps=steps, sensor_overrides=overrides, mcap=write_mcap)
     log.info("simulated %s (seed %d) into %s in %.1f s", recipe.name, seed, out, time.perf_counter() - start)
     for key in ("sensor", "mount", "law", "sampling"):
         summary.pop(key, None)  # in run.json / dataset.json; keep stdout short

@@ -162,9 +162,12 @@ def _build(cls: type, table: dict[str, Any], what: str, renames: dict[str, tuple
 
 def make_dataset(
     recipe: Recipe, seed: int, out_dir: str | os.PathLike[str], *, steps: int | None = None,
-    sensor_overrides: dict[str, Any] | None = None,
+    sensor_overrides: dict[str, Any] | None = None, mcap: bool = False,
 ) -> dict[str, Any]:
-    """Simulate ``recipe`` with ``seed`` into ``out_dir``; returns the dataset summary."""
+    """Simulate ``recipe`` with ``seed`` into ``out_dir``; returns the dataset summary.
+
+    ``mcap``: a run is also written as ``OUT/run.mcap`` (ROS 2 recording, see ``record.py``).
+    """
     from occlusion_cli.motion.frames import CameraMount
     from occlusion_cli.motion.law import AimingParams
     from occlusion_cli.sim.run import (
@@ -224,4 +227,10 @@ def make_dataset(
                               float(run_t.get("start_bearing_deg", -90.0)), mount)
     result = simulate_run(scene, sensor, start, seed=seed, n_steps=int(steps or run_t.get("steps", 120)),
                           rate_hz=float(run_t.get("rate_hz", 5.0)), mount=mount, params=params)
-    return write_run(result, out_dir, meta)
+    summary = write_run(result, out_dir, meta)
+    if mcap:
+        from occlusion_cli.sim.record import write_run_mcap
+
+        write_run_mcap(result, Path(out_dir) / "run.mcap")
+        summary["mcap"] = str(Path(out_dir) / "run.mcap")
+    return summary
