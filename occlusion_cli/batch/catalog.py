@@ -27,6 +27,7 @@ from occlusion_cli.errors import InputError
 from occlusion_cli.io.atomic import atomic_write
 
 CATALOG_NAME = "catalog.parquet"
+POSES_NAME = "poses.csv"  # a PCD folder's frame stamps and poses (occlusion_cli.io.frames)
 RECORDINGS_DIR = "recordings"
 
 # Kinds of recording.
@@ -167,15 +168,19 @@ def hash_file(path: str | os.PathLike[str]) -> str:
 def hash_recording(recording: Recording) -> tuple[str, int]:
     """Content hash and total size in bytes of a recording.
 
-    A folder's hash covers the sorted names of its ``.pcd`` frames and each frame's own hash, so
-    renaming, adding, removing or editing a frame all change it. Other files in the folder do
-    not count.
+    A folder's hash covers the sorted names of its ``.pcd`` frames and of its ``poses.csv``
+    (which sets the frames' stamps and world poses), with each file's own hash, so renaming,
+    adding, removing or editing any of them changes it. Other files in the folder do not count.
     """
     if recording.kind != PCD_FOLDER:
         return hash_file(recording.path), os.path.getsize(recording.path)
     digest = hashlib.blake2b(digest_size=32)
     size = 0
-    for frame in pcd_frames_in(recording.path):
+    members = pcd_frames_in(recording.path)
+    poses = Path(recording.path) / POSES_NAME
+    if poses.is_file():
+        members.append(poses)
+    for frame in members:
         digest.update(f"{frame.name}\0{hash_file(frame)}\n".encode())
         size += frame.stat().st_size
     return "blake2b:" + digest.hexdigest(), size

@@ -42,7 +42,6 @@ from occlusion_cli.batch.catalog import (
     PCD_FOLDER,
     RECORDINGS_DIR,
     Recording,
-    pcd_frames_in,
 )
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import OccludeError
@@ -174,27 +173,18 @@ def load_processor(name: str) -> Processor:
 
 
 def iter_recording_frames(recording: Recording, options: Mapping[str, Any]) -> Iterator[PointCloud]:
-    """The frames of a recording, in recording order, through the project's readers.
+    """The frames of a recording, in recording order, through the project's one frame entry
+    point (:func:`occlusion_cli.io.frames.iter_frames`: a folder's ``poses.csv`` gives world
+    poses; an MCAP's tf / odometry does).
 
-    ``options["topic"]`` picks the point-cloud topic of an MCAP recording (None: every
-    point-cloud topic).
+    ``options["topic"]`` picks the point-cloud topic of an MCAP recording (None: its only one).
     """
-    topic = options.get("topic")
-    if recording.kind == MCAP:
-        from occlusion_cli.io.mcap import read_mcap_clouds
+    from occlusion_cli.io.frames import iter_frames
 
-        yield from read_mcap_clouds(recording.path, **({"topics": [topic]} if topic else {}))
-    elif recording.kind == PCD_FOLDER:
-        from occlusion_cli.io.pcd import read_pcd
-
-        for frame in pcd_frames_in(recording.path):
-            yield read_pcd(frame)
-    elif recording.kind == PCD_FILE:
-        from occlusion_cli.io.pcd import read_pcd
-
-        yield read_pcd(recording.path)
-    else:
+    if recording.kind not in (MCAP, PCD_FILE, PCD_FOLDER):
         raise ValueError(f"unknown recording kind {recording.kind!r}")
+    topic = options.get("topic")
+    yield from iter_frames(recording.path, **({"topic": topic} if topic else {}))
 
 
 class _TimedFrames:

@@ -78,7 +78,7 @@ def test_hash_file_is_blake2b_of_the_bytes(tmp_path):
     assert hash_file(path) == "blake2b:" + hashlib.blake2b(data, digest_size=32).hexdigest()
 
 
-def test_folder_hash_covers_names_and_contents_of_frames_only(tmp_path):
+def test_folder_hash_covers_names_and_contents_of_frames_and_poses_only(tmp_path):
     folder = _folder(tmp_path / "run", {"f0.pcd": b"aaa", "f1.pcd": b"bbb"})
     rec = Recording(os.fspath(folder), PCD_FOLDER)
     h0, size = hash_recording(rec)
@@ -89,7 +89,10 @@ def test_folder_hash_covers_names_and_contents_of_frames_only(tmp_path):
     h1 = hash_recording(rec)[0]
     assert h1 != h0
     (folder / "f1.pcd").rename(folder / "f2.pcd")
-    assert hash_recording(rec)[0] not in (h0, h1)
+    h2 = hash_recording(rec)[0]
+    assert h2 not in (h0, h1)
+    (folder / "poses.csv").write_text("frame,stamp_ns,x,y,yaw\n")  # poses belong to the frames
+    assert hash_recording(rec)[0] not in (h0, h1, h2)
 
 
 def test_config_hash_ignores_key_order_and_sees_every_value():

@@ -143,3 +143,14 @@ def test_real_chain_rejects_a_file_that_is_not_a_model(tmp_path, make_recordings
     folders, _ = make_recordings(1, frames=1)
     with pytest.raises(ModelFileError, match="model.npz"):
         run_batch(folders, tmp_path / "out", BatchConfig(model_path=os.fspath(model_file)), SerialBackend())
+
+
+def test_frame_estimates_for_progress(tmp_path, make_recordings, shared_data):
+    from occlusion_cli.batch.catalog import MCAP, PCD_FOLDER, Recording
+    from occlusion_cli.batch.runner import estimate_frames
+
+    (folder,), _ = make_recordings(1, frames=3)
+    assert estimate_frames(Recording(os.fspath(folder), PCD_FOLDER)) == 3
+    mcap = shared_data("mcap/ouster_os1_64_ros1.mcap")  # README: 2 PointCloud2 messages
+    assert estimate_frames(Recording(os.fspath(mcap), MCAP)) == 2
+    assert estimate_frames(Recording(os.fspath(mcap), MCAP), topic="/no/such/topic") == 0

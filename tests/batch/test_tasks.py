@@ -89,3 +89,14 @@ def test_manifest_is_json_with_the_job_identity(tmp_path, make_recordings):
     assert data["input_path"] == os.fspath(folder)
     assert data["run_id"] == "run-1"
     assert data["frames"] == 1
+
+
+def test_real_ouster_mcap_gives_one_frame_row_per_cloud(tmp_path, shared_data):
+    # ../shared/data/README.md: 2 x sensor_msgs/PointCloud2, organized 2048 x 64.
+    path = shared_data("mcap/ouster_os1_64_ros1.mcap")
+    result = run_recording(_job(path, tmp_path / "out", kind=MCAP))
+    assert result.status == "ok", result.error
+    frames = pq.read_table(tmp_path / "out" / "recordings" / Recording(os.fspath(path), MCAP).slug / "frames.parquet")
+    assert frames.column("n_points").to_pylist() == [2048 * 64, 2048 * 64]
+    stamps = frames.column("stamp_ns").to_pylist()
+    assert stamps[0] < stamps[1]

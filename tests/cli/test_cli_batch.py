@@ -92,7 +92,7 @@ def test_killed_batch_resumes_and_processes_every_recording_exactly_once(tmp_pat
 
 
 def test_failed_recording_gives_exit_1_json_summary_and_annotated_mcaps(tmp_path, model, caplog):
-    folders = _recordings(tmp_path / "runs", n=2, frames=1)
+    _recordings(tmp_path / "runs", n=2, frames=1)
     bad = tmp_path / "runs" / "broken"
     bad.mkdir()
     (bad / "frame_0000.pcd").write_bytes(b"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4\n")
