@@ -303,6 +303,8 @@ def write_run(result: RunResult, out_dir: str | Path, meta: dict[str, Any] | Non
         "sensor": dataclasses.asdict(result.sensor),
         "mount": dataclasses.asdict(result.mount),
         "law": None if result.params is None else dataclasses.asdict(result.params),
+        # what the loop does on a frame without objects (motion.replay reads this key)
+        "on_lost": None if result.params is None else "memory",
         "frame_id": "camera_optical",
         "visible_fraction": visibility_summary(gt),
         **(meta or {}),
