@@ -51,7 +51,7 @@ def load_mesh_object(
     import open3d as o3d
 
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        mesh = o3d.io.read_triangle_mesh(str(p), enable_post_processing=False)
+        mesh = o3d.io.read_triangle_mesh(str(p), enable_post_processing=False)  # type: ignore[arg-type]
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     triangles = np.asarray(mesh.triangles, dtype=np.int64)
     if len(vertices) == 0 or len(triangles) == 0:

@@ -30,6 +30,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,7 @@ def object_points_robot(cloud: PointCloud, mount: CameraMount) -> np.ndarray:
 def simulate_run(
     scene: Scene,
     sensor: XtionSensor,
-    start_pose: Sequence[float],
+    start_pose: Sequence[float] | np.ndarray,
     *,
     seed: int,
     n_steps: int = 100,
@@ -271,7 +272,7 @@ def _json_text(value: Any) -> str:
     return json.dumps(_plain(value), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def write_run(result: RunResult, out_dir: str | Path, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write a run as PCD frames + poses.csv + ground_truth.csv + instances.csv + run.json.
 
     Returns the summary that run.json holds (frames, classes, visibility distribution).
@@ -284,6 +285,7 @@ def write_run(result: RunResult, out_dir: str | Path, meta: dict[str, Any] | Non
     for s in result.steps:
         name = f"frame_{s.step:06d}.pcd"
         write_pcd(out / name, s.frame.cloud)
+        assert s.frame.cloud.world_pose is not None  # the sensor always sets it
         tx, ty, tz, qw, qx, qy, qz = pose_to_viewpoint(s.frame.cloud.world_pose)
         pose_rows.append([name, s.step, s.stamp_ns, s.pose[0], s.pose[1], s.pose[2], s.v_mps, s.omega_rps,
                           tx, ty, tz, qx, qy, qz, qw,
@@ -352,18 +354,20 @@ def render_training_views(
 
 def write_training_views(
     objects: Sequence[ObjectInstance], class_names: Sequence[str], sensor: XtionSensor,
-    sampling: ViewSampling, seed: int, out_dir: str | Path, meta: dict[str, Any] | None = None,
+    sampling: ViewSampling, seed: int, out_dir: str | os.PathLike[str], meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``OUT/<class>/<instance>/view_NNN.pcd`` for every object, plus
     ``OUT/instances.csv`` and ``OUT/dataset.json``; returns the summary."""
     from occlusion_cli.io.pcd import write_pcd
 
     out = Path(out_dir)
-    rows = []
+    rows: list[list[Any]] = []
+    n_views = 0
     for i, obj in enumerate(objects):
         segs = render_training_views(obj, class_names, sensor, sampling, seed, stream=i + 1)
         for k, seg in enumerate(segs):
             write_pcd(out / obj.class_name / obj.name / f"view_{k:03d}.pcd", seg)
+        n_views += len(segs)
         ext = obj.mesh.extent_m
         rows.append([obj.name, obj.class_name, len(segs), float(ext[0]), float(ext[1]), float(ext[2]),
                      json.dumps(obj.params, sort_keys=True)])
@@ -373,7 +377,7 @@ def write_training_views(
         "kind": "training_views",
         "classes": sorted({o.class_name for o in objects}),
         "instances": len(objects),
-        "views": int(sum(r[2] for r in rows)),
+        "views": n_views,
         "sensor": dataclasses.asdict(sensor),
         "sampling": dataclasses.asdict(sampling),
         **(meta or {}),

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class Raycaster:
         if scene.floor is not None:
             fv, ft = scene.floor.mesh()
             self.floor_geometry = self.rc.add_triangles(self._tensor_mesh(fv, ft))
-        self._alone: dict[int, object] = {}
+        self._alone: dict[int, Any] = {}
 
     def _tensor_mesh(self, vertices: np.ndarray, triangles: np.ndarray):
         o3d = self._o3d
