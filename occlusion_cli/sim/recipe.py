@@ -28,6 +28,8 @@ A recipe names a dataset and says what to simulate; ``--seed`` picks the instanc
     rate_hz = 5.0
     start_distance_m = 2.0           # from the cluster centre, camera facing it
     start_bearing_deg = -90.0
+    # path = "path.csv"              # instead of the law: follow poses (columns x_m, y_m,
+                                     # yaw_rad, or x, y, yaw; metres, radians; world frame)
     [law]                            # any AimingParams field: k_v, k_w, d0_m, r0_m, ...
 
 ``kind = "training_views"``: every class alone, ``instances_per_class`` instances, each seen
@@ -118,21 +120,48 @@ def _mesh_objects(recipe: Recipe) -> list[tuple[str, ObjectInstance]]:
     from occlusion_cli.sim.meshes import load_mesh_object
 
     out = []
-    base = recipe.path.parent if recipe.path else Path.cwd()
     for i, spec in enumerate(recipe.table("objects").get("mesh", [])):
         try:
             cls, rel = spec["class"], spec["path"]
         except (KeyError, TypeError):
             raise ConfigError(f"{recipe.path}: [[objects.mesh]] {i} needs class and path") from None
-        mesh_path = Path(os.path.expandvars(rel))
-        if not mesh_path.is_absolute():
-            mesh_path = base / mesh_path
+        mesh_path = _relative(recipe, rel)
         obj = load_mesh_object(
             mesh_path, cls, f"{cls}_{i:03d}", scale=float(spec.get("scale", 1.0)),
             up_axis=spec.get("up_axis"), color=tuple(spec.get("color", (170, 170, 170))),
         )
         out.append((cls, obj))
     return out
+
+
+def _relative(recipe: Recipe, name: str) -> Path:
+    """A path from a recipe: environment variables expanded, relative to the recipe file."""
+    p = Path(os.path.expandvars(name))
+    if not p.is_absolute():
+        p = (recipe.path.parent if recipe.path else Path.cwd()) / p
+    return p
+
+
+def read_path(path: Path) -> np.ndarray:
+    """A path of robot poses from CSV (header x_m,y_m,yaw_rad or x,y,yaw): (T, 3) float64."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.DictReader(line for line in fh if not line.lstrip().startswith("#"))]
+    except OSError as exc:
+        raise InputError(path, f"cannot read the path: {exc.strerror}") from None
+    out = []
+    for line, row in enumerate(rows, start=2):
+        try:
+            out.append([float(row.get("x_m", row.get("x"))), float(row.get("y_m", row.get("y"))),
+                        float(row.get("yaw_rad", row.get("yaw")))])
+        except (TypeError, ValueError):
+            raise InputError(path, f"row {line}: needs numbers in x_m, y_m, yaw_rad (or x, y, yaw)") from None
+    poses = np.array(out, dtype=np.float64).reshape(-1, 3)
+    if len(poses) == 0 or not np.all(np.isfinite(poses)):
+        raise InputError(path, "the path needs at least one finite pose")
+    return poses
 
 
 def class_table(recipe: Recipe) -> list[str]:
@@ -220,13 +249,19 @@ def make_dataset(
         "yaw_deg": ("yaw_rad", math.radians), "pitch_deg": ("pitch_rad", math.radians)})
     params = _build(AimingParams, recipe.table("law"), "law")
     run_t = recipe.table("run")
-    known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg"}
+    known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg", "path"}
     if set(run_t) - known_run:
         raise ConfigError(f"[run] unknown keys {sorted(set(run_t) - known_run)} (known: {sorted(known_run)})")
     start = start_pose_facing(scene, float(run_t.get("start_distance_m", 2.0)),
                               float(run_t.get("start_bearing_deg", -90.0)), mount)
+    path = None
+    if "path" in run_t:
+        path = read_path(_relative(recipe, str(run_t["path"])))
+        if steps:
+            path = path[:steps]
+        start = path[0]
     result = simulate_run(scene, sensor, start, seed=seed, n_steps=int(steps or run_t.get("steps", 120)),
-                          rate_hz=float(run_t.get("rate_hz", 5.0)), mount=mount, params=params)
+                          rate_hz=float(run_t.get("rate_hz", 5.0)), mount=mount, params=params, path=path)
     summary = write_run(result, out_dir, meta)
     if mcap:
         from occlusion_cli.sim.record import write_run_mcap

@@ -99,3 +99,21 @@ def test_bad_recipes(tmp_path):
         make_dataset(parse_recipe({**run, "sensor": {"fov": 3}}), 0, tmp_path / "o")
     with pytest.raises(ConfigError, match=r"\[run\] unknown keys"):
         make_dataset(parse_recipe({**run, "run": {"laps": 3}}), 0, tmp_path / "o")
+
+
+def test_run_along_a_given_path(tmp_path):
+    (tmp_path / "path.csv").write_text("x_m,y_m,yaw_rad\n" + "".join(f"{0.1 * k},-1.6,0.0\n" for k in range(4)))
+    recipe_file = tmp_path / "along.toml"
+    recipe_file.write_text(
+        '[dataset]\nname = "along"\nkind = "run"\n[objects]\nclasses = ["ball", "mug"]\n'
+        '[sensor]\nwidth = 80\nheight = 60\n[run]\npath = "path.csv"\nrate_hz = 2.0\n'
+    )
+    summary = make_dataset(load_recipe(recipe_file), 0, tmp_path / "out")
+    assert summary["frames"] == 4
+    rows = list(csv.DictReader(open(tmp_path / "out" / "poses.csv", newline="")))
+    assert [float(r["x_m"]) for r in rows] == pytest.approx([0.0, 0.1, 0.2, 0.3])
+    assert [float(r["v_mps"]) for r in rows[:3]] == pytest.approx([0.2, 0.2, 0.2])  # 0.1 m at 2 Hz
+    assert {r["status"] for r in rows} == {"path"}
+    (tmp_path / "path.csv").write_text("x_m,y_m,yaw_rad\n1,two,0\n")
+    with pytest.raises(InputError, match="row 2"):
+        make_dataset(load_recipe(recipe_file), 0, tmp_path / "out2")
