@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from matplotlib.path import Path as MplPath
 
 from occlusion_cli.errors import ConfigError
@@ -112,3 +114,17 @@ def test_bad_layout_arguments():
         place_cluster(objs, np.random.default_rng(0), class_names(), spacing_m=-1)
     with pytest.raises(ConfigError, match="class"):
         place_cluster(objs, np.random.default_rng(0), ["ball"])
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 9), spacing=st.floats(0.0, 0.2),
+       touch=st.floats(0.0, 1.0), layout=st.sampled_from(["packed", "row", "ring", "scatter"]))
+def test_placement_never_interpenetrates_property(seed, n, spacing, touch, layout):
+    objs = _objects(seed, n)
+    placed = place_cluster(objs, np.random.default_rng(seed), class_names(), layout=layout,
+                           spacing_m=spacing, touch_fraction=touch, spread_m=1.5)
+    fps = [p.footprint_world() for p in placed]
+    assert _overlap_cells(fps, cell=0.004) == 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            assert polygon_gap(fps[i], fps[j]) > 0  # apart, by at least the contact clearance
