@@ -9,7 +9,8 @@ calling thread for each finished recording (the runner records it in the catalog
 - :class:`SerialBackend`: one recording after another in this process (library use, tests).
 - :class:`LocalPoolBackend`: ``workers`` spawned processes. A worker sets
   ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` to 1 before anything
-  imports numpy or open3d, and caps the loaded thread pools with threadpoolctl; it dies with
+  imports numpy or open3d, caps the loaded thread pools with threadpoolctl, and pins itself to
+  one CPU (open3d ignores ``OMP_NUM_THREADS``; see :func:`pin_to_one_cpu`); it dies with
   the parent (Linux ``PR_SET_PDEATHSIG`` sends it SIGTERM, on which it removes its temporary
   output folder and exits), so killing the batch never leaves a worker writing behind the next
   run's back.
@@ -61,6 +62,23 @@ def limit_threads() -> None:
     threadpool_limits(limits=1)
 
 
+def pin_to_one_cpu(index: int) -> int | None:
+    """Restrict this process to one of the CPUs it may run on (number ``index`` modulo their
+    count) and return it; None where the platform has no CPU affinity.
+
+    Why: open3d sizes its OpenMP teams by the CPUs it may use (``omp_get_num_procs``), not by
+    ``OMP_NUM_THREADS``, so only the affinity mask keeps a worker's open3d on one thread.
+    Call it before open3d is imported.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[index % len(allowed)]
+    if len(allowed) > 1:
+        os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
 def thread_report() -> dict[str, Any]:
     """This process's thread settings: the environment variables and threadpoolctl's view."""
     from threadpoolctl import threadpool_info
@@ -68,6 +86,7 @@ def thread_report() -> dict[str, Any]:
     return {
         "env": {name: os.environ.get(name) for name in THREAD_ENV_VARS},
         "pools": [{"api": p.get("user_api"), "num_threads": p.get("num_threads")} for p in threadpool_info()],
+        "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
     }
 
 
@@ -97,10 +116,14 @@ def _exit_on_signal(signum: int, frame: Any) -> None:
     os._exit(128 + signum)
 
 
-def _init_pool_worker(progress_queue: Any, parent_pid: int) -> None:
+def _init_pool_worker(progress_queue: Any, parent_pid: int, counter: Any) -> None:
     """Initializer of a local pool worker (runs before any job is unpickled)."""
     for name in THREAD_ENV_VARS:
         os.environ[name] = "1"
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    pin_to_one_cpu(index)  # worker k on CPU k: one thread for open3d too (see pin_to_one_cpu)
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGTERM, _exit_on_signal)
     # The parent handles Ctrl-C for the whole batch; a worker stops when the parent says so.
@@ -148,7 +171,8 @@ class SerialBackend:
 
 def pool_executor(workers: int, progress_queue: Any = None):
     """A ``ProcessPoolExecutor`` of ``workers`` spawned processes with the batch's initializer
-    (one thread each, dies with this process). Returns (executor, progress_queue)."""
+    (one thread each, each on its own CPU, dies with this process).
+    Returns (executor, progress_queue)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -156,11 +180,12 @@ def pool_executor(workers: int, progress_queue: Any = None):
     context = multiprocessing.get_context("spawn")
     if progress_queue is None:
         progress_queue = context.Queue()
+    counter = context.Value("i", 0)
     executor = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=context,
         initializer=_init_pool_worker,
-        initargs=(progress_queue, os.getpid()),
+        initargs=(progress_queue, os.getpid(), counter),
     )
     return executor, progress_queue
 
@@ -246,22 +271,34 @@ class LocalPoolBackend:
             on_frames(slug, frames)
 
 
-def _dask_run_recording(job: RecordingJob) -> RecordingResult:
+_pinned = False
+
+
+def _dask_run_recording(job: RecordingJob, submitter_pid: int) -> RecordingResult:
     """The Dask task: thread limits, frame progress as worker events, then the job."""
+    global _pinned
     from occlusion_cli.batch import tasks
 
-    limit_threads()
     try:
         from distributed import get_worker
 
         worker = get_worker()
+        # A worker process of its own with one thread: pin it to one CPU like a pool worker
+        # (LocalCluster / `dask worker --nworkers N` name them 0..N-1). A worker running as a
+        # thread of the submitting process is left alone: that process is not ours to pin.
+        if not _pinned and os.getpid() != submitter_pid and getattr(worker.state, "nthreads", 1) == 1:
+            name = worker.name
+            index = int(name) if isinstance(name, int) or str(name).isdigit() else os.getpid()
+            pin_to_one_cpu(index)
+            _pinned = True
+        limit_threads()
 
         def report(slug: str, frames: int) -> None:
             worker.log_event(_PROGRESS_TOPIC, {"slug": slug, "frames": frames})
 
         tasks.set_frame_reporter(report)
-    except (ImportError, ValueError):
-        pass
+    except (ImportError, ValueError):  # not on a Dask worker (called directly)
+        limit_threads()
     try:
         return tasks.run_recording(job)
     finally:
@@ -320,7 +357,7 @@ class DaskBackend:
             futures = {}
             for job in jobs:
                 key = f"occlude-recording-{job.slug}-{job.run_id}"
-                futures[client.submit(_dask_run_recording, job, key=key, pure=False, retries=0)] = job
+                futures[client.submit(_dask_run_recording, job, os.getpid(), key=key, pure=False, retries=0)] = job
             remaining = set(futures)
             while remaining:
                 try:

@@ -23,6 +23,8 @@ def test_pool_workers_run_with_one_blas_and_openmp_thread():
     assert all(report["env"][name] == "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"))
     assert report["pools"], "numpy's BLAS should be loaded and visible to threadpoolctl"
     assert all(p["num_threads"] == 1 for p in report["pools"]), report["pools"]
+    # open3d ignores OMP_NUM_THREADS and sizes its teams by the CPUs it may use: one.
+    assert report["cpus"] == sorted(os.sched_getaffinity(0))[:1]
 
 
 def test_bad_worker_counts_are_refused():

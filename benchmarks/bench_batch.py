@@ -1,0 +1,103 @@
+"""Batch throughput (frames per second) with 1 and 2 local workers on the same inputs, and on a
+Dask LocalCluster of 2 workers; ratio against 1 local worker measured in the same run.
+
+Inputs:
+- ``synthetic`` (default): recordings of boxes and cylinders on a floor (about 12k points a
+  frame, :mod:`occlusion_cli.batch.synthetic`), with a model trained on such scenes;
+- ``mosd``: recordings made of the real mOSD Kinect scenes in ../shared/data/mosd (VGA,
+  about 300k points a frame; symlinked into temporary folders, never copied), classified with
+  the synthetic model (the classes are meaningless there; the work per frame is real).
+
+Times are wall-clock seconds of the whole `run_batch` call (planning, hashing, worker start-up,
+processing, writing), median of ``--runs`` runs, each into a fresh output folder.
+
+    python benchmarks/bench_batch.py [--inputs synthetic|mosd] [--recordings 6] [--frames 4] [--runs 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from occlusion_cli.batch import synthetic
+from occlusion_cli.batch.backends import DaskBackend, LocalPoolBackend
+from occlusion_cli.batch.runner import BatchConfig, run_batch
+from occlusion_cli.cli.output import format_table
+
+
+def synthetic_inputs(root: Path, recordings: int, frames: int) -> list[Path]:
+    rng = np.random.default_rng(7)
+    return [
+        synthetic.write_pcd_recording(root / f"run{i}", synthetic.random_scene(rng), frames, seed=i)
+        for i in range(recordings)
+    ]
+
+
+def mosd_inputs(root: Path, data: Path, recordings: int, frames: int) -> list[Path]:
+    scenes = sorted((data / "mosd").glob("learn*.pcd"))
+    if not scenes:
+        raise SystemExit(f"no mOSD scenes under {data / 'mosd'}")
+    folders = []
+    for i in range(recordings):
+        folder = root / f"mosd{i}"
+        folder.mkdir(parents=True)
+        for j in range(frames):
+            scene = scenes[(i * frames + j) % len(scenes)]
+            os.symlink(scene, folder / f"frame_{j:04d}.pcd")
+        folders.append(folder)
+    return folders
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--inputs", choices=("synthetic", "mosd"), default="synthetic")
+    parser.add_argument("--recordings", type=int, default=6)
+    parser.add_argument("--frames", type=int, default=4, help="frames per recording")
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster row")
+    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        root = Path(tmp)
+        model = root / "model.npz"
+        synthetic.train_synthetic_model(model, seed=0, n_scenes=6)
+        if args.inputs == "synthetic":
+            inputs = synthetic_inputs(root / "runs", args.recordings, args.frames)
+            segment = synthetic.synthetic_segment_params()
+        else:
+            inputs = mosd_inputs(root / "runs", args.data, args.recordings, args.frames)
+            segment = {"min_range_m": 0.0, "max_range_m": 2.0}  # tabletop scenes, 0.6-1.5 m away
+        config = BatchConfig(model_path=os.fspath(model), segment=segment)
+        backends = [("local pool", 1, lambda: LocalPoolBackend(1)), ("local pool", 2, lambda: LocalPoolBackend(2))]
+        if not args.no_dask:
+            backends.append(("dask LocalCluster", 2, lambda: DaskBackend(workers=2)))
+        rows = []
+        baseline = None
+        for name, workers, make in backends:
+            times, frames = [], 0
+            for run in range(args.runs):
+                out = root / f"out-{name.replace(' ', '_')}-{workers}-{run}"
+                t = time.perf_counter()
+                summary = run_batch(inputs, out, config, make())
+                times.append(time.perf_counter() - t)
+                if not summary.ok:
+                    raise SystemExit(f"batch failed: {summary.failures}")
+                frames = summary.frames
+            median = statistics.median(times)
+            fps = frames / median
+            baseline = baseline or fps
+            rows.append([name, workers, frames, round(median, 2), round(fps, 2), round(fps / baseline, 2)])
+        print(f"inputs: {args.inputs}, {args.recordings} recordings x {args.frames} frames; "
+              f"median of {args.runs} runs; cores: {os.cpu_count()}")
+        print(format_table(["backend", "workers", "frames", "seconds", "frames/s", "vs 1 worker"], rows))
+
+
+if __name__ == "__main__":
+    main()
