@@ -153,3 +153,54 @@ def test_bad_flags_are_usage_errors(tmp_path, extra, message):
     result = CliRunner().invoke(cli, ["batch", os.fspath(tmp_path), "--model", os.fspath(model), "--out", os.fspath(tmp_path / "o"), *extra])
     assert result.exit_code == 2
     assert message in result.output
+
+
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.text, self.tty = "", tty
+
+    def write(self, s: str) -> None:
+        self.text += s
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+class _Result:
+    def __init__(self, slug: str, frames: int, status: str = "ok") -> None:
+        self.slug, self.frames, self.status, self.input_path = slug, frames, status, f"/runs/{slug}"
+        self.error, self.error_type = None, None if status == "ok" else "PCDError"
+
+
+def test_progress_reports_rate_and_time_left():
+    from occlusion_cli.cli.batch import BatchProgress
+
+    stream = _Stream(tty=False)
+    progress = BatchProgress(stream)
+    progress.start(recordings=5, to_run=4, frames_total=20)
+    progress._t0 = time.monotonic() - 10.0  # 10 s into the batch
+    progress.frames("a", 3)
+    progress.recording_done(_Result("b", 2))
+    # 5 frames in 10 s = 0.5 frames/s; 15 frames left -> 30 s.
+    text = progress.status_text()
+    assert "1/4 recordings" in text and "5/20 frames" in text and "0.50 frames/s" in text
+    assert "left 0:00:30" in text
+    lines = stream.text.splitlines()
+    assert lines[0].startswith("batch: 5 recording(s), 1 already done, 4 to process (20 frames)")
+    assert "\r" not in stream.text and lines[-1].endswith("/runs/b: ok")
+
+
+def test_progress_redraws_one_line_on_a_terminal():
+    from occlusion_cli.cli.batch import BatchProgress
+
+    stream = _Stream(tty=True)
+    progress = BatchProgress(stream)
+    progress.start(recordings=2, to_run=2, frames_total=None)
+    progress.recording_done(_Result("a", 4, status="failed"))
+    progress.finish(None)
+    assert "\r\x1b[K[" in stream.text  # the bar, redrawn in place
+    assert "/runs/a: FAILED (PCDError)" in stream.text
+    assert "left " in stream.text and stream.text.endswith("\n")
