@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, str] = {
     "evaluate": "occlusion_cli.cli.evaluate:evaluate",
     "train": "occlusion_cli.cli.train:train",
     "batch": "occlusion_cli.cli.batch:batch",
+    "demo": "occlusion_cli.cli.demo:demo",
     "info": "occlusion_cli.cli.info:info",
     "ingest": "occlusion_cli.cli.ingest:ingest",
     "segment": "occlusion_cli.cli.segment:segment",

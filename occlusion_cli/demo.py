@@ -1,0 +1,321 @@
+"""The end-to-end experiment behind `make demo`: does circling the cluster help recognition?
+
+From nothing: simulate isolated training views of the paper's six classes, train the
+covariance SVM on them, simulate the robot circling an unseen cluster of new instances
+(driven by the aiming-point law, fed by what its camera sees), then read the recorded frames
+back from disk as any real log and segment + classify every frame. Each segment is scored
+against the simulator's ground truth (the instance most of its points belong to), and each
+object's class probabilities are fused over the views in which it was segmented, to compare
+"one viewpoint" with "the robot moved around the objects".
+
+The function returns the numbers and writes files; it prints nothing (the CLI does).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occlusion_cli.errors import InputError
+from occlusion_cli.io.atomic import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+DEFAULT_RECIPES = Path(__file__).resolve().parent.parent / "datasets"
+# Geometry only: every simulated instance draws its own colours, so colour does not carry
+# over to unseen instances (docs/simulator.md; FINDINGS.md saw the same on real mOSD objects).
+DEMO_FEATURES = ("x", "y", "z", "nx", "ny", "nz")
+# A segment counts toward an object when at least this share of its points are that object's.
+MIN_PURITY = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoSettings:
+    """What the demo simulates and how it classifies (all defaults give `make demo`)."""
+
+    seed: int = 0
+    recipes_dir: Path = DEFAULT_RECIPES
+    train_recipe: str = "paper6_train"
+    run_recipe: str = "paper6"
+    steps: int | None = None  # None: the recipe's number of frames
+    svm_c: float = 10.0
+    features: tuple[str, ...] = DEMO_FEATURES
+
+
+@dataclasses.dataclass
+class FrameScore:
+    frame: int
+    stamp_ns: int
+    angle_deg: float  # robot bearing swept about the cluster centre since frame 0
+    objects_visible: int  # ground-truth objects with >= 1 valid point in the frame
+    segments: int
+    segments_correct: int
+    objects_named: int  # objects with a segment (purity >= MIN_PURITY) of the right class
+
+    @property
+    def accuracy(self) -> float:
+        return self.segments_correct / self.segments if self.segments else float("nan")
+
+
+def _recipe(settings: DemoSettings, name: str) -> Path:
+    path = settings.recipes_dir / f"{name}.toml"
+    if not path.is_file():
+        raise InputError(path, "demo recipe not found (run from a clone of the repository, or pass --recipes)")
+    return path
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def run_demo(
+    out_dir: str | Path,
+    settings: DemoSettings | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run the experiment into ``out_dir``; return the summary (also written as summary.json).
+
+    Writes ``train/`` (training views), ``model.npz``, ``run/`` (the simulated recording),
+    ``per_frame.csv``, ``summary.json`` and ``figures/*.png``.
+    """
+    from occlusion_cli.features.covariance import DescriptorConfig, describe
+    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.learn.dataset import load_segment_folders
+    from occlusion_cli.learn.estimator import LogEuclideanSVC
+    from occlusion_cli.learn.modelfile import save_model, training_set_sha256
+    from occlusion_cli.segment import SegmentParams, segment_cloud
+    from occlusion_cli.sim.recipe import load_recipe, make_dataset
+
+    settings = settings or DemoSettings()
+    say = progress or (lambda message: None)
+    out = Path(out_dir)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    say("simulating training views")
+    make_dataset(load_recipe(_recipe(settings, settings.train_recipe)), settings.seed, out / "train")
+    timings["simulate_training_views_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("training the covariance SVM")
+    config = DescriptorConfig(features=settings.features)
+    table = load_segment_folders(out / "train", config)
+    model = LogEuclideanSVC(C=settings.svm_c, probability=True).fit(table.vectors, table.classes)
+    save_model(out / "model.npz", model, config, training_set_sha256(table.vectors, table.classes),
+               class_counts=table.class_counts())
+    classes = [str(c) for c in model.classes_]
+    timings["train_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    say("simulating the circling run around an unseen cluster")
+    run_summary = make_dataset(load_recipe(_recipe(settings, settings.run_recipe)), settings.seed,
+                               out / "run", steps=settings.steps)
+    timings["simulate_run_s"] = time.perf_counter() - t0
+
+    instances = {int(k): v for k, v in run_summary["instances"].items()}
+    poses = _read_csv(out / "run" / "poses.csv")
+    center = _cluster_center(out / "run" / "instances.csv")
+
+    t0 = time.perf_counter()
+    say(f"segmenting and classifying {len(poses)} frames")
+    seg_params = SegmentParams()
+    frames: list[FrameScore] = []
+    # per object: summed log-probabilities over the views it was segmented in, and its views
+    fused_log = {i: np.zeros(len(classes)) for i in instances}
+    views_named = {i: 0 for i in instances}
+    views_seen = {i: 0 for i in instances}
+    first_view: dict[int, bool] = {}
+    best: dict[str, Any] | None = None  # the frame where most objects were named, for the figure
+    bearing0 = None
+    aim_frame: dict[str, Any] | None = None  # the first frame the law acted on, for Fig. 5
+    with open_frames(out / "run") as source:
+        clouds = list(source)
+    if len(clouds) != len(poses):
+        raise InputError(out / "run", f"{len(clouds)} frames but {len(poses)} rows in poses.csv")
+    for row, cloud in zip(poses, clouds, strict=True):
+        k = int(row["step"])
+        if aim_frame is None and row["status"] == "ok":
+            aim_frame = _aim_figure_data(cloud, row)
+        truth = cloud.field("label").astype(np.int64)
+        seg = segment_cloud(cloud, seg_params)
+        ids, vectors = describe(cloud, seg.labels, config, normal_support=seg.kept, skip_small=True)
+        proba = model.predict_proba(vectors) if len(ids) else np.zeros((0, len(classes)))
+        predicted = model.predict(vectors) if len(ids) else np.array([], dtype=str)
+        visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
+        correct = 0
+        named: set[int] = set()
+        point_class = np.full(len(cloud), -1, dtype=np.int32)
+        for seg_id, p, cls in zip(ids, proba, predicted, strict=True):
+            members = seg.labels == seg_id
+            owner, purity = _majority(truth[members])
+            point_class[members] = classes.index(str(cls))
+            if owner is None or purity < MIN_PURITY:
+                continue  # floor remnant or a merge of several objects: wrong whatever it says
+            if str(cls) == instances[owner]:
+                correct += 1
+                named.add(owner)
+            fused_log[owner] += np.log(np.clip(p, 1e-6, 1.0))
+            views_seen[owner] += 1
+        for owner in named:
+            views_named[owner] += 1
+        if k == 0:
+            first_view = {i: i in named for i in instances}
+        bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
+        bearing0 = bearing if bearing0 is None else bearing0
+        frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
+                                 len(visible), len(ids), correct, len(named)))
+        if best is None or len(named) > best["named"]:
+            truth_class = np.full(len(cloud), -1, dtype=np.int32)
+            for i, name in instances.items():
+                if name in classes:
+                    truth_class[truth == i] = classes.index(name)
+            assert cloud.shape is not None  # simulated frames are organized
+            best = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
+                    "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
+    timings["classify_s"] = time.perf_counter() - t0
+
+    fused = {i: (classes[int(np.argmax(v))] if views_seen[i] else None) for i, v in fused_log.items()}
+    objects = [
+        {
+            "instance_id": i,
+            "class": instances[i],
+            "named_from_first_view": first_view.get(i, False),
+            "views_segmented": views_seen[i],
+            "views_named_correctly": views_named[i],
+            "fused_class": fused[i],
+            "fused_correct": fused[i] == instances[i],
+        }
+        for i in sorted(instances)
+    ]
+    n_obj = len(objects)
+    segments_total = sum(f.segments for f in frames)
+    summary = {
+        "seed": settings.seed,
+        "classes": classes,
+        "frames": len(frames),
+        "angle_swept_deg": frames[-1].angle_deg if frames else 0.0,
+        "training_segments": len(table),
+        "segment_accuracy_over_run": (sum(f.segments_correct for f in frames) / segments_total
+                                      if segments_total else None),
+        "objects": objects,
+        "objects_named_from_first_view": sum(o["named_from_first_view"] for o in objects),
+        "objects_named_in_mean_single_view": float(np.mean([f.objects_named for f in frames])) if frames else 0.0,
+        "objects_named_in_best_single_view": max((f.objects_named for f in frames), default=0),
+        "objects_named_after_fusing_the_circle": sum(bool(o["fused_correct"]) for o in objects),
+        "objects_total": n_obj,
+        "visible_fraction": run_summary.get("visible_fraction"),
+        "timings_s": {k: round(v, 2) for k, v in timings.items()},
+    }
+    _write_per_frame(out / "per_frame.csv", frames)
+    t0 = time.perf_counter()
+    say("drawing figures")
+    figures = _figures(out, frames, aim_frame, classes, best, n_obj)
+    summary["figures"] = [str(p) for p in figures]
+    summary["timings_s"]["figures_s"] = round(time.perf_counter() - t0, 2)
+    from occlusion_cli.cli.output import to_json  # plain serialiser, no click use
+
+    atomic_write_text(out / "summary.json", to_json(summary) + "\n")
+    summary["per_frame"] = [dataclasses.asdict(f) | {"accuracy": f.accuracy} for f in frames]
+    return summary
+
+
+def _majority(truth: np.ndarray) -> tuple[int | None, float]:
+    """The object (label > 0) most points of a segment belong to, and its share of the segment."""
+    objects = truth[truth > 0]
+    if len(objects) == 0:
+        return None, 0.0
+    values, counts = np.unique(objects, return_counts=True)
+    best = int(np.argmax(counts))
+    return int(values[best]), float(counts[best]) / len(truth)
+
+
+def _cluster_center(instances_csv: Path) -> np.ndarray:
+    rows = _read_csv(instances_csv)
+    xs = [float(r["x_m"]) for r in rows]
+    ys = [float(r["y_m"]) for r in rows]
+    return np.array([np.mean(xs), np.mean(ys)])
+
+
+def _swept_deg(previous: list[FrameScore], bearing: float, bearing0: float) -> float:
+    """Unwrapped bearing change about the cluster centre since the first frame, degrees."""
+    if not previous:
+        return 0.0
+    last = math.radians(previous[-1].angle_deg) + bearing0
+    step = math.atan2(math.sin(bearing - last), math.cos(bearing - last))
+    return math.degrees(last + step - bearing0)
+
+
+def _write_per_frame(path: Path, frames: list[FrameScore]) -> None:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["frame", "stamp_ns", "angle_deg", "objects_visible", "segments",
+                     "segments_correct", "accuracy", "objects_named"])
+    for f in frames:
+        writer.writerow([f.frame, f.stamp_ns, f"{f.angle_deg:.2f}", f.objects_visible, f.segments,
+                         f.segments_correct, "" if math.isnan(f.accuracy) else f"{f.accuracy:.4f}",
+                         f.objects_named])
+    atomic_write_text(path, buf.getvalue())
+
+
+def _aim_figure_data(cloud: Any, row: dict[str, str]) -> dict[str, Any]:
+    """What Fig. 5 needs from one recorded frame: object points in the world and the law's state."""
+    from occlusion_cli.motion.frames import transform_points
+
+    keep = (cloud.field("label") > 0) & cloud.finite_mask()
+    if cloud.world_pose is None:
+        raise InputError(None, f"frame {row['frame']} has no world pose (poses.csv lacks tx..qw)")
+    world = transform_points(cloud.world_pose, cloud.points[keep].astype(np.float64))
+    return {
+        "frame": row["step"],
+        "pose": np.array([float(row["x_m"]), float(row["y_m"]), float(row["yaw_rad"])]),
+        "objects_xy": world[:, :2],
+        "centroid": np.array([float(row["centroid_x_m"]), float(row["centroid_y_m"])]),
+        "aim": np.array([float(row["aim_x_m"]), float(row["aim_y_m"])]),
+    }
+
+
+def _figures(out: Path, frames: list[FrameScore], aim_frame: dict[str, Any] | None, classes: list[str],
+             best: dict[str, Any] | None, n_objects: int) -> list[Path]:
+    from occlusion_cli.viz.classes import plot_class_view, plot_recognition_along_run
+    from occlusion_cli.viz.topdown import plot_aim
+
+    fig_dir = out / "figures"
+    written = []
+    if aim_frame is not None:
+        path = fig_dir / "fig5_aiming_point.png"
+        radius = _law_radius(out, aim_frame["objects_xy"], aim_frame["centroid"])
+        plot_aim(path, aim_frame["pose"], aim_frame["objects_xy"], aim_frame["centroid"], radius,
+                 aim_frame["aim"],
+                 title=f"frame {aim_frame['frame']}: aiming point (cyan), circle (yellow), centroid (red)")
+        written.append(path)
+    if best is not None:
+        path = fig_dir / "classified_view.png"
+        h, w = best["shape"]
+        plot_class_view(path, best["depth"].reshape(h, w), best["truth"].reshape(h, w),
+                        best["predicted"].reshape(h, w), classes,
+                        title=f"frame {best['frame']}: {best['named']} objects named correctly")
+        written.append(path)
+    path = fig_dir / "recognition_along_run.png"
+    plot_recognition_along_run(path, [f.angle_deg for f in frames], [f.objects_named for f in frames],
+                               [f.objects_visible for f in frames], objects_total=n_objects)
+    written.append(path)
+    return written
+
+
+def _law_radius(out: Path, objects_xy: np.ndarray, centroid: np.ndarray) -> float:
+    """r = d_m + d_0 for the figure, with d_0 from the recording's run.json."""
+    import json
+
+    law = json.loads((out / "run" / "run.json").read_text(encoding="utf-8")).get("law") or {}
+    d_m = float(np.max(np.linalg.norm(objects_xy - centroid, axis=1))) if len(objects_xy) else 0.0
+    return d_m + float(law.get("d0_m", 1.0))

@@ -1,0 +1,45 @@
+"""The demo experiment end to end on a short run: files, consistent numbers, real recognition."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from click.testing import CliRunner
+
+from occlusion_cli.cli.main import cli
+from occlusion_cli.demo import DemoSettings, run_demo
+
+
+def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
+    out = tmp_path / "demo"
+    summary = run_demo(out, DemoSettings(seed=1, steps=6))
+    for name in ("model.npz", "per_frame.csv", "summary.json", "run/poses.csv", "train/instances.csv"):
+        assert (out / name).is_file(), name
+    assert len(summary["figures"]) == 3
+    for fig in summary["figures"]:
+        assert open(fig, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    with open(out / "per_frame.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == summary["frames"] == 6
+    n = summary["objects_total"]
+    assert n == 6
+    for row in rows:
+        assert int(row["segments_correct"]) <= int(row["segments"])
+        assert int(row["objects_named"]) <= min(int(row["objects_visible"]), n)
+    assert summary["objects_named_from_first_view"] == int(rows[0]["objects_named"])
+    assert 0 <= summary["objects_named_after_fusing_the_circle"] <= n
+    for obj in summary["objects"]:
+        assert obj["views_named_correctly"] <= obj["views_segmented"] <= summary["frames"]
+    # six classes: chance is 1/6 of segments; the trained model must do far better
+    assert summary["segment_accuracy_over_run"] > 0.5
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["objects_named_after_fusing_the_circle"] == summary["objects_named_after_fusing_the_circle"]
+
+
+def test_demo_refuses_a_non_empty_folder_without_overwrite(tmp_path):
+    (tmp_path / "keep.txt").write_text("precious")
+    result = CliRunner().invoke(cli, ["demo", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "--overwrite" in result.output
+    assert (tmp_path / "keep.txt").read_text() == "precious"
