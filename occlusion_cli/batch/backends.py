@@ -311,16 +311,24 @@ class DaskBackend:
     - ``scheduler``: address of a running scheduler (``tcp://host:8786``); or None to start a
       :class:`distributed.LocalCluster` of ``workers`` worker processes, one thread each
       (``processes=False`` runs them as threads of this process instead).
+    - ``connect_timeout_s``: how long to wait for the scheduler before giving up.
     """
 
     name = "dask"
 
-    def __init__(self, scheduler: str | None = None, workers: int = 2, processes: bool = True) -> None:
+    def __init__(
+        self,
+        scheduler: str | None = None,
+        workers: int = 2,
+        processes: bool = True,
+        connect_timeout_s: float = 20.0,
+    ) -> None:
         if scheduler is None and workers < 1:
             raise BatchError(f"workers must be at least 1, not {workers}")
         self.scheduler = scheduler
         self.workers = workers
         self.processes = processes
+        self.connect_timeout_s = connect_timeout_s
 
     def _client(self):
         try:
@@ -331,7 +339,7 @@ class DaskBackend:
             ) from exc
         if self.scheduler is not None:
             try:
-                return Client(self.scheduler, timeout="20s"), None
+                return Client(self.scheduler, timeout=f"{self.connect_timeout_s}s"), None
             except (OSError, TimeoutError) as exc:
                 raise BatchError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from exc
         cluster = LocalCluster(

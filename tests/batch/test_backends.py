@@ -66,3 +66,32 @@ def test_local_pool_dask_and_serial_give_identical_tables(tmp_path, make_recordi
         assert results[name].keys() == reference.keys()
         for key, table in reference.items():
             assert results[name][key].equals(table), f"{name}: {key} differs from the local pool's"
+
+
+def test_scheduler_address_runs_the_batch_on_that_cluster(tmp_path, make_recordings, model_file_any):
+    from distributed import LocalCluster
+
+    from occlusion_cli.batch.tasks import FRAME_SUMMARY_PROCESSOR
+
+    folders, _ = make_recordings(2, frames=1)
+    config = BatchConfig(model_path=os.fspath(model_file_any), processor=FRAME_SUMMARY_PROCESSOR)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        summary = run_batch(folders, tmp_path / "out", config, backends.DaskBackend(scheduler=cluster.scheduler_address))
+    assert (summary.backend, summary.processed, summary.frames) == ("dask", 2, 2)
+
+
+def test_unreachable_scheduler_is_a_batch_error(tmp_path, make_recordings, model_file_any):
+    from occlusion_cli.batch.tasks import FRAME_SUMMARY_PROCESSOR
+
+    folders, _ = make_recordings(1, frames=1)
+    config = BatchConfig(model_path=os.fspath(model_file_any), processor=FRAME_SUMMARY_PROCESSOR)
+    backend = backends.DaskBackend(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1)
+    with pytest.raises(BatchError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        run_batch(folders, tmp_path / "out", config, backend)
+
+
+@pytest.fixture
+def model_file_any(tmp_path):
+    path = tmp_path / "any-model.bin"  # frame_summary ignores the model; only its hash counts
+    path.write_bytes(b"model")
+    return path

@@ -80,3 +80,53 @@ def test_chain_finds_every_object_with_its_class_and_position(tmp_path, make_rec
         assert found["label"] == truth.kind
         assert found["n_frames"] == 3
         assert found["prob_box"] + found["prob_cylinder"] == pytest.approx(1.0)
+
+
+def _moving_camera_frames(scene, n_frames, step_m, with_poses):
+    """The scene seen by a camera sliding ``step_m`` along x per frame (identity rotation)."""
+    from occlusion_cli.batch.synthetic import render_frame
+
+    rng = np.random.default_rng(11)
+    for k in range(n_frames):
+        cloud = render_frame(scene, rng)
+        shift = np.array([k * step_m, 0.0, 0.0])
+        pose = np.eye(4)
+        pose[:3, 3] = shift  # world <- camera
+        cloud = cloud.replace(points=cloud.points - shift.astype(np.float32), world_pose=pose if with_poses else None)
+        yield k, cloud
+
+
+def _context(tmp_path, synthetic_model):
+    from types import SimpleNamespace
+
+    options = {"model_path": os.fspath(synthetic_model), "model_hash": "x", "segment": synthetic_segment_params()}
+    return SimpleNamespace(options=options, recording=Recording("/moving", PCD_FOLDER), work_dir=tmp_path)
+
+
+def test_world_poses_fuse_a_moving_cameras_views_into_the_true_objects(tmp_path, synthetic_model):
+    from occlusion_cli.batch.chain import process_recording
+    from occlusion_cli.batch.synthetic import random_scene
+
+    scene = random_scene(np.random.default_rng(4), n_objects=3)
+    tables = process_recording(_moving_camera_frames(scene, 3, 0.15, with_poses=True), _context(tmp_path, synthetic_model))
+    objects = tables.objects.to_pylist()
+    assert len(objects) == 3
+    assert {o["position_frame"] for o in objects} == {"world"}
+    for truth in scene:
+        dist = [np.hypot(o["position_x_m"] - truth.center_x_m, o["position_z_m"] - truth.center_z_m) for o in objects]
+        nearest = objects[int(np.argmin(dist))]
+        assert min(dist) < truth.size_m[0] / 2 and nearest["n_frames"] == 3 and nearest["label"] == truth.kind
+    # Without poses the same views do not line up (0.15 m steps > 0.10 m radius): more objects.
+    unposed = process_recording(_moving_camera_frames(scene, 3, 0.15, with_poses=False), _context(tmp_path, synthetic_model))
+    assert unposed.objects.num_rows > 3
+
+
+def test_frames_with_and_without_world_poses_cannot_be_fused(tmp_path, synthetic_model):
+    from occlusion_cli.batch.chain import process_recording
+    from occlusion_cli.batch.synthetic import random_scene
+
+    scene = random_scene(np.random.default_rng(4), n_objects=2)
+    frames = list(_moving_camera_frames(scene, 2, 0.0, with_poses=True))
+    frames[1] = (1, frames[1][1].replace(world_pose=None))
+    with pytest.raises(BatchError, match="cannot fuse"):
+        process_recording(iter(frames), _context(tmp_path, synthetic_model))
