@@ -135,7 +135,8 @@ def run_demo(
     views_named = {i: 0 for i in instances}
     views_seen = {i: 0 for i in instances}
     first_view: dict[int, bool] = {}
-    best: dict[str, Any] | None = None  # the frame where most objects were named, for the figure
+    # class views for the figures: the first frame, and the frame where most objects were named
+    views: dict[str, dict[str, Any]] = {}
     bearing0 = None
     aim_frame: dict[str, Any] | None = None  # the first frame the law acted on, for Fig. 5
     with open_frames(out / "run") as source:
@@ -174,14 +175,16 @@ def run_demo(
         bearing0 = bearing if bearing0 is None else bearing0
         frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
                                  len(visible), len(ids), correct, len(named)))
-        if best is None or len(named) > best["named"]:
+        if not views or len(named) > views["best"]["named"]:
             truth_class = np.full(len(cloud), -1, dtype=np.int32)
             for i, name in instances.items():
                 if name in classes:
                     truth_class[truth == i] = classes.index(name)
             assert cloud.shape is not None  # simulated frames are organized
-            best = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
+            view = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
                     "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
+            views.setdefault("first", view)
+            views["best"] = view
     timings["classify_s"] = time.perf_counter() - t0
 
     fused = {i: (classes[int(np.argmax(v))] if views_seen[i] else None) for i, v in fused_log.items()}
@@ -219,7 +222,7 @@ def run_demo(
     _write_per_frame(out / "per_frame.csv", frames)
     t0 = time.perf_counter()
     say("drawing figures")
-    figures = _figures(out, frames, aim_frame, classes, best, n_obj)
+    figures = _figures(out, frames, aim_frame, classes, views, n_obj)
     summary["figures"] = [str(p) for p in figures]
     summary["timings_s"]["figures_s"] = round(time.perf_counter() - t0, 2)
     from occlusion_cli.cli.output import to_json  # plain serialiser, no click use
@@ -285,7 +288,7 @@ def _aim_figure_data(cloud: Any, row: dict[str, str]) -> dict[str, Any]:
 
 
 def _figures(out: Path, frames: list[FrameScore], aim_frame: dict[str, Any] | None, classes: list[str],
-             best: dict[str, Any] | None, n_objects: int) -> list[Path]:
+             views: dict[str, dict[str, Any]], n_objects: int) -> list[Path]:
     from occlusion_cli.viz.classes import plot_class_view, plot_recognition_along_run
     from occlusion_cli.viz.topdown import plot_aim
 
@@ -298,12 +301,13 @@ def _figures(out: Path, frames: list[FrameScore], aim_frame: dict[str, Any] | No
                  aim_frame["aim"],
                  title=f"frame {aim_frame['frame']}: aiming point (cyan), circle (yellow), centroid (red)")
         written.append(path)
-    if best is not None:
-        path = fig_dir / "classified_view.png"
-        h, w = best["shape"]
-        plot_class_view(path, best["depth"].reshape(h, w), best["truth"].reshape(h, w),
-                        best["predicted"].reshape(h, w), classes,
-                        title=f"frame {best['frame']}: {best['named']} objects named correctly")
+    for which, view in views.items():
+        path = fig_dir / f"classified_{which}_view.png"
+        h, w = view["shape"]
+        plot_class_view(path, view["depth"].reshape(h, w), view["truth"].reshape(h, w),
+                        view["predicted"].reshape(h, w), classes,
+                        title=f"{which} view (frame {view['frame']}): {view['named']} of {n_objects} "
+                        "objects named correctly")
         written.append(path)
     path = fig_dir / "recognition_along_run.png"
     plot_recognition_along_run(path, [f.angle_deg for f in frames], [f.objects_named for f in frames],

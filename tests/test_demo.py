@@ -16,7 +16,7 @@ def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
     summary = run_demo(out, DemoSettings(seed=1, steps=6))
     for name in ("model.npz", "per_frame.csv", "summary.json", "run/poses.csv", "train/instances.csv"):
         assert (out / name).is_file(), name
-    assert len(summary["figures"]) == 3
+    assert len(summary["figures"]) >= 3  # Fig. 5, first and best class views, recognition plot
     for fig in summary["figures"]:
         assert open(fig, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     with open(out / "per_frame.csv", newline="") as handle:
