@@ -53,6 +53,10 @@ class LazyGroup(click.Group):
             return super().invoke(ctx)
         except OccludeError as exc:
             raise click.ClickException(str(exc)) from exc
+        except KeyboardInterrupt:
+            # click would print "Aborted!" and exit 1; the shell convention for SIGINT is 130
+            click.echo("occlude: interrupted", err=True)
+            raise click.exceptions.Exit(130) from None
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -91,8 +95,4 @@ def cli(ctx: click.Context, verbose: int, quiet: int, config_path: str | None) -
 
 def main() -> None:
     """Console-script entry point."""
-    try:
-        cli(prog_name="occlude")
-    except KeyboardInterrupt:
-        click.echo("occlude: interrupted", err=True)
-        sys.exit(130)
+    cli(prog_name="occlude")

@@ -76,3 +76,15 @@ def test_config_errors_name_the_file_and_the_problem(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message) as info:
         load_default_map(str(path), group, click.Context(group))
     assert str(path) in str(info.value)
+
+
+def test_ctrl_c_exits_130_with_one_line(monkeypatch):
+    import occlusion_cli.cli.info as info_module
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(info_module, "describe", interrupted)
+    result = CliRunner().invoke(cli, ["info", __file__])
+    assert result.exit_code == 130
+    assert "interrupted" in result.output
