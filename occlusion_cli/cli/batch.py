@@ -17,6 +17,9 @@ from typing import IO, Any
 
 import click
 
+from occlusion_cli.cli.options import segment_options
+from occlusion_cli.segment.params import SegmentParams
+
 log = logging.getLogger(__name__)
 
 
@@ -165,25 +168,7 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 @click.option("--overwrite", is_flag=True,
               help="Redo recordings whose results came from another input content, configuration "
               "or model (without it such a batch refuses to start).")
-@click.option("--min-range", type=click.FloatRange(min=0), default=None,
-              help="Segmentation: near limit along the optical axis, metres (default 0.8).")
-@click.option("--max-range", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Segmentation: far limit along the optical axis, metres (default 3.5).")
-@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Segmentation: voxel-grid side, metres (default: none).")
-@click.option("--plane/--no-plane", "remove_plane", default=None,
-              help="Segmentation: remove the dominant plane (default: yes).")
-@click.option("--plane-distance", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Segmentation: RANSAC inlier threshold, metres (default 0.015).")
-@click.option("--plane-iterations", type=click.IntRange(min=1), default=None,
-              help="Segmentation: RANSAC hypotheses (default 1000).")
-@click.option("--seed", type=click.IntRange(min=0), default=None, help="Segmentation: RANSAC seed (default 0).")
-@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Segmentation: clustering tolerance, metres (default 0.02).")
-@click.option("--min-size", type=click.IntRange(min=1), default=None,
-              help="Segmentation: smallest cluster kept, input points (default 100).")
-@click.option("--max-size", type=click.IntRange(min=0), default=None,
-              help="Segmentation: largest cluster kept, input points; 0 = no limit (default 75000).")
+@segment_options
 @click.option("--object-radius", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Fusion: a segment joins an object whose mean position is closer than this, "
               "metres (default 0.10).")
@@ -198,16 +183,7 @@ def batch(
     write_mcap: bool,
     topic: str | None,
     overwrite: bool,
-    min_range: float | None,
-    max_range: float | None,
-    voxel: float | None,
-    remove_plane: bool | None,
-    plane_distance: float | None,
-    plane_iterations: int | None,
-    seed: int | None,
-    tolerance: float | None,
-    min_size: int | None,
-    max_size: int | None,
+    segment_params: SegmentParams,
     object_radius: float | None,
     progress: bool,
 ) -> None:
@@ -219,6 +195,7 @@ def batch(
     OUT/recordings/; over all recordings: OUT/catalog.parquet. Rerunning the same command
     skips what is done and finishes what is not.
     """
+    import dataclasses
     import os
 
     from occlusion_cli.batch.backends import DaskBackend, LocalPoolBackend
@@ -232,22 +209,9 @@ def batch(
         raise click.UsageError("--workers does not apply to --scheduler (the cluster has its own workers)")
     if scheduler is not None and "://" not in scheduler:
         raise click.BadParameter(f"expected an address like tcp://host:8786, got {scheduler!r}", param_hint="--scheduler")
-    segment = {
-        "min_range_m": min_range,
-        "max_range_m": max_range,
-        "voxel_m": voxel,
-        "remove_plane": remove_plane,
-        "plane_distance_m": plane_distance,
-        "plane_iterations": plane_iterations,
-        "seed": seed,
-        "tolerance_m": tolerance,
-        "min_cluster_size": min_size,
-        "max_cluster_size": (None if max_size == 0 else max_size) if max_size is not None else None,
-    }
-    segment = {k: v for k, v in segment.items() if v is not None or (k == "max_cluster_size" and max_size == 0)}
     config = BatchConfig(
         model_path=model_path,
-        segment=segment,
+        segment=dataclasses.asdict(segment_params),
         object_radius_m=DEFAULT_OBJECT_RADIUS_M if object_radius is None else object_radius,
         write_mcap=write_mcap,
         topic=topic,

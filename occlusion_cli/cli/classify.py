@@ -16,10 +16,10 @@ from pathlib import Path
 import click
 
 from occlusion_cli.cli.describe import check_writable
+from occlusion_cli.cli.options import segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
-_D = SegmentParams()
 
 
 @click.command("classify")
@@ -28,33 +28,16 @@ _D = SegmentParams()
                 type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Directory for <name>.classified.pcd files.")
-@click.option("--min-range", type=click.FloatRange(min=0), default=_D.min_range_m, show_default=True,
-              help="Near limit along the optical axis, metres (tabletop scenes closer than 0.8 m need 0).")
-@click.option("--max-range", type=click.FloatRange(min=0, min_open=True), default=_D.max_range_m,
-              show_default=True, help="Far limit along the optical axis, metres.")
-@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Voxel side for segmentation, metres (descriptors always use every point).")
-@click.option("--plane/--no-plane", "remove_plane", default=True, show_default=True,
-              help="Remove the dominant plane before clustering.")
-@click.option("--plane-distance", type=click.FloatRange(min=0, min_open=True), default=_D.plane_distance_m,
-              show_default=True, help="RANSAC inlier threshold, metres.")
-@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=_D.tolerance_m,
-              show_default=True, help="Clustering tolerance, metres.")
-@click.option("--min-size", type=click.IntRange(min=1), default=_D.min_cluster_size, show_default=True,
-              help="Smallest cluster, points.")
-@click.option("--max-size", type=click.IntRange(min=0), default=_D.max_cluster_size, show_default=True,
-              help="Largest cluster, points (0 = no limit).")
+@segment_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
-def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, min_range: float, max_range: float,
-             voxel: float | None, remove_plane: bool, plane_distance: float, tolerance: float,
-             min_size: int, max_size: int, overwrite: bool) -> None:
+def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, segment_params: SegmentParams,
+             overwrite: bool) -> None:
     """Segment each FRAME and label every segment with MODEL's classes and probabilities."""
     import time
 
     import numpy as np
 
     from occlusion_cli.cli.output import echo_json
-    from occlusion_cli.errors import ConfigError
     from occlusion_cli.features.covariance import describe
     from occlusion_cli.io.pcd import read_pcd, write_pcd
     from occlusion_cli.learn.modelfile import load_model
@@ -63,12 +46,6 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, min_range
     outputs = [out_dir / f"{f.stem}.classified.pcd" for f in files]
     for path in outputs:
         check_writable(path, overwrite)
-    try:
-        params = SegmentParams(min_range_m=min_range, max_range_m=max_range, voxel_m=voxel,
-                               remove_plane=remove_plane, plane_distance_m=plane_distance, tolerance_m=tolerance,
-                               min_cluster_size=min_size, max_cluster_size=max_size or None)
-    except ConfigError as exc:
-        raise click.BadParameter(str(exc)) from None
     trained = load_model(model_path)
     est = trained.estimator
     classes = [str(c) for c in est.classes_.tolist()]
@@ -76,7 +53,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, min_range
     for source, target in zip(files, outputs, strict=True):
         start = time.perf_counter()
         cloud = read_pcd(source)
-        seg = segment_cloud(cloud, params)
+        seg = segment_cloud(cloud, segment_params)
         ids, vectors = describe(cloud, seg.labels, trained.descriptor, normal_support=seg.kept, skip_small=True)
         segments = []
         class_of_point = np.full(len(cloud), -1, dtype=np.int32)

@@ -45,13 +45,13 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
     text_rows = [[cell(v) for v in row] for row in rows]
     widths = [max([len(h)] + [len(r[i]) for r in text_rows]) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(headers, widths))]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
-    for row, raw in zip(text_rows, rows):
+    for row, raw in zip(text_rows, rows, strict=True):
         lines.append(
             "  ".join(
                 c.rjust(w) if isinstance(v, (int, float, np.number)) else c.ljust(w)
-                for c, w, v in zip(row, widths, raw)
+                for c, w, v in zip(row, widths, raw, strict=True)
             )
         )
     return "\n".join(lines)

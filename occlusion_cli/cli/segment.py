@@ -8,6 +8,7 @@ the ground truth per file and over all files.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from pathlib import Path
@@ -15,11 +16,10 @@ from typing import Any
 
 import click
 
+from occlusion_cli.cli.options import segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
-
-_D = SegmentParams()
 
 
 def _output_path(out_dir: Path, source: Path) -> Path:
@@ -37,78 +37,7 @@ def _output_path(out_dir: Path, source: Path) -> Path:
     type=click.Path(file_okay=False, path_type=Path),
     help="Directory for the labeled clouds (<name>.clusters.pcd); created if missing.",
 )
-@click.option(
-    "--min-range",
-    type=click.FloatRange(min=0),
-    default=_D.min_range_m,
-    show_default=True,
-    help="Near limit of the crop along the sensor's optical axis (z), metres. "
-    "0.8 is the Xtion's near limit; tabletop scenes closer than that need 0.",
-)
-@click.option(
-    "--max-range",
-    type=click.FloatRange(min=0, min_open=True),
-    default=_D.max_range_m,
-    show_default=True,
-    help="Far limit of the crop along the optical axis, metres.",
-)
-@click.option(
-    "--voxel",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Voxel-grid side in metres before plane fit and clustering (default: none). "
-    "Every input point takes its voxel's label.",
-)
-@click.option(
-    "--plane/--no-plane",
-    "remove_plane",
-    default=_D.remove_plane,
-    show_default=True,
-    help="Remove the dominant plane (table, floor) by RANSAC before clustering.",
-)
-@click.option(
-    "--plane-distance",
-    type=click.FloatRange(min=0, min_open=True),
-    default=_D.plane_distance_m,
-    show_default=True,
-    help="RANSAC inlier threshold: distance to the plane, metres (strict).",
-)
-@click.option(
-    "--plane-iterations",
-    type=click.IntRange(min=1),
-    default=_D.plane_iterations,
-    show_default=True,
-    help="RANSAC hypotheses (count).",
-)
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=_D.seed,
-    show_default=True,
-    help="RANSAC random seed; the same seed gives the same result.",
-)
-@click.option(
-    "--tolerance",
-    type=click.FloatRange(min=0, min_open=True),
-    default=_D.tolerance_m,
-    show_default=True,
-    help="Clustering tolerance, metres: neighbours are strictly "
-    "closer than this (as PCL's radius search).",
-)
-@click.option(
-    "--min-size",
-    type=click.IntRange(min=1),
-    default=_D.min_cluster_size,
-    show_default=True,
-    help="Smallest cluster kept, in input points.",
-)
-@click.option(
-    "--max-size",
-    type=click.IntRange(min=0),
-    default=_D.max_cluster_size,
-    show_default=True,
-    help="Largest cluster kept, in input points (0 = no limit).",
-)
+@segment_options
 @click.option(
     "--truth-field",
     default=None,
@@ -131,16 +60,7 @@ def _output_path(out_dir: Path, source: Path) -> Path:
 def segment(
     files: tuple[Path, ...],
     out_dir: Path,
-    min_range: float,
-    max_range: float,
-    voxel: float | None,
-    remove_plane: bool,
-    plane_distance: float,
-    plane_iterations: int,
-    seed: int,
-    tolerance: float,
-    min_size: int,
-    max_size: int,
+    segment_params: SegmentParams,
     truth_field: str | None,
     background: str,
     merge_parts: bool,
@@ -156,21 +76,6 @@ def segment(
     from occlusion_cli.segment.pipeline import segment_cloud
     from occlusion_cli.segment.scoring import combine_reports, parse_label_set, score_segmentation
 
-    try:
-        params = SegmentParams(
-            min_range_m=min_range,
-            max_range_m=max_range,
-            voxel_m=voxel,
-            remove_plane=remove_plane,
-            plane_distance_m=plane_distance,
-            plane_iterations=plane_iterations,
-            seed=seed,
-            tolerance_m=tolerance,
-            min_cluster_size=min_size,
-            max_cluster_size=max_size or None,
-        )
-    except ConfigError as exc:
-        raise click.UsageError(str(exc)) from None
     background_set = None
     if truth_field is not None:
         try:
@@ -205,7 +110,7 @@ def segment(
                     raise OccludeError(
                         f"{source}: truth field {truth_field!r} is not integer-valued"
                     )
-        seg = segment_cloud(cloud, params)
+        seg = segment_cloud(cloud, segment_params)
         if "cluster" in cloud.fields:
             log.warning("%s: replacing its existing 'cluster' field", source)
         t1 = time.perf_counter()
@@ -224,18 +129,7 @@ def segment(
         results.append(entry)
 
     out: dict[str, Any] = {
-        "params": {
-            "min_range_m": params.min_range_m,
-            "max_range_m": params.max_range_m,
-            "voxel_m": params.voxel_m,
-            "remove_plane": params.remove_plane,
-            "plane_distance_m": params.plane_distance_m,
-            "plane_iterations": params.plane_iterations,
-            "seed": params.seed,
-            "tolerance_m": params.tolerance_m,
-            "min_cluster_size": params.min_cluster_size,
-            "max_cluster_size": params.max_cluster_size,
-        },
+        "params": dataclasses.asdict(segment_params),
         "files": results,
     }
     if truth_field is not None:
