@@ -44,8 +44,14 @@ TABLE_COLUMNS = (
 @click.command("replay-trajectory")
 @click.argument("run", type=click.Path(exists=True, path_type=Path))
 @click.option("--poses", "poses_name", default="poses.csv", show_default=True, help="Poses table inside RUN.")
-@click.option("--points-frame", type=click.Choice(["camera", "robot", "world"]), default="camera", show_default=True,
-              help="Frame the PCD points are given in (camera = optical frame: z forward, x right, y down).")
+@click.option("--points-frame", type=click.Choice(["camera", "robot", "world"]), default=None,
+              help="Frame the points are given in (camera = optical frame: z forward, x right, y down) "
+              "[camera; MCAP: moved into the robot frame through tf when the chain resolves].")
+@click.option("--topic", default=None, help="MCAP: the point-cloud topic [the only one].")
+@click.option("--base-frame", default="base_link", show_default=True, help="MCAP: the robot's tf frame.")
+@click.option("--world-frame", default=None, help="MCAP: the world tf frame [root of the base frame's tree].")
+@click.option("--tf-tolerance", type=float, default=0.0, show_default=True, callback=_non_negative,
+              help="MCAP: how far (s) before the first / after the last pose sample a frame may use it.")
 @click.option("--objects", "method", type=click.Choice(["auto", "cluster", "label", "height", "all"]), default="auto",
               show_default=True, help="Object points: auto = `cluster` field >= 0, else `label` > --background-label, "
               "else height: range crop + points above the ground plane.")
@@ -75,18 +81,22 @@ TABLE_COLUMNS = (
               help="Write top-down figures (one per --frames frame, plus trajectories.png) here.")
 @click.option("--frames", "frames_text", default=None, help="Frame indices to draw, e.g. 0,10,20 [first, middle, last].")
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
-def replay_trajectory(run: Path, poses_name: str, points_frame: str, method: str, background_label: int,
+def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topic: str | None, base_frame: str,
+                      world_frame: str | None, tf_tolerance: float, method: str, background_label: int,
                       min_range: float, max_range: float, min_height: float, camera_yaw_deg: float | None,
                       camera_height: float | None, camera_pitch_deg: float | None, k_v: float | None,
                       k_w: float | None, d0: float | None, r0: float | None, v_max: float | None,
                       w_max: float | None, mode: str | None, direction: str | None, force_what_if: bool,
                       fov: bool, on_lost: str | None, band: float, table_path: Path | None,
                       figures_dir: Path | None, frames_text: str | None, overwrite: bool) -> None:
-    """Replay RUN (a folder of PCD frames + poses.csv) through the aiming-point law.
+    """Replay RUN (a folder of PCD frames + poses.csv, or an .mcap recording) through the
+    aiming-point law.
 
     For every frame the object points give C, r, A and (V, omega), compared with the logged
-    commands (poses.csv columns v, omega). The law parameters and camera mount of the recording
-    come from RUN/run.json when present, else the defaults. Any of --k-v --k-w --d0 --r0 --v-max
+    commands (poses.csv columns v, omega; MCAP: the last Twist / TwistStamped published from the
+    frame's stamp up to the next frame's). The law parameters and camera mount of the recording
+    come from RUN/run.json when present (MCAP: metadata record `occlude`, else the .json of the
+    same name beside it; the mount else from tf), else the defaults; --camera-* flags win. Any of --k-v --k-w --d0 --r0 --v-max
     --w-max --mode --direction re-simulates the closed loop around the recorded objects from the
     recorded start pose (what-if). JSON summary on stdout.
     """
@@ -100,10 +110,12 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str, method: str
     from occlusion_cli.motion.law import AimingParams, direction_for_mount
     from occlusion_cli.motion.metrics import circling_metrics
     from occlusion_cli.motion.replay import (
+        MCAPRun,
         ObjectSelection,
         accumulate_objects,
         command_errors,
         load_run_settings,
+        mcap_run_settings,
         open_run,
         reference_circle,
         replay_frames,
@@ -121,10 +133,31 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str, method: str
             if p.exists():
                 raise click.UsageError(f"{p} exists (use --overwrite to replace it)")
 
-    settings = load_run_settings(run) if run.is_dir() else {}
+    from occlusion_cli.io.frames import input_kind
+
+    is_mcap = run.is_file() and input_kind(run) == "mcap"
+    if not is_mcap and (topic is not None or world_frame is not None):
+        raise click.UsageError("--topic / --world-frame apply to MCAP recordings only")
+    mcap_run = None
+    mount_source = "default"
+    if is_mcap:
+        # Explicit --points-frame / --camera-* say how the clouds sit: then tf does not place them.
+        explicit = points_frame is not None or any(
+            v is not None for v in (camera_yaw_deg, camera_height, camera_pitch_deg))
+        mcap_run = open_run(run, topic=topic, base_frame=base_frame, world_frame=world_frame,
+                            tf_tolerance_ns=int(round(tf_tolerance * 1e9)), use_tf_for_points=not explicit)
+        settings = mcap_run_settings(run)
+    else:
+        settings = load_run_settings(run) if run.is_dir() else {}
     params: AimingParams = settings.get("params", AimingParams())  # type: ignore[assignment]
-    mount: CameraMount = settings.get("mount", CameraMount())  # type: ignore[assignment]
-    mount_changes = {}
+    mount: CameraMount
+    if "mount" in settings:
+        mount, mount_source = settings["mount"], "settings"  # type: ignore[assignment]
+    elif isinstance(mcap_run, MCAPRun) and mcap_run.mount is not None:
+        mount, mount_source = mcap_run.mount, "tf"
+    else:
+        mount = CameraMount()
+    mount_changes: dict[str, float] = {}
     if camera_yaw_deg is not None:
         mount_changes["yaw_rad"] = math.radians(camera_yaw_deg)
     if camera_height is not None:
@@ -132,13 +165,15 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str, method: str
     if camera_pitch_deg is not None:
         mount_changes["pitch_rad"] = math.radians(camera_pitch_deg)
     if mount_changes:
-        mount = dataclasses.replace(mount, **mount_changes)
+        mount = dataclasses.replace(mount, **mount_changes)  # type: ignore[arg-type]
+        mount_source = "flags"
     lost_rule = on_lost or str(settings.get("on_lost", "memory"))
     selection = ObjectSelection(method=method, background_label=background_label, min_range_m=min_range,
                                 max_range_m=max_range, min_height_m=min_height)
 
-    frames = open_run(run, poses_name)
-    steps = list(replay_frames(frames, params, mount, selection=selection, points_frame=points_frame, on_lost=lost_rule))
+    frames = mcap_run if mcap_run is not None else open_run(run, poses_name)
+    steps = list(replay_frames(frames, params, mount, selection=selection, points_frame=points_frame or "camera",
+                               on_lost=lost_rule))
     log.info("replayed %d frames of %s", len(steps), run)
 
     changes = {name: value for name, value in (("k_v", k_v), ("k_w", k_w), ("d0_m", d0), ("r0_m", r0),
@@ -164,12 +199,17 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str, method: str
         "object_selection": sorted({s.method for s in steps}),
         "frames_without_objects": int(sum(s.n_points == 0 for s in steps)),
         "mount": dataclasses.asdict(mount),
+        "mount_source": mount_source,
         "params": dataclasses.asdict(params),
         "on_lost": lost_rule,
         "commands": command_errors(steps),
         "recorded": None,
         "what_if": None,
     }
+    if isinstance(mcap_run, MCAPRun):
+        summary["mcap"] = {"topic": mcap_run.topic, "base_frame": mcap_run.base_frame,
+                           "world_frame": mcap_run.world_frame, "cloud_frame": mcap_run.cloud_frame,
+                           "frames_without_pose": mcap_run.skipped_no_pose}
     if have_objects:
         centre, radius, _ = reference_circle(objects, params)
         summary["recorded"] = circling_metrics(poses, stamps, centre, radius, objects[:, :2], band)

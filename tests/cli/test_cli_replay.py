@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from occlusion_cli.cli.main import cli
@@ -54,3 +56,47 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
     assert bad.exit_code == 2 and "out of range" in bad.output
     neg = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "run"), "--r0", "-1"])
     assert neg.exit_code == 2
+
+
+def test_replay_mcap_recording_like_its_folder(tmp_path):
+    from occlusion_cli.motion.frames import CameraMount
+    from occlusion_cli.sim.objects import class_names, make_object
+    from occlusion_cli.sim.record import write_run_mcap
+    from occlusion_cli.sim.run import simulate_run, start_pose_facing, write_run
+    from occlusion_cli.sim.scene import Scene, place_cluster
+    from occlusion_cli.sim.sensor import XtionSensor
+
+    rng = np.random.default_rng(2)
+    objs = [make_object(c, rng, c) for c in ("coffee_can", "ball")]
+    scene = Scene(place_cluster(objs, rng, class_names(), spacing_m=0.05), class_names())
+    res = simulate_run(scene, XtionSensor(width=160, height=120), start_pose_facing(scene, 1.8, -90, CameraMount()),
+                       seed=2, n_steps=15, params=AimingParams(k_w=0.8))
+    write_run(res, tmp_path / "run")
+    write_run_mcap(res, tmp_path / "alone.mcap")  # no run.json beside it: settings from defaults + tf
+    shutil.copy(tmp_path / "alone.mcap", tmp_path / "run" / "run.mcap")  # as `simulate --mcap` lays it out
+    runner = CliRunner()
+    outs = {}
+    for name, path in (("folder", tmp_path / "run"), ("mcap", tmp_path / "run" / "run.mcap")):
+        result = runner.invoke(cli, ["replay-trajectory", str(path), "--k-v", "0.8", "--table", str(tmp_path / f"{name}.csv")])
+        assert result.exit_code == 0, result.output
+        outs[name] = json.loads(result.stdout)
+    mcap = outs["mcap"]
+    assert mcap["mcap"]["topic"] == "/camera/depth/points" and mcap["mcap"]["world_frame"] == "odom"
+    assert mcap["params"]["k_w"] == 0.8  # from run.json beside run.mcap
+    assert mcap["commands"]["compared_frames"] == 15 and mcap["commands"]["omega_max_abs_rps"] < 1e-12
+    assert mcap["what_if"]["params"]["k_v"] == 0.8
+    assert mcap["what_if"]["steps"] == outs["folder"]["what_if"]["steps"] == 15
+    rows = {n: list(csv.DictReader((tmp_path / f"{n}.csv").open())) for n in outs}
+    for a, b in zip(rows["mcap"], rows["folder"], strict=True):
+        for col in ("v", "omega", "v_logged", "whatif_x", "whatif_y"):
+            assert float(a[col]) == pytest.approx(float(b[col]), abs=1e-9)
+    # Without the run.json the recording's own tf gives the mount, and the default gains differ.
+    alone = json.loads(runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap")]).stdout)
+    assert alone["mount_source"] == "tf" and alone["params"]["k_w"] == 1.0
+    assert alone["commands"]["omega_max_abs_rps"] > 1e-3
+    # Bad input: one clean line.
+    bad = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap"), "--topic", "/nope"])
+    assert bad.exit_code == 1 and "no topic /nope" in bad.output and "Traceback" not in bad.output
+    assert len(bad.output.strip().splitlines()) == 1
+    wrong = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap"), "--base-frame", "robot"])
+    assert wrong.exit_code == 1 and "no frame 'robot'" in wrong.output
