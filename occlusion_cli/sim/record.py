@@ -14,11 +14,14 @@ Topics (CDR, profile ros2; frames: ``odom`` world, ``base_link`` robot, ``camera
 Messages are written in time order with log time = stamp; the file is written to a temporary
 name and renamed, and holds nothing that depends on the wall clock (same run, same bytes).
 The class table goes into a metadata record ``occlude`` (``class_names``: JSON list, index =
-class id - 1; ``instances``: JSON object instance id -> class name).
+class id - 1; ``instances``: JSON object instance id -> class name), with the run's settings
+(``mount``, and for closed-loop runs ``law`` and ``on_lost``; JSON), which
+``occlude replay-trajectory`` reads.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -124,6 +127,11 @@ def write_run_mcap(result: RunResult, path: str | os.PathLike[str]) -> None:
         meta: dict[str, Any] = {
             "class_names": json.dumps(list(result.scene.class_names)),
             "instances": json.dumps({str(o.instance_id): o.obj.class_name for o in result.scene.objects}),
+            # the run's own settings, so that a lone .mcap replays with the gains that made it
+            "mount": json.dumps(dataclasses.asdict(result.mount)),
         }
+        if result.params is not None:
+            meta["law"] = json.dumps(dataclasses.asdict(result.params))
+            meta["on_lost"] = "memory"  # what simulate_run does on a frame without objects
         writer._writer.add_metadata("occlude", meta)  # mcap_ros2's Writer wraps mcap's
         writer.finish()

@@ -72,7 +72,7 @@ def test_replay_mcap_recording_like_its_folder(tmp_path):
     res = simulate_run(scene, XtionSensor(width=160, height=120), start_pose_facing(scene, 1.8, -90, CameraMount()),
                        seed=2, n_steps=15, params=AimingParams(k_w=0.8))
     write_run(res, tmp_path / "run")
-    write_run_mcap(res, tmp_path / "alone.mcap")  # no run.json beside it: settings from defaults + tf
+    write_run_mcap(res, tmp_path / "alone.mcap")  # no run.json beside it: settings from its metadata
     shutil.copy(tmp_path / "alone.mcap", tmp_path / "run" / "run.mcap")  # as `simulate --mcap` lays it out
     runner = CliRunner()
     outs = {}
@@ -90,10 +90,10 @@ def test_replay_mcap_recording_like_its_folder(tmp_path):
     for a, b in zip(rows["mcap"], rows["folder"], strict=True):
         for col in ("v", "omega", "v_logged", "whatif_x", "whatif_y"):
             assert float(a[col]) == pytest.approx(float(b[col]), abs=1e-9)
-    # Without the run.json the recording's own tf gives the mount, and the default gains differ.
+    # Without the run.json the recording's own metadata gives the gains and the mount.
     alone = json.loads(runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap")]).stdout)
-    assert alone["mount_source"] == "tf" and alone["params"]["k_w"] == 1.0
-    assert alone["commands"]["omega_max_abs_rps"] > 1e-3
+    assert alone["mount_source"] == "settings" and alone["params"]["k_w"] == 0.8
+    assert alone["commands"]["omega_max_abs_rps"] < 1e-12
     # Bad input: one clean line.
     bad = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap"), "--topic", "/nope"])
     assert bad.exit_code == 1 and "no topic /nope" in bad.output and "Traceback" not in bad.output

@@ -103,9 +103,10 @@ def test_settings_from_the_json_beside_the_recording(sim_run, tmp_path):
     _, out = sim_run
     settings = mcap_run_settings(out / "run.mcap")  # run.json of `simulate --mcap`
     assert settings["params"] == PARAMS and settings["mount"] == MOUNT and settings["on_lost"] == "memory"
+    # A lone copy carries the same settings in its `occlude` metadata record.
     alone = tmp_path / "alone.mcap"
     shutil.copy(out / "run.mcap", alone)
-    assert mcap_run_settings(alone) == {}
+    assert mcap_run_settings(alone) == settings
 
 
 def test_mount_from_transform_roundtrip_and_roll():

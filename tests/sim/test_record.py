@@ -61,3 +61,28 @@ def test_same_run_same_bytes(tmp_path):
     write_run_mcap(_result(1), tmp_path / "b.mcap")
     digest = [hashlib.sha256((tmp_path / n).read_bytes()).hexdigest() for n in ("a.mcap", "b.mcap")]
     assert digest[0] == digest[1]
+
+
+def test_a_lone_recording_replays_with_its_own_gains(tmp_path):
+    """The run's law and mount travel inside the MCAP: replaying the file alone (no run.json
+    beside it) with non-default gains reproduces every logged command."""
+    import dataclasses
+
+    from occlusion_cli.motion.law import AimingParams
+    from occlusion_cli.motion.replay import command_errors, mcap_run_settings, open_run, replay_frames
+
+    rng = np.random.default_rng(3)
+    objs = [make_object(c, rng, c) for c in ("coffee_can", "mug")]
+    scene = Scene(place_cluster(objs, rng, class_names(), spacing_m=0.05), class_names())
+    mount = CameraMount()
+    params = dataclasses.replace(AimingParams(), k_v=0.8, k_w=1.7, d0_m=0.9)
+    res = simulate_run(scene, XtionSensor(width=80, height=60), start_pose_facing(scene, 1.8, -90, mount),
+                       seed=3, n_steps=5, mount=mount, params=params)
+    path = tmp_path / "alone.mcap"
+    write_run_mcap(res, path)
+    settings = mcap_run_settings(path)
+    assert settings["params"] == params and settings["mount"] == mount
+    steps = list(replay_frames(open_run(path), settings["params"], settings["mount"]))
+    errors = command_errors(steps)
+    assert errors["compared_frames"] == 5
+    assert errors["v_max_abs_mps"] < 1e-9 and errors["omega_max_abs_rps"] < 1e-9
