@@ -5,13 +5,15 @@ filtered cloud (in range, plane removed), one covariance descriptor per cluster,
 SVM's label and class probabilities. Prints JSON (per frame, per segment: id, point count,
 centroid, class, probability of that class, probabilities of all classes) and writes
 ``<name>.classified.pcd`` with every input field plus int32 ``cluster`` (-1 = none) and int32
-``class`` (index into the model's classes, listed in the JSON; -1 = not classified).
+``class`` (index into the model's classes, listed in the JSON; -1 = not classified). With
+``--mcap FILE`` the same results go to one MCAP that Foxglove opens as it is (docs/mcap.md).
 """
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -28,56 +30,88 @@ log = logging.getLogger(__name__)
                 type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Directory for <name>.classified.pcd files.")
+@click.option("--mcap", "mcap_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the results of every frame to this MCAP for Foxglove: clouds coloured "
+              "by segment and by class, a box and label per segment (docs/mcap.md).")
 @segment_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
-def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, segment_params: SegmentParams,
-             overwrite: bool) -> None:
+def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path: Path | None,
+             segment_params: SegmentParams, overwrite: bool) -> None:
     """Segment each FRAME and label every segment with MODEL's classes and probabilities."""
+    import contextlib
+
+    from occlusion_cli.cli.output import echo_json
+    from occlusion_cli.io.pcd import read_pcd, write_pcd
+    from occlusion_cli.learn.modelfile import load_model
+
+    outputs = [out_dir / f"{f.stem}.classified.pcd" for f in files]
+    for path in outputs + ([mcap_path] if mcap_path else []):
+        check_writable(path, overwrite)
+    trained = load_model(model_path)
+    classes = [str(c) for c in trained.estimator.classes_.tolist()]
+    frames = []
+    with contextlib.ExitStack() as stack:
+        results_mcap = None
+        if mcap_path is not None:
+            from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+
+            # an exception leaves no file: the writer drops its temporary file on the way out
+            results_mcap = stack.enter_context(ResultMCAPWriter(mcap_path, class_names=classes, overwrite=True))
+        for source, target in zip(files, outputs, strict=True):
+            cloud = read_pcd(source)
+            frame, labels, class_of_point = classify_frame(cloud, trained, segment_params, classes)
+            if frame["unclassified_clusters"]:
+                log.warning("%s: clusters %s have too few valid points to describe", source,
+                            frame["unclassified_clusters"])
+            write_pcd(target, cloud.with_fields(cluster=labels, **{"class": class_of_point}))
+            if results_mcap is not None:
+                results_mcap.write_frame(
+                    cloud, labels,
+                    segment_classes={s["id"]: s["class"] for s in frame["segments"]},
+                    segment_scores={s["id"]: s["probability"] for s in frame["segments"] if "probability" in s},
+                )
+            frames.append({"file": str(source), "out": str(target), **frame})
+    echo_json({"model": str(model_path), "classes": classes, "frames": frames,
+               **({"mcap": str(mcap_path)} if mcap_path else {})})
+
+
+def classify_frame(cloud: Any, trained: Any, segment_params: SegmentParams,
+                   classes: list[str]) -> tuple[dict[str, Any], Any, Any]:
+    """Segment, describe and classify one frame.
+
+    Returns the frame's JSON record (clusters, segments with class and probabilities, seconds),
+    the int32 cluster label per point (-1 = none) and the int32 class index per point (-1 =
+    not classified).
+    """
     import time
 
     import numpy as np
 
-    from occlusion_cli.cli.output import echo_json
     from occlusion_cli.features.covariance import describe
-    from occlusion_cli.io.pcd import read_pcd, write_pcd
-    from occlusion_cli.learn.modelfile import load_model
     from occlusion_cli.segment import segment_cloud
 
-    outputs = [out_dir / f"{f.stem}.classified.pcd" for f in files]
-    for path in outputs:
-        check_writable(path, overwrite)
-    trained = load_model(model_path)
+    start = time.perf_counter()
     est = trained.estimator
-    classes = [str(c) for c in est.classes_.tolist()]
-    frames = []
-    for source, target in zip(files, outputs, strict=True):
-        start = time.perf_counter()
-        cloud = read_pcd(source)
-        seg = segment_cloud(cloud, segment_params)
-        ids, vectors = describe(cloud, seg.labels, trained.descriptor, normal_support=seg.kept, skip_small=True)
-        segments = []
-        class_of_point = np.full(len(cloud), -1, dtype=np.int32)
-        if len(ids):
-            predicted = est.predict(vectors)
-            proba = est.predict_proba(vectors) if hasattr(est, "prob_a_") else None
-            for row, seg_id in enumerate(ids.tolist()):
-                index = seg.cluster_indices(seg_id)
-                cls = str(predicted[row])
-                class_of_point[index] = classes.index(cls)
-                pts = cloud.points[index].astype(np.float64)
-                pts = pts[np.all(np.isfinite(pts), axis=1)]
-                entry = {"id": int(seg_id), "n_points": int(len(index)), "centroid_m": pts.mean(axis=0),
-                         "class": cls}
-                if proba is not None:
-                    entry["probability"] = float(proba[row, classes.index(cls)])
-                    entry["probabilities"] = dict(zip(classes, proba[row].tolist(), strict=True))
-                segments.append(entry)
-        skipped = sorted(set(range(len(seg.clusters))) - set(ids.tolist()))
-        if skipped:
-            log.warning("%s: clusters %s have too few valid points to describe", source, skipped)
-        labelled = cloud.with_fields(cluster=seg.labels.astype(np.int32), **{"class": class_of_point})
-        write_pcd(target, labelled)
-        frames.append({"file": str(source), "out": str(target), "n_clusters": len(seg.clusters),
-                       "unclassified_clusters": skipped, "segments": segments,
-                       "seconds": round(time.perf_counter() - start, 3)})
-    echo_json({"model": str(model_path), "classes": classes, "frames": frames})
+    seg = segment_cloud(cloud, segment_params)
+    ids, vectors = describe(cloud, seg.labels, trained.descriptor, normal_support=seg.kept, skip_small=True)
+    segments = []
+    class_of_point = np.full(len(cloud), -1, dtype=np.int32)
+    if len(ids):
+        predicted = est.predict(vectors)
+        proba = est.predict_proba(vectors) if hasattr(est, "prob_a_") else None
+        for row, seg_id in enumerate(ids.tolist()):
+            index = seg.cluster_indices(seg_id)
+            cls = str(predicted[row])
+            class_of_point[index] = classes.index(cls)
+            pts = cloud.points[index].astype(np.float64)
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
+            entry = {"id": int(seg_id), "n_points": int(len(index)), "centroid_m": pts.mean(axis=0),
+                     "class": cls}
+            if proba is not None:
+                entry["probability"] = float(proba[row, classes.index(cls)])
+                entry["probabilities"] = dict(zip(classes, proba[row].tolist(), strict=True))
+            segments.append(entry)
+    skipped = sorted(set(range(len(seg.clusters))) - set(ids.tolist()))
+    record = {"n_clusters": len(seg.clusters), "unclassified_clusters": skipped, "segments": segments,
+              "seconds": round(time.perf_counter() - start, 3)}
+    return record, seg.labels.astype(np.int32), class_of_point

@@ -97,8 +97,9 @@ def test_describe_train_evaluate_classify(tmp_path):
 
     frame = tmp_path / "frame.pcd"
     n_table, n_ball = make_frame(frame)
+    results_mcap = tmp_path / "cls" / "results.mcap"
     r = run(["classify", str(model), str(frame), "--out", str(tmp_path / "cls"), "--min-range", "0",
-             "--tolerance", "0.02", "--min-size", "100"])
+             "--tolerance", "0.02", "--min-size", "100", "--mcap", str(results_mcap)])
     assert r.exit_code == 0, r.output
     result = json.loads(r.stdout)
     segs = result["frames"][0]["segments"]
@@ -110,6 +111,15 @@ def test_describe_train_evaluate_classify(tmp_path):
     cls = labelled.field("class")
     assert (cls[n_table:n_table + n_ball] == result["classes"].index("ball")).mean() > 0.95
     assert set(np.unique(labelled.field("cluster")[:n_table]).tolist()) <= {-1}
+    # the same results for Foxglove: one SceneUpdate whose text labels name the predicted classes
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from mcap.reader import make_reader
+
+    with open(results_mcap, "rb") as fh:
+        updates = [SceneUpdate.FromString(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/occlude/scene"])]
+    assert len(updates) == 1
+    texts = sorted(t.text for e in updates[0].entities for t in e.texts)
+    assert texts == sorted(f"{s['id']}: {s['class']} {s['probability']:.2f}" for s in segs)
 
 
 def test_model_with_another_descriptor_is_refused_cleanly(tmp_path):
