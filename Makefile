@@ -30,6 +30,7 @@ demo: setup
 
 lint: setup
 	$(VENV)/bin/ruff check occlusion_cli tests benchmarks
+	$(VENV)/bin/mypy occlusion_cli
 
 bench: setup
 	$(PY) benchmarks/run_all.py

@@ -154,14 +154,22 @@ def read_path(path: Path) -> np.ndarray:
     out = []
     for line, row in enumerate(rows, start=2):
         try:
-            out.append([float(row.get("x_m", row.get("x"))), float(row.get("y_m", row.get("y"))),
-                        float(row.get("yaw_rad", row.get("yaw")))])
+            out.append([_number(row, "x_m", "x"), _number(row, "y_m", "y"), _number(row, "yaw_rad", "yaw")])
         except (TypeError, ValueError):
             raise InputError(path, f"row {line}: needs numbers in x_m, y_m, yaw_rad (or x, y, yaw)") from None
     poses = np.array(out, dtype=np.float64).reshape(-1, 3)
     if len(poses) == 0 or not np.all(np.isfinite(poses)):
         raise InputError(path, "the path needs at least one finite pose")
     return poses
+
+
+def _number(row: dict[str, str | None], *names: str) -> float:
+    """The first of ``names`` present in a CSV row, as a float (ValueError when none is)."""
+    for name in names:
+        value = row.get(name)
+        if value:  # neither missing nor empty
+            return float(value)
+    raise ValueError(f"none of {names} in the row")
 
 
 def class_table(recipe: Recipe) -> list[str]:

@@ -79,7 +79,7 @@ class Raycaster:
     def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         """Cast (N, 6) float32 rays (origin, direction); returns t_hit, geometry_ids,
         primitive_ids, primitive_normals as numpy arrays."""
-        out = self.rc.cast_rays(self._o3d.core.Tensor(rays))
+        out = self.rc.cast_rays(self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))
         return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
 
     def cast_alone(self, index: int, rays: np.ndarray) -> np.ndarray:
@@ -90,7 +90,7 @@ class Raycaster:
             obj = self.scene.objects[index]
             rc.add_triangles(self._tensor_mesh(self.world_vertices[index], obj.obj.mesh.triangles))
             self._alone[index] = rc
-        return rc.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()
+        return rc.cast_rays(self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))["t_hit"].numpy()
 
 
 @dataclasses.dataclass

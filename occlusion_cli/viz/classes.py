@@ -40,7 +40,7 @@ def _class_image(depth: np.ndarray, class_index: np.ndarray) -> np.ndarray:
 def _object_window(*class_images: np.ndarray, margin: float = 0.25) -> tuple[slice, slice]:
     """Rows and columns around every labelled pixel (plus a margin), so small objects far away
     fill the picture; the whole image when nothing is labelled."""
-    labelled = np.zeros(class_images[0].shape, dtype=bool)
+    labelled = np.zeros_like(class_images[0], dtype=bool)
     for img in class_images:
         labelled |= img >= 0
     if not labelled.any():
