@@ -170,7 +170,71 @@ def _parse_channel(body: memoryview) -> ChannelInfo:
 
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_DATA_END = 7, 8, 15
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 7, 8, 11, 15
+
+
+def _id_map(body: memoryview, pos: int, nbytes: int) -> dict[int, int]:
+    """A map<uint16 channel id, uint64> of ``nbytes`` bytes at ``pos`` (a chunk index's message
+    index offsets, the statistics' per-channel message counts)."""
+    if pos + nbytes > len(body):
+        raise ValueError("map runs past the record")
+    return {
+        cid: value for cid, value in (struct.unpack_from("<HQ", body, p) for p in range(pos, pos + nbytes - 9, 10))
+    }
+
+
+def _parse_message(rec: memoryview) -> tuple[int, int, int, memoryview]:
+    """(channel id, log_time_ns, publish_time_ns, data view) of a Message record body."""
+    cid, _seq, log_time, publish_time = struct.unpack_from("<HIQQ", rec, 0)
+    return cid, log_time, publish_time, rec[22:]
+
+
+def _in_window(log_time_ns: int, start_ns: int | None, end_ns: int | None) -> bool:
+    """Whether log_time_ns lies in [start_ns, end_ns) (None: unbounded)."""
+    return (start_ns is None or log_time_ns >= start_ns) and (end_ns is None or log_time_ns < end_ns)
+
+
+class _Channels:
+    """Schemas and channels met so far, which channels the caller wants, and per channel how
+    many messages have gone by (the 0-based message index of the next one)."""
+
+    def __init__(
+        self,
+        wanted: Callable[[ChannelInfo, SchemaInfo | None], bool],
+        schemas: dict[int, SchemaInfo] | None = None,
+        channels: dict[int, ChannelInfo] | None = None,
+    ) -> None:
+        self.wanted = wanted
+        self.schemas: dict[int, SchemaInfo] = dict(schemas or {})
+        self.channels: dict[int, ChannelInfo] = {}
+        self.want: dict[int, bool] = {}
+        self.counters: dict[int, int] = defaultdict(int)
+        for channel in (channels or {}).values():
+            self._add_channel(channel)
+
+    def _add_channel(self, channel: ChannelInfo) -> None:
+        # MCAP repeats identical schema / channel records; the first one seen stands.
+        if channel.id not in self.channels:
+            self.channels[channel.id] = channel
+            self.want[channel.id] = self.wanted(channel, self.schemas.get(channel.schema_id))
+
+    def take(self, op: int, rec: memoryview) -> None:
+        """Register a Schema or Channel record (other records are ignored)."""
+        if op == OP_SCHEMA:
+            schema = _parse_schema(rec)
+            self.schemas.setdefault(schema.id, schema)
+        elif op == OP_CHANNEL:
+            self._add_channel(_parse_channel(rec))
+
+    def count(self, cid: int) -> int:
+        """The message index of this message of channel ``cid``; advances the counter."""
+        index = self.counters[cid]
+        self.counters[cid] += 1
+        return index
+
+    def raw(self, cid: int, index: int, log_time: int, publish_time: int, data: memoryview) -> RawMessage:
+        channel = self.channels[cid]
+        return RawMessage(channel, self.schemas.get(channel.schema_id), index, log_time, publish_time, data)
 
 
 def _iter_records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
@@ -309,7 +373,6 @@ class _McapFile:
             counts: dict[int, int] = {}
             start_ns = end_ns = None
             total = 0
-            pos = summary_start
             self.fh.seek(summary_start)
             raw = memoryview(self.fh.read(end - summary_start))
             for op, body in _iter_records(raw):
@@ -321,24 +384,13 @@ class _McapFile:
                     channels[c.id] = c
                 elif op == OP_CHUNK_INDEX:
                     t0, t1, off, length, mlen = struct.unpack_from("<QQQQI", body, 0)
-                    p = 36
-                    offsets = {}
-                    for _ in range(mlen // 10):
-                        cid, moff = struct.unpack_from("<HQ", body, p)
-                        offsets[cid] = moff
-                        p += 10
-                    chunks.append(_ChunkRef(off, length, t0, t1, offsets))
-                elif op == 11:  # Statistics
+                    chunks.append(_ChunkRef(off, length, t0, t1, _id_map(body, 36, mlen)))
+                elif op == OP_STATISTICS:
                     total, _s, _c, _a, _m, _ch, t0, t1, clen = struct.unpack_from(
                         "<QHIIIIQQI", body, 0
                     )
                     start_ns, end_ns = t0, t1
-                    p = 46
-                    for _ in range(clen // 10):
-                        cid, cnt = struct.unpack_from("<HQ", body, p)
-                        counts[cid] = cnt
-                        p += 10
-            del pos
+                    counts = _id_map(body, 46, clen)
             for ch in chunks:
                 if ch.offset + ch.length > summary_start:
                     return None
@@ -367,19 +419,16 @@ class _McapFile:
     def _iter_indexed(self, wanted, start_ns, end_ns, on_bad) -> Iterator[RawMessage]:
         s = self.summary
         assert s is not None
-        schemas, channels = dict(s.schemas), dict(s.channels)
-        want = {cid: wanted(ch, schemas.get(ch.schema_id)) for cid, ch in channels.items()}
-        counters: dict[int, int] = defaultdict(int)
+        known = _Channels(wanted, s.schemas, s.channels)
         for ref in sorted(s.chunks, key=lambda c: (c.start_ns, c.offset)):
-            ids = [cid for cid in ref.message_index_offsets if want.get(cid, False)]
+            ids = [cid for cid in ref.message_index_offsets if known.want.get(cid, False)]
             if ref.message_index_offsets and not ids:
                 continue
             outside = (start_ns is not None and ref.end_ns < start_ns) or (
                 end_ns is not None and ref.start_ns >= end_ns
             )
-            if outside:
-                if self._count_from_indexes(ref, ids, counters):
-                    continue
+            if outside and self._count_from_indexes(ref, ids, known.counters):
+                continue
             try:
                 op, body = self._read_record_at(ref.offset)
                 if op != OP_CHUNK:
@@ -388,49 +437,43 @@ class _McapFile:
                 msgs: list[tuple[int, int, int, int, memoryview]] = []
                 for op, rec in _iter_records(records):
                     if op == OP_MESSAGE:
-                        cid, _seq, lt, pt = struct.unpack_from("<HIQQ", rec, 0)
-                        msgs.append((lt, len(msgs), cid, pt, rec[22:]))
-                    elif op == OP_SCHEMA:
-                        sc = _parse_schema(rec)
-                        schemas.setdefault(sc.id, sc)
-                    elif op == OP_CHANNEL:
-                        c = _parse_channel(rec)
-                        if c.id not in channels:
-                            channels[c.id] = c
-                            want[c.id] = wanted(c, schemas.get(c.schema_id))
+                        cid, lt, pt, data = _parse_message(rec)
+                        msgs.append((lt, len(msgs), cid, pt, data))
+                    else:
+                        known.take(op, rec)
             except (ValueError, struct.error, OSError) as exc:
-                topics = sorted({channels[c].topic for c in ids if c in channels})
-                first = {}
-                for cid in ids:
-                    first[cid] = counters[cid]
-                counted = self._count_from_indexes(ref, ids, counters)
-                where = ", ".join(
-                    f"{channels[c].topic} from message #{first[c]}" for c in ids if c in channels
-                ) or "unknown topics"
-                on_bad(
-                    _Bad(
-                        ", ".join(topics),
-                        first[ids[0]] if len(ids) == 1 else None,
-                        f"corrupt chunk at byte {ref.offset} ({where}"
-                        f"{'' if counted else '; later message indexes may be off'}): {exc}",
-                    )
-                )
+                on_bad(self._corrupt_chunk(ref, ids, known, exc))
                 continue
             msgs.sort(key=lambda m: (m[0], m[1]))
             for lt, _i, cid, pt, data in msgs:
-                if not want.get(cid, False):
+                if not known.want.get(cid, False):
                     continue
-                index = counters[cid]
-                counters[cid] += 1
-                if (start_ns is not None and lt < start_ns) or (end_ns is not None and lt >= end_ns):
-                    continue
-                ch = channels[cid]
-                yield RawMessage(ch, schemas.get(ch.schema_id), index, lt, pt, data)
+                index = known.count(cid)
+                if _in_window(lt, start_ns, end_ns):
+                    yield known.raw(cid, index, lt, pt, data)
             del msgs, records, body
+
+    def _corrupt_chunk(self, ref: _ChunkRef, ids: list[int], known: _Channels, exc: Exception) -> _Bad:
+        """The report of an unreadable indexed chunk; advances the counters past it."""
+        channels = known.channels
+        first = {cid: known.counters[cid] for cid in ids}
+        counted = self._count_from_indexes(ref, ids, known.counters)
+        where = ", ".join(
+            f"{channels[c].topic} from message #{first[c]}" for c in ids if c in channels
+        ) or "unknown topics"
+        return _Bad(
+            ", ".join(sorted({channels[c].topic for c in ids if c in channels})),
+            first[ids[0]] if len(ids) == 1 else None,
+            f"corrupt chunk at byte {ref.offset} ({where}"
+            f"{'' if counted else '; later message indexes may be off'}): {exc}",
+        )
 
     def _count_from_indexes(self, ref: _ChunkRef, ids: list[int], counters: dict[int, int]) -> bool:
         """Advance per-channel counters by a skipped chunk's message counts (MessageIndex
-        records); False when they cannot be read."""
+        records); False when they cannot be read, or the chunk has none (then its messages
+        can only be counted by reading it)."""
+        if not ids:
+            return False
         try:
             for cid in ids:
                 op, body = self._read_record_at(ref.message_index_offsets[cid])
@@ -443,63 +486,50 @@ class _McapFile:
             return False
 
     def _iter_linear(self, wanted, start_ns, end_ns, on_bad) -> Iterator[RawMessage]:
-        schemas: dict[int, SchemaInfo] = {}
-        channels: dict[int, ChannelInfo] = {}
-        want: dict[int, bool] = {}
-        counters: dict[int, int] = defaultdict(int)
-        last: list[tuple[str, int]] = []
+        known = _Channels(wanted)
+        last: tuple[str, int] | None = None  # topic and index of the last wanted message
 
         def take(op: int, rec: memoryview) -> Iterator[RawMessage]:
-            if op == OP_MESSAGE:
-                cid, _seq, lt, pt = struct.unpack_from("<HIQQ", rec, 0)
-                ch = channels.get(cid)
-                if ch is None:
-                    raise ValueError(f"message on unknown channel id {cid}")
-                if not want[cid]:
-                    return
-                index = counters[cid]
-                counters[cid] += 1
-                last[:] = [(ch.topic, index)]
-                if (start_ns is not None and lt < start_ns) or (end_ns is not None and lt >= end_ns):
-                    return
-                yield RawMessage(ch, schemas.get(ch.schema_id), index, lt, pt, rec[22:])
-            elif op == OP_SCHEMA:
-                sc = _parse_schema(rec)
-                schemas[sc.id] = sc
-            elif op == OP_CHANNEL:
-                c = _parse_channel(rec)
-                channels[c.id] = c
-                want[c.id] = wanted(c, schemas.get(c.schema_id))
+            nonlocal last
+            if op != OP_MESSAGE:
+                known.take(op, rec)
+                return
+            cid, lt, pt, data = _parse_message(rec)
+            if cid not in known.channels:
+                raise ValueError(f"message on unknown channel id {cid}")
+            if not known.want[cid]:
+                return
+            index = known.count(cid)
+            last = (known.channels[cid].topic, index)
+            if _in_window(lt, start_ns, end_ns):
+                yield known.raw(cid, index, lt, pt, data)
+
+        def bad(what: str, exc: Exception) -> _Bad:
+            # The damage is somewhere after the last message that was read whole.
+            if last is None:
+                return _Bad("", None, f"{what}: {exc}")
+            topic, index = last
+            return _Bad(topic, index + 1, f"{what} after {topic} message #{index}: {exc}")
 
         pos = 8
         while True:
             try:
                 op, body = self._read_record_at(pos)
             except (ValueError, struct.error) as exc:
-                topic, index = last[0] if last else ("", None)
-                after = f"after {topic} message #{index}" if last else "before any selected message"
-                on_bad(_Bad(topic, None if index is None else index + 1, f"truncated or corrupt {after}: {exc}"))
+                on_bad(bad("truncated or corrupt" + ("" if last else " before any selected message"), exc))
                 return
+            start = pos
             pos += 9 + len(body)
             if op == OP_DATA_END or op == OP_FOOTER:
                 return
             try:
                 if op == OP_CHUNK:
-                    records = _parse_chunk(body)
-                    for cop, rec in _iter_records(records):
+                    for cop, rec in _iter_records(_parse_chunk(body)):
                         yield from take(cop, rec)
                 else:
                     yield from take(op, body)
             except (ValueError, struct.error) as exc:
-                topic, index = last[0] if last else ("", None)
-                on_bad(
-                    _Bad(
-                        topic,
-                        None if index is None else index + 1,
-                        f"corrupt chunk at byte {pos - 9 - len(body)}"
-                        f"{f' after {topic} message #{index}' if last else ''}: {exc}",
-                    )
-                )
+                on_bad(bad(f"corrupt chunk at byte {start}", exc))
 
 
 # --------------------------------------------------------------------------------------------

@@ -652,3 +652,95 @@ def test_damaged_files_give_mcap_errors_only(tmp_path: Path) -> None:
             continue
         list(reader)
     assert outcomes["error"] > 30 and outcomes["ok"] > 30  # both kinds of damage were exercised
+
+
+# ------------------------------------------------------------------------------------------
+# foxglove JSON recordings: FrameTransform(s) poses, info, chunks without message indexes
+# ------------------------------------------------------------------------------------------
+
+
+def _fox_json_cloud(stamp_ns: int, frame: str, pts: np.ndarray, inten: np.ndarray) -> bytes:
+    return json.dumps({
+        "timestamp": {"sec": stamp_ns // 10**9, "nsec": stamp_ns % 10**9}, "frame_id": frame,
+        "pose": {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+        "point_stride": 20, "fields": _fox_fields_json(),
+        "data": base64.b64encode(_xyzi_blob(pts, inten)).decode(),
+    }).encode()
+
+
+def _fox_transform(stamp_ns: int, parent: str, child: str, trans, yaw: float) -> dict:
+    return {"timestamp": {"sec": stamp_ns // 10**9, "nsec": stamp_ns % 10**9},
+            "parent_frame_id": parent, "child_frame_id": child,
+            "translation": dict(zip("xyz", trans, strict=True)), "rotation": _yaw_quat(yaw)}
+
+
+def _write_fox_json(path: Path, stamps: list[int], *, transforms=(), batched=(), **writer_options) -> list[np.ndarray]:
+    """foxglove.PointCloud clouds on /fox (frame "base") at ``stamps``, foxglove.FrameTransform
+    messages on /tf_single and foxglove.FrameTransforms on /tf_many; returns the points."""
+    from mcap.writer import Writer
+
+    written = []
+    with open(path, "wb") as fh:
+        w = Writer(fh, **writer_options)
+        w.start()
+        cloud_ch = w.register_channel("/fox", "json", w.register_schema("foxglove.PointCloud", "jsonschema", b"{}"))
+        one_ch = w.register_channel("/tf_single", "json", w.register_schema("foxglove.FrameTransform", "jsonschema", b"{}"))
+        many_ch = w.register_channel("/tf_many", "json", w.register_schema("foxglove.FrameTransforms", "jsonschema", b"{}"))
+        for tr in transforms:
+            w.add_message(one_ch, log_time=tr[0], publish_time=tr[0], data=json.dumps(_fox_transform(*tr)).encode())
+        for group in batched:
+            msg = {"transforms": [_fox_transform(*tr) for tr in group]}
+            w.add_message(many_ch, log_time=group[0][0], publish_time=group[0][0], data=json.dumps(msg).encode())
+        for k, t in enumerate(stamps):
+            pts, inten = _cloud_data(k)
+            written.append(pts)
+            w.add_message(cloud_ch, log_time=t, publish_time=t, data=_fox_json_cloud(t, "base", pts, inten))
+        w.finish()
+    return written
+
+
+def test_foxglove_frame_transforms_give_world_poses(tmp_path: Path) -> None:
+    path = tmp_path / "fox_tf.mcap"
+    s = 10**9
+    # map <- odom from one FrameTransforms message; odom <- base from single FrameTransform
+    # messages written out of time order (the buffer must sort them).
+    _write_fox_json(
+        path, [2 * s],
+        transforms=[(3 * s, "odom", "base", (4.0, 0.0, 0.0), math.pi / 2), (1 * s, "odom", "base", (0.0, 0.0, 0.0), 0.0)],
+        batched=[[(0, "map", "odom", (0.0, 5.0, 0.0), 0.0), (4 * s, "map", "odom", (0.0, 5.0, 0.0), 0.0)]],
+    )
+    (cloud,) = MCAPReader(path)
+    # halfway between the odom <- base samples: (2, 0, 0), yaw 45 deg; then map <- odom (0, 5, 0)
+    np.testing.assert_allclose(cloud.world_pose, _pose_matrix(2.0, 5.0, 0.0, math.pi / 4), atol=1e-9)
+
+
+def test_summary_of_a_foxglove_cloud_topic(tmp_path: Path) -> None:
+    path = tmp_path / "fox_info.mcap"
+    _write_fox_json(path, [10, 20, 30])
+    topics = {t["topic"]: t for t in summarize_mcap(path)["topics"]}
+    fox = topics["/fox"]
+    assert fox["messages"] == 3 and fox["points"] == 7 and fox["frame_id"] == "base"
+    assert [f["name"] for f in fox["fields"]] == ["x", "y", "z", "intensity"]
+
+
+def test_window_over_chunks_without_message_indexes_keeps_file_indexes(tmp_path: Path) -> None:
+    """A chunk index without message indexes cannot say how many messages a skipped chunk
+    holds: the reader must read it to count, so indexes still count from the file start."""
+    from mcap.writer import CompressionType, IndexType
+
+    stamps = [100 * (k + 1) for k in range(6)]
+    for index_types in (IndexType.ALL, IndexType.CHUNK):
+        path = tmp_path / f"fox_{index_types.name}.mcap"
+        written = _write_fox_json(path, stamps, chunk_size=200, compression=CompressionType.NONE,
+                                  index_types=index_types)
+        got = list(MCAPReader(path, start_ns=400).messages())
+        assert [m.index for m in got] == [3, 4, 5], index_types
+        np.testing.assert_array_equal(got[0].cloud.points, written[3])
+
+
+def test_named_topic_absent_from_a_file_without_summary(tmp_path: Path, shared_data) -> None:
+    src = shared_data("mcap/ouster_os1_64_ros2_derived.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src[:2_000_000])  # no summary: topics are only known by reading
+    with pytest.raises(MCAPError, match=r"cut\.mcap: no messages on topic /nope"):
+        list(MCAPReader(cut, topics=["/nope"], skip_bad=True))
