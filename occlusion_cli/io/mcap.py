@@ -47,6 +47,7 @@ from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import MCAPError, OccludeError
 from occlusion_cli.io.pointcloud2 import (
     FOXGLOVE_TO_ROS,
+    FOXGLOVE_TYPE_NAMES,
     ROS_DATATYPES,
     PointCloudLayoutError,
     PointField,
@@ -703,10 +704,6 @@ def _fox_fields(items: Iterable[tuple[str, int, int]]) -> list[PointField]:
     return out
 
 
-_FOX_TYPE_NAMES = {"UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT32": 6,
-                   "FLOAT32": 7, "FLOAT64": 8}
-
-
 def _json_cloud(buf: memoryview) -> PointCloud:
     try:
         msg = json.loads(bytes(buf))
@@ -717,7 +714,7 @@ def _json_cloud(buf: memoryview) -> PointCloud:
         items = []
         for f in msg.get("fields", []):
             t = f.get("type", 0)
-            t = _FOX_TYPE_NAMES.get(t, 0) if isinstance(t, str) else int(t)
+            t = FOXGLOVE_TYPE_NAMES.get(t, 0) if isinstance(t, str) else int(t)
             items.append((str(f["name"]), int(f.get("offset", 0)), t))
         data = base64.b64decode(msg.get("data", ""), validate=True)
         return _foxglove_cloud(
@@ -732,13 +729,17 @@ def _json_cloud(buf: memoryview) -> PointCloud:
         raise PointCloudLayoutError(f"bad JSON foxglove.PointCloud: {exc}") from None
 
 
-def _protobuf_decoder(schema: SchemaInfo) -> Callable[[bytes], Any]:
+def _mcap_schema(schema: SchemaInfo) -> Any:
+    """The mcap library's Schema record of ``schema`` (what its decoder factories take)."""
     from mcap.records import Schema
+
+    return Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
+
+
+def _protobuf_decoder(schema: SchemaInfo) -> Callable[[bytes], Any]:
     from mcap_protobuf.decoder import DecoderFactory
 
-    dec = DecoderFactory().decoder_for(
-        "protobuf", Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
-    )
+    dec = DecoderFactory().decoder_for("protobuf", _mcap_schema(schema))
     if dec is None:
         raise ValueError("no protobuf decoder for this schema")
     return dec
@@ -791,9 +792,7 @@ def _silenced() -> Iterator[None]:
 
 def _generic_decoder(channel: ChannelInfo, schema: SchemaInfo) -> Callable[[bytes], Any]:
     """The mcap support libraries' decoder for small messages (tf, odometry, twist)."""
-    from mcap.records import Schema
-
-    s = Schema(id=schema.id, name=schema.name, encoding=schema.encoding, data=schema.data)
+    s = _mcap_schema(schema)
     enc = channel.message_encoding
     # The ROS support libraries print parse problems of a bad schema; the library must not
     # print (stdout carries the CLI's JSON), so their output is swallowed and the exception
@@ -1363,8 +1362,7 @@ def summarize_mcap(path: str | os.PathLike[str], *, inspect_clouds: bool = True)
         f.close()
 
 
-_ROS_TYPE_NAMES = {1: "int8", 2: "uint8", 3: "int16", 4: "uint16", 5: "int32", 6: "uint32",
-                   7: "float32", 8: "float64"}
+_ROS_TYPE_NAMES = {datatype: np.dtype(code).name for datatype, code in ROS_DATATYPES.items()}
 
 
 def _describe_cloud_message(raw: RawMessage) -> dict[str, Any]:

@@ -219,7 +219,6 @@ class ResultMCAPWriter:
 
 
 def _foxglove_cloud(cloud: PointCloud) -> Any:
-    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
     from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as FoxPointCloud
 
     fields, step, data = encode_points(cloud)
@@ -230,11 +229,7 @@ def _foxglove_cloud(cloud: PointCloud) -> Any:
     msg.point_stride = step
     for f in fields:
         pf = msg.fields.add()
-        pf.name, pf.offset = f.name, f.offset
-        pf.type = PackedElementField.NumericType.Value(
-            {1: "UINT8", 2: "INT8", 3: "UINT16", 4: "INT16", 5: "UINT32", 6: "INT32",
-             7: "FLOAT32", 8: "FLOAT64"}[ROS_TO_FOXGLOVE[f.datatype]]
-        )
+        pf.name, pf.offset, pf.type = f.name, f.offset, ROS_TO_FOXGLOVE[f.datatype]
     msg.data = data
     return msg
 

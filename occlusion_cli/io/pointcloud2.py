@@ -57,6 +57,10 @@ FOXGLOVE_TO_ROS: dict[int, int] = {
     8: FLOAT64,
 }
 ROS_TO_FOXGLOVE: dict[int, int] = {ros: fox for fox, ros in FOXGLOVE_TO_ROS.items()}
+#: foxglove.PackedElementField.NumericType names (as the JSON encoding may spell them) -> number.
+FOXGLOVE_TYPE_NAMES: dict[str, int] = {
+    "UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT32": 6, "FLOAT32": 7, "FLOAT64": 8,
+}
 
 # Refuse clouds whose declared size would need absurd allocations (a corrupt header).
 MAX_POINTS = 200_000_000

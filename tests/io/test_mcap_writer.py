@@ -134,6 +134,7 @@ def test_scene_updates_decode_with_the_official_schema(tmp_path: Path) -> None:
 
 
 def test_clouds_carry_label_and_class_and_read_back(tmp_path: Path) -> None:
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
     from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as FoxPointCloud
     from mcap.reader import make_reader
 
@@ -144,6 +145,10 @@ def test_clouds_carry_label_and_class_and_read_back(tmp_path: Path) -> None:
     with open(path, "rb") as fh:
         fox = [FoxPointCloud.FromString(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/occlude/segments"])]
     assert {f.name for f in fox[0].fields} == {"x", "y", "z", "rgb", "label", "class"}
+    # numeric types as the official schema names them (Foxglove numbers them unlike ROS)
+    types = {f.name: PackedElementField.NumericType.Name(f.type) for f in fox[0].fields}
+    assert types == {"x": "FLOAT32", "y": "FLOAT32", "z": "FLOAT32", "rgb": "UINT32", "label": "INT32",
+                     "class": "INT32"}
     assert fox[0].frame_id == cloud.frame_id and fox[0].point_stride * finite.sum() == len(fox[0].data)
     got = {m.topic: m.cloud for m in MCAPReader(path).messages()}
     for topic in ("/occlude/segments", "/occlude/classes"):

@@ -192,3 +192,16 @@ def test_encode_decode_round_trip(n: int, organized: bool, with_colors: bool, wi
     for name, values in fields.items():
         np.testing.assert_array_equal(back.fields[name], values)
         assert back.fields[name].dtype == values.dtype
+
+
+def test_foxglove_numeric_types_match_the_official_schema() -> None:
+    """FOXGLOVE_TO_ROS and FOXGLOVE_TYPE_NAMES against foxglove's own enum and ROS's names."""
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+
+    from occlusion_cli.io.pointcloud2 import FOXGLOVE_TO_ROS, FOXGLOVE_TYPE_NAMES
+
+    official = {name: number for name, number in PackedElementField.NumericType.items() if name != "UNKNOWN"}
+    assert FOXGLOVE_TYPE_NAMES == official
+    ros = {"INT8": INT8, "UINT8": UINT8, "INT16": INT16, "UINT16": UINT16, "INT32": INT32,
+           "UINT32": UINT32, "FLOAT32": FLOAT32, "FLOAT64": FLOAT64}
+    assert FOXGLOVE_TO_ROS == {official[name]: ros[name] for name in official}
