@@ -1,12 +1,12 @@
 """The batch's processing chain and the shape of its tables.
 
-For every frame of a recording: segment (:mod:`occlusion_cli.segment`), describe each segment
-by its covariance descriptor (:mod:`occlusion_cli.features`), classify it with the model
-(:mod:`occlusion_cli.learn`); then fuse the classified segments of all frames into objects:
+For every frame of a recording: segment, describe each segment by its covariance descriptor,
+classify it with the model (all three by :func:`occlusion_cli.pipeline.classify_frame`); then fuse the classified segments of all frames into objects:
 a segment joins the nearest object whose mean position is within ``object_radius_m`` (world
 frame when the frames carry ``world_pose``, else the clouds' own frame), at most one segment
-per object and frame, and an object's class is the arg-max of its segments' mean class
-probabilities (several views vote, which is the point of circling the objects).
+per object and frame, and an object's class is the majority of its segments' labels, ties
+going to the higher mean class probability (several views vote, which is the point of
+circling the objects).
 
 Tables (pyarrow; column units in names):
 
@@ -26,6 +26,7 @@ Tables (pyarrow; column units in names):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -33,7 +34,9 @@ from typing import Any
 import numpy as np
 
 from occlusion_cli.cloud import PointCloud
-from occlusion_cli.errors import BatchError
+from occlusion_cli.errors import BatchError, ConfigError
+from occlusion_cli.pipeline import FrameClassification, classify_frame
+from occlusion_cli.segment.params import SegmentParams
 
 DEFAULT_OBJECT_RADIUS_M = 0.10
 
@@ -141,7 +144,6 @@ def empty_objects_table(classes: Sequence[str]):
 def fuse_objects(
     frame_index: np.ndarray,
     positions: np.ndarray,
-    probabilities: np.ndarray,
     radius_m: float = DEFAULT_OBJECT_RADIUS_M,
 ) -> np.ndarray:
     """Assign classified segments of many frames to objects.
@@ -150,7 +152,6 @@ def fuse_objects(
     ----------
     frame_index : ndarray of int, shape (n,), frame of each segment, non-decreasing
     positions : ndarray, shape (n, 3), segment positions in one common frame (metres)
-    probabilities : ndarray, shape (n, k), class probabilities (only their count matters here)
     radius_m : a segment joins the nearest object whose running mean position is closer than
         this, unless that object already has a segment from the same frame.
 
@@ -159,32 +160,33 @@ def fuse_objects(
     object_id : ndarray of int32, shape (n,), 0, 1, ... in order of first appearance.
     """
     n = len(frame_index)
-    if positions.shape != (n, 3) or len(probabilities) != n:
-        raise ValueError("frame_index, positions and probabilities must have the same length")
+    if positions.shape != (n, 3):
+        raise ValueError("frame_index and positions must have the same length")
     if radius_m <= 0 or not np.isfinite(radius_m):
         raise BatchError(f"object radius must be a positive number of metres, not {radius_m}")
     object_id = np.full(n, -1, dtype=np.int32)
-    sums: list[np.ndarray] = []
-    counts: list[int] = []
-    last_frame: list[int] = []
+    # Running sums, counts and last frame of every object so far (at most n objects). The
+    # distances to all objects are computed at once: a run without world poses from a moving
+    # camera makes new objects every frame, and a loop over them would be quadratic in Python.
+    sums = np.zeros((n, 3), dtype=np.float64)
+    counts = np.zeros(n, dtype=np.int64)
+    last_frame = np.zeros(n, dtype=np.int64)
+    k_objects = 0
     for i in range(n):
-        best, best_d = -1, radius_m
-        for k in range(len(sums)):
-            if last_frame[k] == frame_index[i]:
-                continue
-            d = float(np.linalg.norm(sums[k] / counts[k] - positions[i]))
-            if d < best_d:
-                best, best_d = k, d
+        best = -1
+        if k_objects:
+            d = np.linalg.norm(sums[:k_objects] / counts[:k_objects, None] - positions[i], axis=1)
+            d[last_frame[:k_objects] == frame_index[i]] = np.inf
+            nearest = int(np.argmin(d))
+            if d[nearest] < radius_m:
+                best = nearest
         if best < 0:
-            sums.append(positions[i].astype(np.float64).copy())
-            counts.append(1)
-            last_frame.append(int(frame_index[i]))
-            object_id[i] = len(sums) - 1
-        else:
-            sums[best] += positions[i]
-            counts[best] += 1
-            last_frame[best] = int(frame_index[i])
-            object_id[i] = best
+            best = k_objects
+            k_objects += 1
+        sums[best] += positions[i]
+        counts[best] += 1
+        last_frame[best] = frame_index[i]
+        object_id[i] = best
     return object_id
 
 
@@ -228,150 +230,103 @@ def objects_rows(segment_rows: Sequence[Mapping[str, Any]], classes: Sequence[st
 # The chain
 
 
-class ChainUnavailableError(BatchError):
-    """The segment -> describe -> classify chain needs a module that is not installed/built."""
-
-
 @functools.lru_cache(maxsize=4)
-def _load_model(path: str, content_hash: str):
+def _load_model(path: str, content_hash: str) -> Any:
     """The classifier of a model file, loaded once per worker per (path, content)."""
-    try:
-        from occlusion_cli.learn.modelfile import load_model
-    except ImportError as exc:
-        raise ChainUnavailableError(f"the classifier (occlusion_cli.learn) is not available: {exc}") from exc
+    from occlusion_cli.learn.modelfile import load_model
+
     return load_model(path)
 
 
-def _segmenter():
-    try:
-        from occlusion_cli.segment import SegmentParams, segment_cloud
-    except ImportError as exc:
-        raise ChainUnavailableError(f"segmentation (occlusion_cli.segment) is not available: {exc}") from exc
-    return SegmentParams, segment_cloud
-
-
 def check_available(options: Mapping[str, Any]) -> None:
-    """Raise now (not once per recording) if the chain cannot run with these options: a module
-    missing (:class:`ChainUnavailableError`), no or an unreadable model file
-    (:class:`~occlusion_cli.errors.ModelFileError`), bad segmentation parameters
-    (:class:`~occlusion_cli.errors.ConfigError`)."""
+    """Raise now (not once per recording) if the chain cannot run with these options: no model
+    file (:class:`BatchError`) or an unreadable one (:class:`~occlusion_cli.errors.ModelFileError`),
+    bad segmentation parameters (:class:`~occlusion_cli.errors.ConfigError`)."""
     if not options.get("model_path"):
         raise BatchError("the classification chain needs a model file (--model)")
     _load_model(options["model_path"], options.get("model_hash") or "")
     segment_params(options)
-    if options.get("write_mcap"):
-        _mcap_writer()
 
 
-def segment_params(options: Mapping[str, Any]) -> Any:
-    """The :class:`~occlusion_cli.segment.SegmentParams` of the options' ``segment`` table;
-    an unknown name raises :class:`~occlusion_cli.errors.ConfigError`."""
-    import dataclasses
-
-    from occlusion_cli.errors import ConfigError
-
-    params_type, _ = _segmenter()
+def segment_params(options: Mapping[str, Any]) -> SegmentParams:
+    """The :class:`~occlusion_cli.segment.params.SegmentParams` of the options' ``segment``
+    table; an unknown name raises :class:`~occlusion_cli.errors.ConfigError`."""
     values = dict(options.get("segment") or {})
-    known = {f.name for f in dataclasses.fields(params_type)}
+    known = {f.name for f in dataclasses.fields(SegmentParams)}
     unknown = sorted(set(values) - known)
     if unknown:
         raise ConfigError(f"unknown segmentation parameter(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-    return params_type(**values)
+    return SegmentParams(**values)
 
 
-def _mcap_writer():
-    try:
-        import foxglove_schemas_protobuf  # noqa: F401  (the writer needs both at write time)
-        import mcap_protobuf.writer  # noqa: F401
-
-        from occlusion_cli.io import mcap_writer
-    except ImportError as exc:
-        raise ChainUnavailableError(f"annotated MCAP output (occlusion_cli.io.mcap_writer) is not available: {exc}") from exc
-    return mcap_writer
-
-
-def _probabilities(model: Any, vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(labels (n,), probabilities (n, k)) of descriptor vectors (n, m). A model fitted
-    without probabilities gives one-hot rows of its predicted label."""
-    estimator = model.estimator
-    labels = estimator.predict(vectors)
-    if hasattr(estimator, "prob_a_"):
-        probs = estimator.predict_proba(vectors)
-    else:
-        probs = (labels[:, None] == estimator.classes_[None, :]).astype(np.float64)
-    return labels, probs
+def _segment_rows(index: int, cloud: PointCloud, found: FrameClassification, min_points: int) -> list[dict[str, Any]]:
+    """The segments-table rows of one classified frame, in cluster order."""
+    prob_names = _prob_columns(found.classes)
+    row_of = {int(i): k for k, i in enumerate(found.ids)}
+    confidences = found.confidences
+    to_world = cloud.world_pose
+    rows = []
+    for info in found.segmentation.clusters:
+        centroid = np.asarray(info.centroid, dtype=np.float64)
+        position = centroid if to_world is None else to_world[:3, :3] @ centroid + to_world[:3, 3]
+        row: dict[str, Any] = {
+            "frame_index": index,
+            "segment_id": info.id,
+            "n_points": info.point_count,
+            "centroid_x_m": float(centroid[0]),
+            "centroid_y_m": float(centroid[1]),
+            "centroid_z_m": float(centroid[2]),
+            "position_x_m": float(position[0]),
+            "position_y_m": float(position[1]),
+            "position_z_m": float(position[2]),
+        }
+        k = row_of.get(info.id)
+        if k is None:
+            row["skipped"] = f"fewer than {min_points} points with valid features"
+        else:
+            row.update(
+                descriptor=[float(v) for v in found.vectors[k]],
+                label=str(found.labels[k]),
+                confidence=float(confidences[k]),
+                **{name: float(v) for name, v in zip(prob_names, found.probabilities[k], strict=True)},
+            )
+        rows.append(row)
+    return rows
 
 
 def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) -> Any:
-    """Segment -> describe -> classify every frame of a recording, then fuse into objects.
+    """Segment -> describe -> classify every frame of a recording
+    (:func:`occlusion_cli.pipeline.classify_frame`), then fuse segments into objects.
 
     ``context.options`` keys: ``model_path`` and ``model_hash`` (required), ``segment`` (a dict of
-    :class:`~occlusion_cli.segment.SegmentParams` fields), ``object_radius_m``.
-    Descriptors use the model's own :class:`~occlusion_cli.features.covariance.DescriptorConfig`
-    with normals estimated over the segmented cloud (range-cropped, plane removed), as CORE.
+    :class:`~occlusion_cli.segment.params.SegmentParams` fields), ``object_radius_m``.
     Returns :class:`~occlusion_cli.batch.tasks.RecordingTables`.
     """
     from occlusion_cli.batch.tasks import RecordingTables
 
-    try:
-        from occlusion_cli.features.covariance import describe
-    except ImportError as exc:
-        raise ChainUnavailableError(f"descriptors (occlusion_cli.features) are not available: {exc}") from exc
-
     options = context.options
     model = _load_model(options["model_path"], options.get("model_hash") or "")
     params = segment_params(options)
-    _, segment_cloud = _segmenter()
     radius_m = float(options.get("object_radius_m", DEFAULT_OBJECT_RADIUS_M))
     classes = [str(c) for c in model.classes]
-    prob_names = _prob_columns(classes)
     frame_rows: list[dict[str, Any]] = []
     segment_rows: list[dict[str, Any]] = []
     position_frames: set[str] = set()
     annotated = _annotated_writer(context, classes) if options.get("write_mcap") else None
     try:
         for index, cloud in frames:
-            first_row = len(segment_rows)
-            seg = segment_cloud(cloud, params)
-            ids, vectors = describe(cloud, seg.labels, model.descriptor, normal_support=seg.kept, skip_small=True)
-            labels, probs = _probabilities(model, vectors) if len(ids) else (np.zeros(0), np.zeros((0, len(classes))))
-            described = {int(i): k for k, i in enumerate(ids)}
-            to_world = cloud.world_pose
-            position_frames.add("world" if to_world is not None else (cloud.frame_id or "sensor"))
-            for info in seg.clusters:
-                centroid = np.asarray(info.centroid, dtype=np.float64)
-                position = centroid if to_world is None else to_world[:3, :3] @ centroid + to_world[:3, 3]
-                row: dict[str, Any] = {
-                    "frame_index": index,
-                    "segment_id": info.id,
-                    "n_points": info.point_count,
-                    "centroid_x_m": float(centroid[0]),
-                    "centroid_y_m": float(centroid[1]),
-                    "centroid_z_m": float(centroid[2]),
-                    "position_x_m": float(position[0]),
-                    "position_y_m": float(position[1]),
-                    "position_z_m": float(position[2]),
-                }
-                k = described.get(info.id)
-                if k is None:
-                    row["skipped"] = f"fewer than {model.descriptor.min_points} points with valid features"
-                else:
-                    label = str(labels[k])
-                    row.update(
-                        descriptor=[float(v) for v in vectors[k]],
-                        label=label,
-                        confidence=float(probs[k, classes.index(label)]),
-                        **{name: float(v) for name, v in zip(prob_names, probs[k], strict=True)},
-                    )
-                segment_rows.append(row)
-            frame_rows.append(frame_row(index, cloud, n_segments=len(seg.clusters)))
+            found = classify_frame(cloud, model, params)
+            rows = _segment_rows(index, cloud, found, model.descriptor.min_points)
+            segment_rows += rows
+            position_frames.add("world" if cloud.world_pose is not None else (cloud.frame_id or "sensor"))
+            frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters)))
             if annotated is not None:
-                rows = [r for r in segment_rows[first_row:] if r.get("label") is not None]
+                named = [r for r in rows if r.get("label") is not None]
                 annotated.write_frame(
                     cloud,
-                    seg.labels,
-                    segment_classes={int(r["segment_id"]): r["label"] for r in rows},
-                    segment_scores={int(r["segment_id"]): r["confidence"] for r in rows},
+                    found.segmentation.labels,
+                    segment_classes={int(r["segment_id"]): r["label"] for r in named},
+                    segment_scores={int(r["segment_id"]): r["confidence"] for r in named},
                 )
     except BaseException as exc:
         if annotated is not None:
@@ -387,7 +342,6 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
         object_id = fuse_objects(
             np.array([r["frame_index"] for r in classified]),
             np.array([[r["position_x_m"], r["position_y_m"], r["position_z_m"]] for r in classified]),
-            np.array([[r[p] for p in prob_names] for r in classified]),
             radius_m,
         )
         for r, oid in zip(classified, object_id, strict=True):
@@ -406,5 +360,6 @@ ANNOTATED_MCAP_NAME = "annotated.mcap"
 def _annotated_writer(context: Any, classes: Sequence[str]) -> Any:
     """The annotated-MCAP writer of a recording (Foxglove-ready segments and classes), writing
     into the recording's temporary folder."""
-    writer = _mcap_writer()
-    return writer.ResultMCAPWriter(context.work_dir / ANNOTATED_MCAP_NAME, class_names=list(classes), background_label=-1)
+    from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+
+    return ResultMCAPWriter(context.work_dir / ANNOTATED_MCAP_NAME, class_names=list(classes), background_label=-1)

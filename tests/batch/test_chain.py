@@ -20,19 +20,19 @@ def test_fuse_objects_joins_nearby_segments_of_different_frames():
     positions = np.array(
         [[0, 0, 1.0], [0.5, 0, 1.0], [0.52, 0, 1.01], [0.03, 0, 1.0], [2.0, 0, 1.0]], dtype=float
     )
-    ids = fuse_objects(frames, positions, np.zeros((5, 2)), radius_m=0.1)
+    ids = fuse_objects(frames, positions, radius_m=0.1)
     assert ids.tolist() == [0, 1, 1, 0, 2]
 
 
 def test_fuse_objects_never_puts_two_segments_of_one_frame_in_one_object():
     frames = np.array([0, 0])
     positions = np.array([[0, 0, 1.0], [0.01, 0, 1.0]])
-    assert fuse_objects(frames, positions, np.zeros((2, 1)), radius_m=0.5).tolist() == [0, 1]
+    assert fuse_objects(frames, positions, radius_m=0.5).tolist() == [0, 1]
 
 
 def test_fuse_objects_rejects_a_bad_radius():
     with pytest.raises(BatchError, match="radius"):
-        fuse_objects(np.zeros(1, int), np.zeros((1, 3)), np.zeros((1, 1)), radius_m=0.0)
+        fuse_objects(np.zeros(1, int), np.zeros((1, 3)), radius_m=0.0)
 
 
 def _members(labels_probs):
