@@ -6,8 +6,9 @@ range along the sensor's optical axis (z), which tells whether a range crop (the
 default 0.8-3.5 m) keeps the objects of a recording.
 
 Each file kind has one *describer* in :data:`DESCRIBERS` (``kind -> function(path) -> dict``);
-:func:`file_kind` decides the kind from the file's first bytes and suffix. A new input format
-(MCAP) adds its describer there and a rule in :func:`file_kind`; rendering is generic.
+:func:`file_kind` decides the kind from the file's first bytes and suffix (the rules of
+:func:`occlusion_cli.io.frames.input_kind`). A new input format adds its describer there and a
+rule in ``input_kind``; rendering is generic.
 """
 
 from __future__ import annotations
@@ -25,29 +26,16 @@ from occlusion_cli.errors import InputError, OccludeError
 
 log = logging.getLogger(__name__)
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
 
 def file_kind(path: Path) -> str:
-    """The kind of input file at ``path``: "pcd" or "mcap".
-
-    Decided by the first bytes where they are distinctive (MCAP's magic), else by suffix.
-    Raises :class:`InputError` for missing files and kinds occlude does not read.
+    """The kind of input file at ``path``: "pcd" or "mcap" (as :func:`occlusion_cli.io.frames.input_kind`
+    decides it). Raises :class:`InputError` for missing files, folders and kinds occlude does not read.
     """
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(len(MCAP_MAGIC))
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, "is a directory, not a point-cloud file") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot open: {exc.strerror or exc}") from None
-    if head == MCAP_MAGIC or path.suffix.lower() == ".mcap":
-        return "mcap"
-    if path.suffix.lower() == ".pcd" or head.startswith((b"#", b"VERSION", b"FIELDS")):
-        return "pcd"
-    raise InputError(path, "not a file occlude can read (expected a .pcd or .mcap file)")
+    from occlusion_cli.io.frames import input_kind
+
+    if path.is_dir():
+        raise InputError(path, "is a directory, not a point-cloud file")
+    return input_kind(path)
 
 
 def cloud_statistics(points: np.ndarray) -> dict[str, Any]:

@@ -33,11 +33,11 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import InputError, OccludeError
+from occlusion_cli.io.mcap import MAGIC as MCAP_MAGIC
 from occlusion_cli.io.mcap import MCAPReader, SkippedMessage, pose_matrix
 
 log = logging.getLogger(__name__)
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 POSES_FILE = "poses.csv"
 # Extra poses.csv columns (ignored by io.poses) holding world <- cloud frame in full.
 FULL_POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
@@ -49,7 +49,11 @@ def natural_key(name: str) -> list[Any]:
 
 
 def input_kind(path: str | os.PathLike[str]) -> str:
-    """"pcd", "folder" or "mcap"; :class:`InputError` for anything else."""
+    """"pcd", "folder" or "mcap"; :class:`InputError` for anything else.
+
+    Decided by the first bytes where they are distinctive (MCAP's magic, a PCD header), else
+    by the suffix.
+    """
     p = Path(path)
     if p.is_dir():
         return "folder"
@@ -62,7 +66,7 @@ def input_kind(path: str | os.PathLike[str]) -> str:
         raise InputError(p, f"cannot open: {exc.strerror or exc}") from None
     if head == MCAP_MAGIC or p.suffix.lower() == ".mcap":
         return "mcap"
-    if p.suffix.lower() == ".pcd":
+    if p.suffix.lower() == ".pcd" or head.startswith((b"#", b"VERSION", b"FIELDS")):
         return "pcd"
     raise InputError(p, "not an input occlude reads (expected a .pcd file, a folder of .pcd, or a .mcap)")
 

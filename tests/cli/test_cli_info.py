@@ -135,6 +135,12 @@ def test_unknown_file_kind(tmp_path):
     assert "notes.txt" in result.stderr and ".pcd" in result.stderr
 
 
+def test_directory_is_one_line_and_exit_1(tmp_path):
+    result = _invoke(str(tmp_path))
+    assert result.exit_code == 1 and result.stdout == ""
+    assert result.stderr.strip().count("\n") == 0 and "is a directory" in result.stderr
+
+
 def test_no_files_is_a_usage_error():
     assert _invoke().exit_code == 2
 

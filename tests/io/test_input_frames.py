@@ -36,6 +36,10 @@ def test_single_file_and_kinds(tmp_path: Path) -> None:
         open_frames(folder / "x.txt")
     with pytest.raises(InputError, match="no such file"):
         open_frames(tmp_path / "missing.pcd")
+    # content decides where the suffix does not: a PCD under another name, an MCAP named .bin
+    (folder / "cloud.txt").write_bytes((folder / "a.pcd").read_bytes())
+    (folder / "run.bin").write_bytes(b"\x89MCAP0\r\n" + bytes(8))
+    assert input_kind(folder / "cloud.txt") == "pcd" and input_kind(folder / "run.bin") == "mcap"
 
 
 def test_folder_in_natural_order_with_hand_written_poses(tmp_path: Path) -> None:
