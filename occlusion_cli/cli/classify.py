@@ -17,8 +17,7 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.describe import check_writable
-from occlusion_cli.cli.options import segment_options
+from occlusion_cli.cli.options import check_writable, outputs_per_input, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -41,12 +40,13 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
     import contextlib
 
     from occlusion_cli.cli.output import echo_json
+    from occlusion_cli.errors import DescriptorError, InputError, MissingFieldError
     from occlusion_cli.io.pcd import read_pcd, write_pcd
     from occlusion_cli.learn.modelfile import load_model
 
-    outputs = [out_dir / f"{f.stem}.classified.pcd" for f in files]
-    for path in outputs + ([mcap_path] if mcap_path else []):
-        check_writable(path, overwrite)
+    outputs = outputs_per_input(files, out_dir, ".classified.pcd", overwrite)
+    if mcap_path is not None:
+        check_writable(mcap_path, overwrite)
     trained = load_model(model_path)
     classes = [str(c) for c in trained.estimator.classes_.tolist()]
     frames = []
@@ -59,7 +59,10 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
             results_mcap = stack.enter_context(ResultMCAPWriter(mcap_path, class_names=classes, overwrite=True))
         for source, target in zip(files, outputs, strict=True):
             cloud = read_pcd(source)
-            frame, labels, class_of_point = classify_frame(cloud, trained, segment_params, classes)
+            try:
+                frame, labels, class_of_point = classify_frame(cloud, trained, segment_params, classes)
+            except (MissingFieldError, DescriptorError) as exc:  # e.g. a colour model, a colourless frame
+                raise InputError(source, str(exc)) from None
             if frame["unclassified_clusters"]:
                 log.warning("%s: clusters %s have too few valid points to describe", source,
                             frame["unclassified_clusters"])
@@ -87,26 +90,23 @@ def classify_frame(cloud: Any, trained: Any, segment_params: SegmentParams,
 
     import numpy as np
 
-    from occlusion_cli.features.covariance import describe
+    from occlusion_cli.features.covariance import describe_segmentation
     from occlusion_cli.segment import segment_cloud
 
     start = time.perf_counter()
     est = trained.estimator
     seg = segment_cloud(cloud, segment_params)
-    ids, vectors = describe(cloud, seg.labels, trained.descriptor, normal_support=seg.kept, skip_small=True)
+    ids, vectors = describe_segmentation(cloud, seg, trained.descriptor)
     segments = []
     class_of_point = np.full(len(cloud), -1, dtype=np.int32)
     if len(ids):
         predicted = est.predict(vectors)
         proba = est.predict_proba(vectors) if hasattr(est, "prob_a_") else None
         for row, seg_id in enumerate(ids.tolist()):
-            index = seg.cluster_indices(seg_id)
+            info = seg.clusters[seg_id]
             cls = str(predicted[row])
-            class_of_point[index] = classes.index(cls)
-            pts = cloud.points[index].astype(np.float64)
-            pts = pts[np.all(np.isfinite(pts), axis=1)]
-            entry = {"id": int(seg_id), "n_points": int(len(index)), "centroid_m": pts.mean(axis=0),
-                     "class": cls}
+            class_of_point[seg.labels == seg_id] = classes.index(cls)
+            entry = {"id": info.id, "n_points": info.point_count, "centroid_m": info.centroid, "class": cls}
             if proba is not None:
                 entry["probability"] = float(proba[row, classes.index(cls)])
                 entry["probabilities"] = dict(zip(classes, proba[row].tolist(), strict=True))

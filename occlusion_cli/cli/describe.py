@@ -1,10 +1,12 @@
-"""`occlude describe DATASET --out TABLE.csv`: covariance descriptors of a dataset's segments.
+"""`occlude describe INPUT... --out TABLE.csv`: covariance descriptors of segments, as a table.
 
-DATASET is a ``DATASET/<class>/<instance>/*.pcd`` folder or a ``.toml`` scene manifest
-(docs/classification.md). The table has one row per segment: ``id`` (row number), ``class``,
-``group``, ``instance``, ``source`` and the d (d + 1) / 2 numbers ``v0 ...`` of its
-log-Euclidean vector (45 for all nine features). A JSON summary goes to stdout. Also defines
-the descriptor options shared by `train`.
+INPUT is either one dataset — a ``DATASET/<class>/<instance>/*.pcd`` folder or a ``.toml``
+scene manifest (docs/classification.md) — or one or more PCD frames, which are segmented with
+the options of `occlude segment` (normals over the filtered cloud, as `classify` does). The
+table has one row per segment: ``id`` (row number), ``class`` (empty for frames), ``group``,
+``instance`` (for frames ``<stem>:<cluster id>``), ``source`` and the d (d + 1) / 2 numbers
+``v0 ...`` of its log-Euclidean vector (45 for all nine features). A JSON summary goes to
+stdout.
 """
 
 from __future__ import annotations
@@ -13,53 +15,20 @@ import csv
 import io
 import logging
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
 
+from occlusion_cli.cli.options import (
+    check_writable,
+    descriptor_options,
+    segment_options,
+    segment_options_given,
+)
+from occlusion_cli.segment.params import SegmentParams
+
 log = logging.getLogger(__name__)
-
-
-def descriptor_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    """The click options that define a :class:`DescriptorConfig`."""
-    options = [
-        click.option("--features", default="xyz,rgb,normals", show_default=True,
-                     help="Per-point features: any of xyz, rgb, normals (or x, y, z, r, g, b, nx, ny, nz)."),
-        click.option("--normalisation", type=click.Choice(["raw", "core"]), default="raw", show_default=True,
-                     help="raw: metres, 0-255 colour (the paper); core: positions / largest |coordinate|, "
-                     "colour / 255 (the authors' engine)."),
-        click.option("--normal-method", type=click.Choice(["radius", "knn", "hybrid"]), default="radius",
-                     show_default=True, help="Normal neighbourhood: all within radius, k nearest, or at most k within radius."),
-        click.option("--normal-radius", type=click.FloatRange(min=0, min_open=True), default=0.03,
-                     show_default=True, help="Normal neighbourhood radius, metres."),
-        click.option("--normal-k", type=click.IntRange(min=3), default=30, show_default=True,
-                     help="Neighbours for knn normals, or the cap for hybrid."),
-    ]
-    for option in reversed(options):
-        func = option(func)
-    return func
-
-
-def config_from_options(features: str, normalisation: str, normal_method: str, normal_radius: float,
-                        normal_k: int) -> Any:
-    from occlusion_cli.errors import ConfigError
-    from occlusion_cli.features.covariance import DescriptorConfig, parse_features
-    from occlusion_cli.features.normals import NormalParams
-
-    try:
-        return DescriptorConfig(
-            features=parse_features(features), normalisation=normalisation,
-            normals=NormalParams(method=normal_method, radius_m=normal_radius, k=normal_k),
-        )
-    except ConfigError as exc:
-        raise click.BadParameter(str(exc)) from None
-
-
-def check_writable(path: Path, overwrite: bool) -> None:
-    if path.exists() and not overwrite:
-        raise click.UsageError(f"{path} exists; pass --overwrite to replace it")
 
 
 def table_csv(table: Any) -> str:
@@ -74,31 +43,58 @@ def table_csv(table: Any) -> str:
     return buffer.getvalue()
 
 
+def _is_dataset(path: Path) -> bool:
+    return path.is_dir() or path.suffix.lower() == ".toml"
+
+
 @click.command("describe")
-@click.argument("dataset", type=click.Path(exists=True, path_type=Path))
+@click.argument("inputs", metavar="DATASET | FRAME...", nargs=-1, required=True,
+                type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="CSV file for the descriptor table.")
 @descriptor_options
+@segment_options
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
-def describe(dataset: Path, out_path: Path, features: str, normalisation: str, normal_method: str,
-             normal_radius: float, normal_k: int, overwrite: bool) -> None:
-    """Describe every segment of DATASET by its covariance descriptor (a CSV table)."""
+@click.pass_context
+def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descriptor: Any,
+             segment_params: SegmentParams, overwrite: bool) -> None:
+    """Describe every segment of a DATASET (folder or .toml manifest), or of PCD FRAMEs
+    segmented with the segmentation options (which apply to frames only), by its covariance
+    descriptor (a CSV table)."""
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.io.atomic import atomic_write_text
-    from occlusion_cli.learn.dataset import load_dataset
+    from occlusion_cli.learn.dataset import load_dataset, load_frames
 
+    datasets = [p for p in inputs if _is_dataset(p)]
+    if datasets and len(inputs) > 1:
+        raise click.UsageError(f"give one dataset ({datasets[0]}) or PCD frames, not both or several datasets")
+    if datasets:
+        given = segment_options_given(ctx)
+        if given:
+            raise click.UsageError(f"{', '.join(given)}: segmentation options apply to PCD frames, "
+                                   f"not to the dataset {datasets[0]} (its files are the segments)")
     check_writable(out_path, overwrite)
-    config = config_from_options(features, normalisation, normal_method, normal_radius, normal_k)
     start = time.perf_counter()
-    table = load_dataset(dataset, config)
+    summary: dict[str, Any]
+    if datasets:
+        table = load_dataset(datasets[0], descriptor)
+        summary = {"dataset": str(datasets[0]), "class_counts": table.class_counts()}
+    else:
+        table, frames = load_frames(list(inputs), descriptor, segment_params)
+        for frame in frames:
+            if frame["skipped_clusters"]:
+                log.warning("%s: clusters %s have too few valid points to describe", frame["file"],
+                            frame["skipped_clusters"])
+        if not len(table):
+            log.warning("no segments found; check the segmentation options (e.g. --min-range)")
+        summary = {"frames": frames}
     elapsed = time.perf_counter() - start
     atomic_write_text(out_path, table_csv(table))
     echo_json({
-        "dataset": str(dataset),
+        **summary,
         "out": str(out_path),
         "n_segments": len(table),
-        "class_counts": table.class_counts(),
-        "vector_length": config.vector_length,
-        "descriptor": config.to_dict(),
+        "vector_length": descriptor.vector_length,
+        "descriptor": descriptor.to_dict(),
         "seconds": round(elapsed, 3),
     })

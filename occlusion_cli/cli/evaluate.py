@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from occlusion_cli.cli.describe import check_writable
+from occlusion_cli.cli.options import check_writable
 
 
 @click.command("evaluate")

@@ -1,10 +1,12 @@
 """Options shared by several subcommands, defined once so that their names, defaults, units and
-help texts agree everywhere (and a `--config` table works the same for each command)."""
+help texts agree everywhere (and a `--config` table works the same for each command), and the
+checks of output paths that every writing command makes before it starts."""
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import click
@@ -57,6 +59,15 @@ def _param_name(decls: tuple[str, ...]) -> str:
     return decls[0].lstrip("-").replace("-", "_")
 
 
+def segment_options_given(ctx: click.Context) -> list[str]:
+    """The segmentation flags given on the command line of ``ctx``'s command (e.g.
+    ``["--min-range"]``), for commands where they only apply to some inputs."""
+    from click.core import ParameterSource
+
+    return [decls[0] for decls, _, _ in _SEGMENT_OPTIONS
+            if ctx.get_parameter_source(_param_name(decls)) == ParameterSource.COMMANDLINE]
+
+
 def segment_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """Add the segmentation options to a command and hand it one ``segment_params`` argument
     (a checked :class:`SegmentParams`) instead of ten loose values."""
@@ -76,3 +87,66 @@ def segment_options(command: Callable[..., Any]) -> Callable[..., Any]:
     for decls, _, kwargs in reversed(_SEGMENT_OPTIONS):
         wrapper = click.option(*decls, show_default=True, **kwargs)(wrapper)
     return wrapper
+
+
+def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Add the descriptor options (features, normalisation, normal settings) to a command and
+    hand it one ``descriptor`` argument (a checked
+    :class:`~occlusion_cli.features.covariance.DescriptorConfig`)."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        # imported here: the descriptor module loads numpy, not needed for `occlude --help`
+        from occlusion_cli.features.covariance import DescriptorConfig, parse_features
+        from occlusion_cli.features.normals import NormalParams
+
+        try:
+            kwargs["descriptor"] = DescriptorConfig(
+                features=parse_features(kwargs.pop("features")),
+                normalisation=kwargs.pop("normalisation"),
+                normals=NormalParams(method=kwargs.pop("normal_method"), radius_m=kwargs.pop("normal_radius"),
+                                     k=kwargs.pop("normal_k")),
+            )
+        except ConfigError as exc:
+            raise click.BadParameter(str(exc)) from None
+        return command(*args, **kwargs)
+
+    options = [
+        click.option("--features", default="xyz,rgb,normals", show_default=True,
+                     help="Per-point features: any of xyz, rgb, normals (or x, y, z, r, g, b, nx, ny, nz)."),
+        click.option("--normalisation", type=click.Choice(["raw", "core"]), default="raw", show_default=True,
+                     help="raw: metres, 0-255 colour (the paper); core: positions / largest |coordinate|, "
+                     "colour / 255 (the authors' engine)."),
+        click.option("--normal-method", type=click.Choice(["radius", "knn", "hybrid"]), default="radius",
+                     show_default=True, help="Normal neighbourhood: all within radius, k nearest, or at most k within radius."),
+        click.option("--normal-radius", type=click.FloatRange(min=0, min_open=True), default=0.03,
+                     show_default=True, help="Normal neighbourhood radius, metres."),
+        click.option("--normal-k", type=click.IntRange(min=3), default=30, show_default=True,
+                     help="Neighbours for knn normals, or the cap for hybrid."),
+    ]
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def check_writable(path: Path, overwrite: bool) -> None:
+    """Refuse (usage error, exit 2) to replace an existing ``path`` without ``--overwrite``."""
+    if path.exists() and not overwrite:
+        raise click.UsageError(f"{path} exists; pass --overwrite to replace it")
+
+
+def outputs_per_input(files: Sequence[Path], out_dir: Path, suffix: str, overwrite: bool) -> list[Path]:
+    """``out_dir / (stem + suffix)`` for every input file, checked before any work starts: no
+    two inputs may share an output (``a/x.pcd`` and ``b/x.pcd`` would silently overwrite one
+    another's result in the same run), none may replace its own input, and none may replace
+    an existing file without ``--overwrite``."""
+    outputs = [out_dir / f"{f.stem}{suffix}" for f in files]
+    seen: dict[Path, Path] = {}
+    for source, target in zip(files, outputs, strict=True):
+        if target in seen:
+            raise click.UsageError(f"{seen[target]} and {source} would both be written to {target}")
+        seen[target] = source
+        if target.exists() and target.resolve() == source.resolve():
+            raise click.UsageError(f"{source}: the output would replace the input")
+        check_writable(target, overwrite)
+    return outputs

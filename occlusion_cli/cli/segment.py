@@ -16,14 +16,10 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import segment_options
+from occlusion_cli.cli.options import outputs_per_input, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
-
-
-def _output_path(out_dir: Path, source: Path) -> Path:
-    return out_dir / f"{source.stem}.clusters.pcd"
 
 
 @click.command("segment")
@@ -83,16 +79,7 @@ def segment(
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint="--background") from None
 
-    outputs = [_output_path(out_dir, f) for f in files]
-    seen: dict[Path, Path] = {}
-    for source, target in zip(files, outputs, strict=True):
-        if target in seen:
-            raise click.UsageError(f"{seen[target]} and {source} would both be written to {target}")
-        seen[target] = source
-        if target.resolve() == source.resolve():
-            raise click.UsageError(f"{source}: the output would replace the input")
-        if target.exists() and not overwrite:
-            raise click.ClickException(f"{target} exists (use --overwrite to replace it)")
+    outputs = outputs_per_input(files, out_dir, ".clusters.pcd", overwrite)
 
     results: list[dict[str, Any]] = []
     reports = []

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
-from occlusion_cli.cli.describe import check_writable, config_from_options, descriptor_options
+from occlusion_cli.cli.options import check_writable, descriptor_options
 
 log = logging.getLogger(__name__)
 
@@ -48,9 +49,8 @@ def _floats(text: str | None, name: str) -> list[float] | None:
 @click.option("--class-weight", type=click.Choice(["none", "balanced"]), default="none", show_default=True,
               help="Weight classes inversely to their frequency (imbalanced data).")
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
-def train(dataset: Path, model_path: Path, report_path: Path | None, features: str, normalisation: str,
-          normal_method: str, normal_radius: float, normal_k: int, cv: str, c_grid: str | None,
-          gamma_grid: str | None, scoring: str, class_weight: str, overwrite: bool) -> None:
+def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor: Any, cv: str,
+          c_grid: str | None, gamma_grid: str | None, scoring: str, class_weight: str, overwrite: bool) -> None:
     """Train a covariance-descriptor SVM on DATASET and save it to a model file."""
     import time
 
@@ -68,9 +68,8 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, features: s
         check_writable(report_path, overwrite)
     if cv != "group" and not cv.isdigit():
         raise click.BadParameter("must be 'group' or a number of folds", param_hint="--cv")
-    config = config_from_options(features, normalisation, normal_method, normal_radius, normal_k)
     start = time.perf_counter()
-    table = load_dataset(dataset, config)
+    table = load_dataset(dataset, descriptor)
     t_describe = time.perf_counter() - start
     if len(np.unique(table.classes)) < 2:
         raise DatasetError(dataset, f"training needs at least two classes, found {table.class_counts()}")
@@ -90,12 +89,12 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, features: s
         "model": str(model_path),
         "class_counts": table.class_counts(),
         "n_groups": int(len(np.unique(table.groups))),
-        "descriptor": config.to_dict(),
+        "descriptor": descriptor.to_dict(),
         "seconds": {"describe": round(t_describe, 3), "train": round(t_train, 3)},
     })
     digest = training_set_sha256(table.vectors, table.classes)
     report["training_set_sha256"] = digest
-    save_model(model_path, model, config, digest, class_counts=table.class_counts(), extra={"cv_report": report})
+    save_model(model_path, model, descriptor, digest, class_counts=table.class_counts(), extra={"cv_report": report})
     if report_path is not None:
         atomic_write_text(report_path, to_json(report) + "\n")
     edges = [name for name, edge in report["at_grid_edge"].items() if edge]

@@ -28,7 +28,7 @@ Every descriptor is SPD, finite and well defined:
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from occlusion_cli.errors import (
 )
 from occlusion_cli.features.normals import NormalParams, cloud_normals
 from occlusion_cli.features.spd import log_euclidean_vectors
+
+if TYPE_CHECKING:
+    from occlusion_cli.segment.pipeline import Segmentation
 
 FEATURE_NAMES = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz")
 FEATURE_GROUPS = {
@@ -322,3 +325,17 @@ def describe(
     if not np.all(np.isfinite(vectors)):  # cannot happen for an SPD input; checked, not assumed
         raise DescriptorError("a descriptor came out non-finite")
     return ids, vectors
+
+
+def describe_segmentation(
+    cloud: PointCloud, segmentation: Segmentation, config: DescriptorConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`describe` of the clusters of ``segmentation`` (from
+    :func:`~occlusion_cli.segment.segment_cloud` on ``cloud``) as CORE describes them: normals
+    estimated once over the filtered cloud that was clustered (in range, plane removed), and
+    clusters with fewer than ``config.min_points`` valid points left out (their ids are missing
+    from the returned ``ids``).
+
+    Returns ``ids`` (n,) int64 cluster ids and ``vectors`` (n, d (d + 1) / 2).
+    """
+    return describe(cloud, segmentation.labels, config, normal_support=segmentation.kept, skip_small=True)

@@ -31,6 +31,10 @@ Two layouts (docs/classification.md):
    invalid points removed), as CORE estimates them over the plane-removed cloud. The group of
    a sample is its scene (for leave-one-scene-out): the same physical objects reappear across
    scenes, so splitting one scene's objects across folds would overstate accuracy.
+
+Unlabelled PCD frames (:func:`load_frames`) give the same kind of table: each frame is
+segmented (:func:`~occlusion_cli.segment.segment_cloud`) and every cluster described, with an
+empty class.
 """
 
 from __future__ import annotations
@@ -44,8 +48,14 @@ from typing import Any
 
 import numpy as np
 
-from occlusion_cli.errors import DatasetError, MissingFieldError, OccludeError, SegmentTooSmallError
-from occlusion_cli.features.covariance import DescriptorConfig, describe
+from occlusion_cli.errors import (
+    DatasetError,
+    InputError,
+    MissingFieldError,
+    OccludeError,
+    SegmentTooSmallError,
+)
+from occlusion_cli.features.covariance import DescriptorConfig, describe, describe_segmentation
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -112,15 +122,19 @@ def load_dataset(path: str | os.PathLike[str], config: DescriptorConfig) -> Desc
     raise DatasetError(p, "not a dataset: give a DATASET/<class>/<instance>/*.pcd folder or a .toml scene manifest")
 
 
-def _table(rows: list[tuple[np.ndarray, str, str, str, str]], config: DescriptorConfig, where: Path) -> DescriptorTable:
-    if not rows:
+def _table(rows: list[tuple[np.ndarray, str, str, str, str]], config: DescriptorConfig,
+           where: Path | None) -> DescriptorTable:
+    """The rows (vector, class, group, instance, source) as a table; no rows is an error
+    naming ``where``, or an empty table when ``where`` is None."""
+    if not rows and where is not None:
         raise DatasetError(where, "the dataset holds no usable segments")
+    m = config.vector_length
     return DescriptorTable(
-        vectors=np.stack([r[0] for r in rows]).reshape(len(rows), config.vector_length),
-        classes=np.array([r[1] for r in rows]),
-        groups=np.array([r[2] for r in rows]),
-        instances=np.array([r[3] for r in rows]),
-        sources=np.array([r[4] for r in rows]),
+        vectors=np.stack([r[0] for r in rows]).reshape(len(rows), m) if rows else np.zeros((0, m)),
+        classes=np.array([r[1] for r in rows], dtype=str),
+        groups=np.array([r[2] for r in rows], dtype=str),
+        instances=np.array([r[3] for r in rows], dtype=str),
+        sources=np.array([r[4] for r in rows], dtype=str),
     )
 
 
@@ -219,3 +233,37 @@ def load_scene_manifest(path: Path, config: DescriptorConfig) -> DescriptorTable
             if seg in wanted:
                 rows.append((vec, wanted[seg], group, f"{group}:{seg}", str(file)))
     return _table(rows, config, path)
+
+
+def load_frames(
+    paths: list[Path], config: DescriptorConfig, segment_params: Any
+) -> tuple[DescriptorTable, list[dict[str, Any]]]:
+    """Segment unlabelled PCD frames with ``segment_params`` (a
+    :class:`~occlusion_cli.segment.SegmentParams`) and describe every cluster.
+
+    Rows follow the scene-manifest convention: class ``""`` (unknown), group = the frame's
+    file stem, instance ``"<stem>:<cluster id>"`` (the id of the ``cluster`` field that
+    `occlude segment` writes with the same parameters), source = the file. Clusters with too
+    few valid points are left out. Returns the table (possibly empty) and one record per
+    frame: ``file``, ``n_clusters``, ``described`` and ``skipped_clusters`` (ids).
+    """
+    from occlusion_cli.segment.pipeline import segment_cloud
+
+    rows: list[tuple[np.ndarray, str, str, str, str]] = []
+    frames: list[dict[str, Any]] = []
+    for path in paths:
+        cloud = _read(path)
+        seg = segment_cloud(cloud, segment_params)
+        try:
+            ids, vectors = describe_segmentation(cloud, seg, config)
+        except OccludeError as exc:  # e.g. colour features on a cloud without colours
+            raise InputError(path, str(exc)) from None
+        group = Path(path).stem
+        rows += [(vec, "", group, f"{group}:{i}", str(path)) for i, vec in zip(ids.tolist(), vectors, strict=True)]
+        frames.append({
+            "file": str(path),
+            "n_clusters": len(seg.clusters),
+            "described": int(len(ids)),
+            "skipped_clusters": sorted(set(range(len(seg.clusters))) - set(ids.tolist())),
+        })
+    return _table(rows, config, None), frames

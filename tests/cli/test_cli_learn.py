@@ -120,6 +120,11 @@ def test_describe_train_evaluate_classify(tmp_path):
     assert len(updates) == 1
     texts = sorted(t.text for e in updates[0].entities for t in e.texts)
     assert texts == sorted(f"{s['id']}: {s['class']} {s['probability']:.2f}" for s in segs)
+    # a colour model on a frame without colours: one line naming the frame
+    grey = tmp_path / "grey.pcd"
+    write_pcd(grey, PointCloud(read_pcd(frame).points))
+    r = CliRunner().invoke(cli, ["classify", str(model), str(grey), "--out", str(tmp_path / "cls"), "--min-range", "0"])
+    assert r.exit_code == 1 and "grey.pcd" in r.output and "colour" in r.output and "Traceback" not in r.output
 
 
 def test_model_with_another_descriptor_is_refused_cleanly(tmp_path):
@@ -131,3 +136,72 @@ def test_model_with_another_descriptor_is_refused_cleanly(tmp_path):
     data.mkdir()
     r = CliRunner().invoke(cli, ["classify", str(bad), str(bad), "--out", str(tmp_path / "o")])
     assert r.exit_code == 1 and "bad.npz" in r.output and "Traceback" not in r.output
+
+
+def test_describe_frames_segments_them_like_segment(tmp_path):
+    from occlusion_cli.features.spd import expm_sym, unvectorize
+
+    frame = tmp_path / "frame.pcd"
+    make_frame(frame)
+    seg_flags = ["--min-range", "0", "--tolerance", "0.02", "--min-size", "100"]
+    r = run(["segment", str(frame), "--out", str(tmp_path / "seg"), *seg_flags])
+    assert r.exit_code == 0, r.output
+    labelled = read_pcd(tmp_path / "seg" / "frame.clusters.pcd")
+    cluster = labelled.field("cluster")
+    n_clusters = len(json.loads(r.stdout)["files"][0]["clusters"])
+    assert n_clusters == 2
+
+    table = tmp_path / "frame.csv"
+    r = run(["describe", str(frame), "--out", str(table), *NORMALS, *seg_flags])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["n_segments"] == 2 and summary["frames"][0]["n_clusters"] == 2
+    rows = list(csv.DictReader(table.open()))
+    assert [row["instance"] for row in rows] == ["frame:0", "frame:1"]
+    assert all(row["class"] == "" and row["group"] == "frame" and row["source"] == str(frame) for row in rows)
+    # The row of cluster k is the descriptor of the points `segment` labels k: its position and
+    # colour blocks are numpy's covariance of those points plus the documented resolution floor
+    # (1 mm positions, one 8-bit colour step: q^2 / 12).
+    for k, row in enumerate(rows):
+        cov = expm_sym(unvectorize(np.array([float(row[f"v{i}"]) for i in range(45)])))
+        members = cluster == k
+        xyz = labelled.points[members].astype(np.float64)
+        rgb = labelled.colors[members].astype(np.float64)
+        np.testing.assert_allclose(cov[:3, :3], np.cov(xyz, rowvar=False) + np.eye(3) * 1e-6 / 12, rtol=1e-6)
+        np.testing.assert_allclose(cov[3:6, 3:6], np.cov(rgb, rowvar=False) + np.eye(3) / 12, rtol=1e-6)
+
+    # the segmentation options act: no cluster this large, an empty table with its header
+    r = run(["describe", str(frame), "--out", str(table), "--overwrite", *NORMALS, *seg_flags, "--min-size", "100000",
+             "--max-size", "0"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["n_segments"] == 0
+    assert table.read_text().splitlines()[0].startswith("id,class,group,instance,source,v0,")
+    assert len(table.read_text().splitlines()) == 1
+
+
+def test_describe_refuses_what_it_cannot_do(tmp_path):
+    data = tmp_path / "data"
+    make_folder_dataset(data)
+    frame = tmp_path / "frame.pcd"
+    make_frame(frame)
+    out = str(tmp_path / "t.csv")
+    r = run(["describe", str(data), "--out", out, "--min-range", "0"])
+    assert r.exit_code == 2 and "--min-range" in r.output and "frames" in r.output
+    r = run(["describe", str(data), str(frame), "--out", out])
+    assert r.exit_code == 2 and "not both" in r.output
+    grey = tmp_path / "grey.pcd"
+    write_pcd(grey, PointCloud(read_pcd(frame).points))  # no colours, default features use them
+    r = CliRunner().invoke(cli, ["describe", str(grey), "--out", out, "--min-range", "0"])
+    assert r.exit_code == 1 and "grey.pcd" in r.output and "colour" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "t.csv").exists()
+
+
+def test_classify_refuses_two_frames_with_one_output(tmp_path):
+    for sub in ("a", "b"):
+        make_frame(tmp_path / sub / "frame.pcd")
+    model = tmp_path / "model.npz"
+    model.write_bytes(b"not read: the outputs are checked first")
+    r = run(["classify", str(model), str(tmp_path / "a" / "frame.pcd"), str(tmp_path / "b" / "frame.pcd"),
+             "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and "would both be written" in r.output
+    assert not (tmp_path / "out").exists()

@@ -82,7 +82,7 @@ def test_refuses_to_overwrite(tmp_path):
     out = tmp_path / "out"
     assert _run("segment", str(src), "--out", str(out)).exit_code == 0
     again = _run("segment", str(src), "--out", str(out))
-    assert again.exit_code == 1 and "exists" in again.output and "--overwrite" in again.output
+    assert again.exit_code == 2 and "exists" in again.output and "--overwrite" in again.output
     assert _run("segment", str(src), "--out", str(out), "--overwrite").exit_code == 0
 
 
