@@ -35,13 +35,11 @@ from occlusion_cli.io.poses import PosesTable, read_poses
 from occlusion_cli.motion.frames import (
     CameraMount,
     camera_pose_in_robot,
-    robot_pose_matrix,
-    robot_xy_to_world,
     transform_points,
     world_to_robot,
 )
-from occlusion_cli.motion.law import AimingParams, aiming_point
-from occlusion_cli.motion.simulate import ON_LOST, SimulationResult
+from occlusion_cli.motion.law import AimingParams
+from occlusion_cli.motion.simulate import ON_LOST, AimingController, SimulationResult
 from occlusion_cli.motion.visibility import FieldOfView
 
 log = logging.getLogger(__name__)
@@ -234,55 +232,33 @@ def replay_frames(
     points_frame: str = "camera",
     on_lost: str = "memory",
 ) -> Iterator[ReplayStep]:
-    """Recompute the law for every frame (lazily, one cloud in memory at a time)."""
-    if on_lost not in ON_LOST:
-        raise MotionError(f"on_lost must be one of {ON_LOST}, got {on_lost!r}")
-    memory_world = np.empty((0, 3))
-    last = (0.0, 0.0)
-    nan2 = np.full(2, np.nan)
+    """Recompute the law for every frame (lazily, one cloud in memory at a time), through the
+    same :class:`~occlusion_cli.motion.simulate.AimingController` as the closed loop."""
+    controller = AimingController(params, on_lost)
     for frame in frames:
         cloud = frame.load()
         pts, method = select_object_points(cloud, frame.pose, mount, selection, frame.points_frame or points_frame)
-        status = "ok"
-        feed = pts
-        world_pts = transform_points(robot_pose_matrix(frame.pose), pts)
-        if len(pts):
-            memory_world = world_pts
-        elif on_lost == "memory" and len(memory_world):
-            feed = transform_points(world_to_robot(frame.pose), memory_world)
-            status = "memory"
-        aim_w = cen_w = nan2
-        r = d = theta = math.nan
-        inside = False
-        if len(feed):
-            law = aiming_point(feed, params)
-            v, omega = float(law.v), float(law.omega)
-            aim_w = robot_xy_to_world(law.aim, frame.pose)[0]
-            cen_w = robot_xy_to_world(law.centroid, frame.pose)[0]
-            r, d, theta, inside = law.r, law.d, law.theta, law.inside
-        else:
-            v, omega = last if on_lost == "hold" else (0.0, 0.0)
-            status = "lost"
-        last = (v, omega)
+        decision = controller.decide(pts, frame.pose)
+        law = decision.law
         yield ReplayStep(
             index=frame.index,
             name=frame.name,
             stamp_ns=frame.stamp_ns,
             pose=frame.pose,
             n_points=len(pts),
-            status=status,
+            status=decision.status,
             method=method,
-            centroid_world=cen_w,
-            aim_world=aim_w,
-            r_m=r,
-            d_m=d,
-            theta_rad=theta,
-            inside=inside,
-            v=v,
-            omega=omega,
+            centroid_world=decision.centroid_world,
+            aim_world=decision.aim_world,
+            r_m=math.nan if law is None else law.r,
+            d_m=math.nan if law is None else law.d,
+            theta_rad=math.nan if law is None else law.theta,
+            inside=False if law is None else law.inside,
+            v=decision.v,
+            omega=decision.omega,
             v_logged=frame.v_logged,
             omega_logged=frame.omega_logged,
-            object_points_world=world_pts,
+            object_points_world=decision.seen_world,
         )
 
 

@@ -132,6 +132,7 @@ def write_run_mcap(result: RunResult, path: str | os.PathLike[str]) -> None:
         }
         if result.params is not None:
             meta["law"] = json.dumps(dataclasses.asdict(result.params))
-            meta["on_lost"] = "memory"  # what simulate_run does on a frame without objects
+        if result.on_lost is not None:
+            meta["on_lost"] = result.on_lost
         writer._writer.add_metadata("occlude", meta)  # mcap_ros2's Writer wraps mcap's
         writer.finish()

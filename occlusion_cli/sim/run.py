@@ -4,9 +4,9 @@ A **run**: the robot starts at a pose and, each step, the simulated Xtion (on a
 :class:`~occlusion_cli.motion.frames.CameraMount`) renders a frame; the object points of that
 frame (ground-truth labels, as a perfect segmentation would give) are moved into the robot frame
 and fed to the aiming-point law of :mod:`occlusion_cli.motion.law`; the commanded (V, omega)
-drives the unicycle of :mod:`occlusion_cli.motion.simulate` for one step. Record k holds the pose
-at which frame k was taken and the command computed from frame k, exactly as
-``motion.simulate`` records, so replaying frame k's stored cloud (float32, optical frame) with
+drives the unicycle for one step. The loop is :func:`occlusion_cli.motion.simulate.closed_loop`,
+with the rendered frame as what the camera sees. Record k holds the pose at which frame k was
+taken and the command computed from frame k, exactly as ``motion.simulate`` records, so replaying frame k's stored cloud (float32, optical frame) with
 the mount reproduces the command. A run can also follow a given path of poses instead.
 
 On disk (``write_run``)::
@@ -44,13 +44,10 @@ from occlusion_cli.motion.frames import (
     CameraMount,
     camera_pose_in_robot,
     camera_pose_in_world,
-    robot_pose_matrix,
-    robot_xy_to_world,
     transform_points,
-    world_to_robot,
 )
-from occlusion_cli.motion.law import AimingParams, aiming_point
-from occlusion_cli.motion.simulate import unicycle_step
+from occlusion_cli.motion.law import AimingParams
+from occlusion_cli.motion.simulate import closed_loop
 from occlusion_cli.sim.objects import ObjectInstance
 from occlusion_cli.sim.scene import Floor, PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
@@ -91,12 +88,15 @@ class RunStep:
 
 @dataclasses.dataclass
 class RunResult:
+    """A simulated run; ``params`` and ``on_lost`` are None when it followed a given path."""
+
     scene: Scene
     sensor: XtionSensor
     mount: CameraMount
     params: AimingParams | None
     rate_hz: float
     steps: list[RunStep]
+    on_lost: str | None = None
 
 
 def start_pose_facing(scene: Scene, distance_m: float, bearing_deg: float, mount: CameraMount) -> np.ndarray:
@@ -128,69 +128,50 @@ def simulate_run(
     params: AimingParams | None = None,
     path: np.ndarray | None = None,
     start_stamp_ns: int = 0,
+    on_lost: str = "memory",
 ) -> RunResult:
     """Drive the robot for ``n_steps`` frames at ``rate_hz``.
 
-    Closed loop (``path`` None): the aiming-point law with ``params`` fed by each frame's
-    labelled points; when a frame shows no object, the law runs on the last points seen,
-    remembered in the world frame through odometry (status ``memory``); before anything was
+    Closed loop (``path`` None): :func:`occlusion_cli.motion.simulate.closed_loop` with the
+    law of ``params`` fed by each frame's labelled points; when a frame shows no object,
+    ``on_lost`` decides (default ``"memory"``: the law runs on the last points seen,
+    remembered in the world frame through odometry, status ``memory``); before anything was
     seen the robot stands still (status ``lost``). With ``path`` (T, 3) of poses the robot
     follows it (commands recorded as the velocities between successive poses).
     """
     mount = mount or CameraMount()
     if not (rate_hz > 0 and math.isfinite(rate_hz)) or n_steps < 1:
         raise ConfigError("a run needs rate_hz > 0 and n_steps >= 1")
-    dt = 1.0 / rate_hz
-    pose = np.asarray(start_pose, dtype=np.float64).reshape(3).copy()
-    if path is not None:
-        path = np.asarray(path, dtype=np.float64)
-        if path.ndim != 2 or path.shape[1] != 3 or len(path) < 1 or not np.all(np.isfinite(path)):
-            raise ConfigError("path must be finite poses of shape (T, 3): x_m, y_m, yaw_rad")
-        n_steps = len(path)
-    else:
+
+    def perceive(step: int, stamp_ns: int, pose: np.ndarray) -> tuple[np.ndarray, SensorFrame]:
+        frame = sensor.render(scene, camera_pose_in_world(pose, mount), frame_rng(seed, step), stamp_ns=stamp_ns)
+        return object_points_robot(frame.cloud, mount), frame
+
+    if path is None:
         params = params or AimingParams()
-    memory_world = np.empty((0, 3))
+        loop = closed_loop(perceive, start_pose, params, n_steps=n_steps, rate_hz=rate_hz, on_lost=on_lost,
+                           start_stamp_ns=start_stamp_ns)
+        steps = [RunStep(s.step, s.stamp_ns, s.pose, s.decision.v, s.decision.omega, s.observation,
+                         len(s.decision.seen_world), s.decision.status, s.decision.aim_world,
+                         s.decision.centroid_world) for s in loop]
+        return RunResult(scene, sensor, mount, params, rate_hz, steps, on_lost)
+    path = np.asarray(path, dtype=np.float64)
+    if path.ndim != 2 or path.shape[1] != 3 or len(path) < 1 or not np.all(np.isfinite(path)):
+        raise ConfigError("path must be finite poses of shape (T, 3): x_m, y_m, yaw_rad")
+    dt = 1.0 / rate_hz
     nan2 = np.full(2, np.nan)
-    steps: list[RunStep] = []
-    for k in range(n_steps):
-        if path is not None:
-            pose = path[k].copy()
+    steps = []
+    for k, pose in enumerate(path):
         stamp = start_stamp_ns + int(round(k * 1e9 / rate_hz))
-        cam = camera_pose_in_world(pose, mount)
-        frame = sensor.render(scene, cam, frame_rng(seed, k), stamp_ns=stamp)
-        pts = object_points_robot(frame.cloud, mount)
-        aim_w = cen_w = nan2
-        if path is not None:
-            status = "path"
-            if k + 1 < n_steps:
-                nxt = path[k + 1]
-                dyaw = math.atan2(math.sin(nxt[2] - pose[2]), math.cos(nxt[2] - pose[2]))
-                v = float(np.hypot(*(nxt[:2] - pose[:2]))) / dt
-                omega = dyaw / dt
-            else:
-                v = omega = 0.0
+        pts, frame = perceive(k, stamp, pose)
+        if k + 1 < len(path):
+            nxt = path[k + 1]
+            v = float(np.hypot(*(nxt[:2] - pose[:2]))) / dt
+            omega = math.atan2(math.sin(nxt[2] - pose[2]), math.cos(nxt[2] - pose[2])) / dt
         else:
-            assert params is not None
-            status = "ok"
-            feed = pts
-            if len(pts):
-                memory_world = transform_points(robot_pose_matrix(pose), pts)
-            elif len(memory_world):
-                feed = transform_points(world_to_robot(pose), memory_world)
-                status = "memory"
-            if len(feed):
-                law = aiming_point(feed, params)
-                v, omega = float(law.v), float(law.omega)
-                aim_w = robot_xy_to_world(law.aim, pose)[0]
-                cen_w = robot_xy_to_world(law.centroid, pose)[0]
-            else:
-                v = omega = 0.0
-                status = "lost"
-        steps.append(RunStep(k, stamp, pose.copy(), v, omega, frame, len(pts), status, aim_w, cen_w))
-        if path is None:
-            pose = unicycle_step(pose, v, omega, dt)
-            pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
-    return RunResult(scene, sensor, mount, params, rate_hz, steps)
+            v = omega = 0.0
+        steps.append(RunStep(k, stamp, pose.copy(), v, omega, frame, len(pts), "path", nan2, nan2))
+    return RunResult(scene, sensor, mount, None, rate_hz, steps, None)
 
 
 # --- tables and files -------------------------------------------------------------------
@@ -306,7 +287,7 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
         "mount": dataclasses.asdict(result.mount),
         "law": None if result.params is None else dataclasses.asdict(result.params),
         # what the loop does on a frame without objects (motion.replay reads this key)
-        "on_lost": None if result.params is None else "memory",
+        "on_lost": result.on_lost,
         "frame_id": "camera_optical",
         "visible_fraction": visibility_summary(gt),
         **(meta or {}),

@@ -109,3 +109,60 @@ def test_object_points_segments_and_errors():
         object_points(np.empty((0, 3)))
     with pytest.raises(MotionError):
         object_points(np.array([[np.nan, 0.0]]))
+
+
+def test_controller_memory_hold_stop_rules():
+    # Points seen from pose a, then nothing from pose b: "memory" must aim at the same world
+    # points as seen from b (computed here by hand through the frames), "hold" repeats a's
+    # command, "stop" gives zero; before anything was seen every rule stands still.
+    from occlusion_cli.motion.frames import robot_pose_matrix, world_to_robot
+    from occlusion_cli.motion.law import aiming_point
+    from occlusion_cli.motion.simulate import AimingController
+
+    world = three_boxes() + [2.0, 1.0, 0.0]
+    a, b = np.array([0.5, -1.0, 0.3]), np.array([1.2, -0.8, 0.9])
+    seen_a = transform_points(world_to_robot(a), world)
+    expect_a = aiming_point(seen_a, AimingParams())
+    expect_b = aiming_point(transform_points(world_to_robot(b), world), AimingParams())
+    for rule in ("memory", "hold", "stop"):
+        c = AimingController(AimingParams(), rule)
+        first = c.decide(np.empty((0, 3)), a)
+        assert (first.v, first.omega, first.status, first.law) == (0.0, 0.0, "lost", None)
+        assert np.all(np.isnan(first.aim_world)) and first.seen_world.shape == (0, 3)
+        ok = c.decide(seen_a, a)
+        assert ok.status == "ok" and (ok.v, ok.omega) == pytest.approx((expect_a.v, expect_a.omega))
+        np.testing.assert_allclose(ok.seen_world, world, atol=1e-12)
+        np.testing.assert_allclose(robot_pose_matrix(a)[:2, :2] @ expect_a.aim + a[:2], ok.aim_world, atol=1e-12)
+        blind = c.decide(np.empty((0, 3)), b)
+        if rule == "memory":
+            assert blind.status == "memory"
+            assert (blind.v, blind.omega) == pytest.approx((expect_b.v, expect_b.omega), abs=1e-12)
+        else:
+            assert blind.status == "lost" and blind.law is None
+            assert (blind.v, blind.omega) == ((ok.v, ok.omega) if rule == "hold" else (0.0, 0.0))
+
+
+def test_closed_loop_calls_perceive_at_the_recorded_pose_and_stamp():
+    # A perceive callback that sees one fixed world point: the loop must ask it at the pose
+    # and stamp it records, and integrate the recorded command to the next pose.
+    from occlusion_cli.motion.frames import world_to_robot
+    from occlusion_cli.motion.simulate import closed_loop
+
+    target = np.array([[1.0, 2.0, 0.1]])
+    calls = []
+
+    def perceive(step, stamp_ns, pose):
+        calls.append((step, stamp_ns, pose.copy()))
+        return transform_points(world_to_robot(pose), target), f"obs{step}"
+
+    steps = closed_loop(perceive, (0.0, 0.0, 0.0), AimingParams(), n_steps=5, rate_hz=4.0, start_stamp_ns=10)
+    assert [s.stamp_ns for s in steps] == [10, 250_000_010, 500_000_010, 750_000_010, 1_000_000_010]
+    assert [s.observation for s in steps] == [f"obs{k}" for k in range(5)]
+    for (k, stamp, pose), s in zip(calls, steps, strict=True):
+        assert (k, stamp) == (s.step, s.stamp_ns)
+        np.testing.assert_array_equal(pose, s.pose)
+    for s, nxt in zip(steps, steps[1:]):
+        np.testing.assert_allclose(unicycle_step(s.pose, s.decision.v, s.decision.omega, 0.25), nxt.pose, atol=1e-12)
+    assert steps[0].decision.v > 0
+    with pytest.raises(MotionError):
+        closed_loop(perceive, (0.0, np.nan, 0.0), n_steps=2, rate_hz=4.0)

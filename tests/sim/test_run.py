@@ -173,3 +173,24 @@ def test_run_folder_reads_back_through_the_common_entry_point(tmp_path):
         assert cloud.stamp_ns == step.stamp_ns
         assert cloud.world_pose == pytest.approx(step.frame.cloud.world_pose, abs=1e-9)
         assert np.array_equal(cloud.fields["label"], step.frame.cloud.fields["label"])
+
+
+def test_on_lost_rule_drives_the_run_and_is_recorded(tmp_path):
+    """A camera looking away from the cluster sees nothing: under "stop" the robot must stand
+    still, and run.json must name the rule the run used (null for a followed path)."""
+    import json
+
+    scene = _scene(5, n=2)
+    mount = CameraMount()
+    away = start_pose_facing(scene, 1.8, -90, mount)
+    away[2] += math.pi  # camera now looks away from the cluster
+    res = simulate_run(scene, SMALL, away, seed=5, n_steps=3, mount=mount, on_lost="stop")
+    assert [s.status for s in res.steps] == ["lost"] * 3
+    assert all(s.v_mps == 0.0 and s.omega_rps == 0.0 for s in res.steps)
+    assert np.array([s.pose for s in res.steps]) == pytest.approx(np.tile(away, (3, 1)))
+    write_run(res, tmp_path / "stop")
+    assert json.loads((tmp_path / "stop" / "run.json").read_text())["on_lost"] == "stop"
+    path = np.tile(away, (2, 1))
+    write_run(simulate_run(scene, SMALL, away, seed=5, mount=mount, path=path), tmp_path / "path")
+    meta = json.loads((tmp_path / "path" / "run.json").read_text())
+    assert meta["on_lost"] is None and meta["law"] is None
