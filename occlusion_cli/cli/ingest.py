@@ -95,7 +95,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     import numpy as np
 
     from occlusion_cli.errors import InputError
-    from occlusion_cli.io.mcap import MCAPReader
+    from occlusion_cli.io.mcap import MCAPReader, SeveralCloudTopicsError
     from occlusion_cli.io.pcd import write_pcd
     from occlusion_cli.io.poses import PosesTable, write_poses
 
@@ -111,13 +111,10 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         start_ns = parse_time(start, reader.start_time_ns, "--start")
         end_ns = parse_time(end, reader.start_time_ns, "--end")
         reader.start_ns, reader.end_ns = start_ns, end_ns
-        topics = reader.cloud_topics()
-        if len(topics) > 1:
-            raise click.UsageError(f"{recording} has several point-cloud topics ({', '.join(topics)}); choose one with --topic")
-        if not topics and reader.has_summary:
-            raise InputError(recording, "has no point-cloud topic to ingest (see `occlude info`)")
-        if topics:
-            reader.topics = topics
+        try:
+            chosen = reader.use_single_cloud_topic()
+        except SeveralCloudTopicsError as exc:
+            raise click.UsageError(f"{exc}: choose one with --topic") from None
         for p in stale:
             p.unlink()
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -161,7 +158,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         log.warning("%d frames left out of poses.csv: their stamps were not increasing", unordered)
     echo_json({
         "input": str(recording),
-        "topic": topics[0] if topics else None,
+        "topic": chosen,
         "out": str(out_dir),
         "frames": written,
         "poses": len(rows),

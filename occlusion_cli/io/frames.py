@@ -139,19 +139,11 @@ class FrameSource:
             )
             self.skipped = self.reader.skipped
             if topic is None:
-                topics = self.reader.cloud_topics()
-                if len(topics) > 1:
+                try:
+                    self.topic = self.reader.use_single_cloud_topic()
+                except OccludeError:
                     self.reader.close()
-                    raise InputError(
-                        self.path,
-                        f"has {len(topics)} point-cloud topics ({', '.join(topics)}); choose one",
-                    )
-                if not topics and self.reader.has_summary:
-                    self.reader.close()
-                    raise InputError(self.path, "has no point-cloud topic (see `occlude info`)")
-                self.topic = topics[0] if topics else None
-                if topics:
-                    self.reader.topics = topics
+                    raise
         elif self.kind == "folder":
             self.files = sorted(self.path.glob("*.pcd"), key=lambda p: natural_key(p.name))
             if not self.files:

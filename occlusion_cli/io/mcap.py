@@ -1024,6 +1024,14 @@ def _vec(v: Any, keys: str) -> list[float]:
 # --------------------------------------------------------------------------------------------
 
 
+class SeveralCloudTopicsError(MCAPError):
+    """The file has more than one point-cloud topic and none was chosen (``topics`` lists them)."""
+
+    def __init__(self, path: str | os.PathLike[str], topics: list[str]) -> None:
+        super().__init__(path, f"has {len(topics)} point-cloud topics ({', '.join(topics)}); choose one")
+        self.topics = topics
+
+
 @dataclasses.dataclass
 class CloudMessage:
     """A decoded cloud with where it came from: ``topic``, per-topic ``index``, ``log_time_ns``."""
@@ -1135,6 +1143,23 @@ class MCAPReader:
         if s is None:
             return []
         return sorted({c.topic for c in s.channels.values() if self._selected(c, s.schemas.get(c.schema_id))})
+
+    def use_single_cloud_topic(self) -> str | None:
+        """Restrict reading to the one selected point-cloud topic and return it.
+
+        None for a file without a summary (its topics are only known by reading it).
+        :class:`SeveralCloudTopicsError` when several topics qualify, :class:`MCAPError` when
+        none does.
+        """
+        topics = self.cloud_topics()
+        if len(topics) > 1:
+            raise SeveralCloudTopicsError(self.path, topics)
+        if not topics:
+            if self.has_summary:
+                raise MCAPError(self.path, "has no point-cloud topic (see `occlude info`)")
+            return None
+        self.topics = topics
+        return topics[0]
 
     def _bad(self, bad: _Bad) -> None:
         if not self.skip_bad:
@@ -1408,6 +1433,7 @@ __all__ = [
     "MCAPReader",
     "RawMessage",
     "ROS_DATATYPES",
+    "SeveralCloudTopicsError",
     "SkippedMessage",
     "TransformBuffer",
     "normalize_type",

@@ -744,3 +744,21 @@ def test_named_topic_absent_from_a_file_without_summary(tmp_path: Path, shared_d
     cut.write_bytes(src[:2_000_000])  # no summary: topics are only known by reading
     with pytest.raises(MCAPError, match=r"cut\.mcap: no messages on topic /nope"):
         list(MCAPReader(cut, topics=["/nope"], skip_bad=True))
+
+
+def test_single_cloud_topic_choice(tmp_path: Path) -> None:
+    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.io.mcap import SeveralCloudTopicsError
+
+    path = tmp_path / "two.mcap"
+    _two_topic_run(path)
+    with pytest.raises(SeveralCloudTopicsError, match=r"2 point-cloud topics \(/a, /b\)") as caught:
+        MCAPReader(path).use_single_cloud_topic()
+    assert caught.value.topics == ["/a", "/b"]
+    with pytest.raises(SeveralCloudTopicsError):
+        open_frames(path)
+    reader = MCAPReader(path, topics=["/b"])
+    assert reader.use_single_cloud_topic() == "/b"
+    assert {m.topic for m in reader.messages()} == {"/b"}
+    with open_frames(path, topic="/a") as source:
+        assert source.topic == "/a" and len(list(source)) == 10
