@@ -59,9 +59,9 @@ from occlusion_cli.batch.tasks import (
     DEFAULT_PROCESSOR,
     OLD_MARK,
     OUTPUT_FORMAT_VERSION,
-    TMP_MARK,
     RecordingJob,
     RecordingResult,
+    parse_work_name,
     read_manifest,
 )
 from occlusion_cli.errors import BatchError, InputError
@@ -214,26 +214,25 @@ def clean_leftovers(out_dir: Path) -> list[str]:
     if not recordings.is_dir():
         return actions
     for entry in sorted(recordings.iterdir()):
-        name = entry.name
-        if not name.startswith("."):
+        parsed = parse_work_name(entry.name)
+        if parsed is None:
             continue
-        if TMP_MARK in name:
+        slug, mark = parsed
+        final = recordings / slug
+        if mark == OLD_MARK and not final.exists():
+            # Killed between the two renames: the old results are still the valid ones.
+            os.replace(entry, final)
+            actions.append(f"restored {slug}")
+        else:
             shutil.rmtree(entry, ignore_errors=True)
-            actions.append(f"removed {name}")
-        elif OLD_MARK in name:
-            final = recordings / name[1 : name.index(OLD_MARK)]
-            if final.exists():
-                shutil.rmtree(entry, ignore_errors=True)
-                actions.append(f"removed {name}")
-            else:  # killed between the two renames: the old results are still the valid ones
-                os.replace(entry, final)
-                actions.append(f"restored {final.name}")
+            actions.append(f"removed {entry.name}")
     return actions
 
 
 def estimate_frames(recording: Recording, topic: str | None = None) -> int | None:
     """How many frames a recording holds, cheaply (None when unknown): PCD folders count
-    their files; MCAP files count PointCloud2 messages in the file's summary."""
+    their files; MCAP files count, from the file's summary, the messages the reader will
+    yield: those of ``topic``, or (None) of every point-cloud topic."""
     if recording.kind == PCD_FILE:
         return 1
     if recording.kind == PCD_FOLDER:
@@ -242,6 +241,8 @@ def estimate_frames(recording: Recording, topic: str | None = None) -> int | Non
         try:
             from mcap.reader import make_reader
 
+            from occlusion_cli.io.mcap import CLOUD_TYPES, normalize_type
+
             with open(recording.path, "rb") as handle:
                 summary = make_reader(handle).get_summary()
             if summary is None or summary.statistics is None:
@@ -249,10 +250,13 @@ def estimate_frames(recording: Recording, topic: str | None = None) -> int | Non
             count = 0
             for channel_id, n in summary.statistics.channel_message_counts.items():
                 channel = summary.channels.get(channel_id)
-                schema = summary.schemas.get(channel.schema_id) if channel else None
-                if channel is None or schema is None or not schema.name.endswith("PointCloud2"):
+                if channel is None:
                     continue
-                if topic is None or channel.topic == topic:
+                if topic is not None:
+                    count += n if channel.topic == topic else 0
+                    continue
+                schema = summary.schemas.get(channel.schema_id)
+                if schema is not None and normalize_type(schema.name) in CLOUD_TYPES:
                     count += n
             return count
         except Exception:  # an estimate only: the job itself reports what is wrong with the file
@@ -315,8 +319,10 @@ def run_batch(
 
     ``backend`` is a :mod:`~occlusion_cli.batch.backends` backend (default: a local pool of
     ``os.cpu_count()`` workers). Raises :class:`InputError` for inputs that do not exist,
-    :class:`BatchError` when the output folder is busy, holds stale results and ``overwrite``
-    is not set, or the chain cannot run at all (model unreadable, module missing). A recording
+    :class:`BatchError` when the output folder is busy or holds stale results and ``overwrite``
+    is not set, and before anything runs when the chain cannot run at all: no model
+    (:class:`BatchError`), an unreadable one (:class:`~occlusion_cli.errors.ModelFileError`),
+    bad segmentation parameters (:class:`~occlusion_cli.errors.ConfigError`). A recording
     that fails does not raise: it is in ``summary.failures`` and the catalog.
     """
     from occlusion_cli.batch.backends import LocalPoolBackend

@@ -252,6 +252,22 @@ def read_manifest(folder: Path) -> dict[str, Any] | None:
         return None
 
 
+def parse_work_name(name: str) -> tuple[str, str] | None:
+    """``(slug, mark)`` of a recording folder name made by :func:`run_recording` or
+    :func:`place_folder`: ``.<slug>.tmp-<token>`` (mark :data:`TMP_MARK`) or
+    ``.<slug>.old-<token>`` (:data:`OLD_MARK`); None for any other name.
+
+    The mark is the *last* one in the name: a slug may itself hold ``.tmp-`` or ``.old-``
+    (a recording called ``day.old-2``), the random token never does.
+    """
+    if not name.startswith("."):
+        return None
+    cut, mark = max((name.rfind(m), m) for m in (TMP_MARK, OLD_MARK))
+    if cut <= 1 or not name[cut + len(mark) :].isalnum():
+        return None
+    return name[1:cut], mark
+
+
 def place_folder(tmp: Path, final: Path) -> None:
     """Move the complete ``tmp`` folder to ``final``, replacing an older ``final``.
 

@@ -164,7 +164,7 @@ def _sigterm_as_interrupt() -> Iterator[None]:
               help="Run on a Dask LocalCluster started for this batch (one thread per worker).")
 @click.option("--mcap", "write_mcap", is_flag=True,
               help="Also write recordings/<name>/annotated.mcap (segments and classes for Foxglove).")
-@click.option("--topic", default=None, help="Point-cloud topic to read from MCAP recordings (default: all).")
+@click.option("--topic", default=None, help="Point-cloud topic to read from MCAP recordings (needed when a recording has several; default: its only one).")
 @click.option("--overwrite", is_flag=True,
               help="Redo recordings whose results came from another input content, configuration "
               "or model (without it such a batch refuses to start).")

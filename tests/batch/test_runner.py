@@ -111,6 +111,26 @@ def test_leftovers_of_a_killed_run_are_cleaned_or_restored(tmp_path, make_record
     assert sorted(recordings.iterdir()) == done
 
 
+def test_a_folder_between_renames_is_restored_even_if_its_name_holds_the_marks(tmp_path, model_file):
+    # Recordings may be called anything; a slug holding ".tmp-" or ".old-" must not confuse
+    # the clean-up into deleting (or misnaming) the only valid copy of its results.
+    import numpy as np
+
+    from occlusion_cli.batch.synthetic import random_scene, write_pcd_recording
+
+    scene = random_scene(np.random.default_rng(0), n_objects=2)
+    folders = [write_pcd_recording(tmp_path / name, scene, 1, seed=0) for name in ("day.tmp-1", "day.old-2")]
+    out = tmp_path / "out"
+    run_batch(folders, out, _config(model_file), SerialBackend())
+    recordings = out / "recordings"
+    done = sorted(recordings.iterdir())
+    for final in done:  # both killed between the two renames of place_folder
+        os.replace(final, recordings / f".{final.name}.old-0badcafe")
+    summary = run_batch(folders, out, _config(model_file), SerialBackend())
+    assert (summary.skipped, summary.processed) == (2, 0)
+    assert sorted(recordings.iterdir()) == done  # nothing hidden (".<slug>.<mark>-...") left
+
+
 def test_a_done_recording_whose_folder_vanished_is_processed_again(tmp_path, make_recordings, model_file):
     folders, _ = make_recordings(2, frames=1)
     out = tmp_path / "out"
@@ -154,3 +174,24 @@ def test_frame_estimates_for_progress(tmp_path, make_recordings, shared_data):
     mcap = shared_data("mcap/ouster_os1_64_ros1.mcap")  # README: 2 PointCloud2 messages
     assert estimate_frames(Recording(os.fspath(mcap), MCAP)) == 2
     assert estimate_frames(Recording(os.fspath(mcap), MCAP), topic="/no/such/topic") == 0
+
+
+def test_frame_estimate_counts_foxglove_point_clouds_too(tmp_path, make_recordings):
+    # The MCAP reader yields foxglove.PointCloud messages as frames; the estimate must count
+    # them. The annotated MCAP holds one such cloud per frame on each of two topics (so without
+    # --topic the reader refuses it; the estimate still counts every point-cloud topic).
+    import numpy as np
+
+    from occlusion_cli.batch.catalog import MCAP, Recording
+    from occlusion_cli.batch.runner import estimate_frames
+    from occlusion_cli.io.frames import iter_frames
+    from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+
+    (folder,), _ = make_recordings(1, frames=3)
+    path = tmp_path / "annotated.mcap"
+    with ResultMCAPWriter(path, class_names=["box", "cylinder"], background_label=-1) as writer:
+        for cloud in iter_frames(folder):
+            writer.write_frame(cloud, np.zeros(len(cloud), dtype=np.int32), segment_classes={0: "box"}, segment_scores={0: 0.9})
+    recording = Recording(os.fspath(path), MCAP)
+    assert estimate_frames(recording, topic="/occlude/segments") == len(list(iter_frames(path, topic="/occlude/segments"))) == 3
+    assert estimate_frames(recording) == 6
