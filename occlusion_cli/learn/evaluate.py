@@ -125,10 +125,7 @@ def cross_validate(
         "protocol": name,
         "n_folds": len(splits),
         "folds": folds,
-        "predictions": [
-            {"instance": str(i), "group": str(g), "true": str(t), "predicted": str(p)}
-            for i, g, t, p in zip(table.instances, groups, y, predicted, strict=True)
-        ],
+        "predictions": _predictions(table, predicted),
     })
     return report
 
@@ -139,11 +136,16 @@ def evaluate_model(model: LogEuclideanSVC, table: DescriptorTable) -> dict[str, 
     classes = sorted(set(model.classes_.astype(str).tolist()) | set(table.classes.astype(str).tolist()))
     report = classification_metrics(table.classes.astype(str), predicted, classes)
     report["protocol"] = "held-out"
-    report["predictions"] = [
+    report["predictions"] = _predictions(table, predicted)
+    return report
+
+
+def _predictions(table: DescriptorTable, predicted: np.ndarray) -> list[dict[str, str]]:
+    """One record per segment of ``table``: instance, group, true and ``predicted`` (n,) class."""
+    return [
         {"instance": str(i), "group": str(g), "true": str(t), "predicted": str(p)}
         for i, g, t, p in zip(table.instances, table.groups, table.classes, predicted, strict=True)
     ]
-    return report
 
 
 def write_confusion_csv(report: dict[str, Any], path: str | os.PathLike[str]) -> None:

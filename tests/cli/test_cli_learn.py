@@ -127,13 +127,11 @@ def test_describe_train_evaluate_classify(tmp_path):
     assert r.exit_code == 1 and "grey.pcd" in r.output and "colour" in r.output and "Traceback" not in r.output
 
 
-def test_model_with_another_descriptor_is_refused_cleanly(tmp_path):
+def test_missing_and_garbage_model_files_fail_cleanly(tmp_path):
     r = run(["evaluate", str(tmp_path / "missing.npz"), str(tmp_path), "--out", str(tmp_path / "o")])
-    assert r.exit_code == 2  # click: path does not exist
+    assert r.exit_code == 2 and "missing.npz" in r.output  # click: path does not exist
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"garbage")
-    data = tmp_path / "data"
-    data.mkdir()
     r = CliRunner().invoke(cli, ["classify", str(bad), str(bad), "--out", str(tmp_path / "o")])
     assert r.exit_code == 1 and "bad.npz" in r.output and "Traceback" not in r.output
 
