@@ -35,7 +35,7 @@ def _non_negative(ctx: click.Context, param: click.Parameter, value: float | Non
 
 TABLE_COLUMNS = (
     "index", "frame", "stamp_ns", "x", "y", "yaw", "object_points", "status", "method",
-    "centroid_x", "centroid_y", "aim_x", "aim_y", "r_m", "d_m", "theta_rad", "inside",
+    "centroid_x", "centroid_y", "aim_x", "aim_y", "r_m", "d_cr_m", "theta_rad", "inside",
     "v", "omega", "v_logged", "omega_logged", "v_error", "omega_error",
     "whatif_x", "whatif_y", "whatif_yaw", "whatif_v", "whatif_omega", "whatif_status",
 )
@@ -244,7 +244,7 @@ def _write_table(path: Path, steps: list, sim) -> None:
     writer.writerow(TABLE_COLUMNS)
     for i, s in enumerate(steps):
         row = [s.index, s.name, s.stamp_ns, *map(float, s.pose), s.n_points, s.status, s.method,
-               *map(float, s.centroid_world), *map(float, s.aim_world), float(s.r_m), float(s.d_m),
+               *map(float, s.centroid_world), *map(float, s.aim_world), float(s.r_m), float(s.d_cr_m),
                float(s.theta_rad), int(s.inside), s.v, s.omega, s.v_logged, s.omega_logged,
                float(s.v_error), float(s.omega_error)]
         if sim is not None:
@@ -259,8 +259,7 @@ def _write_table(path: Path, steps: list, sim) -> None:
 def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_params, mount, wanted, overwrite) -> list[str]:
     import numpy as np
 
-    from occlusion_cli.motion.frames import robot_xy_to_world, transform_points, world_to_robot
-    from occlusion_cli.motion.law import aiming_point
+    from occlusion_cli.motion.frames import robot_xy_to_world
     from occlusion_cli.motion.replay import reference_circle
     from occlusion_cli.viz.topdown import plot_aim, plot_trajectories
 
@@ -279,10 +278,9 @@ def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_param
     for i, path in zip(indices, targets[:-1], strict=True):
         s = steps[i]
         pts_world = s.object_points_world
-        if not len(pts_world) or not np.all(np.isfinite(s.aim_world)):
+        if not len(pts_world) or s.law is None:
             continue  # nothing to draw for a frame without objects
-        law = aiming_point(transform_points(world_to_robot(s.pose), pts_world), params)
-        hull_w = robot_xy_to_world(law.hull, s.pose)
+        hull_w = robot_xy_to_world(s.law.hull, s.pose)
         plot_aim(path, s.pose, pts_world[:, :2], s.centroid_world, s.r_m, s.aim_world, hull_w,
                  camera_yaw_rad=mount.yaw_rad,
                  title=f"frame {i} ({s.name}): V = {s.v:.3f} m/s, omega = {s.omega:.3f} rad/s")

@@ -190,6 +190,14 @@ def polygon_centroid(hull: np.ndarray) -> np.ndarray:
     return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
 
 
+def object_extent(points_xy: np.ndarray, centroid: str = "points") -> tuple[np.ndarray, np.ndarray, float]:
+    """Centroid C (2,), convex hull (H, 2) and d_m (metres, C to the farthest point) of
+    finite ground-plane points (N, 2), N >= 1; ``centroid`` as in :class:`AimingParams`."""
+    hull = convex_hull_2d(points_xy)
+    centre = points_xy.mean(axis=0) if centroid == "points" else polygon_centroid(hull)
+    return centre, hull, float(np.max(np.hypot(*(hull - centre).T)))
+
+
 def _saturate(value: float, limit: float | None, lower: float | None) -> float:
     if limit is not None:
         value = min(value, limit)
@@ -208,9 +216,7 @@ def aiming_point(points_robot: np.ndarray, params: AimingParams | None = None) -
     xy = ground_points(points_robot)
     if len(xy) == 0:
         raise MotionError("no finite object points to aim at")
-    hull = convex_hull_2d(xy)
-    centroid = xy.mean(axis=0) if params.centroid == "points" else polygon_centroid(hull)
-    d_m = float(np.max(np.hypot(*(hull - centroid).T)))
+    centroid, hull, d_m = object_extent(xy, params.centroid)
     r = d_m + params.d0_m
     d = float(math.hypot(centroid[0], centroid[1]))
     inside = d <= r

@@ -38,7 +38,7 @@ from occlusion_cli.motion.frames import (
     transform_points,
     world_to_robot,
 )
-from occlusion_cli.motion.law import AimingParams
+from occlusion_cli.motion.law import AimingParams, AimingResult, ground_points
 from occlusion_cli.motion.simulate import ON_LOST, AimingController, SimulationResult
 from occlusion_cli.motion.visibility import FieldOfView
 
@@ -193,7 +193,12 @@ def open_run(
 
 @dataclasses.dataclass
 class ReplayStep:
-    """The law recomputed for one recorded frame (world frame unless said; NaN = undefined)."""
+    """The law recomputed for one recorded frame (world frame unless said; NaN = undefined).
+
+    ``law`` is the law's result (robot frame), None on a ``lost`` frame; ``n_points`` and
+    ``object_points_world`` (M, 3) are the frame's own object points (none on a ``memory``
+    frame, where the law ran on remembered ones).
+    """
 
     index: int
     name: str
@@ -204,15 +209,32 @@ class ReplayStep:
     method: str
     centroid_world: np.ndarray
     aim_world: np.ndarray
-    r_m: float
-    d_m: float
-    theta_rad: float
-    inside: bool
+    law: AimingResult | None
     v: float
     omega: float
     v_logged: float
     omega_logged: float
     object_points_world: np.ndarray
+
+    @property
+    def r_m(self) -> float:
+        """Aiming radius r (m)."""
+        return math.nan if self.law is None else self.law.r
+
+    @property
+    def d_cr_m(self) -> float:
+        """d = |CR|, the distance from the centroid to the robot (m)."""
+        return math.nan if self.law is None else self.law.d
+
+    @property
+    def theta_rad(self) -> float:
+        """The signed angle RCA (rad)."""
+        return math.nan if self.law is None else self.law.theta
+
+    @property
+    def inside(self) -> bool:
+        """The robot is on or inside the aiming circle."""
+        return self.law is not None and self.law.inside
 
     @property
     def v_error(self) -> float:
@@ -239,7 +261,6 @@ def replay_frames(
         cloud = frame.load()
         pts, method = select_object_points(cloud, frame.pose, mount, selection, frame.points_frame or points_frame)
         decision = controller.decide(pts, frame.pose)
-        law = decision.law
         yield ReplayStep(
             index=frame.index,
             name=frame.name,
@@ -250,10 +271,7 @@ def replay_frames(
             method=method,
             centroid_world=decision.centroid_world,
             aim_world=decision.aim_world,
-            r_m=math.nan if law is None else law.r,
-            d_m=math.nan if law is None else law.d,
-            theta_rad=math.nan if law is None else law.theta,
-            inside=False if law is None else law.inside,
+            law=decision.law,
             v=decision.v,
             omega=decision.omega,
             v_logged=frame.v_logged,
@@ -297,12 +315,9 @@ def command_errors(steps: list[ReplayStep]) -> dict[str, object]:
 def reference_circle(objects_world: np.ndarray, params: AimingParams) -> tuple[np.ndarray, float, float]:
     """Centre C (2,), radius r and d_m of the circle the law aims for around all the objects
     (their ground projection, centroid as in ``params.centroid``)."""
-    from occlusion_cli.motion.law import convex_hull_2d, polygon_centroid
+    from occlusion_cli.motion.law import object_extent
 
-    xy = np.asarray(objects_world, dtype=np.float64)[:, :2]
-    hull = convex_hull_2d(xy)
-    centre = xy.mean(axis=0) if params.centroid == "points" else polygon_centroid(hull)
-    d_m = float(np.max(np.hypot(*(hull - centre).T)))
+    centre, _, d_m = object_extent(ground_points(objects_world), params.centroid)
     return centre, d_m + params.d0_m, d_m
 
 

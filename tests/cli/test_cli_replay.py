@@ -40,6 +40,14 @@ def test_replay_what_if_table_and_figures(tmp_path):
     assert len(rows) == 60
     assert float(rows[5]["v_logged"]) == sim.records[5].v
     assert rows[5]["whatif_x"] != ""
+    # The geometry columns agree with each other: d = |CR|, A on the circle of radius r about C.
+    for row in rows:
+        if row["status"] != "ok":
+            continue
+        f = {k: float(row[k]) for k in ("x", "y", "centroid_x", "centroid_y", "aim_x", "aim_y", "r_m", "d_cr_m")}
+        assert f["d_cr_m"] == pytest.approx(np.hypot(f["centroid_x"] - f["x"], f["centroid_y"] - f["y"]), abs=1e-9)
+        assert np.hypot(f["aim_x"] - f["centroid_x"], f["aim_y"] - f["centroid_y"]) == pytest.approx(f["r_m"], abs=1e-9)
+        assert int(row["inside"]) == int(f["d_cr_m"] <= f["r_m"])
     assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == ["frame_000000.png", "frame_000030.png", "trajectories.png"]
     # No silent overwrite.
     again = runner.invoke(cli, args)
