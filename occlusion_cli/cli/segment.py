@@ -67,7 +67,7 @@ def segment(
     import numpy as np
 
     from occlusion_cli.cli.output import echo_json
-    from occlusion_cli.errors import ConfigError, OccludeError
+    from occlusion_cli.errors import ConfigError, InputError, MissingFieldError
     from occlusion_cli.io.pcd import read_pcd, write_pcd
     from occlusion_cli.segment.pipeline import segment_cloud
     from occlusion_cli.segment.scoring import combine_reports, parse_label_set, score_segmentation
@@ -89,14 +89,15 @@ def segment(
         t_read = time.perf_counter() - t0
         truth = None
         if truth_field is not None:
-            truth = cloud.field(truth_field)
+            try:
+                truth = cloud.field(truth_field)
+            except MissingFieldError as exc:
+                raise InputError(source, str(exc)) from None
             if truth.ndim != 1:
-                raise OccludeError(f"{source}: truth field {truth_field!r} has COUNT > 1")
+                raise InputError(source, f"truth field {truth_field!r} has COUNT > 1")
             if truth.dtype.kind == "f":
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
-                    raise OccludeError(
-                        f"{source}: truth field {truth_field!r} is not integer-valued"
-                    )
+                    raise InputError(source, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
         if "cluster" in cloud.fields:
             log.warning("%s: replacing its existing 'cluster' field", source)

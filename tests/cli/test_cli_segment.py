@@ -113,7 +113,7 @@ def test_bad_inputs_fail_cleanly(tmp_path):
     src = tmp_path / "scene.pcd"
     _scene_file(src)
     missing = _run("segment", str(src), "--out", str(tmp_path / "o"), "--truth-field", "nope")
-    assert missing.exit_code == 1 and "nope" in missing.output
+    assert missing.exit_code == 1 and "nope" in missing.output and "scene.pcd" in missing.output
     assert "Traceback" not in missing.output
     swapped = _run(
         "segment", str(src), "--out", str(tmp_path / "o"), "--min-range", "2", "--max-range", "1"
