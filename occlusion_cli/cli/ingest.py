@@ -43,27 +43,6 @@ def _yaw(t: Any) -> float:
     return math.atan2(float(t[1, 0]), float(t[0, 0]))
 
 
-def _quaternion(rot: Any) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (3, 3) (Shepperd's method, numerically stable)."""
-    import numpy as np
-
-    m = np.asarray(rot, dtype=np.float64)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
-    return q
-
-
 @click.command("ingest")
 @click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
@@ -171,12 +150,13 @@ def _append_full_poses(path: Path, rows: list[dict[str, Any]]) -> None:
     """Add the cloud_frame and full world <- cloud transform columns to a written poses.csv
     (io.poses ignores extra columns; io.frames reads them)."""
     from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.io.rotation import matrix_to_quaternion
 
     lines = path.read_text(encoding="utf-8").splitlines()
     out = [lines[0] + ",cloud_frame,tx,ty,tz,qx,qy,qz,qw"]
     for line, row in zip(lines[1:], rows, strict=True):
         t = row["full"]
-        q = _quaternion(t[:3, :3])
+        q = matrix_to_quaternion(t[:3, :3])
         cells = [row["cloud_frame"].replace(",", "_")] + [repr(float(v)) for v in (*t[:3, 3], *q)]
         out.append(line + "," + ",".join(cells))
     atomic_write_text(path, "\n".join(out) + "\n")

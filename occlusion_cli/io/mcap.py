@@ -53,6 +53,7 @@ from occlusion_cli.io.pointcloud2 import (
     PointField,
     decode_points,
 )
+from occlusion_cli.io.rotation import quaternion_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -651,25 +652,10 @@ def _pc2_to_cloud(m: _PC2) -> PointCloud:
     )
 
 
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (x, y, z, w), normalised first."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def pose_matrix(translation: Iterable[float], quaternion_xyzw: Iterable[float]) -> np.ndarray:
     """4x4 homogeneous transform from a translation (m) and a quaternion (x, y, z, w)."""
-    q = np.asarray(list(quaternion_xyzw), dtype=np.float64)
-    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
-        raise ValueError(f"invalid quaternion {q}")
     t = np.eye(4)
-    t[:3, :3] = _quat_to_matrix(q)
+    t[:3, :3] = quaternion_to_matrix(quaternion_xyzw)
     t[:3, 3] = list(translation)
     return t
 

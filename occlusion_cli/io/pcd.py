@@ -40,6 +40,7 @@ from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import PCDError
 from occlusion_cli.io import lzf
 from occlusion_cli.io.atomic import atomic_write
+from occlusion_cli.io.rotation import matrix_to_quaternion, quaternion_to_matrix
 
 Encoding = Literal["ascii", "binary", "binary_compressed"]
 ENCODINGS: tuple[str, ...] = ("ascii", "binary", "binary_compressed")
@@ -546,18 +547,6 @@ def _parse_tokens(path: Path, name: str, tokens: np.ndarray, dt: np.dtype) -> np
     return wide.astype(dt)
 
 
-def _quaternion_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    w, x, y, z = qw / norm, qx / norm, qy / norm, qz / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def viewpoint_to_pose(viewpoint: tuple[float, ...]) -> np.ndarray:
     """PCL's VIEWPOINT (tx, ty, tz, qw, qx, qy, qz) -> (4, 4) pose matrix.
 
@@ -567,7 +556,7 @@ def viewpoint_to_pose(viewpoint: tuple[float, ...]) -> np.ndarray:
     if qw * qw + qx * qx + qy * qy + qz * qz == 0.0:
         raise ValueError("VIEWPOINT quaternion is zero")
     pose = np.eye(4)
-    pose[:3, :3] = _quaternion_to_matrix(qw, qx, qy, qz)
+    pose[:3, :3] = quaternion_to_matrix((qx, qy, qz, qw))
     pose[:3, 3] = (tx, ty, tz)
     return pose
 
@@ -582,45 +571,9 @@ def pose_to_viewpoint(pose: np.ndarray) -> tuple[float, ...]:
     rot = pose[:3, :3]
     if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
         raise ValueError("sensor_pose is not a rigid transform")
-    # Shepperd's method: pick the largest diagonal combination for numerical stability.
-    trace = np.trace(rot)
-    candidates = [trace, rot[0, 0], rot[1, 1], rot[2, 2]]
-    k = int(np.argmax(candidates))
-    if k == 0:
-        s = math.sqrt(1.0 + trace) * 2
-        q = (
-            0.25 * s,
-            (rot[2, 1] - rot[1, 2]) / s,
-            (rot[0, 2] - rot[2, 0]) / s,
-            (rot[1, 0] - rot[0, 1]) / s,
-        )
-    elif k == 1:
-        s = math.sqrt(1.0 + rot[0, 0] - rot[1, 1] - rot[2, 2]) * 2
-        q = (
-            (rot[2, 1] - rot[1, 2]) / s,
-            0.25 * s,
-            (rot[0, 1] + rot[1, 0]) / s,
-            (rot[0, 2] + rot[2, 0]) / s,
-        )
-    elif k == 2:
-        s = math.sqrt(1.0 - rot[0, 0] + rot[1, 1] - rot[2, 2]) * 2
-        q = (
-            (rot[0, 2] - rot[2, 0]) / s,
-            (rot[0, 1] + rot[1, 0]) / s,
-            0.25 * s,
-            (rot[1, 2] + rot[2, 1]) / s,
-        )
-    else:
-        s = math.sqrt(1.0 - rot[0, 0] - rot[1, 1] + rot[2, 2]) * 2
-        q = (
-            (rot[1, 0] - rot[0, 1]) / s,
-            (rot[0, 2] + rot[2, 0]) / s,
-            (rot[1, 2] + rot[2, 1]) / s,
-            0.25 * s,
-        )
-    sign = -1.0 if q[0] < 0 else 1.0
+    qx, qy, qz, qw = matrix_to_quaternion(rot)
     t = pose[:3, 3]
-    return (float(t[0]), float(t[1]), float(t[2])) + tuple(sign * float(v) for v in q)
+    return (float(t[0]), float(t[1]), float(t[2]), qw, qx, qy, qz)
 
 
 def _color_bytes(path: Path, name: str, values: np.ndarray) -> np.ndarray:
