@@ -118,13 +118,6 @@ class BatchProgress:
         self.stream.flush()
 
 
-class _Silent:
-    def start(self, *args: Any) -> None: ...
-    def frames(self, *args: Any) -> None: ...
-    def recording_done(self, *args: Any) -> None: ...
-    def finish(self, *args: Any) -> None: ...
-
-
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the main thread is, unwinding like Ctrl-C."""
 
@@ -222,7 +215,7 @@ def batch(
         backend = DaskBackend(workers=workers or 2)
     else:
         backend = LocalPoolBackend(workers or os.cpu_count() or 1)
-    listener: Any = BatchProgress() if progress else _Silent()
+    listener = BatchProgress() if progress else None  # None: run_batch reports nothing
     try:
         with _sigterm_as_interrupt():
             summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener)
