@@ -129,8 +129,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
                 v=np.array([r["command"][0] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
                 omega=np.array([r["command"][1] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
             )
-            write_poses(out_dir / "poses.csv", table)
-            _append_full_poses(out_dir / "poses.csv", rows)
+            write_poses(out_dir / "poses.csv", table, _full_pose_columns(rows))
     from occlusion_cli.cli.output import echo_json
 
     if unordered:
@@ -146,17 +145,14 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     })
 
 
-def _append_full_poses(path: Path, rows: list[dict[str, Any]]) -> None:
-    """Add the cloud_frame and full world <- cloud transform columns to a written poses.csv
-    (io.poses ignores extra columns; io.frames reads them)."""
-    from occlusion_cli.io.atomic import atomic_write_text
+def _full_pose_columns(rows: list[dict[str, Any]]) -> dict[str, list[str | float]]:
+    """The cloud_frame and full world <- cloud transform columns of poses.csv (io.poses
+    ignores extra columns; io.frames reads them)."""
+    from occlusion_cli.io.frames import FULL_POSE_COLUMNS
     from occlusion_cli.io.rotation import matrix_to_quaternion
 
-    lines = path.read_text(encoding="utf-8").splitlines()
-    out = [lines[0] + ",cloud_frame,tx,ty,tz,qx,qy,qz,qw"]
-    for line, row in zip(lines[1:], rows, strict=True):
-        t = row["full"]
-        q = matrix_to_quaternion(t[:3, :3])
-        cells = [row["cloud_frame"].replace(",", "_")] + [repr(float(v)) for v in (*t[:3, 3], *q)]
-        out.append(line + "," + ",".join(cells))
-    atomic_write_text(path, "\n".join(out) + "\n")
+    columns: dict[str, list[str | float]] = {"cloud_frame": [r["cloud_frame"] for r in rows]}
+    values = [(*r["full"][:3, 3], *matrix_to_quaternion(r["full"][:3, :3])) for r in rows]
+    for k, name in enumerate(FULL_POSE_COLUMNS):
+        columns[name] = [float(v[k]) for v in values]
+    return columns

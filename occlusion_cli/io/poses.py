@@ -20,6 +20,7 @@ import dataclasses
 import io
 import math
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -150,10 +151,27 @@ def _cell(value: float) -> str:
     return "" if math.isnan(value) else repr(float(value))
 
 
-def write_poses(path: str | os.PathLike[str], table: PosesTable) -> None:
-    """Write ``table`` as CSV atomically (floats written losslessly)."""
+def _extra_cell(value: str | float) -> str:
+    return value if isinstance(value, str) else _cell(value)
+
+
+def write_poses(
+    path: str | os.PathLike[str],
+    table: PosesTable,
+    extra_columns: Mapping[str, Sequence[str | float]] | None = None,
+) -> None:
+    """Write ``table`` as CSV atomically (floats written losslessly).
+
+    ``extra_columns``: more columns after the table's own, name -> one cell per row (floats
+    written losslessly, strings as they are); :func:`read_poses` ignores them.
+    """
+    extra = dict(extra_columns or {})
+    for name, cells in extra.items():
+        if len(cells) != len(table):
+            raise ValueError(f"extra column {name!r} has {len(cells)} cells for {len(table)} rows")
     named = bool(table.frames)
     header = list(REQUIRED if named else REQUIRED[1:]) + [name for name in OPTIONAL if getattr(table, name) is not None]
+    header += list(extra)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(header)
@@ -164,5 +182,6 @@ def write_poses(path: str | os.PathLike[str], table: PosesTable) -> None:
             values = getattr(table, name)
             if values is not None:
                 row.append(_cell(values[i]))
+        row += [_extra_cell(cells[i]) for cells in extra.values()]
         writer.writerow(row)
     atomic_write_text(path, buffer.getvalue())

@@ -7,6 +7,7 @@ poses of a generated ROS 2 recording.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -182,7 +183,13 @@ def test_ingest_real_ouster_recording(tmp_path: Path, shared_data) -> None:
     np.testing.assert_allclose(table.poses[:, 2], math.pi)
     # the folder reads back with the full world <- lidar transform
     again = list(open_frames(out))
-    np.testing.assert_allclose(again[0].world_pose, originals[0].world_pose, atol=1e-12)
+    assert len(again) == len(originals)
+    for back, original in zip(again, originals, strict=True):
+        np.testing.assert_allclose(back.world_pose, original.world_pose, atol=1e-12)
+    with open(out / "poses.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["cloud_frame"] for r in rows] == [c.frame_id for c in originals]
+    assert all(float(r["qw"]) >= 0 for r in rows)
 
 
 def test_ingest_poses_commands_window_and_every(tmp_path: Path) -> None:
