@@ -16,10 +16,11 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import itertools
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -139,52 +140,52 @@ def run_demo(
     views: dict[str, dict[str, Any]] = {}
     bearing0 = None
     aim_frame: dict[str, Any] | None = None  # the first frame the law acted on, for Fig. 5
-    with open_frames(out / "run") as source:
-        clouds = list(source)
-    if len(clouds) != len(poses):
-        raise InputError(out / "run", f"{len(clouds)} frames but {len(poses)} rows in poses.csv")
-    for row, cloud in zip(poses, clouds, strict=True):
-        k = int(row["step"])
-        if aim_frame is None and row["status"] == "ok":
-            aim_frame = _aim_figure_data(cloud, row)
-        truth = cloud.field("label").astype(np.int64)
-        seg = segment_cloud(cloud, seg_params)
-        ids, vectors = describe(cloud, seg.labels, config, normal_support=seg.kept, skip_small=True)
-        proba = model.predict_proba(vectors) if len(ids) else np.zeros((0, len(classes)))
-        predicted = model.predict(vectors) if len(ids) else np.array([], dtype=str)
-        visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
-        correct = 0
-        named: set[int] = set()
-        point_class = np.full(len(cloud), -1, dtype=np.int32)
-        for seg_id, p, cls in zip(ids, proba, predicted, strict=True):
-            members = seg.labels == seg_id
-            owner, purity = _majority(truth[members])
-            point_class[members] = classes.index(str(cls))
-            if owner is None or purity < MIN_PURITY:
-                continue  # floor remnant or a merge of several objects: wrong whatever it says
-            if str(cls) == instances[owner]:
-                correct += 1
-                named.add(owner)
-            fused_log[owner] += np.log(np.clip(p, 1e-6, 1.0))
-            views_seen[owner] += 1
-        for owner in named:
-            views_named[owner] += 1
-        if k == 0:
-            first_view = {i: i in named for i in instances}
-        bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
-        bearing0 = bearing if bearing0 is None else bearing0
-        frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
-                                 len(visible), len(ids), correct, len(named)))
-        if not views or len(named) > views["best"]["named"]:
-            truth_class = np.full(len(cloud), -1, dtype=np.int32)
-            for i, name in instances.items():
-                if name in classes:
-                    truth_class[truth == i] = classes.index(name)
-            assert cloud.shape is not None  # simulated frames are organized
-            view = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
-                    "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
-            views.setdefault("first", view)
-            views["best"] = view
+    with open_frames(out / "run") as source:  # one cloud in memory at a time (120 frames of 320 x 240 are ~200 MB)
+        for row, cloud in _paired(poses, source, out / "run"):
+            k = int(row["step"])
+            if aim_frame is None and row["status"] == "ok":
+                aim_frame = _aim_figure_data(cloud, row)
+            truth = cloud.field("label").astype(np.int64)
+            seg = segment_cloud(cloud, seg_params)
+            ids, vectors = describe(cloud, seg.labels, config, normal_support=seg.kept, skip_small=True)
+            proba = model.predict_proba(vectors) if len(ids) else np.zeros((0, len(classes)))
+            predicted = model.predict(vectors) if len(ids) else np.array([], dtype=str)
+            visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
+            correct = 0
+            named: set[int] = set()
+            segmented: set[int] = set()  # objects with a segment in this frame (several count once)
+            point_class = np.full(len(cloud), -1, dtype=np.int32)
+            for seg_id, p, cls in zip(ids, proba, predicted, strict=True):
+                members = seg.labels == seg_id
+                owner, purity = _majority(truth[members])
+                point_class[members] = classes.index(str(cls))
+                if owner is None or purity < MIN_PURITY:
+                    continue  # floor remnant or a merge of several objects: wrong whatever it says
+                if str(cls) == instances[owner]:
+                    correct += 1
+                    named.add(owner)
+                fused_log[owner] += np.log(np.clip(p, 1e-6, 1.0))
+                segmented.add(owner)
+            for owner in segmented:
+                views_seen[owner] += 1
+            for owner in named:
+                views_named[owner] += 1
+            if k == 0:
+                first_view = {i: i in named for i in instances}
+            bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
+            bearing0 = bearing if bearing0 is None else bearing0
+            frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
+                                     len(visible), len(ids), correct, len(named)))
+            if not views or len(named) > views["best"]["named"]:
+                truth_class = np.full(len(cloud), -1, dtype=np.int32)
+                for i, name in instances.items():
+                    if name in classes:
+                        truth_class[truth == i] = classes.index(name)
+                assert cloud.shape is not None  # simulated frames are organized
+                view = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
+                        "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
+                views.setdefault("first", view)
+                views["best"] = view
     timings["classify_s"] = time.perf_counter() - t0
 
     fused = {i: (classes[int(np.argmax(v))] if views_seen[i] else None) for i, v in fused_log.items()}
@@ -232,6 +233,15 @@ def run_demo(
     return summary
 
 
+def _paired(rows: list[dict[str, str]], clouds: Iterable[Any], folder: Path) -> Iterator[tuple[dict[str, str], Any]]:
+    """poses.csv rows with the clouds read back, in order; a count mismatch is an InputError."""
+    for row, cloud in itertools.zip_longest(rows, clouds):
+        if row is None or cloud is None:
+            what = "more frames than" if row is None else "fewer frames than"
+            raise InputError(folder, f"{what} the {len(rows)} rows of poses.csv")
+        yield row, cloud
+
+
 def _majority(truth: np.ndarray) -> tuple[int | None, float]:
     """The object (label > 0) most points of a segment belong to, and its share of the segment."""
     objects = truth[truth > 0]
@@ -276,7 +286,7 @@ def _aim_figure_data(cloud: Any, row: dict[str, str]) -> dict[str, Any]:
 
     keep = (cloud.field("label") > 0) & cloud.finite_mask()
     if cloud.world_pose is None:
-        raise InputError(None, f"frame {row['frame']} has no world pose (poses.csv lacks tx..qw)")
+        raise InputError(row["frame"], "no world pose (poses.csv lacks the tx..qw camera pose columns)")
     world = transform_points(cloud.world_pose, cloud.points[keep].astype(np.float64))
     return {
         "frame": row["step"],

@@ -29,12 +29,30 @@ def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
         assert int(row["objects_named"]) <= min(int(row["objects_visible"]), n)
     assert summary["objects_named_from_first_view"] == int(rows[0]["objects_named"])
     assert 0 <= summary["objects_named_after_fusing_the_circle"] <= n
+    # an object is segmented in a frame at most once however many pieces it falls into, and
+    # only in frames where the simulator's ground truth has points of it
+    with open(out / "run" / "ground_truth.csv", newline="") as handle:
+        truth = list(csv.DictReader(handle))
     for obj in summary["objects"]:
-        assert obj["views_named_correctly"] <= obj["views_segmented"] <= summary["frames"]
+        in_view = sum(int(r["instance_id"]) == obj["instance_id"] and int(r["valid_points"]) > 0 for r in truth)
+        assert obj["views_named_correctly"] <= obj["views_segmented"] <= in_view
     # six classes: chance is 1/6 of segments; the trained model must do far better
     assert summary["segment_accuracy_over_run"] > 0.5
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["objects_named_after_fusing_the_circle"] == summary["objects_named_after_fusing_the_circle"]
+
+
+def test_frames_that_do_not_pair_with_poses_are_an_input_error(tmp_path):
+    import pytest
+
+    from occlusion_cli.demo import _paired
+    from occlusion_cli.errors import InputError
+
+    rows = [{"frame": "a"}, {"frame": "b"}]
+    assert [r["frame"] for r, _ in _paired(rows, ["A", "B"], tmp_path)] == ["a", "b"]
+    for clouds, what in ((["A"], "fewer frames"), (["A", "B", "C"], "more frames")):
+        with pytest.raises(InputError, match=what):
+            list(_paired(rows, clouds, tmp_path))
 
 
 def test_demo_refuses_a_non_empty_folder_without_overwrite(tmp_path):
