@@ -173,9 +173,13 @@ def render_table(record: dict[str, Any]) -> str:
 )
 @click.pass_context
 def info(ctx: click.Context, files: tuple[Path, ...], as_table: bool) -> None:
-    """Describe point-cloud FILES: format, encoding, fields (name, type, size, count), point
-    count, organized shape, finite and NaN point counts, bounds of the finite points (m) and
-    the depth range along the optical axis z (m: min, 5th percentile, median, 95th, max).
+    """Describe point-cloud FILES (.pcd, .mcap).
+
+    A PCD file: format, encoding, fields (name, type, size, count), point count, organized
+    shape, finite and NaN point counts, bounds of the finite points (m) and the depth range
+    along the optical axis z (m: min, 5th percentile, median, 95th, max). An MCAP recording:
+    profile, time span, per topic the type, encoding and message count, and for point-cloud
+    topics the fields and size of the first message.
 
     JSON (a list, one object per file) on stdout. An unreadable file gives one line on
     stderr; the others are still described, and the exit code is 1.

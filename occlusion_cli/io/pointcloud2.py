@@ -11,7 +11,8 @@ Field mapping follows the PCD reader's conventions:
 
 - ``x y z`` -> ``points`` (float32 when all three are float32, else float64);
 - ``rgb`` / ``rgba`` (packed 0xAARRGGBB in a float32 or a uint32, as PCL writes them) ->
-  ``colors`` uint8 (N, 3); the alpha byte of ``rgba`` -> ``fields["alpha"]`` uint8;
+  ``colors`` uint8 (N, 3); the alpha byte of ``rgba`` -> ``fields["alpha"]`` uint8 (a layout
+  with both is refused);
 - ``normal_x normal_y normal_z`` -> ``normals``;
 - every other field -> ``fields[name]`` in its own dtype (native byte order), shape (N,) or
   (N, count) when count > 1. Fields named ``_`` are padding (PCL's convention) and dropped.
@@ -210,6 +211,9 @@ def decode_points(
 
     colors = None
     extra: dict[str, np.ndarray] = {}
+    if {"rgb", "rgba"} <= names:
+        # PointCloud holds one colour attribute (and the PCD reader refuses the same layout).
+        raise PointCloudLayoutError("fields 'rgb' and 'rgba' both present: expected one packed colour")
     for key in ("rgb", "rgba"):
         if key not in names:
             continue
@@ -220,12 +224,9 @@ def decode_points(
         # packing PCL uses is a bit pattern, not a number.
         raw = np.ascontiguousarray(records[key])
         packed = raw.view(raw.dtype.byteorder + "u4").astype(np.uint32)
-        if colors is None:
-            colors, alpha = unpack_rgb(packed)
-            if key == "rgba":
-                extra["alpha"] = alpha
-        else:
-            extra[key] = packed  # both rgb and rgba present: keep the second one raw
+        colors, alpha = unpack_rgb(packed)
+        if key == "rgba":
+            extra["alpha"] = alpha
     normals = None
     if {"normal_x", "normal_y", "normal_z"} <= names:
         common = np.result_type(*(layout[f"normal_{a}"][0].base for a in "xyz"))

@@ -205,3 +205,13 @@ def test_foxglove_numeric_types_match_the_official_schema() -> None:
     ros = {"INT8": INT8, "UINT8": UINT8, "INT16": INT16, "UINT16": UINT16, "INT32": INT32,
            "UINT32": UINT32, "FLOAT32": FLOAT32, "FLOAT64": FLOAT64}
     assert FOXGLOVE_TO_ROS == {official[name]: ros[name] for name in official}
+
+
+def test_rgb_and_rgba_together_are_refused() -> None:
+    # PointCloud has one colour attribute; keeping the second raw in fields is impossible
+    # (fields may not shadow attributes), so the layout is refused as the PCD reader does.
+    fields = [PointField("x", 0, FLOAT32), PointField("y", 4, FLOAT32), PointField("z", 8, FLOAT32),
+              PointField("rgb", 12, UINT32), PointField("rgba", 16, UINT32)]
+    blob = struct.pack("<fffII", 1.0, 2.0, 3.0, 0x00102030, 0x80405060)
+    with pytest.raises(PointCloudLayoutError, match="'rgb' and 'rgba' both present"):
+        decode_points(fields, blob, width=1, height=1, point_step=20)
