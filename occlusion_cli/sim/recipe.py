@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from occlusion_cli.errors import ConfigError, InputError
+from occlusion_cli.errors import ConfigError, InputError, OccludeError
 from occlusion_cli.sim.objects import ObjectInstance, class_names, make_object
 
 if sys.version_info >= (3, 11):
@@ -124,12 +124,15 @@ def _mesh_objects(recipe: Recipe) -> list[tuple[str, ObjectInstance]]:
         try:
             cls, rel = spec["class"], spec["path"]
         except (KeyError, TypeError):
-            raise ConfigError(f"{recipe.path}: [[objects.mesh]] {i} needs class and path") from None
+            raise ConfigError(f"[[objects.mesh]] {i} needs class and path") from None
         mesh_path = _relative(recipe, rel)
-        obj = load_mesh_object(
-            mesh_path, cls, f"{cls}_{i:03d}", scale=float(spec.get("scale", 1.0)),
-            up_axis=spec.get("up_axis"), color=tuple(spec.get("color", (170, 170, 170))),
-        )
+        try:
+            scale = float(spec.get("scale", 1.0))
+            color = tuple(int(c) for c in spec.get("color", (170, 170, 170)))
+        except (TypeError, ValueError):
+            raise ConfigError(f"[[objects.mesh]] {i}: scale must be a number and color 3 values 0-255") from None
+        obj = load_mesh_object(mesh_path, cls, f"{cls}_{i:03d}", scale=scale, up_axis=spec.get("up_axis"),
+                               color=color)
         out.append((cls, obj))
     return out
 
@@ -186,15 +189,27 @@ def _build(cls: type, table: dict[str, Any], what: str, renames: dict[str, tuple
     table = dict(table)
     for key, (target, convert) in (renames or {}).items():
         if key in table:
-            table[target] = convert(table.pop(key))
+            value = table.pop(key)
+            try:
+                table[target] = convert(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"[{what}] {key} must be a number, got {value!r}") from None
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = set(table) - fields
     if unknown:
         raise ConfigError(f"[{what}] unknown keys {sorted(unknown)} (known: {sorted(fields)})")
     try:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OccludeError) as exc:  # the classes' own checks say what is wrong
         raise ConfigError(f"[{what}] {exc}") from None
+
+
+def _run_value(run_t: dict[str, Any], key: str, default: Any, kind: type) -> Any:
+    """A [run] setting as ``kind`` (int or float), ConfigError when it is not one."""
+    value = run_t.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not isinstance(value, int)):
+        raise ConfigError(f"[run] {key} must be a{'' if kind is float else ' whole'} number, got {value!r}")
+    return kind(value)
 
 
 def make_dataset(
@@ -204,7 +219,21 @@ def make_dataset(
     """Simulate ``recipe`` with ``seed`` into ``out_dir``; returns the dataset summary.
 
     ``mcap``: a run is also written as ``OUT/run.mcap`` (ROS 2 recording, see ``record.py``).
+    A setting that cannot be used is a :class:`ConfigError` naming the recipe file.
     """
+    from occlusion_cli.errors import MotionError
+
+    try:
+        return _make_dataset(recipe, seed, out_dir, steps=steps, sensor_overrides=sensor_overrides, mcap=mcap)
+    except (ConfigError, MotionError) as exc:  # one place says which recipe the setting is in
+        where = str(recipe.path) if recipe.path else f"recipe {recipe.name!r}"
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _make_dataset(
+    recipe: Recipe, seed: int, out_dir: str | os.PathLike[str], *, steps: int | None,
+    sensor_overrides: dict[str, Any] | None, mcap: bool,
+) -> dict[str, Any]:
     from occlusion_cli.motion.frames import CameraMount
     from occlusion_cli.motion.law import AimingParams
     from occlusion_cli.sim.run import (
@@ -227,7 +256,7 @@ def make_dataset(
     if recipe.kind == "training_views":
         per_class = int(objects_t.get("instances_per_class", 4))
         if per_class < 1 or (not classes and not meshes):
-            raise ConfigError(f"{recipe.path}: training views need classes and instances_per_class >= 1")
+            raise ConfigError("training views need classes and instances_per_class >= 1")
         objs = []
         for ci, cls in enumerate(classes):
             for j in range(per_class):
@@ -242,7 +271,7 @@ def make_dataset(
         classes = classes[:count]
     elif count > len(classes):
         if not classes:
-            raise ConfigError(f"{recipe.path}: [scene] count needs [objects] classes to draw from")
+            raise ConfigError("[scene] count needs [objects] classes to draw from")
         pick = _sub_seed(seed, recipe.name, 2)
         classes = classes + [classes[int(i)] for i in pick.integers(len(classes), size=count - len(classes))]
     objs = [make_object(c, _sub_seed(seed, recipe.name, 1, i), f"{c}_{i:03d}") for i, c in enumerate(classes)]
@@ -260,16 +289,16 @@ def make_dataset(
     known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg", "path"}
     if set(run_t) - known_run:
         raise ConfigError(f"[run] unknown keys {sorted(set(run_t) - known_run)} (known: {sorted(known_run)})")
-    start = start_pose_facing(scene, float(run_t.get("start_distance_m", 2.0)),
-                              float(run_t.get("start_bearing_deg", -90.0)), mount)
+    start = start_pose_facing(scene, _run_value(run_t, "start_distance_m", 2.0, float),
+                              _run_value(run_t, "start_bearing_deg", -90.0, float), mount)
     path = None
     if "path" in run_t:
         path = read_path(_relative(recipe, str(run_t["path"])))
         if steps:
             path = path[:steps]
         start = path[0]
-    result = simulate_run(scene, sensor, start, seed=seed, n_steps=int(steps or run_t.get("steps", 120)),
-                          rate_hz=float(run_t.get("rate_hz", 5.0)), mount=mount, params=params, path=path)
+    result = simulate_run(scene, sensor, start, seed=seed, n_steps=steps or _run_value(run_t, "steps", 120, int),
+                          rate_hz=_run_value(run_t, "rate_hz", 5.0, float), mount=mount, params=params, path=path)
     summary = write_run(result, out_dir, meta)
     if mcap:
         from occlusion_cli.sim.record import write_run_mcap

@@ -305,6 +305,16 @@ class ViewSampling:
     distance_m: tuple[float, float] = (1.0, 2.0)
     height_m: tuple[float, float] = (0.25, 0.7)
 
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_views, int) and self.n_views >= 1):
+            raise ConfigError(f"n_views must be a whole number >= 1, got {self.n_views!r}")
+        for name in ("distance_m", "height_m"):
+            pair = getattr(self, name)
+            ok = (isinstance(pair, tuple) and len(pair) == 2
+                  and all(isinstance(v, (int, float)) and math.isfinite(v) for v in pair))
+            if not ok or not 0 <= pair[0] <= pair[1] or (name == "distance_m" and pair[0] <= 0):
+                raise ConfigError(f"{name} must be a range [low, high] with 0 < low <= high (metres), got {pair!r}")
+
 
 def render_training_views(
     obj: ObjectInstance, class_names: Sequence[str], sensor: XtionSensor, sampling: ViewSampling,

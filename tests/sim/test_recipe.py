@@ -99,6 +99,24 @@ def test_bad_recipes(tmp_path):
         make_dataset(parse_recipe({**run, "sensor": {"fov": 3}}), 0, tmp_path / "o")
     with pytest.raises(ConfigError, match=r"\[run\] unknown keys"):
         make_dataset(parse_recipe({**run, "run": {"laps": 3}}), 0, tmp_path / "o")
+    # values of the wrong type or out of range: one ConfigError naming the recipe and the key
+    views = {"dataset": {"name": "v", "kind": "training_views"}, "objects": {"classes": ["ball"]}}
+    for recipe, message in (
+        ({**run, "run": {"steps": "many"}}, r"\[run\] steps must be a whole number"),
+        ({**run, "run": {"steps": 2.5}}, r"\[run\] steps must be a whole number"),
+        ({**run, "run": {"rate_hz": "fast"}}, r"\[run\] rate_hz must be a number"),
+        ({**run, "run": {"start_distance_m": "far"}}, r"\[run\] start_distance_m must be a number"),
+        ({**run, "mount": {"yaw_deg": "left"}}, r"\[mount\] yaw_deg must be a number"),
+        ({**run, "law": {"k_v": -1.0}}, r"\[law\] AimingParams.k_v"),
+        ({**views, "views": {"n_views": "x"}}, r"\[views\] n_views must be a whole number"),
+        ({**views, "views": {"n_views": 0}}, r"\[views\] n_views must be a whole number"),
+        ({**views, "views": {"distance_m": [2.0, 1.0]}}, r"\[views\] distance_m must be a range"),
+    ):
+        with pytest.raises(ConfigError, match=message) as info:
+            make_dataset(parse_recipe(recipe, tmp_path / "r.toml"), 0, tmp_path / "o")
+        assert str(info.value).startswith(str(tmp_path / "r.toml") + ": ")
+    with pytest.raises(ConfigError, match=r"^recipe 'x': a run needs rate_hz > 0"):
+        make_dataset(parse_recipe({**run, "run": {"rate_hz": -1.0}}), 0, tmp_path / "o")
 
 
 def test_run_along_a_given_path(tmp_path):
