@@ -13,7 +13,7 @@ log = logging.getLogger(__name__)
 @click.command("demo")
 @click.option("--out", "out_dir", default="demo-output", show_default=True,
               type=click.Path(file_okay=False, path_type=Path), help="Folder for everything the demo writes.")
-@click.option("--seed", default=0, show_default=True, type=int, help="Simulation seed (same seed, same bytes).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Simulation seed (same seed, same bytes).")
 @click.option("--steps", default=None, type=click.IntRange(min=1),
               help="Frames in the circling run (default: the recipe's).")
 @click.option("--recipes", "recipes_dir", default=None, type=click.Path(exists=True, file_okay=False, path_type=Path),
