@@ -128,11 +128,11 @@ def _mesh_objects(recipe: Recipe) -> list[tuple[str, ObjectInstance]]:
         mesh_path = _relative(recipe, rel)
         try:
             scale = float(spec.get("scale", 1.0))
-            color = tuple(int(c) for c in spec.get("color", (170, 170, 170)))
+            r, g, b = (int(c) for c in spec.get("color", (170, 170, 170)))
         except (TypeError, ValueError):
             raise ConfigError(f"[[objects.mesh]] {i}: scale must be a number and color 3 values 0-255") from None
         obj = load_mesh_object(mesh_path, cls, f"{cls}_{i:03d}", scale=scale, up_axis=spec.get("up_axis"),
-                               color=color)
+                               color=(r, g, b))
         out.append((cls, obj))
     return out
 
