@@ -50,6 +50,30 @@ def _thin(points_xy: np.ndarray, limit: int = 4000) -> np.ndarray:
     return points_xy[np.linspace(0, len(points_xy) - 1, limit).astype(int)]
 
 
+def _objects_and_circle(ax, objects_xy: np.ndarray, centroid_xy: np.ndarray, radius_m: float) -> None:
+    """The object points (N, 2), the aiming circle and its centre C (world, metres)."""
+    pts = _thin(np.asarray(objects_xy, dtype=float).reshape(-1, 2))
+    if len(pts):
+        ax.plot(pts[:, 0], pts[:, 1], ".", color=OBJECTS, markersize=2, label="objects")
+    t = np.linspace(0, 2 * math.pi, 200)
+    cx, cy = (float(v) for v in centroid_xy)
+    ax.plot(cx + radius_m * np.cos(t), cy + radius_m * np.sin(t), "-", color=CIRCLE, lw=2,
+            label=f"aiming circle r = {radius_m:.2f} m")
+    ax.plot([cx], [cy], "o", color=CENTROID, markersize=6, label="centroid C")
+
+
+def _finish(fig, ax, path: str | os.PathLike[str], title: str) -> None:
+    """Equal axes in metres, grid, legend, title; then write the file."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("world x (m)")
+    ax.set_ylabel("world y (m)")
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=7, framealpha=0.8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    _save(fig, path)
+
+
 def _robot(ax, pose: np.ndarray, camera_yaw_rad: float | None, h_fov_deg: float, size: float) -> None:
     x, y, yaw = (float(v) for v in pose)
     ax.plot([x], [y], "o", color=ROBOT, markersize=8, label="robot R", zorder=5)
@@ -81,28 +105,14 @@ def plot_aim(
     ``pose`` (3,); ``objects_xy`` (N, 2); ``centroid_xy``, ``aim_xy`` (2,); ``hull_xy`` (H, 2).
     """
     fig, ax = _figure()
-    pts = _thin(np.asarray(objects_xy, dtype=float).reshape(-1, 2))
-    if len(pts):
-        ax.plot(pts[:, 0], pts[:, 1], ".", color=OBJECTS, markersize=2, label="objects")
+    _objects_and_circle(ax, objects_xy, centroid_xy, radius_m)
     if hull_xy is not None and len(hull_xy) >= 2:
         h = np.vstack([hull_xy, hull_xy[:1]])
         ax.plot(h[:, 0], h[:, 1], "-", color=OBJECTS, lw=1)
-    t = np.linspace(0, 2 * math.pi, 200)
-    cx, cy = (float(v) for v in centroid_xy)
-    ax.plot(cx + radius_m * np.cos(t), cy + radius_m * np.sin(t), "-", color=CIRCLE, lw=2,
-            label=f"aiming circle r = {radius_m:.2f} m")
-    ax.plot([cx], [cy], "o", color=CENTROID, markersize=6, label="centroid C")
     ax.plot([pose[0], aim_xy[0]], [pose[1], aim_xy[1]], "--", color="gray", lw=1)
     ax.plot([aim_xy[0]], [aim_xy[1]], "o", color=AIM, markeredgecolor="k", markersize=8, label="aiming point A")
     _robot(ax, np.asarray(pose, dtype=float), camera_yaw_rad, h_fov_deg, 0.25 * max(radius_m, 0.4))
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("world x (m)")
-    ax.set_ylabel("world y (m)")
-    ax.grid(True, lw=0.3)
-    ax.legend(loc="best", fontsize=7, framealpha=0.8)
-    if title:
-        ax.set_title(title, fontsize=9)
-    _save(fig, path)
+    _finish(fig, ax, path, title)
 
 
 def plot_trajectories(
@@ -116,14 +126,7 @@ def plot_trajectories(
 ) -> None:
     """Several labelled paths, each (T, 3) or (T, 2) world poses, around the objects and circle."""
     fig, ax = _figure()
-    pts = _thin(np.asarray(objects_xy, dtype=float).reshape(-1, 2))
-    if len(pts):
-        ax.plot(pts[:, 0], pts[:, 1], ".", color=OBJECTS, markersize=2, label="objects")
-    t = np.linspace(0, 2 * math.pi, 200)
-    cx, cy = (float(v) for v in centroid_xy)
-    ax.plot(cx + radius_m * np.cos(t), cy + radius_m * np.sin(t), "-", color=CIRCLE, lw=2,
-            label=f"aiming circle r = {radius_m:.2f} m")
-    ax.plot([cx], [cy], "o", color=CENTROID, markersize=6, label="centroid C")
+    _objects_and_circle(ax, objects_xy, centroid_xy, radius_m)
     styles = ["-", "--", "-.", ":"]
     colors = [ROBOT, "tab:purple", "tab:orange", "tab:brown"]
     for i, (label, poses) in enumerate(paths):
@@ -132,11 +135,4 @@ def plot_trajectories(
             continue
         ax.plot(p[:, 0], p[:, 1], styles[i % 4], color=colors[i % 4], lw=1.3, label=label)
         ax.plot([p[0, 0]], [p[0, 1]], "s", color=colors[i % 4], markersize=5)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("world x (m)")
-    ax.set_ylabel("world y (m)")
-    ax.grid(True, lw=0.3)
-    ax.legend(loc="best", fontsize=7, framealpha=0.8)
-    if title:
-        ax.set_title(title, fontsize=9)
-    _save(fig, path)
+    _finish(fig, ax, path, title)
