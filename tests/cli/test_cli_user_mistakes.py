@@ -222,6 +222,8 @@ def _fill(text: str, paths: dict[str, Path]) -> str:
 OSERROR_BUG = ("an output path under a regular file raises NotADirectoryError/FileExistsError from "
                "io/atomic.py (or a mkdir) as a traceback instead of one line naming the path "
                "(fix at one depth: OSError -> InputError in atomic_write, or in LazyGroup.invoke)")
+NAN_BUG = ("click.FloatRange and type=float let nan / inf through (comparisons with nan are "
+           "False); one finite-float type in cli/options.py for every float option would close this")
 PICKLE_BUG = ("a non-.npz MODEL says 'This file contains pickled (object) data ... allow_pickle=' "
               "(learn/modelfile.py passes numpy's pickle hint through): it should say "
               "'not an .npz model file'")
@@ -251,6 +253,11 @@ CASES: dict[str, Case] = {
     "segment-range-inverted": case("segment {frame} --out {out} --min-range 2 --max-range 1", 2,
                                    ["max_range", "min_range"]),
     "segment-voxel-zero": case("segment {frame} --out {out} --voxel 0", 2, ["--voxel"]),
+    "segment-tolerance-nan": case("segment {frame} --out {out} --tolerance nan", 2, ["tolerance", "nan"]),
+    "segment-truth-field-missing": case("segment {frame} --out {out} --truth-field label", 1,
+                                        ["{frame}", "label"]),
+    "segment-background-typo": case("segment {frame} --out {out} --truth-field label --background 5-a", 2,
+                                    ["--background", "5-a"]),
     # classify
     "classify-model-missing": case("classify {missing_mcap} {frame} --out {out}", 2, ["{missing_mcap}"]),
     "classify-model-dir": case("classify {dir} {frame} --out {out}", 2, ["{dir}"]),
@@ -281,6 +288,7 @@ CASES: dict[str, Case] = {
     "describe-feature-typo": case("describe {data} --out {out} --features xyz,rbg", 2, ["rbg"]),
     "describe-normal-radius-zero": case("describe {data} --out {out} --normal-radius 0", 2, ["--normal-radius"]),
     "describe-normal-k-too-small": case("describe {data} --out {out} --normal-k 2", 2, ["--normal-k"]),
+    "describe-normal-radius-nan": case("describe {data} --out {out} --normal-radius nan", 2, ["nan"]),
     # train
     "train-missing": case("train {missing} --model {out}", 2, ["{missing}"]),
     "train-empty-dataset": case("train {dir} --model {out}", 1, ["{dir}"]),
@@ -338,6 +346,10 @@ CASES: dict[str, Case] = {
     "ingest-every-zero": case("ingest {mcap} --out {out} --every 0", 2, ["--every"]),
     "ingest-tf-tolerance-negative": case("ingest {mcap} --out {out} --tf-tolerance-ms -1", 2,
                                          ["--tf-tolerance-ms"]),
+    "ingest-tf-tolerance-nan": case("ingest {mcap} --out {out} --tf-tolerance-ms nan", 2, ["--tf-tolerance-ms"],
+                                    bug=NAN_BUG + "; ingest: ValueError 'cannot convert float NaN to integer'"),
+    "ingest-tf-tolerance-inf": case("ingest {mcap} --out {out} --tf-tolerance-ms inf", 2, ["--tf-tolerance-ms"],
+                                    bug=NAN_BUG + "; ingest: OverflowError on inf"),
     # replay-trajectory
     "replay-missing": case("replay-trajectory {missing}", 2, ["{missing}"], ()),
     "replay-folder-without-frames": case("replay-trajectory {dir}", 1, ["poses.csv"], ()),
@@ -356,6 +368,13 @@ CASES: dict[str, Case] = {
     "replay-tf-tolerance-negative": case("replay-trajectory {run} --tf-tolerance -1", 2, ["--tf-tolerance"], ()),
     "replay-k-v-negative": case("replay-trajectory {run} --k-v -1", 2, ["--k-v"], ()),
     "replay-r0-zero": case("replay-trajectory {run} --r0 0", 2, ["--r0"], ()),
+    "replay-camera-height-nan": case("replay-trajectory {run} --camera-height nan", 2, ["--camera-height"], (),
+                                     bug=NAN_BUG + "; replay: CameraMount's ValueError escapes as a traceback"),
+    "replay-camera-yaw-inf": case("replay-trajectory {run} --camera-yaw-deg inf", 2, ["--camera-yaw-deg"], (),
+                                  bug=NAN_BUG + "; replay: CameraMount's ValueError escapes as a traceback"),
+    "replay-min-height-nan": case("replay-trajectory {run} --objects height --min-height nan", 2,
+                                  ["--min-height"], (), bug=NAN_BUG + "; replay --min-height nan exits 0 "
+                                  "with every frame silently objectless"),
     "replay-frames-negative": case("replay-trajectory {run} --frames -1", 2, ["--frames"], ()),
     "replay-frames-text": case("replay-trajectory {run} --frames first", 2, ["--frames"], ()),
     "replay-frames-out-of-range": case("replay-trajectory {run} --frames 99 --figures {out}", 2,
@@ -401,6 +420,10 @@ CASES: dict[str, Case] = {
                                      ["--tolerance"]),
     "batch-object-radius-zero": case("batch {frame} --model {model} --out {out} --object-radius 0", 2,
                                      ["--object-radius"]),
+    "batch-object-radius-nan": case("batch {frame} --model {model} --out {out} --object-radius nan "
+                                    "--no-progress --workers 1", 2, ["--object-radius"],
+                                    bug=NAN_BUG + "; batch: 'Out of range float values are not JSON "
+                                    "compliant' traceback"),
 }
 
 
@@ -424,6 +447,16 @@ def test_mistake_gives_one_clear_line(mistake: Case, ws, tmp_path):
         if mistake.args[0] == "batch" and result.exit_code == 1 and target.is_dir():
             continue  # batch keeps a catalog of failed recordings by design
         assert not target.exists(), f"{target} left behind: {sorted(target.rglob('*')) if target.is_dir() else ''}"
+
+
+@pytest.mark.xfail(strict=True, reason="--truth-field rgb says \"the cloud has no field 'rgb' (fields: "
+                   "x, y, z, rgb)\": the listed fields contradict the message (rgb is the colour, kept "
+                   "outside PointCloud.fields)")
+def test_segment_truth_field_rgb_message_does_not_contradict_itself(ws, tmp_path):
+    result = invoke(["segment", ws["frame"], "--out", tmp_path / "out", "--truth-field", "rgb"])
+    line = assert_clean_failure(result.exit_code, result.stderr, (1, 2), [str(ws["frame"]), "rgb"],
+                                result.exception)
+    assert "no field 'rgb'" not in line
 
 
 # --------------------------------------------------------------------------- poses.csv / run.json
@@ -588,7 +621,7 @@ def test_info_truncated_mcap_says_so_on_stderr_real_process(ws, tmp_path):
 # --------------------------------------------------------------------------- outputs of failed runs
 
 
-@pytest.mark.xfail(strict=True, reason="a bad later FRAME stops segment after the earlier frames' "
+@pytest.mark.xfail(strict=True, reason="a bad later FRAME stops segment / classify after the earlier frames' "
                    "outputs are written; the same command, rerun once the frame is fixed, then refuses "
                    "('... exists (use --overwrite ...)'). Read or check every input before writing")
 @pytest.mark.parametrize("command", ["segment", "classify"])
@@ -620,6 +653,20 @@ def test_classify_mcap_is_not_left_when_a_frame_fails(ws, tmp_path):
                      "--mcap", mcap, "--min-range", "0"])
     assert_clean_failure(result.exit_code, result.stderr, (1,), [str(ws["text_pcd"])], result.exception)
     assert not mcap.exists() and not list(tmp_path.glob(".results.mcap*"))
+
+
+@pytest.mark.xfail(strict=True, reason="evaluate on a dataset whose classes the model was never "
+                   "trained on (here 'mug') exits 0 without a word: accuracy 0 and the class only appears "
+                   "in the JSON; a wrong DATASET should at least give a warning naming the class")
+def test_evaluate_on_classes_the_model_does_not_know_warns(ws, tmp_path):
+    dataset = tmp_path / "other"
+    for view in ("v0", "v1"):
+        dst = dataset / "mug" / "mug0" / f"{view}.pcd"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes((ws["data"] / "ball" / "ball0" / f"{view}.pcd").read_bytes())
+    proc = run_process(["evaluate", ws["model"], dataset, "--out", tmp_path / "out"], tmp_path)
+    assert "Traceback" not in proc.stderr
+    assert "mug" in proc.stderr, proc.stderr
 
 
 # --------------------------------------------------------------------------- recipes and the demo
