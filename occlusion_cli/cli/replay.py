@@ -109,14 +109,16 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
     from occlusion_cli.motion.frames import CameraMount
     from occlusion_cli.motion.law import AimingParams, direction_for_mount
     from occlusion_cli.motion.metrics import circling_metrics
-    from occlusion_cli.motion.replay import (
+    from occlusion_cli.motion.recording import (
         MCAPRun,
-        ObjectSelection,
-        accumulate_objects,
-        command_errors,
         load_run_settings,
         mcap_run_settings,
         open_run,
+    )
+    from occlusion_cli.motion.replay import (
+        ObjectSelection,
+        accumulate_objects,
+        command_errors,
         reference_circle,
         replay_frames,
         what_if,

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from occlusion_cli.cli.main import cli
 from occlusion_cli.motion.law import AimingParams
-from occlusion_cli.motion.replay import write_simulation_run
+from occlusion_cli.motion.recording import write_simulation_run
 from occlusion_cli.motion.simulate import simulate
 from occlusion_cli.motion.visibility import FieldOfView
 

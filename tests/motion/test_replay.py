@@ -10,14 +10,13 @@ import pytest
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.motion.frames import CameraMount, camera_pose_in_robot, transform_points
 from occlusion_cli.motion.law import AimingParams
+from occlusion_cli.motion.recording import open_run, write_simulation_run
 from occlusion_cli.motion.replay import (
     ObjectSelection,
     command_errors,
-    open_run,
     replay_frames,
     select_object_points,
     what_if,
-    write_simulation_run,
 )
 from occlusion_cli.motion.simulate import simulate
 from occlusion_cli.motion.visibility import FieldOfView

@@ -161,7 +161,7 @@ def test_closed_loop_calls_perceive_at_the_recorded_pose_and_stamp():
     for (k, stamp, pose), s in zip(calls, steps, strict=True):
         assert (k, stamp) == (s.step, s.stamp_ns)
         np.testing.assert_array_equal(pose, s.pose)
-    for s, nxt in zip(steps, steps[1:]):
+    for s, nxt in zip(steps, steps[1:], strict=False):
         np.testing.assert_allclose(unicycle_step(s.pose, s.decision.v, s.decision.omega, 0.25), nxt.pose, atol=1e-12)
     assert steps[0].decision.v > 0
     with pytest.raises(MotionError):

@@ -69,12 +69,8 @@ def test_a_lone_recording_replays_with_its_own_gains(tmp_path):
     import dataclasses
 
     from occlusion_cli.motion.law import AimingParams
-    from occlusion_cli.motion.replay import (
-        command_errors,
-        mcap_run_settings,
-        open_run,
-        replay_frames,
-    )
+    from occlusion_cli.motion.recording import mcap_run_settings, open_run
+    from occlusion_cli.motion.replay import command_errors, replay_frames
 
     rng = np.random.default_rng(3)
     objs = [make_object(c, rng, c) for c in ("coffee_can", "mug")]

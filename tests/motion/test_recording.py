@@ -15,15 +15,13 @@ from occlusion_cli.io.pcd import pose_to_viewpoint
 from occlusion_cli.io.pointcloud2 import encode_points
 from occlusion_cli.motion.frames import CameraMount, camera_pose_in_robot
 from occlusion_cli.motion.law import AimingParams
-from occlusion_cli.motion.replay import (
+from occlusion_cli.motion.recording import (
     MCAPRun,
-    command_errors,
     mcap_run_settings,
     mount_from_transform,
     open_run,
-    replay_frames,
-    what_if,
 )
+from occlusion_cli.motion.replay import command_errors, replay_frames, what_if
 from occlusion_cli.sim.objects import class_names, make_object
 from occlusion_cli.sim.record import POINTCLOUD2_MSGDEF, TF_MSGDEF, TWIST_MSGDEF, write_run_mcap
 from occlusion_cli.sim.run import simulate_run, start_pose_facing, write_run
