@@ -51,7 +51,8 @@ def test_simulate_writes_a_run_and_reports_json(tmp_path):
     assert "frame_000002.pcd" not in second
     assert second["frame_000001.pcd"] == first["frame_000001.pcd"]
     other = tmp_path / "other"
-    runner.invoke(cli, ["simulate", "--recipe", str(recipe), "--seed", "3", "--out", str(other)])
+    third = runner.invoke(cli, ["simulate", "--recipe", str(recipe), "--seed", "3", "--out", str(other)])
+    assert third.exit_code == 0, third.output
     assert _digest(other)["instances.csv"] != first["instances.csv"]
 
 
@@ -61,3 +62,8 @@ def test_simulate_bad_recipe_is_one_clean_line(tmp_path):
     result = CliRunner().invoke(cli, ["simulate", "--recipe", str(recipe), "--out", str(tmp_path / "o")])
     assert result.exit_code == 1
     assert "teapot" in result.output and "Traceback" not in result.output
+    # a value of the wrong type is a clean line naming the recipe and the key, not a traceback
+    recipe.write_text(RECIPE.replace("steps = 3", 'steps = "three"'))
+    result = CliRunner().invoke(cli, ["simulate", "--recipe", str(recipe), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "bad.toml" in result.output and "[run] steps must be a whole number" in result.output
