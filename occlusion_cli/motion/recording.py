@@ -174,10 +174,13 @@ def _settings_from_meta(meta: dict[str, object], where: str) -> dict[str, object
             if "offset_m" in mount:
                 mount["offset_m"] = tuple(float(v) for v in mount["offset_m"])
             out["mount"] = CameraMount(**mount)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, MotionError) as exc:  # MotionError: AimingParams' own checks
         raise MotionError(f"{where}: invalid law or mount settings: {exc}") from None
-    if meta.get("on_lost") in ON_LOST:
-        out["on_lost"] = meta["on_lost"]
+    on_lost = meta.get("on_lost")
+    if on_lost is not None:  # null: a run that followed a path, no rule to replay
+        if on_lost not in ON_LOST:
+            raise MotionError(f"{where}: on_lost must be one of {ON_LOST}, got {on_lost!r}")
+        out["on_lost"] = on_lost
     return out
 
 

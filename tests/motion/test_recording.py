@@ -107,6 +107,30 @@ def test_settings_from_the_json_beside_the_recording(sim_run, tmp_path):
     assert mcap_run_settings(alone) == settings
 
 
+def test_folder_settings_and_their_errors_name_the_file(tmp_path):
+    import json
+
+    from occlusion_cli.errors import MotionError
+    from occlusion_cli.motion.recording import load_run_settings
+
+    assert load_run_settings(tmp_path) == {}  # no run.json: nothing recorded
+    meta = {"law": {"k_v": 0.7}, "mount": {"yaw_rad": -1.0, "offset_m": [0.1, 0.0]}, "on_lost": "hold"}
+    (tmp_path / "run.json").write_text(json.dumps(meta))
+    got = load_run_settings(tmp_path)
+    assert got["params"] == AimingParams(k_v=0.7) and got["on_lost"] == "hold"
+    assert got["mount"] == CameraMount(yaw_rad=-1.0, offset_m=(0.1, 0.0))
+    (tmp_path / "run.json").write_text(json.dumps({"law": None, "on_lost": None}))  # a path run
+    assert load_run_settings(tmp_path) == {}
+    for bad, message in (({"law": {"k_v": "fast"}}, "invalid law or mount settings.*k_v"),
+                         ({"mount": {"yaw_deg": 90}}, "invalid law or mount settings"),
+                         ({"on_lost": "pray"}, "on_lost must be one of"),
+                         ([1, 2], "must be a JSON object")):
+        (tmp_path / "run.json").write_text(json.dumps(bad))
+        with pytest.raises(MotionError, match=message) as info:
+            load_run_settings(tmp_path)
+        assert str(info.value).startswith(str(tmp_path / "run.json"))
+
+
 def test_mount_from_transform_roundtrip_and_roll():
     mount = CameraMount(yaw_rad=-2.5, height_m=0.6, pitch_rad=-0.3, offset_m=(0.1, 0.2))
     back = mount_from_transform(camera_pose_in_robot(mount))
