@@ -503,17 +503,12 @@ def test_replay_with_a_typo_in_run_json_law_names_it(ws, tmp_path):
     assert_clean_failure(result.exit_code, result.stderr, (1,), ["run.json", "k_vv"], result.exception)
 
 
-@pytest.mark.xfail(strict=True, reason="an invalid law value in run.json ('r0_m': -1) is reported as "
-                   "'AimingParams.r0_m must be ...' without naming RUN/run.json (motion/replay.py "
-                   "load_run_settings wraps only TypeError)")
 def test_replay_with_a_bad_value_in_run_json_names_it(ws, tmp_path):
     run = _run_copy(ws, tmp_path / "run", run_json=lambda s: {**s, "law": {**s["law"], "r0_m": -1}})
     result = invoke(["replay-trajectory", run])
     assert_clean_failure(result.exit_code, result.stderr, (1,), ["run.json", "r0_m"], result.exception)
 
 
-@pytest.mark.xfail(strict=True, reason="an unknown on_lost in run.json ('memry') is silently dropped "
-                   "(load_run_settings keeps it only if valid) and the replay runs with 'memory', exit 0")
 def test_replay_with_a_typo_in_run_json_on_lost_names_it(ws, tmp_path):
     run = _run_copy(ws, tmp_path / "run", run_json=lambda s: {**s, "on_lost": "memry"})
     result = invoke(["replay-trajectory", run])
