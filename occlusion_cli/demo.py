@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from occlusion_cli.errors import InputError
+from occlusion_cli.errors import DatasetError, InputError
 from occlusion_cli.io.atomic import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -102,16 +102,22 @@ def run_demo(
     out = Path(out_dir)
     timings: dict[str, float] = {}
 
+    # Both recipes first: a missing or broken one fails before anything is written.
+    train_recipe = load_recipe(_recipe(settings, settings.train_recipe))
+    run_recipe = load_recipe(_recipe(settings, settings.run_recipe))
     t0 = time.perf_counter()
     say("simulating training views")
-    make_dataset(load_recipe(_recipe(settings, settings.train_recipe)), settings.seed, out / "train")
+    make_dataset(train_recipe, settings.seed, out / "train")
     timings["simulate_training_views_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     say("training the covariance SVM")
     config = DescriptorConfig(features=settings.features)
     table = load_segment_folders(out / "train", config)
-    model = LogEuclideanSVC(C=settings.svm_c, probability=True).fit(table.vectors, table.classes)
+    try:
+        model = LogEuclideanSVC(C=settings.svm_c, probability=True).fit(table.vectors, table.classes)
+    except ValueError as exc:  # e.g. too few views of a class for the probability calibration
+        raise DatasetError(out / "train", f"cannot train on the simulated views: {exc}") from None
     save_model(out / "model.npz", model, config, training_set_sha256(table.vectors, table.classes),
                class_counts=table.class_counts())
     classes = [str(c) for c in model.classes_]
@@ -119,8 +125,7 @@ def run_demo(
 
     t0 = time.perf_counter()
     say("simulating the circling run around an unseen cluster")
-    run_summary = make_dataset(load_recipe(_recipe(settings, settings.run_recipe)), settings.seed,
-                               out / "run", steps=settings.steps)
+    run_summary = make_dataset(run_recipe, settings.seed, out / "run", steps=settings.steps)
     timings["simulate_run_s"] = time.perf_counter() - t0
 
     instances = {int(k): v for k, v in run_summary["instances"].items()}

@@ -61,3 +61,19 @@ def test_demo_refuses_a_non_empty_folder_without_overwrite(tmp_path):
     assert result.exit_code == 2
     assert "--overwrite" in result.output
     assert (tmp_path / "keep.txt").read_text() == "precious"
+
+
+def test_a_missing_recipe_fails_before_anything_is_written(tmp_path):
+    import shutil
+
+    import pytest
+
+    from occlusion_cli.errors import InputError
+
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    shutil.copy(DemoSettings().recipes_dir / "paper6_train.toml", recipes)  # no paper6.toml
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match="paper6.toml"):
+        run_demo(out, DemoSettings(recipes_dir=recipes, steps=2))
+    assert not out.exists() or not any(out.iterdir())

@@ -65,6 +65,7 @@ from occlusion_cli.batch.tasks import (
     read_manifest,
 )
 from occlusion_cli.errors import BatchError, InputError
+from occlusion_cli.io.atomic import make_output_dir
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +190,7 @@ class _NoProgress:
 @contextlib.contextmanager
 def locked_output(out_dir: Path) -> Iterator[None]:
     """Hold an exclusive lock on the output folder for the duration of the run."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_output_dir(out_dir)
     handle = open(out_dir / LOCK_NAME, "a+b")  # noqa: SIM115 - held for the whole run
     try:
         try:
@@ -366,7 +367,7 @@ def run_batch(
         to_run = [p for p in plan if p.action in ("run", "stale")]
         estimates = [p.frames_estimate for p in to_run]
         frames_total = None if any(e is None for e in estimates) else sum(e for e in estimates if e is not None)
-        (out / RECORDINGS_DIR).mkdir(parents=True, exist_ok=True)
+        make_output_dir(out / RECORDINGS_DIR)
         jobs = [
             RecordingJob(
                 recording=p.recording,

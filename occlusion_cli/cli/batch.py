@@ -17,7 +17,7 @@ from typing import IO, Any
 
 import click
 
-from occlusion_cli.cli.options import segment_options
+from occlusion_cli.cli.options import FiniteFloatRange, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -162,7 +162,7 @@ def _sigterm_as_interrupt() -> Iterator[None]:
               help="Redo recordings whose results came from another input content, configuration "
               "or model (without it such a batch refuses to start).")
 @segment_options
-@click.option("--object-radius", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--object-radius", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Fusion: a segment joins an object whose mean position is closer than this, "
               "metres (default 0.10).")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress on stderr.")

@@ -33,7 +33,7 @@ def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: i
     """Score MODEL (or its configuration) on the labelled DATASET."""
     from occlusion_cli.cli.output import echo_json, to_json
     from occlusion_cli.errors import DatasetError
-    from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.io.atomic import atomic_write_text, make_output_dir
     from occlusion_cli.learn.dataset import load_dataset
     from occlusion_cli.learn.evaluate import (
         cross_validate,
@@ -61,7 +61,7 @@ def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: i
     except ValueError as exc:
         raise DatasetError(dataset, f"cannot evaluate: {exc}") from None
     report.update({"model": str(model_path), "dataset": str(dataset)})
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_output_dir(out_dir)
     atomic_write_text(outputs["metrics.json"], to_json(report) + "\n")
     write_confusion_csv(report, outputs["confusion.csv"])
     write_confusion_png(report, outputs["confusion.png"])

@@ -18,6 +18,8 @@ from typing import Any
 
 import click
 
+from occlusion_cli.cli.options import FiniteFloatRange
+
 log = logging.getLogger(__name__)
 
 FRAME_NAME = re.compile(r"^\d{6}\.pcd$")
@@ -58,7 +60,7 @@ def _yaw(t: Any) -> float:
 @click.option("--world-frame", default=None, help="World frame of the poses (default: root of the tf tree).")
 @click.option("--base-frame", default="base_link", show_default=True,
               help="Robot frame whose planar pose fills x, y, yaw (the cloud's frame if absent from tf).")
-@click.option("--tf-tolerance-ms", default=0.0, show_default=True, type=click.FloatRange(min=0),
+@click.option("--tf-tolerance-ms", default=0.0, show_default=True, type=FiniteFloatRange(min=0),
               help="How far past the first/last tf sample a pose may still be used.")
 @click.option("--encoding", default="binary_compressed", show_default=True,
               type=click.Choice(["binary_compressed", "binary", "ascii"]), help="PCD encoding.")
@@ -74,6 +76,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     import numpy as np
 
     from occlusion_cli.errors import InputError
+    from occlusion_cli.io.atomic import make_output_dir
     from occlusion_cli.io.mcap import MCAPReader, SeveralCloudTopicsError
     from occlusion_cli.io.pcd import write_pcd
     from occlusion_cli.io.poses import PosesTable, write_poses
@@ -96,7 +99,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
             raise click.UsageError(f"{exc}: choose one with --topic") from None
         for p in stale:
             p.unlink()
-        out_dir.mkdir(parents=True, exist_ok=True)
+        make_output_dir(out_dir)
         rows: list[dict[str, Any]] = []
         written = 0
         unordered = 0

@@ -53,6 +53,11 @@ class LazyGroup(click.Group):
             return super().invoke(ctx)
         except OccludeError as exc:
             raise click.ClickException(str(exc)) from exc
+        except OSError as exc:
+            # The last line of defence for a file the user named (the library turns the ones it
+            # expects into InputError): one line naming the path, never a traceback.
+            where = f"{exc.filename}: " if exc.filename else ""
+            raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
         except KeyboardInterrupt:
             # click would print "Aborted!" and exit 1; the shell convention for SIGINT is 130
             click.echo("occlude: interrupted", err=True)

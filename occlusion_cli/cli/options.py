@@ -5,6 +5,7 @@ checks of output paths that every writing command makes before it starts."""
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -14,26 +15,40 @@ import click
 from occlusion_cli.errors import ConfigError
 from occlusion_cli.segment.params import SegmentParams
 
+
+class FiniteFloatRange(click.FloatRange):
+    """click's FloatRange, refusing nan and inf (which pass its comparisons silently)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        result = super().convert(value, param, ctx)
+        if not math.isfinite(result):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return result
+
+
+# Every float option of every command uses one of these types.
+FINITE_FLOAT = FiniteFloatRange()
+
 _D = SegmentParams()
 
 # (option declaration, SegmentParams field, click keyword arguments)
 _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--min-range",), "min_range_m", dict(
-        type=click.FloatRange(min=0), default=_D.min_range_m,
+        type=FiniteFloatRange(min=0), default=_D.min_range_m,
         help="Near limit of the crop along the sensor's optical axis (z), metres. 0.8 is the "
         "Xtion's near limit; tabletop scenes closer than that need 0.")),
     (("--max-range",), "max_range_m", dict(
-        type=click.FloatRange(min=0, min_open=True), default=_D.max_range_m,
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.max_range_m,
         help="Far limit of the crop along the optical axis, metres.")),
     (("--voxel",), "voxel_m", dict(
-        type=click.FloatRange(min=0, min_open=True), default=None,
+        type=FiniteFloatRange(min=0, min_open=True), default=None,
         help="Voxel-grid side in metres before plane fit and clustering (default: none). "
         "Every input point takes its voxel's label.")),
     (("--plane/--no-plane", "remove_plane"), "remove_plane", dict(
         default=_D.remove_plane,
         help="Remove the dominant plane (table, floor) by RANSAC before clustering.")),
     (("--plane-distance",), "plane_distance_m", dict(
-        type=click.FloatRange(min=0, min_open=True), default=_D.plane_distance_m,
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.plane_distance_m,
         help="RANSAC inlier threshold: distance to the plane, metres (strict).")),
     (("--plane-iterations",), "plane_iterations", dict(
         type=click.IntRange(min=1), default=_D.plane_iterations, help="RANSAC hypotheses (count).")),
@@ -41,7 +56,7 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         type=click.IntRange(min=0), default=_D.seed,
         help="RANSAC random seed; the same seed gives the same result.")),
     (("--tolerance",), "tolerance_m", dict(
-        type=click.FloatRange(min=0, min_open=True), default=_D.tolerance_m,
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.tolerance_m,
         help="Clustering tolerance, metres: neighbours are strictly closer than this "
         "(as PCL's radius search).")),
     (("--min-size",), "min_cluster_size", dict(
@@ -119,7 +134,7 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      "colour / 255 (the authors' engine)."),
         click.option("--normal-method", type=click.Choice(["radius", "knn", "hybrid"]), default="radius",
                      show_default=True, help="Normal neighbourhood: all within radius, k nearest, or at most k within radius."),
-        click.option("--normal-radius", type=click.FloatRange(min=0, min_open=True), default=0.03,
+        click.option("--normal-radius", type=FiniteFloatRange(min=0, min_open=True), default=0.03,
                      show_default=True, help="Normal neighbourhood radius, metres."),
         click.option("--normal-k", type=click.IntRange(min=3), default=30, show_default=True,
                      help="Neighbours for knn normals, or the cap for hybrid."),

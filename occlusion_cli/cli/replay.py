@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from occlusion_cli.cli.options import FINITE_FLOAT
+
 
 def _frame_list(text: str | None) -> list[int] | None:
     if text is None:
@@ -50,24 +52,24 @@ TABLE_COLUMNS = (
 @click.option("--topic", default=None, help="MCAP: the point-cloud topic [the only one].")
 @click.option("--base-frame", default="base_link", show_default=True, help="MCAP: the robot's tf frame.")
 @click.option("--world-frame", default=None, help="MCAP: the world tf frame [root of the base frame's tree].")
-@click.option("--tf-tolerance", type=float, default=0.0, show_default=True, callback=_non_negative,
+@click.option("--tf-tolerance", type=FINITE_FLOAT, default=0.0, show_default=True, callback=_non_negative,
               help="MCAP: how far (s) before the first / after the last pose sample a frame may use it.")
 @click.option("--objects", "method", type=click.Choice(["auto", "cluster", "label", "height", "all"]), default="auto",
               show_default=True, help="Object points: auto = `cluster` field >= 0, else `label` > --background-label, "
               "else height: range crop + points above the ground plane.")
 @click.option("--background-label", type=int, default=0, show_default=True, help="Labels <= this are background.")
-@click.option("--min-range", type=float, default=0.8, show_default=True, callback=_non_negative, help="Depth crop (m), height method.")
-@click.option("--max-range", type=float, default=3.5, show_default=True, callback=_positive, help="Depth crop (m), height method.")
-@click.option("--min-height", type=float, default=0.02, show_default=True, help="Height above the ground (m), height method.")
-@click.option("--camera-yaw-deg", type=float, default=None, help="Camera yaw in the robot frame [run.json or 90].")
-@click.option("--camera-height", type=float, default=None, help="Camera height above the ground, m [run.json or 0.3].")
-@click.option("--camera-pitch-deg", type=float, default=None, help="Camera pitch, positive down [run.json or 0].")
-@click.option("--k-v", type=float, default=None, callback=_non_negative, help="What-if: K_v (1/s).")
-@click.option("--k-w", type=float, default=None, callback=_non_negative, help="What-if: K_w (1/s).")
-@click.option("--d0", type=float, default=None, callback=_non_negative, help="What-if: d_0 (m).")
-@click.option("--r0", type=float, default=None, callback=_positive, help="What-if: r_0 (m).")
-@click.option("--v-max", type=float, default=None, callback=_positive, help="What-if: speed limit (m/s).")
-@click.option("--w-max", type=float, default=None, callback=_positive, help="What-if: turn-rate limit (rad/s).")
+@click.option("--min-range", type=FINITE_FLOAT, default=0.8, show_default=True, callback=_non_negative, help="Depth crop (m), height method.")
+@click.option("--max-range", type=FINITE_FLOAT, default=3.5, show_default=True, callback=_positive, help="Depth crop (m), height method.")
+@click.option("--min-height", type=FINITE_FLOAT, default=0.02, show_default=True, help="Height above the ground (m), height method.")
+@click.option("--camera-yaw-deg", type=FINITE_FLOAT, default=None, help="Camera yaw in the robot frame [run.json or 90].")
+@click.option("--camera-height", type=FINITE_FLOAT, default=None, help="Camera height above the ground, m [run.json or 0.3].")
+@click.option("--camera-pitch-deg", type=FINITE_FLOAT, default=None, help="Camera pitch, positive down [run.json or 0].")
+@click.option("--k-v", type=FINITE_FLOAT, default=None, callback=_non_negative, help="What-if: K_v (1/s).")
+@click.option("--k-w", type=FINITE_FLOAT, default=None, callback=_non_negative, help="What-if: K_w (1/s).")
+@click.option("--d0", type=FINITE_FLOAT, default=None, callback=_non_negative, help="What-if: d_0 (m).")
+@click.option("--r0", type=FINITE_FLOAT, default=None, callback=_positive, help="What-if: r_0 (m).")
+@click.option("--v-max", type=FINITE_FLOAT, default=None, callback=_positive, help="What-if: speed limit (m/s).")
+@click.option("--w-max", type=FINITE_FLOAT, default=None, callback=_positive, help="What-if: turn-rate limit (rad/s).")
 @click.option("--mode", type=click.Choice(["lookahead", "literal"]), default=None, help="What-if: law mode.")
 @click.option("--direction", type=click.Choice(["ccw", "cw"]), default=None, help="What-if: circling direction.")
 @click.option("--what-if", "force_what_if", is_flag=True, help="Re-simulate even without changed parameters.")
@@ -75,7 +77,7 @@ TABLE_COLUMNS = (
               help="What-if: feed the law only what the camera sees (58x45 deg, 0.8-3.5 m).")
 @click.option("--on-lost", type=click.Choice(["memory", "hold", "stop"]), default=None,
               help="When a frame has no object points [run.json or memory].")
-@click.option("--band", type=float, default=0.05, show_default=True, callback=_positive, help="Band around the circle (m) for time-to-band.")
+@click.option("--band", type=FINITE_FLOAT, default=0.05, show_default=True, callback=_positive, help="Band around the circle (m) for time-to-band.")
 @click.option("--table", "table_path", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the per-step CSV here.")
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Write top-down figures (one per --frames frame, plus trajectories.png) here.")
@@ -261,11 +263,12 @@ def _write_table(path: Path, steps: list, sim) -> None:
 def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_params, mount, wanted, overwrite) -> list[str]:
     import numpy as np
 
+    from occlusion_cli.io.atomic import make_output_dir
     from occlusion_cli.motion.frames import robot_xy_to_world
     from occlusion_cli.motion.replay import reference_circle
     from occlusion_cli.viz.topdown import plot_aim, plot_trajectories
 
-    folder.mkdir(parents=True, exist_ok=True)
+    make_output_dir(folder)
     n = len(steps)
     indices = wanted if wanted is not None else sorted({0, n // 2, n - 1})
     bad = [i for i in indices if i >= n]

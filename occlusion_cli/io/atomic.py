@@ -12,6 +12,27 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from occlusion_cli.errors import InputError
+
+
+def output_error(path: str | os.PathLike[str], exc: OSError) -> InputError:
+    """The typed error for an output that cannot be created (a parent that is a file, no
+    permission, a full disk), naming the path the user gave."""
+    reason = exc.strerror or str(exc)
+    if isinstance(exc, (NotADirectoryError, FileExistsError)):
+        reason = f"{reason} (a parent of the output path is a file)"
+    return InputError(path, f"cannot write: {reason}")
+
+
+def make_output_dir(path: str | os.PathLike[str]) -> Path:
+    """Create an output folder (and its parents); :class:`InputError` naming it when that fails."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(folder, exc) from None
+    return folder
+
 
 def _current_umask() -> int:
     # Linux reports the umask without changing it; os.umask() would briefly change it for
@@ -37,8 +58,11 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "wb") -> Iterator[IO[
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_write supports modes 'w' and 'wb', not {mode!r}")
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise output_error(target, exc) from None
     try:
         handle: IO[Any] = (
             os.fdopen(fd, "w", encoding="utf-8", newline="") if mode == "w" else os.fdopen(fd, "wb")

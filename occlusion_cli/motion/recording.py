@@ -118,13 +118,12 @@ def write_simulation_run(
     """
     import json
 
-    from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.io.atomic import atomic_write_text, make_output_dir
     from occlusion_cli.io.pcd import write_pcd
     from occlusion_cli.io.poses import write_poses
     from occlusion_cli.motion.frames import world_to_camera
 
-    out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_dir(folder)
     names = []
     for rec in result.records:
         name = f"frame_{rec.step:06d}.pcd"

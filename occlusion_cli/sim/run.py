@@ -39,7 +39,7 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
-from occlusion_cli.io.atomic import atomic_write_text
+from occlusion_cli.io.atomic import atomic_write_text, make_output_dir
 from occlusion_cli.motion.frames import (
     CameraMount,
     camera_pose_in_robot,
@@ -260,8 +260,7 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
     """
     from occlusion_cli.io.pcd import pose_to_viewpoint, write_pcd
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_dir(out_dir)
     pose_rows = []
     for s in result.steps:
         name = f"frame_{s.step:06d}.pcd"

@@ -219,11 +219,6 @@ def _fill(text: str, paths: dict[str, Path]) -> str:
     return text.format(**{k: str(v) for k, v in paths.items()})
 
 
-OSERROR_BUG = ("an output path under a regular file raises NotADirectoryError/FileExistsError from "
-               "io/atomic.py (or a mkdir) as a traceback instead of one line naming the path "
-               "(fix at one depth: OSError -> InputError in atomic_write, or in LazyGroup.invoke)")
-NAN_BUG = ("click.FloatRange and type=float let nan / inf through (comparisons with nan are "
-           "False); one finite-float type in cli/options.py for every float option would close this")
 PICKLE_BUG = ("a non-.npz MODEL says 'This file contains pickled (object) data ... allow_pickle=' "
               "(learn/modelfile.py passes numpy's pickle hint through): it should say "
               "'not an .npz model file'")
@@ -244,8 +239,7 @@ CASES: dict[str, Case] = {
     "segment-model-as-frame": case("segment {model} --out {out}", 1, ["{model}", "PCD"]),
     "segment-mcap-as-frame": case("segment {mcap} --out {out}", 1, ["{mcap}"]),
     "segment-out-is-file": case("segment {frame} --out {file}", 2, ["--out", "{file}"], ()),
-    "segment-out-under-file": case("segment {frame} --out {under_file}", 1, ["{under_file}"], (),
-                                   bug=OSERROR_BUG),
+    "segment-out-under-file": case("segment {frame} --out {under_file}", 1, ["{under_file}"], ()),
     "segment-tolerance-zero": case("segment {frame} --out {out} --tolerance 0", 2, ["--tolerance"]),
     "segment-tolerance-negative": case("segment {frame} --out {out} --tolerance -0.01", 2, ["--tolerance"]),
     "segment-max-range-zero": case("segment {frame} --out {out} --max-range 0", 2, ["--max-range"]),
@@ -268,10 +262,9 @@ CASES: dict[str, Case] = {
     "classify-text-frame": case("classify {model} {text_pcd} --out {out}", 1, ["{text_pcd}"]),
     "classify-frame-dir": case("classify {model} {dir} --out {out}", 2, ["{dir}"]),
     "classify-out-is-file": case("classify {model} {frame} --out {file}", 2, ["{file}"], ()),
-    "classify-out-under-file": case("classify {model} {frame} --out {under_file}", 1, ["{under_file}"], (),
-                                    bug=OSERROR_BUG),
+    "classify-out-under-file": case("classify {model} {frame} --out {under_file}", 1, ["{under_file}"], ()),
     "classify-mcap-under-file": case("classify {model} {frame} --out {out} --min-range 0 --mcap "
-                                     "{under_file}/results.mcap", 1, ["{file}"], bug=OSERROR_BUG),
+                                     "{under_file}/results.mcap", 1, ["{file}"]),
     "classify-mcap-is-dir": case("classify {model} {frame} --out {out} --mcap {dir}", 2, ["{dir}"]),
     "classify-tolerance-zero": case("classify {model} {frame} --out {out} --tolerance 0", 2, ["--tolerance"]),
     # describe
@@ -284,7 +277,7 @@ CASES: dict[str, Case] = {
     "describe-text-frame": case("describe {frame} {text_pcd} --out {out}", 1, ["{text_pcd}"]),
     "describe-out-is-dir": case("describe {data} --out {dir}", 2, ["{dir}"], ()),
     "describe-out-under-file": case(f"describe {{data}} --out {{under_file}}/t.csv {' '.join(KNN)}", 1,
-                                    ["{file}"], (), bug=OSERROR_BUG),
+                                    ["{file}"], ()),
     "describe-feature-typo": case("describe {data} --out {out} --features xyz,rbg", 2, ["rbg"]),
     "describe-normal-radius-zero": case("describe {data} --out {out} --normal-radius 0", 2, ["--normal-radius"]),
     "describe-normal-k-too-small": case("describe {data} --out {out} --normal-k 2", 2, ["--normal-k"]),
@@ -298,10 +291,11 @@ CASES: dict[str, Case] = {
     "train-bad-view": case(f"train {{bad_data}} --model {{out}} {' '.join(KNN)}", 1, ["v9.pcd"]),
     "train-model-is-dir": case("train {data} --model {dir}", 2, ["{dir}"], ()),
     "train-model-under-file": case(f"train {{data}} --model {{under_file}}/m.npz {' '.join(KNN)} --C 1 "
-                                   "--gamma 0.1", 1, ["{file}"], (), bug=OSERROR_BUG),
+                                   "--gamma 0.1", 1, ["{file}"], ()),
     "train-report-under-file": case(f"train {{data}} --model {{out}} --report {{under_file}}/r.json "
                                     f"{' '.join(KNN)} --C 1 --gamma 0.1", 1, ["{file}"],
-                                    bug=OSERROR_BUG + "; the model file is already written by then"),
+                                    bug="train writes the model before it finds that --report cannot be written: "
+                                    "the outputs should be checked before any work"),
     "train-C-zero": case("train {data} --model {out} --C 0,1", 2, ["--C"]),
     "train-C-text": case("train {data} --model {out} --C one", 2, ["--C"]),
     "train-gamma-negative": case("train {data} --model {out} --gamma -1", 2, ["--gamma"]),
@@ -323,8 +317,7 @@ CASES: dict[str, Case] = {
     "evaluate-folder-without-frames": case("evaluate {model} {no_frames} --out {out}", 1, ["{no_frames}"]),
     "evaluate-bad-view": case("evaluate {model} {bad_data} --out {out}", 1, ["v9.pcd"]),
     "evaluate-out-is-file": case("evaluate {model} {data} --out {file}", 2, ["{file}"], ()),
-    "evaluate-out-under-file": case("evaluate {model} {data} --out {under_file}", 1, ["{under_file}"], (),
-                                    bug=OSERROR_BUG),
+    "evaluate-out-under-file": case("evaluate {model} {data} --out {under_file}", 1, ["{under_file}"], ()),
     "evaluate-k-one": case("evaluate {model} {data} --out {out} --protocol kfold --k 1", 2, ["--k"]),
     # ingest
     "ingest-missing": case("ingest {missing_mcap} --out {out}", 2, ["{missing_mcap}"]),
@@ -335,8 +328,7 @@ CASES: dict[str, Case] = {
                              bug="ingest creates --out before reading the first message: a truncated "
                              "MCAP leaves an empty --out folder behind"),
     "ingest-out-is-file": case("ingest {mcap} --out {file}", 2, ["{file}"], ()),
-    "ingest-out-under-file": case("ingest {mcap} --out {under_file}", 1, ["{under_file}"], (),
-                                  bug=OSERROR_BUG),
+    "ingest-out-under-file": case("ingest {mcap} --out {under_file}", 1, ["{under_file}"], ()),
     "ingest-unknown-topic": case("ingest {mcap} --out {out} --topic /camera/points", 1,
                                  ["{mcap}", "/camera/points"]),
     "ingest-bad-start": case("ingest {mcap} --out {out} --start soon", 2, ["--start", "soon"]),
@@ -346,10 +338,8 @@ CASES: dict[str, Case] = {
     "ingest-every-zero": case("ingest {mcap} --out {out} --every 0", 2, ["--every"]),
     "ingest-tf-tolerance-negative": case("ingest {mcap} --out {out} --tf-tolerance-ms -1", 2,
                                          ["--tf-tolerance-ms"]),
-    "ingest-tf-tolerance-nan": case("ingest {mcap} --out {out} --tf-tolerance-ms nan", 2, ["--tf-tolerance-ms"],
-                                    bug=NAN_BUG + "; ingest: ValueError 'cannot convert float NaN to integer'"),
-    "ingest-tf-tolerance-inf": case("ingest {mcap} --out {out} --tf-tolerance-ms inf", 2, ["--tf-tolerance-ms"],
-                                    bug=NAN_BUG + "; ingest: OverflowError on inf"),
+    "ingest-tf-tolerance-nan": case("ingest {mcap} --out {out} --tf-tolerance-ms nan", 2, ["--tf-tolerance-ms"]),
+    "ingest-tf-tolerance-inf": case("ingest {mcap} --out {out} --tf-tolerance-ms inf", 2, ["--tf-tolerance-ms"]),
     # replay-trajectory
     "replay-missing": case("replay-trajectory {missing}", 2, ["{missing}"], ()),
     "replay-folder-without-frames": case("replay-trajectory {dir}", 1, ["poses.csv"], ()),
@@ -368,24 +358,20 @@ CASES: dict[str, Case] = {
     "replay-tf-tolerance-negative": case("replay-trajectory {run} --tf-tolerance -1", 2, ["--tf-tolerance"], ()),
     "replay-k-v-negative": case("replay-trajectory {run} --k-v -1", 2, ["--k-v"], ()),
     "replay-r0-zero": case("replay-trajectory {run} --r0 0", 2, ["--r0"], ()),
-    "replay-camera-height-nan": case("replay-trajectory {run} --camera-height nan", 2, ["--camera-height"], (),
-                                     bug=NAN_BUG + "; replay: CameraMount's ValueError escapes as a traceback"),
-    "replay-camera-yaw-inf": case("replay-trajectory {run} --camera-yaw-deg inf", 2, ["--camera-yaw-deg"], (),
-                                  bug=NAN_BUG + "; replay: CameraMount's ValueError escapes as a traceback"),
+    "replay-camera-height-nan": case("replay-trajectory {run} --camera-height nan", 2, ["--camera-height"], ()),
+    "replay-camera-yaw-inf": case("replay-trajectory {run} --camera-yaw-deg inf", 2, ["--camera-yaw-deg"], ()),
     "replay-min-height-nan": case("replay-trajectory {run} --objects height --min-height nan", 2,
-                                  ["--min-height"], (), bug=NAN_BUG + "; replay --min-height nan exits 0 "
-                                  "with every frame silently objectless"),
+                                  ["--min-height"], ()),
     "replay-frames-negative": case("replay-trajectory {run} --frames -1", 2, ["--frames"], ()),
     "replay-frames-text": case("replay-trajectory {run} --frames first", 2, ["--frames"], ()),
     "replay-frames-out-of-range": case("replay-trajectory {run} --frames 99 --figures {out}", 2,
                                        ["--frames", "99"], bug="replay-trajectory creates the --figures "
                                        "folder before it checks --frames: an empty folder is left"),
     "replay-table-is-dir": case("replay-trajectory {run} --table {dir}", 2, ["{dir}"], ()),
-    "replay-table-under-file": case("replay-trajectory {run} --table {under_file}/t.csv", 1, ["{file}"], (),
-                                    bug=OSERROR_BUG),
+    "replay-table-under-file": case("replay-trajectory {run} --table {under_file}/t.csv", 1, ["{file}"], ()),
     "replay-figures-is-file": case("replay-trajectory {run} --figures {file}", 2, ["{file}"], ()),
     "replay-figures-under-file": case("replay-trajectory {run} --figures {under_file}", 1, ["{under_file}"],
-                                      (), bug=OSERROR_BUG),
+                                      ()),
     # simulate
     "simulate-recipe-missing": case("simulate --recipe {missing} --out {out}", 2, ["{missing}"]),
     "simulate-recipe-dir": case("simulate --recipe {dir} --out {out}", 2, ["{dir}"]),
@@ -393,7 +379,7 @@ CASES: dict[str, Case] = {
     "simulate-recipe-binary": case("simulate --recipe {frame} --out {out}", 1, ["{frame}", "TOML"]),
     "simulate-out-is-file": case("simulate --recipe {recipe} --out {file}", 2, ["{file}"], ()),
     "simulate-out-under-file": case("simulate --recipe {recipe} --out {under_file} --steps 1 --width 32 "
-                                    "--height 24", 1, ["{under_file}"], (), bug=OSERROR_BUG),
+                                    "--height 24", 1, ["{under_file}"], ()),
     "simulate-steps-zero": case("simulate --recipe {recipe} --out {out} --steps 0", 2, ["--steps"]),
     "simulate-seed-negative": case("simulate --recipe {recipe} --out {out} --seed -1", 2, ["--seed"]),
     # demo (mistakes that stop it before the long part)
@@ -414,16 +400,14 @@ CASES: dict[str, Case] = {
     "batch-model-missing": case("batch {frame} --model {missing} --out {out}", 2, ["{missing}"]),
     "batch-out-is-file": case("batch {frame} --model {model} --out {file}", 2, ["{file}"], ()),
     "batch-out-under-file": case("batch {frame} --model {model} --out {under_file} --no-progress "
-                                 "--workers 1", 1, ["{under_file}"], (), bug=OSERROR_BUG),
+                                 "--workers 1", 1, ["{under_file}"], ()),
     "batch-workers-zero": case("batch {frame} --model {model} --out {out} --workers 0", 2, ["--workers"]),
     "batch-tolerance-negative": case("batch {frame} --model {model} --out {out} --tolerance -1", 2,
                                      ["--tolerance"]),
     "batch-object-radius-zero": case("batch {frame} --model {model} --out {out} --object-radius 0", 2,
                                      ["--object-radius"]),
     "batch-object-radius-nan": case("batch {frame} --model {model} --out {out} --object-radius nan "
-                                    "--no-progress --workers 1", 2, ["--object-radius"],
-                                    bug=NAN_BUG + "; batch: 'Out of range float values are not JSON "
-                                    "compliant' traceback"),
+                                    "--no-progress --workers 1", 2, ["--object-radius"]),
 }
 
 
@@ -576,7 +560,6 @@ def test_config_accepts_option_names_as_shown_in_help(table, ws, tmp_path):
 # --------------------------------------------------------------------------- real processes
 
 
-@pytest.mark.xfail(strict=True, reason=OSERROR_BUG)
 def test_segment_output_under_a_file_real_process(ws, tmp_path):
     """No traceback reaches a real user's terminal."""
     proc = run_process(["segment", ws["frame"], "--out", ws["under_file"]], tmp_path)
