@@ -268,7 +268,6 @@ def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_param
     from occlusion_cli.motion.replay import reference_circle
     from occlusion_cli.viz.topdown import plot_aim, plot_trajectories
 
-    make_output_dir(folder)
     n = len(steps)
     indices = wanted if wanted is not None else sorted({0, n // 2, n - 1})
     bad = [i for i in indices if i >= n]
@@ -279,6 +278,7 @@ def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_param
         for p in targets:
             if p.exists():
                 raise click.UsageError(f"{p} exists (use --overwrite to replace it)")
+    make_output_dir(folder)  # only once the request is known to be good: no empty folder left
     written = []
     for i, path in zip(indices, targets[:-1], strict=True):
         s = steps[i]

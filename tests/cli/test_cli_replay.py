@@ -62,6 +62,7 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
     make_run(tmp_path / "run")
     bad = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "run"), "--frames", "0,999", "--figures", str(tmp_path / "f")])
     assert bad.exit_code == 2 and "out of range" in bad.output
+    assert not (tmp_path / "f").exists()  # a refused request leaves no empty figures folder
     neg = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "run"), "--r0", "-1"])
     assert neg.exit_code == 2
 
