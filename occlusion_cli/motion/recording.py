@@ -306,12 +306,16 @@ class MCAPRun:
                 reader.load_poses()
                 self._tf = reader.transforms
                 self._commands = reader.commands
+                pose_problems = list(reader.pose_problems)
         except MCAPError:
             raise
         except OccludeError as exc:  # io.frames says InputError for topic problems
             raise MCAPError(self.path, getattr(exc, "problem", str(exc))) from None
         frames = self._tf.frames()
         if self.base_frame not in frames:
+            if pose_problems:  # the file is damaged: say so rather than blame --base-frame
+                raise MCAPError(self.path, f"no robot poses: the pose data is damaged "
+                                           f"({pose_problems[0].reason}); frames read: {', '.join(sorted(frames)) or 'none'}")
             known = ", ".join(sorted(frames)) or "none"
             raise MCAPError(self.path, f"no robot poses: the tf tree has no frame {self.base_frame!r} "
                                        f"(frames: {known}); choose one with --base-frame")

@@ -107,6 +107,17 @@ def test_settings_from_the_json_beside_the_recording(sim_run, tmp_path):
     assert mcap_run_settings(alone) == settings
 
 
+def test_a_cut_off_recording_says_it_is_damaged(sim_run, tmp_path):
+    # Cut inside the first chunk: no pose survives, and the error must say the file is
+    # damaged rather than send the user to --base-frame.
+    _, out = sim_run
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((out / "run.mcap").read_bytes()[:3000])
+    with pytest.raises(MCAPError, match="pose data is damaged") as info:
+        MCAPRun(cut)
+    assert str(cut) in str(info.value) and "--base-frame" not in str(info.value)
+
+
 def test_folder_settings_and_their_errors_name_the_file(tmp_path):
     import json
 
