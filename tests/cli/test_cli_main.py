@@ -88,3 +88,33 @@ def test_ctrl_c_exits_130_with_one_line(monkeypatch):
     result = CliRunner().invoke(cli, ["info", __file__])
     assert result.exit_code == 130
     assert "interrupted" in result.output
+
+
+def test_config_keys_are_the_option_names_of_help_and_values_are_checked_on_load(tmp_path):
+    @click.group()
+    def group() -> None:
+        pass
+
+    @group.command()
+    @click.argument("files", nargs=-1)
+    @click.option("--out", "out_dir")
+    @click.option("--C", "c_grid")
+    @click.option("--plane/--no-plane", "remove_plane", default=True)
+    @click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=0.02)
+    def seg(files, out_dir, c_grid, remove_plane, tolerance) -> None:
+        pass
+
+    ctx = click.Context(group)
+    path = tmp_path / "c.toml"
+    path.write_text('[seg]\nout = "o"\nC = "1,10"\nplane = false\n')
+    assert load_default_map(str(path), group, ctx) == {
+        "seg": {"out_dir": "o", "c_grid": "1,10", "remove_plane": False}}
+    path.write_text('[seg]\nout = "o"\nout_dir = "p"\n')
+    with pytest.raises(ConfigError, match="twice"):
+        load_default_map(str(path), group, ctx)
+    path.write_text('[seg]\nfiles = ["a.pcd"]\n')  # positional arguments stay on the command line
+    with pytest.raises(ConfigError, match="no option 'files'"):
+        load_default_map(str(path), group, ctx)
+    path.write_text("[seg]\ntolerance = -1.0\n")
+    with pytest.raises(ConfigError, match=r"c\.toml: \[seg\] tolerance = -1\.0: .*0"):
+        load_default_map(str(path), group, ctx)

@@ -535,9 +535,6 @@ def test_config_binary_file_is_one_line(ws, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.xfail(strict=True, reason="--config values are checked only by click when the command "
-                   "runs: 'Invalid value for --tolerance: -1.0 ...' does not say the value came from "
-                   "the config file")
 def test_config_bad_value_names_the_config_file(ws, tmp_path):
     config = tmp_path / "occlude.toml"
     config.write_text("[segment]\ntolerance = -1.0\n")
@@ -545,10 +542,6 @@ def test_config_bad_value_names_the_config_file(ws, tmp_path):
     assert_clean_failure(result.exit_code, result.stderr, (1, 2), [str(config), "tolerance"], result.exception)
 
 
-@pytest.mark.xfail(strict=True, reason="--config keys must be click's parameter names, not the option "
-                   "names the help promises ('keys named like its options'): [segment] out, [train] "
-                   "model / C / gamma / report are rejected ('has no option' ... 'out-dir', 'c-grid', "
-                   "'model-path'), and positional arguments (files, dataset) are offered as options")
 @pytest.mark.parametrize("table", ["[segment]\nout = \"{out}\"\n", "[train]\nC = \"1,10\"\n"])
 def test_config_accepts_option_names_as_shown_in_help(table, ws, tmp_path):
     config = tmp_path / "occlude.toml"
