@@ -169,6 +169,37 @@ def _fail(path: str, problem: str) -> ModelFileError:
     return ModelFileError(f"{path}: {problem}")
 
 
+# The first bytes of a ZIP archive (an .npz) and of a bare .npy array.
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _check_magic(name: str) -> None:
+    """Refuse a file that is not a ZIP archive by its first bytes, before ``np.load`` sees it:
+    numpy takes any file that is neither ZIP nor .npy for a pickle and answers with its
+    ``allow_pickle=`` hint, which misleads a user who gave a PCD or a text file as MODEL."""
+    try:
+        with open(name, "rb") as f:
+            head = f.read(64)
+    except FileNotFoundError:
+        raise _fail(name, "no such model file") from None
+    except IsADirectoryError:
+        raise _fail(name, "is a directory, not an occlude model file (.npz)") from None
+    except OSError as exc:
+        raise _fail(name, f"cannot read the model file ({exc.strerror or exc})") from None
+    if head.startswith(_ZIP_MAGIC) or head.startswith(_NPY_MAGIC):
+        return
+    if not head:
+        raise _fail(name, "empty file, not an occlude model file (.npz)")
+    looks = ""
+    text = head.lstrip()
+    if (text.startswith(b"#") and b"PCD" in head) or text.startswith(b"VERSION"):
+        looks = "; it looks like a PCD point cloud"
+    elif head.startswith(b"\x89MCAP"):
+        looks = "; it looks like an MCAP recording"
+    raise _fail(name, f"not an occlude model file (.npz): not a ZIP archive{looks}")
+
+
 def load_model(
     path: str | os.PathLike[str], expect_descriptor: DescriptorConfig | None = None
 ) -> TrainedModel:
@@ -179,6 +210,7 @@ def load_model(
     format version, missing or inconsistent arrays, or a descriptor mismatch.
     """
     name = os.fspath(path)
+    _check_magic(name)
     try:
         archive = np.load(name, allow_pickle=False)
     except FileNotFoundError:

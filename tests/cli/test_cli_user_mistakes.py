@@ -219,10 +219,6 @@ def _fill(text: str, paths: dict[str, Path]) -> str:
     return text.format(**{k: str(v) for k, v in paths.items()})
 
 
-PICKLE_BUG = ("a non-.npz MODEL says 'This file contains pickled (object) data ... allow_pickle=' "
-              "(learn/modelfile.py passes numpy's pickle hint through): it should say "
-              "'not an .npz model file'")
-
 CASES: dict[str, Case] = {
     # info
     "info-missing": case("info {missing}", 1, ["{missing}", "no such file"]),
@@ -258,7 +254,7 @@ CASES: dict[str, Case] = {
     "classify-model-empty": case("classify {empty} {frame} --out {out}", 1, ["{empty}", "model"]),
     "classify-pcd-as-model": case("classify {frame} {frame} --out {out}", 1, ["{frame}", "model"]),
     "classify-pcd-as-model-message": case("classify {text_pcd} {frame} --out {out}", 1,
-                                          ["{text_pcd}", "npz"], bug=PICKLE_BUG),
+                                          ["{text_pcd}", "npz"]),
     "classify-text-frame": case("classify {model} {text_pcd} --out {out}", 1, ["{text_pcd}"]),
     "classify-frame-dir": case("classify {model} {dir} --out {out}", 2, ["{dir}"]),
     "classify-out-is-file": case("classify {model} {frame} --out {file}", 2, ["{file}"], ()),

@@ -114,3 +114,20 @@ def test_other_version_mismatched_config_and_garbage_are_model_file_errors(tmp_p
         load_model(junk)
     with pytest.raises(ModelFileError, match="no such model file"):
         load_model(tmp_path / "missing.npz")
+
+
+@pytest.mark.parametrize("content,hint", [
+    (b"# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\n", "PCD"),
+    (b"hello world\nnot a model\n", "not a ZIP archive"),
+    (b"", "empty"),
+])
+def test_a_file_that_is_not_an_npz_is_named_as_such(tmp_path, content, hint):
+    """A PCD or text file given as a model: the error says what it is not, and never passes on
+    numpy's 'pickled (object) data ... allow_pickle=' hint (loading a pickle is never an option)."""
+    path = tmp_path / "frame.pcd"
+    path.write_bytes(content)
+    with pytest.raises(ModelFileError) as info:
+        load_model(path)
+    message = str(info.value)
+    assert str(path) in message and hint in message and ".npz" in message
+    assert "pickle" not in message
