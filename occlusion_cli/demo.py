@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import itertools
 import logging
 import math
@@ -28,6 +27,7 @@ import numpy as np
 
 from occlusion_cli.errors import DatasetError, InputError
 from occlusion_cli.io.atomic import atomic_write_text
+from occlusion_cli.io.text import csv_text, to_json
 
 log = logging.getLogger(__name__)
 
@@ -231,8 +231,6 @@ def run_demo(
     figures = _figures(out, frames, aim_frame, classes, views, n_obj)
     summary["figures"] = [str(p) for p in figures]
     summary["timings_s"]["figures_s"] = round(time.perf_counter() - t0, 2)
-    from occlusion_cli.cli.output import to_json  # plain serialiser, no click use
-
     atomic_write_text(out / "summary.json", to_json(summary) + "\n")
     summary["per_frame"] = [dataclasses.asdict(f) | {"accuracy": f.accuracy} for f in frames]
     return summary
@@ -274,15 +272,11 @@ def _swept_deg(previous: list[FrameScore], bearing: float, bearing0: float) -> f
 
 
 def _write_per_frame(path: Path, frames: list[FrameScore]) -> None:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["frame", "stamp_ns", "angle_deg", "objects_visible", "segments",
-                     "segments_correct", "accuracy", "objects_named"])
-    for f in frames:
-        writer.writerow([f.frame, f.stamp_ns, f"{f.angle_deg:.2f}", f.objects_visible, f.segments,
-                         f.segments_correct, "" if math.isnan(f.accuracy) else f"{f.accuracy:.4f}",
-                         f.objects_named])
-    atomic_write_text(path, buf.getvalue())
+    columns = ["frame", "stamp_ns", "angle_deg", "objects_visible", "segments", "segments_correct",
+               "accuracy", "objects_named"]
+    rows = [[f.frame, f.stamp_ns, round(f.angle_deg, 2), f.objects_visible, f.segments, f.segments_correct,
+             round(f.accuracy, 4), f.objects_named] for f in frames]  # a NaN accuracy stays an empty cell
+    atomic_write_text(path, csv_text(columns, rows))
 
 
 def _aim_figure_data(cloud: Any, row: dict[str, str]) -> dict[str, Any]:

@@ -2,32 +2,15 @@
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import click
 import numpy as np
 
+from occlusion_cli.io.text import to_json
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None  # JSON has no NaN/inf; null says "not defined" explicitly
-    return value
-
-
-def to_json(value: Any) -> str:
-    """Serialise results (numpy arrays and scalars allowed) as strict JSON."""
-    return json.dumps(_jsonable(value), indent=2, allow_nan=False)
+__all__ = ["echo_json", "format_table", "to_json"]
 
 
 def echo_json(value: Any) -> None:

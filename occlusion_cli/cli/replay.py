@@ -231,21 +231,12 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
     echo_json(summary)
 
 
-def _cell(value: object) -> str:
-    if isinstance(value, float):
-        return "" if not math.isfinite(value) else repr(value)
-    return str(value)
-
 
 def _write_table(path: Path, steps: list, sim) -> None:
-    import csv
-    import io
-
     from occlusion_cli.io.atomic import atomic_write_text
+    from occlusion_cli.io.text import csv_text
 
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(TABLE_COLUMNS)
+    rows = []
     for i, s in enumerate(steps):
         row = [s.index, s.name, s.stamp_ns, *map(float, s.pose), s.n_points, s.status, s.method,
                *map(float, s.centroid_world), *map(float, s.aim_world), float(s.r_m), float(s.d_cr_m),
@@ -256,8 +247,8 @@ def _write_table(path: Path, steps: list, sim) -> None:
             row += [*map(float, rec.pose), float(rec.v), float(rec.omega), rec.status]
         else:
             row += [math.nan] * 5 + [""]
-        writer.writerow([_cell(v) for v in row])
-    atomic_write_text(path, buffer.getvalue())
+        rows.append(row)
+    atomic_write_text(path, csv_text(TABLE_COLUMNS, rows))
 
 
 def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_params, mount, wanted, overwrite) -> list[str]:

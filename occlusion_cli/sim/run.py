@@ -25,9 +25,7 @@ floor removed with the ground-truth labels) in the classifier's layout
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -40,6 +38,7 @@ import numpy as np
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
 from occlusion_cli.io.atomic import atomic_write_text, make_output_dir
+from occlusion_cli.io.text import csv_text, to_json
 from occlusion_cli.motion.frames import (
     CameraMount,
     camera_pose_in_robot,
@@ -177,23 +176,6 @@ def simulate_run(
 # --- tables and files -------------------------------------------------------------------
 
 
-def _csv_text(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([_cell(v) for v in row])
-    return buf.getvalue()
-
-
-def _cell(value: Any) -> Any:
-    if isinstance(value, (float, np.floating)):
-        if not math.isfinite(float(value)):
-            return ""  # not defined (nothing seen): an empty cell, never the text "nan"
-        return repr(float(value))
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def ground_truth_rows(steps: Sequence[RunStep], scene: Scene) -> list[list[Any]]:
@@ -235,22 +217,6 @@ def visibility_summary(rows: Sequence[Sequence[Any]]) -> dict[str, Any]:
     }
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _json_text(value: Any) -> str:
-    return json.dumps(_plain(value), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
 def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -271,11 +237,11 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
                           tx, ty, tz, qx, qy, qz, qw,
                           s.object_points, s.status, s.aim_world[0], s.aim_world[1],
                           s.centroid_world[0], s.centroid_world[1]])
-    atomic_write_text(out / "poses.csv", _csv_text(POSES_COLUMNS, pose_rows))
+    atomic_write_text(out / "poses.csv", csv_text(POSES_COLUMNS, pose_rows))
     gt = ground_truth_rows(result.steps, result.scene)
-    atomic_write_text(out / "ground_truth.csv", _csv_text(GROUND_TRUTH_COLUMNS, gt))
+    atomic_write_text(out / "ground_truth.csv", csv_text(GROUND_TRUTH_COLUMNS, gt))
     cols, inst = instance_rows(result.scene)
-    atomic_write_text(out / "instances.csv", _csv_text(cols, inst))
+    atomic_write_text(out / "instances.csv", csv_text(cols, inst))
     summary = {
         "kind": "run",
         "frames": len(result.steps),
@@ -291,7 +257,7 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
         "visible_fraction": visibility_summary(gt),
         **(meta or {}),
     }
-    atomic_write_text(out / "run.json", _json_text(summary))
+    atomic_write_text(out / "run.json", to_json(summary, sort_keys=True) + "\n")
     return summary
 
 
@@ -361,7 +327,7 @@ def write_training_views(
         ext = obj.mesh.extent_m
         rows.append([obj.name, obj.class_name, len(segs), float(ext[0]), float(ext[1]), float(ext[2]),
                      json.dumps(obj.params, sort_keys=True)])
-    atomic_write_text(out / "instances.csv", _csv_text(
+    atomic_write_text(out / "instances.csv", csv_text(
         ["instance_name", "class_name", "views", "size_x_m", "size_y_m", "size_z_m", "params"], rows))
     summary = {
         "kind": "training_views",
@@ -372,5 +338,5 @@ def write_training_views(
         "sampling": dataclasses.asdict(sampling),
         **(meta or {}),
     }
-    atomic_write_text(out / "dataset.json", _json_text(summary))
+    atomic_write_text(out / "dataset.json", to_json(summary, sort_keys=True) + "\n")
     return summary
