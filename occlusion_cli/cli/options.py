@@ -150,6 +150,44 @@ def check_writable(path: Path, overwrite: bool) -> None:
         raise click.UsageError(f"{path} exists; pass --overwrite to replace it")
 
 
+def check_creatable(path: Path) -> None:
+    """Refuse (:class:`InputError`, exit 1, as a failed write would) an output ``path`` that
+    cannot be created, without creating anything: its nearest existing parent must be a
+    folder this process may write into (``FILE/sub/out.json`` never can be)."""
+    import errno
+    import os
+
+    from occlusion_cli.io.atomic import output_error
+
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise output_error(path, NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR)))
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise output_error(path, PermissionError(errno.EACCES, os.strerror(errno.EACCES)))
+
+
+def check_outputs(outputs: dict[str, Path | None], overwrite: bool) -> None:
+    """Check every output file of a command before any work, so that a mistake in the last
+    one cannot leave the first ones written: ``outputs`` maps an option name (``"--model"``)
+    to its path (``None`` = not given). No two options may name the same file (the second
+    write would silently replace the first), none may replace an existing file without
+    ``--overwrite`` (usage errors, exit 2), and each must be creatable (:func:`check_creatable`)."""
+    seen: dict[Path, str] = {}
+    for option, path in outputs.items():
+        if path is None:
+            continue
+        key = path.resolve()
+        if key in seen:
+            raise click.UsageError(f"{seen[key]} and {option} are the same file ({path}); give each its own path")
+        seen[key] = option
+        check_writable(path, overwrite)
+    for path in outputs.values():
+        if path is not None:
+            check_creatable(path)
+
+
 def outputs_per_input(files: Sequence[Path], out_dir: Path, suffix: str, overwrite: bool) -> list[Path]:
     """``out_dir / (stem + suffix)`` for every input file, checked before any work starts: no
     two inputs may share an output (``a/x.pcd`` and ``b/x.pcd`` would silently overwrite one

@@ -14,7 +14,7 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import check_writable, descriptor_options
+from occlusion_cli.cli.options import check_outputs, descriptor_options
 
 log = logging.getLogger(__name__)
 
@@ -63,9 +63,8 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
     from occlusion_cli.learn.estimator import grid_search
     from occlusion_cli.learn.modelfile import save_model, training_set_sha256
 
-    check_writable(model_path, overwrite)
-    if report_path is not None:
-        check_writable(report_path, overwrite)
+    # every mistake in the options is reported before the (long) describing and training
+    check_outputs({"--model": model_path, "--report": report_path}, overwrite)
     if cv != "group" and not cv.isdigit():
         raise click.BadParameter("must be 'group' or a number of folds", param_hint="--cv")
     start = time.perf_counter()

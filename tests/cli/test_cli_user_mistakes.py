@@ -289,9 +289,7 @@ CASES: dict[str, Case] = {
     "train-model-under-file": case(f"train {{data}} --model {{under_file}}/m.npz {' '.join(KNN)} --C 1 "
                                    "--gamma 0.1", 1, ["{file}"], ()),
     "train-report-under-file": case(f"train {{data}} --model {{out}} --report {{under_file}}/r.json "
-                                    f"{' '.join(KNN)} --C 1 --gamma 0.1", 1, ["{file}"],
-                                    bug="train writes the model before it finds that --report cannot be written: "
-                                    "the outputs should be checked before any work"),
+                                    f"{' '.join(KNN)} --C 1 --gamma 0.1", 1, ["{file}"]),
     "train-C-zero": case("train {data} --model {out} --C 0,1", 2, ["--C"]),
     "train-C-text": case("train {data} --model {out} --C one", 2, ["--C"]),
     "train-gamma-negative": case("train {data} --model {out} --gamma -1", 2, ["--gamma"]),
@@ -605,8 +603,6 @@ def test_rerun_after_fixing_a_bad_frame_succeeds(command, ws, tmp_path):
     assert result.exit_code == 0, result.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="train --report PATH equal to --model PATH exits 0: the JSON "
-                   "report replaces the model file just written (no check that outputs differ)")
 def test_train_report_on_the_model_path_is_refused(ws, tmp_path):
     model = tmp_path / "m.npz"
     result = invoke(["train", ws["data"], "--model", model, "--report", model, *KNN, "--C", "1", "--gamma", "0.1"])
