@@ -31,6 +31,40 @@ def _floats(text: str | None, name: str) -> list[float] | None:
     return values
 
 
+def _folds(cv: str) -> int | None:
+    """``--cv``: None for 'group' (leave-one-group-out), else the number of folds (>= 2)."""
+    if cv == "group":
+        return None
+    if not cv.strip().isdigit():
+        raise click.BadParameter(f"{cv!r}: must be 'group' or a number of folds", param_hint="--cv")
+    if int(cv) < 2:
+        raise click.BadParameter(f"{cv}: cross-validation needs at least 2 folds (or 'group')",
+                                 param_hint="--cv")
+    return int(cv)
+
+
+# Named first when --scoring is unknown (scikit-learn knows some 50 names; these fit classification).
+COMMON_SCORERS = ("accuracy", "balanced_accuracy", "f1_macro", "f1_weighted", "precision_macro",
+                  "recall_macro")
+
+
+def _check_scoring(scoring: str) -> None:
+    """``--scoring`` must be one of scikit-learn's scorer names; an unknown one names the
+    closest and a few common ones (not scikit-learn's whole list)."""
+    import difflib
+
+    from sklearn.metrics import get_scorer_names
+
+    names = get_scorer_names()
+    if scoring in names:
+        return
+    close = difflib.get_close_matches(scoring, names, n=3)
+    hint = f"did you mean {', '.join(close)}? " if close else ""
+    raise click.BadParameter(
+        f"{scoring!r} is not a scikit-learn scorer; {hint}common ones: {', '.join(COMMON_SCORERS)}",
+        param_hint="--scoring")
+
+
 @click.command("train")
 @click.argument("dataset", type=click.Path(exists=True, path_type=Path))
 @click.option("--model", "model_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -65,8 +99,9 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
 
     # every mistake in the options is reported before the (long) describing and training
     check_outputs({"--model": model_path, "--report": report_path}, overwrite)
-    if cv != "group" and not cv.isdigit():
-        raise click.BadParameter("must be 'group' or a number of folds", param_hint="--cv")
+    folds = _folds(cv)
+    _check_scoring(scoring)
+    C_values, gamma_values = _floats(c_grid, "--C"), _floats(gamma_grid, "--gamma")
     start = time.perf_counter()
     table = load_dataset(dataset, descriptor)
     t_describe = time.perf_counter() - start
@@ -76,8 +111,8 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
     try:
         model, report = grid_search(
             table.vectors, table.classes, groups,
-            C_grid=_floats(c_grid, "--C"), gamma_grid=_floats(gamma_grid, "--gamma"),
-            cv="logo" if cv == "group" else int(cv), scoring=scoring,
+            C_grid=C_values, gamma_grid=gamma_values,
+            cv="logo" if folds is None else folds, scoring=scoring,
             class_weight=None if class_weight == "none" else class_weight,
         )
     except ValueError as exc:

@@ -294,15 +294,9 @@ CASES: dict[str, Case] = {
     "train-C-text": case("train {data} --model {out} --C one", 2, ["--C"]),
     "train-gamma-negative": case("train {data} --model {out} --gamma -1", 2, ["--gamma"]),
     "train-cv-typo": case("train {data} --model {out} --cv grup", 2, ["--cv"]),
-    "train-cv-one-fold": case(f"train {{data}} --model {{out}} --cv 1 {' '.join(KNN)}", 2, ["--cv"],
-                              bug="--cv 1 (or 0) is accepted as a number of folds and then blamed on the "
-                              "data: 'DATASET: cannot cross-validate: ... needs at least 2 samples of "
-                              "every class'; it should be a usage error on --cv (folds >= 2)"),
+    "train-cv-one-fold": case(f"train {{data}} --model {{out}} --cv 1 {' '.join(KNN)}", 2, ["--cv"]),
     "train-scoring-typo": case(f"train {{data}} --model {{out}} --scoring acuracy {' '.join(KNN)} --C 1 "
-                               "--gamma 0.1", 2, ["--scoring", "acuracy"],
-                               bug="an unknown --scoring is blamed on the DATASET ('cannot cross-validate') "
-                               "after describing it, with scikit-learn's 3 kB list of every scorer; it "
-                               "should be a usage error on --scoring before any work"),
+                               "--gamma 0.1", 2, ["--scoring", "acuracy"]),
     # evaluate
     "evaluate-model-missing": case("evaluate {missing_mcap} {data} --out {out}", 2, ["{missing_mcap}"]),
     "evaluate-pcd-as-model": case("evaluate {frame} {data} --out {out}", 1, ["{frame}", "model"]),
