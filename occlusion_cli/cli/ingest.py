@@ -99,31 +99,39 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
             raise click.UsageError(f"{exc}: choose one with --topic") from None
         for p in stale:
             p.unlink()
+        # The folders this run creates (deepest first): removed again when it fails before
+        # writing a frame, so that a failed ingest leaves no empty --out behind.
+        created = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
         make_output_dir(out_dir)
         rows: list[dict[str, Any]] = []
         written = 0
         unordered = 0
-        for msg in reader.messages():
-            cloud = msg.cloud
-            name = f"{written:06d}.pcd"
-            write_pcd(out_dir / name, cloud, encoding)
-            written += 1
-            if cloud.world_pose is None:
-                continue
-            base = None
-            if base_frame in reader.transforms.frames():
-                world = world_frame or reader.transforms.root(cloud.frame_id)
-                base = reader.transforms.lookup(world, base_frame, cloud.stamp_ns, reader.tf_tolerance_ns)
-            planar = cloud.world_pose if base is None else base
-            if rows and cloud.stamp_ns <= rows[-1]["stamp_ns"]:
-                unordered += 1  # the table needs strictly increasing stamps
-                continue
-            command = reader.commands.at(cloud.stamp_ns) if len(reader.commands) else None
-            rows.append({
-                "frame": name, "stamp_ns": cloud.stamp_ns,
-                "pose": (float(planar[0, 3]), float(planar[1, 3]), _yaw(planar)),
-                "command": command, "full": cloud.world_pose, "cloud_frame": cloud.frame_id,
-            })
+        try:
+            for msg in reader.messages():
+                cloud = msg.cloud
+                name = f"{written:06d}.pcd"
+                write_pcd(out_dir / name, cloud, encoding)
+                written += 1
+                if cloud.world_pose is None:
+                    continue
+                base = None
+                if base_frame in reader.transforms.frames():
+                    world = world_frame or reader.transforms.root(cloud.frame_id)
+                    base = reader.transforms.lookup(world, base_frame, cloud.stamp_ns, reader.tf_tolerance_ns)
+                planar = cloud.world_pose if base is None else base
+                if rows and cloud.stamp_ns <= rows[-1]["stamp_ns"]:
+                    unordered += 1  # the table needs strictly increasing stamps
+                    continue
+                command = reader.commands.at(cloud.stamp_ns) if len(reader.commands) else None
+                rows.append({
+                    "frame": name, "stamp_ns": cloud.stamp_ns,
+                    "pose": (float(planar[0, 3]), float(planar[1, 3]), _yaw(planar)),
+                    "command": command, "full": cloud.world_pose, "cloud_frame": cloud.frame_id,
+                })
+        except BaseException:
+            if not written:
+                _remove_empty(created)
+            raise
         if rows:
             table = PosesTable(
                 frames=[r["frame"] for r in rows],
@@ -146,6 +154,15 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         "frames_without_pose": written - len(rows),
         "skipped": [{"topic": s.topic, "index": s.index, "reason": s.reason} for s in reader.skipped],
     })
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` (deepest first) while they are empty; stop at the first that is not."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def _full_pose_columns(rows: list[dict[str, Any]]) -> dict[str, list[str | float]]:

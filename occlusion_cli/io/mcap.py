@@ -1184,8 +1184,11 @@ class MCAPReader:
                 self._bad_pose(_Bad(ch.topic, raw.index, f"undecodable {schema.name}: {exc}"))
 
     def _bad_pose(self, bad: _Bad) -> None:
-        # Pose problems never stop cloud reading: clouds then simply lack world_pose.
-        log.warning("%s: pose data: %s", self.path, bad.describe())
+        # Pose problems never stop cloud reading: clouds then simply lack world_pose. Debug
+        # level: damage to the file (a truncated tail, a corrupt chunk) usually stops the cloud
+        # pass too, which then raises the same text; messages() warns once at the end of a
+        # stream that survived them.
+        log.debug("%s: pose data: %s", self.path, bad.describe())
         self.pose_problems.append(SkippedMessage(bad.topic, bad.index, bad.reason))
 
     def _add_pose_message(self, kind: str, topic: str, msg: Any, log_time_ns: int) -> None:
@@ -1276,6 +1279,14 @@ class MCAPReader:
             missing = [t for t in self.topics if t not in seen_topics]
             if missing:
                 raise MCAPError(self.path, f"no messages on topic {', '.join(missing)}")
+        # The same damage met by both passes (skip_bad) was already logged as skipped.
+        logged = {s.reason.rsplit(": ", 1)[-1] for s in self.skipped}
+        unlogged = [p for p in self.pose_problems if p.reason.rsplit(": ", 1)[-1] not in logged]
+        if unlogged:
+            first = unlogged[0]
+            log.warning("%s: %d pose message(s) or chunk(s) unusable, clouds may lack world_pose; "
+                        "first: %s", self.path, len(unlogged),
+                        _Bad(first.topic, first.index, first.reason).describe())
 
     def __iter__(self) -> Iterator[PointCloud]:
         for m in self.messages():

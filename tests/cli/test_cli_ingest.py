@@ -271,3 +271,16 @@ def test_recording_without_clouds_is_refused(tmp_path: Path) -> None:
     code, _, stderr = _run("ingest", str(rec), "--out", str(tmp_path / "o"))
     assert code == 1 and "no point-cloud topic" in stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_failure_before_the_first_frame_leaves_no_folder_it_made(tmp_path: Path) -> None:
+    rec = tmp_path / "bad.mcap"
+    _recording(rec, clouds=2, bad=0)  # the very first cloud is undecodable
+    out = tmp_path / "new" / "deeper" / "out"
+    code, _, stderr = _run("ingest", str(rec), "--out", str(out))
+    assert code == 1 and "/points message #0" in stderr
+    assert not (tmp_path / "new").exists()  # out and the parents this run created are gone
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    code, _, _ = _run("ingest", str(rec), "--out", str(mine))
+    assert code == 1 and mine.is_dir()  # a folder the user had is kept

@@ -312,9 +312,7 @@ CASES: dict[str, Case] = {
     "ingest-dir": case("ingest {dir} --out {out}", 2, ["{dir}"]),
     "ingest-pcd-as-recording": case("ingest {frame} --out {out}", 1, ["{frame}", "MCAP"]),
     "ingest-text-mcap": case("ingest {text_mcap} --out {out}", 1, ["{text_mcap}", "MCAP"]),
-    "ingest-truncated": case("ingest {truncated_mcap} --out {out}", 1, ["{truncated_mcap}", "truncated"],
-                             bug="ingest creates --out before reading the first message: a truncated "
-                             "MCAP leaves an empty --out folder behind"),
+    "ingest-truncated": case("ingest {truncated_mcap} --out {out}", 1, ["{truncated_mcap}", "truncated"]),
     "ingest-out-is-file": case("ingest {mcap} --out {file}", 2, ["{file}"], ()),
     "ingest-out-under-file": case("ingest {mcap} --out {under_file}", 1, ["{under_file}"], ()),
     "ingest-unknown-topic": case("ingest {mcap} --out {out} --topic /camera/points", 1,
@@ -560,8 +558,6 @@ def test_text_pcd_real_process(ws, tmp_path):
     assert len(proc.stderr.splitlines()) == 1, proc.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="a truncated MCAP prints the problem twice: io/mcap.py logs "
-                   "'WARNING ... pose data: ... truncated' and then raises the same text as the error")
 def test_ingest_truncated_mcap_is_one_line_real_process(ws, tmp_path):
     proc = run_process(["ingest", ws["truncated_mcap"], "--out", tmp_path / "out"], tmp_path)
     assert_clean_failure(proc.returncode, proc.stderr, (1,), [str(ws["truncated_mcap"]), "truncated"])

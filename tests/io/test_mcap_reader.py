@@ -579,6 +579,55 @@ def test_corrupt_chunk_names_topic_and_index_and_can_be_skipped(tmp_path: Path) 
     assert [(s.topic, s.index) for s in reader.skipped] == [("/points", 2)]
 
 
+def test_truncated_file_logs_its_pose_problem_below_warning(tmp_path: Path, caplog) -> None:
+    """The pose pass meets the truncation first: it records it (pose_problems) at debug level,
+    and the cloud pass raises it; a user sees the problem once, as the error."""
+    import logging
+
+    path = tmp_path / "posed.mcap"
+    _posed_run(path)
+    cut = tmp_path / "cut.mcap"
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        chunk = make_reader(fh).get_summary().chunk_indexes[0]
+    cut.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])  # inside a chunk
+    reader = MCAPReader(cut)
+    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io.mcap"), pytest.raises(MCAPError, match="truncated"):
+        list(reader)
+    assert len(reader.pose_problems) == 1 and "truncated" in reader.pose_problems[0].reason
+    assert [r.levelno for r in caplog.records if "pose data" in r.getMessage()] == [logging.DEBUG]
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_unusable_pose_message_is_warned_once_after_the_clouds(tmp_path: Path, caplog) -> None:
+    """A garbage /tf message costs a pose, not the run: the clouds all stream, then one WARNING
+    names the topic and message index."""
+    import logging
+
+    from mcap_ros2.writer import Writer
+
+    pts, inten = _cloud_data(3)
+    path = tmp_path / "bad_tf.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        pc_schema = w.register_msgdef("sensor_msgs/msg/PointCloud2", PC2_MSGDEF)
+        tf_schema = w.register_msgdef("tf2_msgs/msg/TFMessage", TF_MSGDEF)
+        w.write_message("/tf", tf_schema, {"transforms": [_tf(1, "map", "cam", (1.0, 0.0, 0.0), 0.0)]}, log_time=1)
+        # message #1 of /tf: two bytes, not a CDR TFMessage (the writer's own channel id)
+        w._writer.add_message(channel_id=w._channel_ids["/tf"], log_time=2, publish_time=2, data=b"\x00\x01")
+        for t in (3, 4):
+            w.write_message("/points", pc_schema, _pc2(t, "cam", _xyzi_blob(pts, inten), len(pts)), log_time=t)
+        w.finish()
+    reader = MCAPReader(path, tf_tolerance_ns=10)
+    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io.mcap"):
+        clouds = list(reader)
+    assert len(clouds) == 2
+    assert [(p.topic, p.index) for p in reader.pose_problems] == [("/tf", 1)]
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 1 and "/tf message #1" in warnings[0], warnings
+
+
 def test_unknown_schema_and_unknown_topic(tmp_path: Path) -> None:
     from mcap.writer import Writer
 
