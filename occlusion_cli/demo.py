@@ -89,12 +89,13 @@ def run_demo(
     Writes ``train/`` (training views), ``model.npz``, ``run/`` (the simulated recording),
     ``per_frame.csv``, ``summary.json`` and ``figures/*.png``.
     """
-    from occlusion_cli.features.covariance import DescriptorConfig, describe
+    from occlusion_cli.features.covariance import DescriptorConfig
     from occlusion_cli.io.frames import open_frames
     from occlusion_cli.learn.dataset import load_segment_folders
     from occlusion_cli.learn.estimator import LogEuclideanSVC
-    from occlusion_cli.learn.modelfile import save_model, training_set_sha256
-    from occlusion_cli.segment import SegmentParams, segment_cloud
+    from occlusion_cli.learn.modelfile import load_model, save_model, training_set_sha256
+    from occlusion_cli.pipeline import classify_frame
+    from occlusion_cli.segment import SegmentParams
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
 
     settings = settings or DemoSettings()
@@ -120,7 +121,8 @@ def run_demo(
         raise DatasetError(out / "train", f"cannot train on the simulated views: {exc}") from None
     save_model(out / "model.npz", model, config, training_set_sha256(table.vectors, table.classes),
                class_counts=table.class_counts())
-    classes = [str(c) for c in model.classes_]
+    trained = load_model(out / "model.npz")  # classify through the model file, as a user would
+    classes = [str(c) for c in trained.estimator.classes_]
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -151,19 +153,15 @@ def run_demo(
             if aim_frame is None and row["status"] == "ok":
                 aim_frame = _aim_figure_data(cloud, row)
             truth = cloud.field("label").astype(np.int64)
-            seg = segment_cloud(cloud, seg_params)
-            ids, vectors = describe(cloud, seg.labels, config, normal_support=seg.kept, skip_small=True)
-            proba = model.predict_proba(vectors) if len(ids) else np.zeros((0, len(classes)))
-            predicted = model.predict(vectors) if len(ids) else np.array([], dtype=str)
+            found = classify_frame(cloud, trained, seg_params)
+            seg = found.segmentation
             visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
             correct = 0
             named: set[int] = set()
             segmented: set[int] = set()  # objects with a segment in this frame (several count once)
-            point_class = np.full(len(cloud), -1, dtype=np.int32)
-            for seg_id, p, cls in zip(ids, proba, predicted, strict=True):
-                members = seg.labels == seg_id
-                owner, purity = _majority(truth[members])
-                point_class[members] = classes.index(str(cls))
+            point_class = found.point_classes()
+            for seg_id, p, cls in zip(found.ids, found.probabilities, found.labels, strict=True):
+                owner, purity = _majority(truth[seg.labels == seg_id])
                 if owner is None or purity < MIN_PURITY:
                     continue  # floor remnant or a merge of several objects: wrong whatever it says
                 if str(cls) == instances[owner]:
@@ -180,7 +178,7 @@ def run_demo(
             bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
             bearing0 = bearing if bearing0 is None else bearing0
             frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
-                                     len(visible), len(ids), correct, len(named)))
+                                     len(visible), len(found.ids), correct, len(named)))
             if not views or len(named) > views["best"]["named"]:
                 truth_class = np.full(len(cloud), -1, dtype=np.int32)
                 for i, name in instances.items():
