@@ -10,11 +10,14 @@ settings and its C and gamma, or re-runs the grid search inside every training p
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
 from occlusion_cli.cli.options import check_writable
+
+log = logging.getLogger(__name__)
 
 
 @click.command("evaluate")
@@ -52,6 +55,10 @@ def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: i
     try:
         if protocol == "held-out":
             report = evaluate_model(est, table)
+            if report["unknown_classes"]:
+                log.warning("%s: classes %s are not among the model's classes %s: their views count as "
+                            "errors (the wrong DATASET or MODEL?)", dataset,
+                            ", ".join(report["unknown_classes"]), ", ".join(map(str, trained.classes)))
         else:
             report = cross_validate(
                 table, "group" if protocol == "group" else "kfold", k=k,

@@ -131,11 +131,18 @@ def cross_validate(
 
 
 def evaluate_model(model: LogEuclideanSVC, table: DescriptorTable) -> dict[str, Any]:
-    """Metrics of a trained ``model`` on a held-out ``table`` (vectors must match the model)."""
+    """Metrics of a trained ``model`` on a held-out ``table`` (vectors must match the model).
+
+    ``unknown_classes`` in the report lists the table's classes the model was never trained on
+    (sorted): their segments can only be misclassified, and a non-empty list usually means the
+    wrong dataset (or model) was given.
+    """
     predicted = model.predict(table.vectors).astype(str)
-    classes = sorted(set(model.classes_.astype(str).tolist()) | set(table.classes.astype(str).tolist()))
-    report = classification_metrics(table.classes.astype(str), predicted, classes)
+    known = set(model.classes_.astype(str).tolist())
+    present = set(table.classes.astype(str).tolist())
+    report = classification_metrics(table.classes.astype(str), predicted, sorted(known | present))
     report["protocol"] = "held-out"
+    report["unknown_classes"] = sorted(present - known)
     report["predictions"] = _predictions(table, predicted)
     return report
 

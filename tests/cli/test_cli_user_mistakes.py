@@ -608,9 +608,6 @@ def test_classify_mcap_is_not_left_when_a_frame_fails(ws, tmp_path):
     assert not mcap.exists() and not list(tmp_path.glob(".results.mcap*"))
 
 
-@pytest.mark.xfail(strict=True, reason="evaluate on a dataset whose classes the model was never "
-                   "trained on (here 'mug') exits 0 without a word: accuracy 0 and the class only appears "
-                   "in the JSON; a wrong DATASET should at least give a warning naming the class")
 def test_evaluate_on_classes_the_model_does_not_know_warns(ws, tmp_path):
     dataset = tmp_path / "other"
     for view in ("v0", "v1"):

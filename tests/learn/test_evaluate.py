@@ -11,6 +11,7 @@ from occlusion_cli.learn.dataset import DescriptorTable, load_dataset
 from occlusion_cli.learn.evaluate import (
     classification_metrics,
     cross_validate,
+    evaluate_model,
     write_confusion_csv,
     write_confusion_png,
 )
@@ -45,6 +46,22 @@ def leaky_table(seed: int = 0) -> DescriptorTable:
     n = len(vecs)
     return DescriptorTable(np.asarray(vecs), np.asarray(classes), np.asarray(groups),
                            np.array([f"s{i}" for i in range(n)]), np.array(["mem"] * n))
+
+
+def test_held_out_lists_the_classes_the_model_never_saw():
+    """A model of even/odd scored on a table where a third of the segments are 'mug': 'mug' is
+    reported as unknown, its segments are all errors, and the known classes are not listed."""
+    from occlusion_cli.learn.estimator import LogEuclideanSVC
+
+    table = leaky_table()
+    model = LogEuclideanSVC(C=100.0, gamma=1.0, probability=False).fit(table.vectors, table.classes)
+    classes = table.classes.copy().astype("<U4")
+    classes[::3] = "mug"
+    other = DescriptorTable(table.vectors, classes, table.groups, table.instances, table.sources)
+    report = evaluate_model(model, other)
+    assert report["unknown_classes"] == ["mug"]
+    assert report["per_class"]["mug"]["recall"] == 0.0
+    assert evaluate_model(model, table)["unknown_classes"] == []
 
 
 def test_grouped_protocol_exposes_what_kfold_hides(tmp_path):
