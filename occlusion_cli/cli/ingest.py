@@ -92,6 +92,9 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     with reader:
         start_ns = parse_time(start, reader.start_time_ns, "--start")
         end_ns = parse_time(end, reader.start_time_ns, "--end")
+        if start_ns is not None and end_ns is not None and start_ns >= end_ns:
+            # [start, end) would be empty: an exit 0 with no frames would hide the mistake.
+            raise click.UsageError(f"--start {start} must be before --end {end}")
         reader.start_ns, reader.end_ns = start_ns, end_ns
         try:
             chosen = reader.use_single_cloud_topic()

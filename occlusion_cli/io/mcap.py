@@ -1066,7 +1066,8 @@ class MCAPReader:
             raise ValueError(f"every must be >= 1, got {every}")
         self.path = Path(path)
         self.topics = None if topics is None else list(topics)
-        self.types = None if types is None else {normalize_type(t) for t in types}
+        self._types_asked = [] if types is None else list(types)  # as spelled, for messages
+        self.types = None if types is None else {normalize_type(t) for t in self._types_asked}
         self.start_ns, self.end_ns, self.every = start_ns, end_ns, every
         self.skip_bad = skip_bad
         self.world_frame = world_frame
@@ -1130,6 +1131,14 @@ class MCAPReader:
             return []
         return sorted({c.topic for c in s.channels.values() if self._selected(c, s.schemas.get(c.schema_id))})
 
+    def _types_present(self) -> list[str]:
+        """Message types of the summary's channels (normalised), sorted."""
+        s = self._file.summary
+        if s is None:
+            return []
+        return sorted({normalize_type(sc.name) for c in s.channels.values()
+                       if (sc := s.schemas.get(c.schema_id)) is not None})
+
     def use_single_cloud_topic(self) -> str | None:
         """Restrict reading to the one selected point-cloud topic and return it.
 
@@ -1141,6 +1150,9 @@ class MCAPReader:
         if len(topics) > 1:
             raise SeveralCloudTopicsError(self.path, topics)
         if not topics:
+            if self.has_summary and self.types is not None:
+                raise MCAPError(self.path, f"has no topic of type {', '.join(self._types_asked)} "
+                                f"(types: {', '.join(self._types_present()) or 'none'})")
             if self.has_summary:
                 raise MCAPError(self.path, "has no point-cloud topic (see `occlude info`)")
             return None

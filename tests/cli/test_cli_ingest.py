@@ -284,3 +284,16 @@ def test_failure_before_the_first_frame_leaves_no_folder_it_made(tmp_path: Path)
     mine.mkdir()
     code, _, _ = _run("ingest", str(rec), "--out", str(mine))
     assert code == 1 and mine.is_dir()  # a folder the user had is kept
+
+
+def test_empty_window_and_absent_type_are_refused_before_any_work(tmp_path: Path) -> None:
+    rec = tmp_path / "run.mcap"
+    _recording(rec, clouds=2)
+    out = tmp_path / "o"
+    # [2 s, 2 s) is empty, whatever the units: ns and seconds from the start mixed
+    result = CliRunner().invoke(cli, ["ingest", str(rec), "--out", str(out), "--start", "2s", "--end", str(2 * S)])
+    assert result.exit_code == 2 and "--start 2s must be before --end" in result.stderr
+    code, _, stderr = _run("ingest", str(rec), "--out", str(out), "--type", "sensor_msgs/msg/PointCloud")
+    assert code == 1 and "no topic of type sensor_msgs/msg/PointCloud" in stderr
+    assert "sensor_msgs/PointCloud2" in stderr  # the types the file has
+    assert not out.exists()

@@ -318,9 +318,7 @@ CASES: dict[str, Case] = {
     "ingest-unknown-topic": case("ingest {mcap} --out {out} --topic /camera/points", 1,
                                  ["{mcap}", "/camera/points"]),
     "ingest-bad-start": case("ingest {mcap} --out {out} --start soon", 2, ["--start", "soon"]),
-    "ingest-start-after-end": case("ingest {mcap} --out {out} --start 5s --end 1s", 2, ["--start", "--end"],
-                                   bug="ingest --start after --end exits 0 with 0 frames and an empty --out "
-                                   "folder; it should be a usage error"),
+    "ingest-start-after-end": case("ingest {mcap} --out {out} --start 5s --end 1s", 2, ["--start", "--end"]),
     "ingest-every-zero": case("ingest {mcap} --out {out} --every 0", 2, ["--every"]),
     "ingest-tf-tolerance-negative": case("ingest {mcap} --out {out} --tf-tolerance-ms -1", 2,
                                          ["--tf-tolerance-ms"]),
