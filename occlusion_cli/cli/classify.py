@@ -7,6 +7,10 @@ centroid, class, probability of that class, probabilities of all classes) and wr
 ``<name>.classified.pcd`` with every input field plus int32 ``cluster`` (-1 = none) and int32
 ``class`` (index into the model's classes, listed in the JSON; -1 = not classified). With
 ``--mcap FILE`` the same results go to one MCAP that Foxglove opens as it is (docs/mcap.md).
+
+Every FRAME's PCD header is checked before the first output is written, so a broken later
+frame leaves nothing behind (the MCAP is never left by a failed run); data that is damaged
+past a valid header stops the command at that frame, after the earlier frames' outputs.
 """
 
 from __future__ import annotations
@@ -17,7 +21,12 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import check_writable, outputs_per_input, segment_options
+from occlusion_cli.cli.options import (
+    check_pcd_inputs,
+    check_writable,
+    outputs_per_input,
+    segment_options,
+)
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -47,6 +56,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
     outputs = outputs_per_input(files, out_dir, ".classified.pcd", overwrite)
     if mcap_path is not None:
         check_writable(mcap_path, overwrite)
+    check_pcd_inputs(files)
     trained = load_model(model_path)
     classes = [str(c) for c in trained.estimator.classes_.tolist()]
     frames = []

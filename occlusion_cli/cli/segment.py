@@ -4,6 +4,10 @@ Writes one labeled PCD per input (every input field kept, plus an int32 ``cluste
 -1 = in no cluster) and prints a JSON summary on stdout: per file the clusters (point count,
 centroid, bounding box), stage counts and timings, and, with ``--truth-field``, scores against
 the ground truth per file and over all files.
+
+Every input's PCD header is checked before the first output is written, so a broken later
+frame leaves nothing behind; data that is damaged past a valid header stops the command at
+that frame, after the earlier frames' outputs are written.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import outputs_per_input, segment_options
+from occlusion_cli.cli.options import check_pcd_inputs, outputs_per_input, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -80,6 +84,7 @@ def segment(
             raise click.BadParameter(str(exc), param_hint="--background") from None
 
     outputs = outputs_per_input(files, out_dir, ".clusters.pcd", overwrite)
+    check_pcd_inputs(files)
 
     results: list[dict[str, Any]] = []
     reports = []

@@ -574,9 +574,6 @@ def test_info_truncated_mcap_says_so_on_stderr_real_process(ws, tmp_path):
 # --------------------------------------------------------------------------- outputs of failed runs
 
 
-@pytest.mark.xfail(strict=True, reason="a bad later FRAME stops segment / classify after the earlier frames' "
-                   "outputs are written; the same command, rerun once the frame is fixed, then refuses "
-                   "('... exists (use --overwrite ...)'). Read or check every input before writing")
 @pytest.mark.parametrize("command", ["segment", "classify"])
 def test_rerun_after_fixing_a_bad_frame_succeeds(command, ws, tmp_path):
     good, bad = tmp_path / "a.pcd", tmp_path / "b.pcd"
