@@ -182,16 +182,24 @@ def info(ctx: click.Context, files: tuple[Path, ...], as_table: bool) -> None:
     topics the fields and size of the first message.
 
     JSON (a list, one object per file) on stdout. An unreadable file gives one line on
-    stderr; the others are still described, and the exit code is 1.
+    stderr; the others are still described, and the exit code is 1. A file read only in part
+    (a truncated or corrupt MCAP: its record's "problems") is described as far as it reads,
+    with one warning line per problem on stderr, and the exit code is 1 too.
     """
     records: list[dict[str, Any]] = []
     failed = 0
     for path in files:
         try:
-            records.append(describe(path))
+            record = describe(path)
         except OccludeError as exc:
             failed += 1
             click.echo(f"Error: {exc}", err=True)
+            continue
+        records.append(record)
+        # A damaged file is a failure too, even though part of it could be described.
+        for problem in record.get("problems", []):
+            log.warning("%s: %s", path, problem)
+        failed += bool(record.get("problems"))
     if as_table:
         if records:
             click.echo("\n\n".join(f"{r['path']}\n{render_table(r)}" for r in records))

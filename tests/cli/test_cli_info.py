@@ -158,3 +158,34 @@ def test_subprocess_failure_has_no_traceback(tmp_path):
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "trunc.pcd" in lines[0] and "truncated" in lines[0]
+
+
+def test_truncated_mcap_is_described_warned_about_and_exit_1(tmp_path, caplog):
+    """Like an unreadable file among good ones: the readable part is still described (JSON on
+    stdout, with its "problems"), each problem is a warning line on stderr, exit code 1."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    full = tmp_path / "full.mcap"
+    with open(full, "wb") as fh:
+        w = Writer(fh, chunk_size=1, compression=CompressionType.NONE)  # one message per chunk
+        w.start()
+        cid = w.register_channel("/log", "json", 0)
+        for t in range(5):
+            w.add_message(cid, log_time=t, publish_time=t, data=b'{"k": %d}' % t)
+        w.finish()
+    with open(full, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[: chunks[2].chunk_start_offset + 12])  # inside the third chunk
+    good = tmp_path / "good.pcd"
+    write_pcd(good, _known_cloud())
+    with caplog.at_level("WARNING", logger="occlusion_cli.cli.info"):
+        result = _invoke(str(cut), str(good))
+    assert result.exit_code == 1
+    damaged, described = json.loads(result.stdout)
+    assert damaged["messages"] == 2 and described["path"] == str(good)
+    (problem,) = damaged["problems"]
+    assert "truncated" in problem and "/log message #1" in problem
+    warnings = [r.getMessage() for r in caplog.records if r.name == "occlusion_cli.cli.info"]
+    assert warnings == [f"{cut}: {problem}"]

@@ -563,12 +563,12 @@ def test_ingest_truncated_mcap_is_one_line_real_process(ws, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.xfail(strict=True, reason="info on a truncated MCAP exits 0 with nothing on stderr: the "
-                   "truncation is only in the JSON 'problems' list (0 messages readable)")
 def test_info_truncated_mcap_says_so_on_stderr_real_process(ws, tmp_path):
     proc = run_process(["info", ws["truncated_mcap"]], tmp_path)
     assert "Traceback" not in proc.stderr
     assert str(ws["truncated_mcap"]) in proc.stderr and "truncated" in proc.stderr, proc.stderr
+    assert proc.returncode == 1  # a damaged file fails, as an unreadable one among several does
+    assert [r["path"] for r in json.loads(proc.stdout)] == [str(ws["truncated_mcap"])]  # still described
 
 
 # --------------------------------------------------------------------------- outputs of failed runs
