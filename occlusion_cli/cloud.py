@@ -126,12 +126,26 @@ class PointCloud:
         return np.all(np.isfinite(self.points), axis=1)
 
     def field(self, name: str) -> np.ndarray:
-        """The per-point field ``name``; :class:`MissingFieldError` naming what exists if absent."""
+        """The per-point field ``name`` from :attr:`fields`; :class:`MissingFieldError` naming
+        what exists if absent. The coordinates, colour and normals are not such fields (they
+        are :attr:`points`, :attr:`colors` and :attr:`normals`): asking for one by its PCD name
+        (``x``, ``rgb``, ``normal_x`` ...) says so, rather than 'no field' while listing it."""
         try:
             return self.fields[name]
         except KeyError:
-            have = ", ".join(self.field_names()) or "none"
-            raise MissingFieldError(f"the cloud has no field {name!r} (fields: {have})") from None
+            pass
+        kept_apart = {axis: "a coordinate (points)" for axis in "xyz"}
+        if self.colors is not None:
+            kept_apart.update(rgb="the colour (colors, r g b per point)", rgba="the colour (colors)")
+        if self.normals is not None:
+            kept_apart.update({f"normal_{axis}": "a normal component (normals)" for axis in "xyz"})
+        if name in kept_apart:
+            others = ", ".join(self.fields) or "none"
+            raise MissingFieldError(
+                f"{name!r} is {kept_apart[name]}, not a separate per-point field such as a label "
+                f"(the cloud's other fields: {others})")
+        have = ", ".join(self.field_names()) or "none"
+        raise MissingFieldError(f"the cloud has no field {name!r} (fields: {have})")
 
     def field_names(self) -> list[str]:
         """All per-point field names, in the PCD spelling (x y z, rgb, normal_*, then others)."""

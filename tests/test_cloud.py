@@ -36,3 +36,17 @@ def test_missing_field_names_what_exists():
     cloud = PointCloud(np.zeros((2, 3)), fields={"intensity": np.zeros(2)})
     with pytest.raises(MissingFieldError, match="intensity"):
         cloud.field("label")
+
+
+def test_colour_coordinates_and_normals_are_not_called_missing_fields():
+    """rgb, x and normal_x are listed among a cloud's PCD fields but kept outside ``fields``:
+    asking for one says what it is instead of 'no field' next to a list that contains it."""
+    cloud = PointCloud(np.zeros((2, 3)), colors=np.zeros((2, 3), np.uint8), normals=np.ones((2, 3)),
+                       fields={"intensity": np.zeros(2)})
+    for name, what in (("rgb", "colour"), ("x", "coordinate"), ("normal_x", "normal")):
+        with pytest.raises(MissingFieldError) as info:
+            cloud.field(name)
+        assert what in str(info.value) and "no field" not in str(info.value)
+        assert "intensity" in str(info.value)
+    with pytest.raises(MissingFieldError, match="no field 'rgb'"):  # a colourless cloud has none
+        PointCloud(np.zeros((2, 3))).field("rgb")

@@ -97,7 +97,7 @@ def segment(
             try:
                 truth = cloud.field(truth_field)
             except MissingFieldError as exc:
-                raise InputError(source, str(exc)) from None
+                raise InputError(source, f"--truth-field {truth_field}: {exc}") from None
             if truth.ndim != 1:
                 raise InputError(source, f"truth field {truth_field!r} has COUNT > 1")
             if truth.dtype.kind == "f":

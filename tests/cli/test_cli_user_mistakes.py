@@ -417,9 +417,6 @@ def test_mistake_gives_one_clear_line(mistake: Case, ws, tmp_path):
         assert not target.exists(), f"{target} left behind: {sorted(target.rglob('*')) if target.is_dir() else ''}"
 
 
-@pytest.mark.xfail(strict=True, reason="--truth-field rgb says \"the cloud has no field 'rgb' (fields: "
-                   "x, y, z, rgb)\": the listed fields contradict the message (rgb is the colour, kept "
-                   "outside PointCloud.fields)")
 def test_segment_truth_field_rgb_message_does_not_contradict_itself(ws, tmp_path):
     result = invoke(["segment", ws["frame"], "--out", tmp_path / "out", "--truth-field", "rgb"])
     line = assert_clean_failure(result.exit_code, result.stderr, (1, 2), [str(ws["frame"]), "rgb"],
