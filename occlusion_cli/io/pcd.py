@@ -308,7 +308,31 @@ def read_pcd_header(path: str | os.PathLike[str]) -> PCDHeader:
     p, handle, size = _open(path)
     with handle:
         prefix = handle.read(MAX_HEADER_BYTES)
-    return _parse_header(p, prefix, size)
+    header = _parse_header(p, prefix, size)
+    _check_data_length(p, header, size - header.header_length)
+    return header
+
+
+def _check_data_length(path: Path, header: PCDHeader, available: int) -> None:
+    """PCDError when the binary data the header announces cannot fit in the ``available``
+    bytes after it (a truncated file), checked before anything is allocated or read."""
+    if header.encoding == "binary":
+        needed = header.points * header.point_step
+        if needed > available:
+            raise PCDError(
+                path,
+                f"truncated data: {header.points} points of {header.point_step} bytes need "
+                f"{needed} bytes, the file has {available} after the header",
+            )
+    elif header.encoding == "binary_compressed":
+        if available < 8:
+            raise PCDError(path, "truncated data: binary_compressed file ends before its size words")
+        if header.compressed_size is not None and header.compressed_size > available - 8:
+            raise PCDError(
+                path,
+                f"truncated data: {header.compressed_size} compressed bytes announced, the file has "
+                f"{available - 8} after the header",
+            )
 
 
 # --------------------------------------------------------------------------- reading
@@ -327,8 +351,9 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
         header = _parse_header(p, prefix, size)
         handle.seek(header.header_length)
         available = size - header.header_length
+        _check_data_length(p, header, available)
         if header.encoding == "binary":
-            columns = _read_binary(p, header, handle, available)
+            columns = _read_binary(p, header, handle)
         elif header.encoding == "binary_compressed":
             columns = _read_compressed(p, header, handle, available)
         else:
@@ -343,18 +368,9 @@ def _read_exact(path: Path, handle: BinaryIO, n: int, what: str) -> bytes:
     return data
 
 
-def _read_binary(
-    path: Path, header: PCDHeader, handle: BinaryIO, available: int
-) -> dict[str, np.ndarray]:
+def _read_binary(path: Path, header: PCDHeader, handle: BinaryIO) -> dict[str, np.ndarray]:
     n = header.points
-    needed = n * header.point_step
-    if needed > available:
-        raise PCDError(
-            path,
-            f"truncated data: {n} points of {header.point_step} bytes need {needed} bytes, "
-            f"the file has {available} after the header",
-        )
-    raw = _read_exact(path, handle, needed, "binary data")
+    raw = _read_exact(path, handle, n * header.point_step, "binary data")  # length checked already
     record = np.dtype(
         {
             "names": [f"f{i}" for i in range(len(header.fields))],
@@ -382,8 +398,6 @@ def _read_compressed(
     path: Path, header: PCDHeader, handle: BinaryIO, available: int
 ) -> dict[str, np.ndarray]:
     n = header.points
-    if available < 8:
-        raise PCDError(path, "truncated data: binary_compressed file ends before its size words")
     compressed_size, uncompressed_size = (
         int(v) for v in np.frombuffer(_read_exact(path, handle, 8, "size words"), "<u4")
     )

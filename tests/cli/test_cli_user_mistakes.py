@@ -331,9 +331,7 @@ CASES: dict[str, Case] = {
     "replay-text-file": case("replay-trajectory {file}", 1, ["{file}"], ()),
     "replay-text-mcap": case("replay-trajectory {text_mcap}", 1, ["{text_mcap}", "MCAP"], ()),
     "replay-truncated-mcap": case("replay-trajectory {truncated_mcap}", 1, ["{truncated_mcap}", "truncated"],
-                                  (), bug="replay-trajectory on a truncated MCAP blames the tf tree "
-                                  "('no robot poses: the tf tree has no frame base_link ... choose one "
-                                  "with --base-frame'); the truncation is only in a WARNING line"),
+                                  ()),
     "replay-poses-missing": case("replay-trajectory {run} --poses nope.csv", 1, ["nope.csv"], ()),
     "replay-band-zero": case("replay-trajectory {run} --band 0", 2, ["--band"], ()),
     "replay-max-range-zero": case("replay-trajectory {run} --max-range 0", 2, ["--max-range"], ()),
@@ -349,8 +347,7 @@ CASES: dict[str, Case] = {
     "replay-frames-negative": case("replay-trajectory {run} --frames -1", 2, ["--frames"], ()),
     "replay-frames-text": case("replay-trajectory {run} --frames first", 2, ["--frames"], ()),
     "replay-frames-out-of-range": case("replay-trajectory {run} --frames 99 --figures {out}", 2,
-                                       ["--frames", "99"], bug="replay-trajectory creates the --figures "
-                                       "folder before it checks --frames: an empty folder is left"),
+                                       ["--frames", "99"]),
     "replay-table-is-dir": case("replay-trajectory {run} --table {dir}", 2, ["{dir}"], ()),
     "replay-table-under-file": case("replay-trajectory {run} --table {under_file}/t.csv", 1, ["{file}"], ()),
     "replay-figures-is-file": case("replay-trajectory {run} --figures {file}", 2, ["{file}"], ()),
@@ -641,10 +638,6 @@ def _tiny_demo_recipes(tmp_path: Path, instances: int, width: int, height: int) 
     return folder  # no paper6.toml: the run recipe is missing
 
 
-@pytest.mark.xfail(strict=True, reason="demo checks its run recipe (paper6.toml) only after simulating "
-                   "and training: a missing or broken one fails late and leaves OUT/train and "
-                   "OUT/model.npz, so the rerun needs --overwrite (occlusion_cli/demo.py: load both "
-                   "recipes first)")
 def test_demo_with_missing_run_recipe_leaves_nothing(tmp_path):
     recipes = _tiny_demo_recipes(tmp_path, instances=2, width=96, height=72)
     out = tmp_path / "out"
@@ -653,10 +646,6 @@ def test_demo_with_missing_run_recipe_leaves_nothing(tmp_path):
     assert not out.exists() or not any(out.iterdir()), sorted(out.rglob("*"))
 
 
-@pytest.mark.xfail(strict=True, reason="demo on a training recipe that yields one view of a class: "
-                   "ValueError 'probability calibration needs at least 2 samples of every class' from "
-                   "learn/estimator.py escapes as a traceback (demo.py does not turn it into a "
-                   "DatasetError as `train` does)")
 def test_demo_with_too_small_training_set_is_one_line(tmp_path):
     recipes = _tiny_demo_recipes(tmp_path, instances=1, width=64, height=48)
     result = invoke(["demo", "--out", tmp_path / "out", "--recipes", recipes])

@@ -675,3 +675,20 @@ def test_damaged_files_read_or_raise_pcd_error_never_crash(
         assert str(path) in str(exc)
     else:
         assert isinstance(cloud, PointCloud)
+
+
+@pytest.mark.parametrize("encoding", ["binary", "binary_compressed"])
+def test_header_check_finds_truncated_data_without_reading_it(tmp_path, encoding):
+    """read_pcd_header alone (what commands use to check every input before writing any
+    output) already refuses a file whose data was cut short."""
+    from occlusion_cli.io.pcd import read_pcd_header
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "cut.pcd"
+    write_pcd(path, PointCloud(rng.normal(size=(500, 3)).astype(np.float32)), encoding=encoding)
+    whole = path.read_bytes()
+    read_pcd_header(path)  # the intact file passes
+    path.write_bytes(whole[: len(whole) - 40])
+    with pytest.raises(PCDError, match="truncated data") as info:
+        read_pcd_header(path)
+    assert str(path) in str(info.value)
