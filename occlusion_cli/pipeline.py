@@ -2,8 +2,8 @@
 
 :func:`classify_frame` is the one place where a frame is segmented
 (:func:`occlusion_cli.segment.segment_cloud`), each segment is described by its covariance
-descriptor (:func:`occlusion_cli.features.covariance.describe`, with the model's own
-descriptor settings and normals estimated over the segmented cloud: in range, plane removed,
+descriptor (:func:`occlusion_cli.features.covariance.describe_segmentation`, with the model's
+own descriptor settings and normals estimated over the segmented cloud: in range, plane removed,
 as CORE), and the descriptors are classified with a trained model. Commands format its
 :class:`FrameClassification` their own way (``occlude batch`` as Parquet rows; ``occlude
 classify`` as JSON and PCD fields).
@@ -85,14 +85,14 @@ def classify_frame(cloud: PointCloud, model: Any, segment_params: SegmentParams 
     ``segment_params`` defaults to :class:`~occlusion_cli.segment.params.SegmentParams()`.
     Raises what segmentation and description raise for bad input (typed errors).
     """
-    from occlusion_cli.features.covariance import describe
+    from occlusion_cli.features.covariance import describe_segmentation
     from occlusion_cli.segment import segment_cloud
 
     start = time.perf_counter()
     estimator = model.estimator
     classes = tuple(str(c) for c in estimator.classes_.tolist())
     seg = segment_cloud(cloud, segment_params)
-    ids, vectors = describe(cloud, seg.labels, model.descriptor, normal_support=seg.kept, skip_small=True)
+    ids, vectors = describe_segmentation(cloud, seg, model.descriptor)
     calibrated = hasattr(estimator, "prob_a_")
     if len(ids):
         labels = np.array([str(v) for v in estimator.predict(vectors)], dtype=object)

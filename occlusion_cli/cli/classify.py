@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -28,6 +28,9 @@ from occlusion_cli.cli.options import (
     segment_options,
 )
 from occlusion_cli.segment.params import SegmentParams
+
+if TYPE_CHECKING:
+    from occlusion_cli.pipeline import FrameClassification
 
 log = logging.getLogger(__name__)
 
@@ -48,10 +51,13 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
     """Segment each FRAME and label every segment with MODEL's classes and probabilities."""
     import contextlib
 
+    import numpy as np
+
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.errors import DescriptorError, InputError, MissingFieldError
     from occlusion_cli.io.pcd import read_pcd, write_pcd
     from occlusion_cli.learn.modelfile import load_model
+    from occlusion_cli.pipeline import classify_frame
 
     outputs = outputs_per_input(files, out_dir, ".classified.pcd", overwrite)
     if mcap_path is not None:
@@ -70,9 +76,12 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
         for source, target in zip(files, outputs, strict=True):
             cloud = read_pcd(source)
             try:
-                frame, labels, class_of_point = classify_frame(cloud, trained, segment_params, classes)
+                found = classify_frame(cloud, trained, segment_params)
             except (MissingFieldError, DescriptorError) as exc:  # e.g. a colour model, a colourless frame
                 raise InputError(source, str(exc)) from None
+            frame = frame_record(found)
+            labels = found.segmentation.labels.astype(np.int32)
+            class_of_point = found.point_classes()
             if frame["unclassified_clusters"]:
                 log.warning("%s: clusters %s have too few valid points to describe", source,
                             frame["unclassified_clusters"])
@@ -88,40 +97,18 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
                **({"mcap": str(mcap_path)} if mcap_path else {})})
 
 
-def classify_frame(cloud: Any, trained: Any, segment_params: SegmentParams,
-                   classes: list[str]) -> tuple[dict[str, Any], Any, Any]:
-    """Segment, describe and classify one frame.
-
-    Returns the frame's JSON record (clusters, segments with class and probabilities, seconds),
-    the int32 cluster label per point (-1 = none) and the int32 class index per point (-1 =
-    not classified).
-    """
-    import time
-
-    import numpy as np
-
-    from occlusion_cli.features.covariance import describe_segmentation
-    from occlusion_cli.segment import segment_cloud
-
-    start = time.perf_counter()
-    est = trained.estimator
-    seg = segment_cloud(cloud, segment_params)
-    ids, vectors = describe_segmentation(cloud, seg, trained.descriptor)
+def frame_record(found: FrameClassification) -> dict[str, Any]:
+    """The JSON record of one classified frame: clusters, and per described segment its id,
+    point count, centroid, class and (for a calibrated model) the class probabilities."""
+    seg = found.segmentation
     segments = []
-    class_of_point = np.full(len(cloud), -1, dtype=np.int32)
-    if len(ids):
-        predicted = est.predict(vectors)
-        proba = est.predict_proba(vectors) if hasattr(est, "prob_a_") else None
-        for row, seg_id in enumerate(ids.tolist()):
-            info = seg.clusters[seg_id]
-            cls = str(predicted[row])
-            class_of_point[seg.labels == seg_id] = classes.index(cls)
-            entry = {"id": info.id, "n_points": info.point_count, "centroid_m": info.centroid, "class": cls}
-            if proba is not None:
-                entry["probability"] = float(proba[row, classes.index(cls)])
-                entry["probabilities"] = dict(zip(classes, proba[row].tolist(), strict=True))
-            segments.append(entry)
-    skipped = sorted(set(range(len(seg.clusters))) - set(ids.tolist()))
-    record = {"n_clusters": len(seg.clusters), "unclassified_clusters": skipped, "segments": segments,
-              "seconds": round(time.perf_counter() - start, 3)}
-    return record, seg.labels.astype(np.int32), class_of_point
+    for row, seg_id in enumerate(found.ids.tolist()):
+        info = seg.clusters[seg_id]
+        entry: dict[str, Any] = {"id": info.id, "n_points": info.point_count, "centroid_m": info.centroid,
+                                 "class": str(found.labels[row])}
+        if found.calibrated:
+            entry["probability"] = float(found.confidences[row])
+            entry["probabilities"] = dict(zip(found.classes, found.probabilities[row].tolist(), strict=True))
+        segments.append(entry)
+    return {"n_clusters": len(seg.clusters), "unclassified_clusters": found.skipped_ids,
+            "segments": segments, "seconds": round(found.seconds, 3)}
