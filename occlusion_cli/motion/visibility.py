@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from occlusion_cli import xtion
 from occlusion_cli.errors import MotionError
 from occlusion_cli.motion.frames import CameraMount, transform_points, world_to_camera
 
@@ -21,10 +22,10 @@ from occlusion_cli.motion.frames import CameraMount, transform_points, world_to_
 class FieldOfView:
     """Horizontal / vertical full angles (degrees) and depth range (metres) of the camera."""
 
-    h_fov_deg: float = 58.0
-    v_fov_deg: float = 45.0
-    min_range_m: float = 0.8
-    max_range_m: float = 3.5
+    h_fov_deg: float = xtion.H_FOV_DEG
+    v_fov_deg: float = xtion.V_FOV_DEG
+    min_range_m: float = xtion.MIN_RANGE_M
+    max_range_m: float = xtion.MAX_RANGE_M
 
     def __post_init__(self) -> None:
         if not (0 < self.h_fov_deg < 180 and 0 < self.v_fov_deg < 180):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from occlusion_cli import xtion
 from occlusion_cli.errors import ConfigError
 
 
@@ -36,8 +37,8 @@ class SegmentParams:
       voxel downsampling is on, so the same limits work with and without it.
     """
 
-    min_range_m: float = 0.8
-    max_range_m: float = 3.5
+    min_range_m: float = xtion.MIN_RANGE_M
+    max_range_m: float = xtion.MAX_RANGE_M
     voxel_m: float | None = None
     remove_plane: bool = True
     plane_distance_m: float = 0.015

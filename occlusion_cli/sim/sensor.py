@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from occlusion_cli import xtion
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
 
@@ -134,18 +135,18 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -
 class XtionSensor:
     """The sensor model's parameters (see module doc). Lengths in metres, angles in degrees."""
 
-    width: int = 640
-    height: int = 480
-    hfov_deg: float = 58.0
-    vfov_deg: float = 45.0
-    min_range_m: float = 0.8
-    max_range_m: float = 3.5
+    width: int = xtion.WIDTH_PX
+    height: int = xtion.HEIGHT_PX
+    hfov_deg: float = xtion.H_FOV_DEG
+    vfov_deg: float = xtion.V_FOV_DEG
+    min_range_m: float = xtion.MIN_RANGE_M
+    max_range_m: float = xtion.MAX_RANGE_M
     noise_a_m: float = 0.0012
     noise_b_per_m: float = 0.0019
     noise_z0_m: float = 0.4
     baseline_m: float = 0.075
     disparity_step_px: float = 0.125
-    native_width_px: int = 640
+    native_width_px: int = xtion.WIDTH_PX
     dropout: float = 0.003
     grazing_cos: float = 0.08
     color_noise: float = 3.0
