@@ -75,7 +75,6 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     """
     import numpy as np
 
-    from occlusion_cli.errors import InputError
     from occlusion_cli.io.atomic import make_output_dir
     from occlusion_cli.io.mcap import MCAPReader, SeveralCloudTopicsError
     from occlusion_cli.io.pcd import write_pcd
@@ -85,7 +84,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         raise click.UsageError("give --topic or --type, not both")
     stale = [p for p in out_dir.glob("*") if FRAME_NAME.match(p.name) or p.name == "poses.csv"] if out_dir.exists() else []
     if stale and not overwrite:
-        raise InputError(out_dir, f"already holds {len(stale)} frame/poses files (use --overwrite)")
+        raise click.UsageError(f"{out_dir} already holds {len(stale)} frame/poses files; pass --overwrite to replace them")
     reader = MCAPReader(recording, topics=[topic] if topic else None, types=[msg_type] if msg_type else None,
                         every=every, skip_bad=skip_bad, world_frame=world_frame,
                         tf_tolerance_ns=round(tf_tolerance_ms * 1e6))

@@ -215,7 +215,7 @@ def test_refuses_existing_output_and_picks_topics(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "/other, /points" in result.stderr
     assert _run("ingest", str(rec), "--out", str(out), "--topic", "/other")[0] == 0
     code, _, stderr = _run("ingest", str(rec), "--out", str(out), "--topic", "/points")
-    assert code == 1 and "use --overwrite" in stderr
+    assert code == 2 and "pass --overwrite" in stderr  # a usage error, as in every command
     code, stdout, _ = _run("ingest", str(rec), "--out", str(out), "--topic", "/points", "--overwrite")
     assert code == 0 and json.loads(stdout)["frames"] == 2
     assert len(read_pcd(out / "000000.pcd")) == 50
