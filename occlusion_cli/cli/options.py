@@ -207,12 +207,13 @@ def outputs_per_input(files: Sequence[Path], out_dir: Path, suffix: str, overwri
 
 def check_pcd_inputs(files: Sequence[Path]) -> None:
     """Parse every input's PCD header (:func:`~occlusion_cli.io.pcd.read_pcd_header`: the
-    format, the fields, their types and sizes) before any output is written, so that a bad
-    later frame stops a multi-frame command before the earlier frames' outputs exist;
-    otherwise the rerun, once the frame is fixed, would refuse those outputs without
-    ``--overwrite``. Raises :class:`~occlusion_cli.errors.PCDError` naming the file.
-    Damage that only reading the data can find (truncated or corrupt data, ascii rows with the
-    wrong number of values) still stops the command at that frame."""
+    format, the fields, their types and sizes, and whether the file holds as much binary data
+    as the header announces) before any output is written, so that a bad later frame stops a
+    multi-frame command before the earlier frames' outputs exist; otherwise the rerun, once
+    the frame is fixed, would refuse those outputs without ``--overwrite``. Raises
+    :class:`~occlusion_cli.errors.PCDError` naming the file. Damage that only decoding the data
+    can find (corrupt LZF blocks, ascii rows with the wrong number of values) still stops the
+    command at that frame."""
     from occlusion_cli.io.pcd import read_pcd_header
 
     for path in files:
