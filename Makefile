@@ -26,7 +26,7 @@ test: setup
 	$(PY) -m pytest -q
 
 demo: setup
-	$(VENV)/bin/occlude -v demo --out $(DEMO_OUT)
+	$(VENV)/bin/occlude -v demo --out $(DEMO_OUT) --overwrite
 
 lint: setup
 	$(VENV)/bin/ruff check occlusion_cli tests benchmarks
