@@ -6,7 +6,9 @@ covariance SVM on them, simulate the robot circling an unseen cluster of new ins
 back from disk as any real log and segment + classify every frame. Each segment is scored
 against the simulator's ground truth (the instance most of its points belong to), and each
 object's class probabilities are fused over the views in which it was segmented, to compare
-"one viewpoint" with "the robot moved around the objects".
+"one viewpoint" with "the robot moved around the objects". A control run holds the robot at
+its start pose for as many frames (new sensor noise each frame), so that the gain of moving is
+not confused with the gain of simply having more frames.
 
 The function returns the numbers and writes files; it prints nothing (the CLI does).
 """
@@ -87,14 +89,13 @@ def run_demo(
     """Run the experiment into ``out_dir``; return the summary (also written as summary.json).
 
     Writes ``train/`` (training views), ``model.npz``, ``run/`` (the simulated recording),
-    ``per_frame.csv``, ``summary.json`` and ``figures/*.png``.
+    ``static/`` (the control: as many frames from the start pose), ``per_frame.csv``,
+    ``summary.json`` and ``figures/*.png``.
     """
     from occlusion_cli.features.covariance import DescriptorConfig
-    from occlusion_cli.io.frames import open_frames
     from occlusion_cli.learn.dataset import load_segment_folders
     from occlusion_cli.learn.estimator import LogEuclideanSVC
     from occlusion_cli.learn.modelfile import load_model, save_model, training_set_sha256
-    from occlusion_cli.pipeline import classify_frame
     from occlusion_cli.segment import SegmentParams
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
 
@@ -137,73 +138,36 @@ def run_demo(
     t0 = time.perf_counter()
     say(f"segmenting and classifying {len(poses)} frames")
     seg_params = SegmentParams()
-    frames: list[FrameScore] = []
-    # per object: summed log-probabilities over the views it was segmented in, and its views
-    fused_log = {i: np.zeros(len(classes)) for i in instances}
-    views_named = {i: 0 for i in instances}
-    views_seen = {i: 0 for i in instances}
-    first_view: dict[int, bool] = {}
-    # class views for the figures: the first frame, and the frame where most objects were named
-    views: dict[str, dict[str, Any]] = {}
-    bearing0 = None
-    aim_frame: dict[str, Any] | None = None  # the first frame the law acted on, for Fig. 5
-    with open_frames(out / "run") as source:  # one cloud in memory at a time (120 frames of 320 x 240 are ~200 MB)
-        for row, cloud in _paired(poses, source, out / "run"):
-            k = int(row["step"])
-            if aim_frame is None and row["status"] == "ok":
-                aim_frame = _aim_figure_data(cloud, row)
-            truth = cloud.field("label").astype(np.int64)
-            found = classify_frame(cloud, trained, seg_params)
-            seg = found.segmentation
-            visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
-            correct = 0
-            named: set[int] = set()
-            segmented: set[int] = set()  # objects with a segment in this frame (several count once)
-            point_class = found.point_classes()
-            for seg_id, p, cls in zip(found.ids, found.probabilities, found.labels, strict=True):
-                owner, purity = _majority(truth[seg.labels == seg_id])
-                if owner is None or purity < MIN_PURITY:
-                    continue  # floor remnant or a merge of several objects: wrong whatever it says
-                if str(cls) == instances[owner]:
-                    correct += 1
-                    named.add(owner)
-                fused_log[owner] += np.log(np.clip(p, 1e-6, 1.0))
-                segmented.add(owner)
-            for owner in segmented:
-                views_seen[owner] += 1
-            for owner in named:
-                views_named[owner] += 1
-            if k == 0:
-                first_view = {i: i in named for i in instances}
-            bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
-            bearing0 = bearing if bearing0 is None else bearing0
-            frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(frames, bearing, bearing0),
-                                     len(visible), len(found.ids), correct, len(named)))
-            if not views or len(named) > views["best"]["named"]:
-                truth_class = np.full(len(cloud), -1, dtype=np.int32)
-                for i, name in instances.items():
-                    if name in classes:
-                        truth_class[truth == i] = classes.index(name)
-                assert cloud.shape is not None  # simulated frames are organized
-                view = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": point_class,
-                        "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
-                views.setdefault("first", view)
-                views["best"] = view
+    moving = _score_recording(out / "run", poses, trained, classes, instances, seg_params, center)
     timings["classify_s"] = time.perf_counter() - t0
 
-    fused = {i: (classes[int(np.argmax(v))] if views_seen[i] else None) for i, v in fused_log.items()}
+    # The control: as many frames, all from the start pose (independent sensor noise per
+    # frame), so that "more frames" and "new viewpoints" are told apart.
+    t0 = time.perf_counter()
+    say(f"simulating and classifying the control: {len(poses)} frames from the start pose")
+    static_summary = make_dataset(_standing_still(run_recipe, poses, out / "static_path.csv"), settings.seed,
+                                  out / "static")
+    static = _score_recording(out / "static", _read_csv(out / "static" / "poses.csv"), trained, classes,
+                              instances, seg_params, center)
+    if static_summary["instances"] != run_summary["instances"]:  # same scene, or the control means nothing
+        raise InputError(out / "static", "the control run did not simulate the same objects")
+    timings["static_control_s"] = time.perf_counter() - t0
+
+    frames, views, aim_frame = moving.frames, moving.views, moving.aim_frame
+    fused = moving.fused(classes)
     objects = [
         {
             "instance_id": i,
             "class": instances[i],
-            "named_from_first_view": first_view.get(i, False),
-            "views_segmented": views_seen[i],
-            "views_named_correctly": views_named[i],
+            "named_from_first_view": moving.first_view.get(i, False),
+            "views_segmented": moving.views_seen[i],
+            "views_named_correctly": moving.views_named[i],
             "fused_class": fused[i],
             "fused_correct": fused[i] == instances[i],
         }
         for i in sorted(instances)
     ]
+    static_fused = static.fused(classes)
     n_obj = len(objects)
     segments_total = sum(f.segments for f in frames)
     summary = {
@@ -220,6 +184,12 @@ def run_demo(
         "objects_named_in_best_single_view": max((f.objects_named for f in frames), default=0),
         "objects_named_after_fusing_the_circle": sum(bool(o["fused_correct"]) for o in objects),
         "objects_total": n_obj,
+        "static_control": {
+            "frames": len(static.frames),
+            "objects_named_in_mean_single_view": (float(np.mean([f.objects_named for f in static.frames]))
+                                                  if static.frames else 0.0),
+            "objects_named_after_fusing_all_frames": sum(static_fused[i] == instances[i] for i in instances),
+        },
         "visible_fraction": run_summary.get("visible_fraction"),
         "timings_s": {k: round(v, 2) for k, v in timings.items()},
     }
@@ -232,6 +202,87 @@ def run_demo(
     atomic_write_text(out / "summary.json", to_json(summary) + "\n")
     summary["per_frame"] = [dataclasses.asdict(f) | {"accuracy": f.accuracy} for f in frames]
     return summary
+
+
+@dataclasses.dataclass
+class RecordingScore:
+    """One recording scored frame by frame against its ground truth (see the module doc)."""
+
+    frames: list[FrameScore]
+    fused_log: dict[int, np.ndarray]  # per object: summed log-probabilities of its segments
+    views_seen: dict[int, int]  # per object: frames in which it had a segment
+    views_named: dict[int, int]  # per object: frames in which one of its segments got its class
+    first_view: dict[int, bool]  # per object: named in the first frame
+    views: dict[str, dict[str, Any]]  # class views for the figures: "first" and "best" frame
+    aim_frame: dict[str, Any] | None  # the first frame the law acted on, for Fig. 5
+
+    def fused(self, classes: list[str]) -> dict[int, str | None]:
+        """Per object, the class of its summed log-probabilities (None: never segmented)."""
+        return {i: (classes[int(np.argmax(v))] if self.views_seen[i] else None) for i, v in self.fused_log.items()}
+
+
+def _score_recording(folder: Path, poses: list[dict[str, str]], trained: Any, classes: list[str],
+                     instances: dict[int, str], seg_params: Any, center: np.ndarray) -> RecordingScore:
+    """Read the recording in ``folder`` back like a real log, classify every frame and score it."""
+    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.pipeline import classify_frame
+
+    score = RecordingScore([], {i: np.zeros(len(classes)) for i in instances}, {i: 0 for i in instances},
+                           {i: 0 for i in instances}, {}, {}, None)
+    bearing0 = None
+    with open_frames(folder) as source:  # one cloud in memory at a time (120 frames of 320 x 240 are ~200 MB)
+        for row, cloud in _paired(poses, source, folder):
+            k = int(row["step"])
+            if score.aim_frame is None and row["status"] == "ok":
+                score.aim_frame = _aim_figure_data(cloud, row)
+            truth = cloud.field("label").astype(np.int64)
+            found = classify_frame(cloud, trained, seg_params)
+            seg = found.segmentation
+            visible = {int(i) for i in np.unique(truth[cloud.finite_mask()]) if i > 0}
+            correct = 0
+            named: set[int] = set()
+            segmented: set[int] = set()  # objects with a segment in this frame (several count once)
+            for seg_id, p, cls in zip(found.ids, found.probabilities, found.labels, strict=True):
+                owner, purity = _majority(truth[seg.labels == seg_id])
+                if owner is None or purity < MIN_PURITY:
+                    continue  # floor remnant or a merge of several objects: wrong whatever it says
+                if str(cls) == instances[owner]:
+                    correct += 1
+                    named.add(owner)
+                score.fused_log[owner] += np.log(np.clip(p, 1e-6, 1.0))
+                segmented.add(owner)
+            for owner in segmented:
+                score.views_seen[owner] += 1
+            for owner in named:
+                score.views_named[owner] += 1
+            if k == 0:
+                score.first_view = {i: i in named for i in instances}
+            bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
+            bearing0 = bearing if bearing0 is None else bearing0
+            score.frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(score.frames, bearing, bearing0),
+                                           len(visible), len(found.ids), correct, len(named)))
+            if not score.views or len(named) > score.views["best"]["named"]:
+                truth_class = np.full(len(cloud), -1, dtype=np.int32)
+                for i, name in instances.items():
+                    if name in classes:
+                        truth_class[truth == i] = classes.index(name)
+                assert cloud.shape is not None  # simulated frames are organized
+                view = {"named": len(named), "frame": k, "shape": cloud.shape, "predicted": found.point_classes(),
+                        "truth": truth_class, "depth": cloud.points[:, 2].astype(np.float64)}
+                score.views.setdefault("first", view)
+                score.views["best"] = view
+    return score
+
+
+def _standing_still(run_recipe: Any, poses: list[dict[str, str]], path_csv: Path) -> Any:
+    """The run recipe with the robot held at the run's start pose for as many frames (its
+    ``[run] path`` option), written to ``path_csv``: the same scene, seen from one place."""
+    first = poses[0]
+    pose = [float(first["x_m"]), float(first["y_m"]), float(first["yaw_rad"])]
+    atomic_write_text(path_csv, csv_text(["x_m", "y_m", "yaw_rad"], [pose] * len(poses)))
+    tables = {**run_recipe.tables, "run": {**run_recipe.table("run"), "path": str(path_csv.resolve())}}
+    tables["run"].pop("steps", None)
+    return dataclasses.replace(run_recipe, tables=tables)
 
 
 def _paired(rows: list[dict[str, str]], clouds: Iterable[Any], folder: Path) -> Iterator[tuple[dict[str, str], Any]]:

@@ -21,6 +21,8 @@ def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
         assert open(fig, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     with open(out / "per_frame.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
+    with open(out / "run" / "poses.csv", newline="") as handle:
+        rows0 = next(csv.DictReader(handle))  # the run's start pose
     assert len(rows) == summary["frames"] == 6
     n = summary["objects_total"]
     assert n == 6
@@ -29,6 +31,14 @@ def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
         assert int(row["objects_named"]) <= min(int(row["objects_visible"]), n)
     assert summary["objects_named_from_first_view"] == int(rows[0]["objects_named"])
     assert 0 <= summary["objects_named_after_fusing_the_circle"] <= n
+    # the control: as many frames, all from the start pose of the run, of the same objects
+    control = summary["static_control"]
+    assert control["frames"] == summary["frames"]
+    assert 0 <= control["objects_named_after_fusing_all_frames"] <= n
+    with open(out / "static" / "poses.csv", newline="") as handle:
+        static_rows = list(csv.DictReader(handle))
+    assert len(static_rows) == summary["frames"]
+    assert {(r["x_m"], r["y_m"], r["yaw_rad"]) for r in static_rows} == {(rows0["x_m"], rows0["y_m"], rows0["yaw_rad"])}
     # an object is segmented in a frame at most once however many pieces it falls into, and
     # only in frames where the simulator's ground truth has points of it
     with open(out / "run" / "ground_truth.csv", newline="") as handle:

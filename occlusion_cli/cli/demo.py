@@ -25,7 +25,8 @@ def demo(out_dir: Path, seed: int, steps: int | None, recipes_dir: Path | None, 
     """Simulate training views, train, circle an unseen cluster, classify every frame.
 
     Prints per-frame accuracy and how many objects are named correctly from the first
-    viewpoint versus after fusing the views of the whole circle; writes figures to OUT/figures.
+    viewpoint versus after fusing the views of the whole circle, and, as a control, after
+    fusing as many frames taken from the start pose; writes figures to OUT/figures.
     """
     import dataclasses
     import shutil
@@ -62,4 +63,8 @@ def demo(out_dir: Path, seed: int, steps: int | None, recipes_dir: Path | None, 
     click.echo(f"objects named from the first viewpoint: {summary['objects_named_from_first_view']}/{n}; "
                f"in a single view on average: {summary['objects_named_in_mean_single_view']:.2f}/{n}; "
                f"after fusing the circle: {summary['objects_named_after_fusing_the_circle']}/{n}")
+    control = summary["static_control"]
+    click.echo(f"control, {control['frames']} frames from the start pose: "
+               f"{control['objects_named_in_mean_single_view']:.2f}/{n} in a single view on average, "
+               f"{control['objects_named_after_fusing_all_frames']}/{n} after fusing them all")
     click.echo(f"figures: {', '.join(summary['figures'])}")
