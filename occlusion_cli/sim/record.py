@@ -134,5 +134,5 @@ def write_run_mcap(result: RunResult, path: str | os.PathLike[str]) -> None:
             meta["law"] = json.dumps(dataclasses.asdict(result.params))
         if result.on_lost is not None:
             meta["on_lost"] = result.on_lost
-        writer._writer.add_metadata("occlude", meta)  # mcap_ros2's Writer wraps mcap's
+        writer.add_metadata("occlude", meta)
         writer.finish()
