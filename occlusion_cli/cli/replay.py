@@ -78,7 +78,7 @@ TABLE_COLUMNS = (
 @click.option("--on-lost", type=click.Choice(["memory", "hold", "stop"]), default=None,
               help="When a frame has no object points [run.json or memory].")
 @click.option("--band", type=FINITE_FLOAT, default=0.05, show_default=True, callback=_positive, help="Band around the circle (m) for time-to-band.")
-@click.option("--table", "table_path", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the per-step CSV here.")
+@click.option("--table", "table_path", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write the per-step table here: CSV, or Parquet when the name ends in .parquet.")
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Write top-down figures (one per --frames frame, plus trajectories.png) here.")
 @click.option("--frames", "frames_text", default=None, help="Frame indices to draw, e.g. 0,10,20 [first, middle, last].")
@@ -233,8 +233,7 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
 
 
 def _write_table(path: Path, steps: list, sim) -> None:
-    from occlusion_cli.io.atomic import atomic_write_text
-    from occlusion_cli.io.text import csv_text
+    from occlusion_cli.io.text import write_table
 
     rows = []
     for i, s in enumerate(steps):
@@ -248,7 +247,7 @@ def _write_table(path: Path, steps: list, sim) -> None:
         else:
             row += [math.nan] * 5 + [""]
         rows.append(row)
-    atomic_write_text(path, csv_text(TABLE_COLUMNS, rows))
+    write_table(path, TABLE_COLUMNS, rows)
 
 
 def _write_figures(folder: Path, steps: list, sim, objects, params, whatif_params, mount, wanted, overwrite) -> list[str]:

@@ -1,4 +1,4 @@
-"""Plain-text outputs shared by every layer: strict JSON and CSV with numpy values.
+"""Tables and results shared by every layer: strict JSON, CSV (and Parquet) with numpy values.
 
 Not-a-number means "not defined" (nothing was seen, no command was logged): JSON has no NaN,
 so it becomes ``null``; in CSV it becomes an empty cell, never the text ``nan``. Floats are
@@ -11,6 +11,7 @@ import csv
 import io
 import json
 import math
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -54,3 +55,20 @@ def csv_text(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     for row in rows:
         writer.writerow([csv_cell(v) for v in row])
     return buffer.getvalue()
+
+
+def write_table(path: str | os.PathLike[str], columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    """Write a table atomically as CSV, or as Parquet when ``path`` ends in ``.parquet``
+    (pyarrow; not-defined values, NaN or None, become nulls; pandas, polars and DuckDB read it)."""
+    from occlusion_cli.io.atomic import atomic_write, atomic_write_text
+
+    if str(path).endswith(".parquet"):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        data = {name: pa.array([plain(row[i]) for row in rows], from_pandas=True)
+                for i, name in enumerate(columns)}
+        with atomic_write(path, "wb") as handle:
+            pq.write_table(pa.table(data), handle)
+    else:
+        atomic_write_text(path, csv_text(columns, rows))

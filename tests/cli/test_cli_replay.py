@@ -109,3 +109,23 @@ def test_replay_mcap_recording_like_its_folder(tmp_path):
     assert len(bad.output.strip().splitlines()) == 1
     wrong = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "alone.mcap"), "--base-frame", "robot"])
     assert wrong.exit_code == 1 and "no frame 'robot'" in wrong.output
+
+
+def test_replay_table_as_parquet_holds_the_csv_values(tmp_path):
+    import pyarrow.parquet as pq
+
+    sim = make_run(tmp_path / "run")
+    runner = CliRunner()
+    for name in ("t.csv", "t.parquet"):
+        result = runner.invoke(cli, ["replay-trajectory", str(tmp_path / "run"), "--table", str(tmp_path / name)])
+        assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader((tmp_path / "t.csv").open()))
+    table = pq.read_table(tmp_path / "t.parquet").to_pylist()
+    assert len(table) == len(rows) == 60 and list(table[0]) == list(rows[0])
+    assert [r["v_logged"] for r in table] == [rec.v for rec in sim.records]  # bit for bit
+    for row, rec in zip(rows, table, strict=True):
+        for key, text in row.items():
+            if text == "":  # not defined in CSV is a null in Parquet, never a NaN
+                assert rec[key] is None or rec[key] == "", key
+            elif isinstance(rec[key], float):
+                assert rec[key] == float(text), key
