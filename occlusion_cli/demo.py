@@ -63,6 +63,7 @@ class FrameScore:
     segments: int
     segments_correct: int
     objects_named: int  # objects with a segment (purity >= MIN_PURITY) of the right class
+    objects_fused: int = 0  # objects named correctly by fusing frames 0..this one
 
     @property
     def accuracy(self) -> float:
@@ -196,7 +197,7 @@ def run_demo(
     _write_per_frame(out / "per_frame.csv", frames)
     t0 = time.perf_counter()
     say("drawing figures")
-    figures = _figures(out, frames, aim_frame, classes, views, n_obj)
+    figures = _figures(out, frames, aim_frame, classes, views, n_obj, static.frames)
     summary["figures"] = [str(p) for p in figures]
     summary["timings_s"]["figures_s"] = round(time.perf_counter() - t0, 2)
     atomic_write_text(out / "summary.json", to_json(summary) + "\n")
@@ -259,8 +260,10 @@ def _score_recording(folder: Path, poses: list[dict[str, str]], trained: Any, cl
                 score.first_view = {i: i in named for i in instances}
             bearing = math.atan2(float(row["y_m"]) - center[1], float(row["x_m"]) - center[0])
             bearing0 = bearing if bearing0 is None else bearing0
+            fused_now = score.fused(list(classes))
             score.frames.append(FrameScore(k, int(row["stamp_ns"]), _swept_deg(score.frames, bearing, bearing0),
-                                           len(visible), len(found.ids), correct, len(named)))
+                                           len(visible), len(found.ids), correct, len(named),
+                                           sum(fused_now[i] == instances[i] for i in instances)))
             if not score.views or len(named) > score.views["best"]["named"]:
                 truth_class = np.full(len(cloud), -1, dtype=np.int32)
                 for i, name in instances.items():
@@ -322,9 +325,9 @@ def _swept_deg(previous: list[FrameScore], bearing: float, bearing0: float) -> f
 
 def _write_per_frame(path: Path, frames: list[FrameScore]) -> None:
     columns = ["frame", "stamp_ns", "angle_deg", "objects_visible", "segments", "segments_correct",
-               "accuracy", "objects_named"]
+               "accuracy", "objects_named", "objects_fused"]
     rows = [[f.frame, f.stamp_ns, round(f.angle_deg, 2), f.objects_visible, f.segments, f.segments_correct,
-             round(f.accuracy, 4), f.objects_named] for f in frames]  # a NaN accuracy stays an empty cell
+             round(f.accuracy, 4), f.objects_named, f.objects_fused] for f in frames]  # a NaN accuracy stays an empty cell
     atomic_write_text(path, csv_text(columns, rows))
 
 
@@ -346,8 +349,12 @@ def _aim_figure_data(cloud: Any, row: dict[str, str]) -> dict[str, Any]:
 
 
 def _figures(out: Path, frames: list[FrameScore], aim_frame: dict[str, Any] | None, classes: list[str],
-             views: dict[str, dict[str, Any]], n_objects: int) -> list[Path]:
-    from occlusion_cli.viz.classes import plot_class_view, plot_recognition_along_run
+             views: dict[str, dict[str, Any]], n_objects: int, static_frames: list[FrameScore]) -> list[Path]:
+    from occlusion_cli.viz.classes import (
+        plot_class_view,
+        plot_fusion_against_frames,
+        plot_recognition_along_run,
+    )
     from occlusion_cli.viz.topdown import plot_aim
 
     fig_dir = out / "figures"
@@ -370,6 +377,12 @@ def _figures(out: Path, frames: list[FrameScore], aim_frame: dict[str, Any] | No
     path = fig_dir / "recognition_along_run.png"
     plot_recognition_along_run(path, [f.angle_deg for f in frames], [f.objects_named for f in frames],
                                [f.objects_visible for f in frames], objects_total=n_objects)
+    written.append(path)
+    path = fig_dir / "moving_vs_standing.png"
+    plot_fusion_against_frames(path, {
+        "circling the cluster": [f.objects_fused for f in frames],
+        "standing at the start pose (control)": [f.objects_fused for f in static_frames],
+    }, objects_total=n_objects)
     written.append(path)
     return written
 

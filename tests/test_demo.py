@@ -28,8 +28,11 @@ def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
     assert n == 6
     for row in rows:
         assert int(row["segments_correct"]) <= int(row["segments"])
+        assert 0 <= int(row["objects_fused"]) <= n
         assert int(row["objects_named"]) <= min(int(row["objects_visible"]), n)
     assert summary["objects_named_from_first_view"] == int(rows[0]["objects_named"])
+    # the running fusion, after the last frame, is the summary's fused verdict
+    assert int(rows[-1]["objects_fused"]) == summary["objects_named_after_fusing_the_circle"]
     assert 0 <= summary["objects_named_after_fusing_the_circle"] <= n
     # the control: as many frames, all from the start pose of the run, of the same objects
     control = summary["static_control"]

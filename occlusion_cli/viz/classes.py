@@ -1,5 +1,6 @@
 """Figures of classification results: camera views coloured by class (like the paper's
-Figs. 6-8), and recognition along a circling run.
+Figs. 6-8), recognition along a circling run, and recognition against the number of frames
+fused (moving against standing still).
 
 matplotlib (Agg backend) is imported only when a function is called; files are written
 atomically through :mod:`occlusion_cli.viz.topdown`'s helpers.
@@ -112,6 +113,34 @@ def plot_recognition_along_run(
         ax.axhline(objects_total, color="k", lw=0.8, ls=":", label="objects in the cluster")
     ax.set_xlabel("angle swept about the cluster (deg)")
     ax.set_ylabel("objects")
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_fusion_against_frames(
+    path: str | os.PathLike[str],
+    curves: dict[str, Sequence[int]],
+    *,
+    objects_total: int | None = None,
+) -> None:
+    """Objects named correctly by fusing the first k frames, against k, one line per run
+    (``curves``: label -> counts per frame)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 3.4), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    for (label, counts), color in zip(curves.items(), ["tab:green", "tab:red", "tab:blue", "tab:purple"],
+                                      strict=False):
+        ax.step(range(1, len(counts) + 1), counts, where="post", color=color, label=label)
+    if objects_total is not None:
+        ax.axhline(objects_total, color="k", lw=0.8, ls=":", label="objects in the cluster")
+    ax.set_xlabel("frames fused")
+    ax.set_ylabel("objects named correctly")
     ax.grid(True, lw=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
