@@ -9,7 +9,8 @@ atomically through :mod:`occlusion_cli.viz.topdown`'s helpers.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -91,6 +92,28 @@ def plot_class_view(
     _save(fig, path)
 
 
+def _count_plot(path: str | os.PathLike[str], xlabel: str, ylabel: str, objects_total: int | None,
+                draw: Callable[[Any], None]) -> None:
+    """A small count-against-progress figure: ``draw(ax)`` adds the lines; the cluster's object
+    count, grid, labels and legend are common to both such figures."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 3.4), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    draw(ax)
+    if objects_total is not None:
+        ax.axhline(objects_total, color="k", lw=0.8, ls=":", label="objects in the cluster")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def plot_recognition_along_run(
     path: str | os.PathLike[str],
     angle_deg: Sequence[float],
@@ -100,23 +123,12 @@ def plot_recognition_along_run(
     objects_total: int | None = None,
 ) -> None:
     """Objects named correctly per frame against the angle swept about the cluster."""
-    import matplotlib
 
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
+    def draw(ax: Any) -> None:
+        ax.step(angle_deg, objects_visible, where="mid", color="0.6", label="objects in view")
+        ax.step(angle_deg, objects_named, where="mid", color="tab:green", label="objects named correctly")
 
-    fig = Figure(figsize=(6.5, 3.4), dpi=100)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.step(angle_deg, objects_visible, where="mid", color="0.6", label="objects in view")
-    ax.step(angle_deg, objects_named, where="mid", color="tab:green", label="objects named correctly")
-    if objects_total is not None:
-        ax.axhline(objects_total, color="k", lw=0.8, ls=":", label="objects in the cluster")
-    ax.set_xlabel("angle swept about the cluster (deg)")
-    ax.set_ylabel("objects")
-    ax.grid(True, lw=0.3)
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
+    _count_plot(path, "angle swept about the cluster (deg)", "objects", objects_total, draw)
 
 
 def plot_fusion_against_frames(
@@ -127,21 +139,10 @@ def plot_fusion_against_frames(
 ) -> None:
     """Objects named correctly by fusing the first k frames, against k, one line per run
     (``curves``: label -> counts per frame)."""
-    import matplotlib
 
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
+    def draw(ax: Any) -> None:
+        colors = ["tab:green", "tab:red", "tab:blue", "tab:purple"]
+        for (label, counts), color in zip(curves.items(), colors, strict=False):
+            ax.step(range(1, len(counts) + 1), counts, where="post", color=color, label=label)
 
-    fig = Figure(figsize=(6.5, 3.4), dpi=100)
-    ax = fig.add_subplot(1, 1, 1)
-    for (label, counts), color in zip(curves.items(), ["tab:green", "tab:red", "tab:blue", "tab:purple"],
-                                      strict=False):
-        ax.step(range(1, len(counts) + 1), counts, where="post", color=color, label=label)
-    if objects_total is not None:
-        ax.axhline(objects_total, color="k", lw=0.8, ls=":", label="objects in the cluster")
-    ax.set_xlabel("frames fused")
-    ax.set_ylabel("objects named correctly")
-    ax.grid(True, lw=0.3)
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
+    _count_plot(path, "frames fused", "objects named correctly", objects_total, draw)

@@ -21,76 +21,8 @@ from occlusion_cli.io.frames import open_frames
 from occlusion_cli.io.mcap import MCAPReader
 from occlusion_cli.io.pcd import read_pcd
 from occlusion_cli.io.poses import read_poses
+from occlusion_cli.sim.record import ODOMETRY_MSGDEF, POINTCLOUD2_MSGDEF
 
-PC2 = """std_msgs/Header header
-uint32 height
-uint32 width
-PointField[] fields
-bool    is_bigendian
-uint32  point_step
-uint32  row_step
-uint8[] data
-bool is_dense
-================================================================================
-MSG: sensor_msgs/PointField
-string name
-uint32 offset
-uint8  datatype
-uint32 count
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
-ODOM = """std_msgs/Header header
-string child_frame_id
-geometry_msgs/PoseWithCovariance pose
-geometry_msgs/TwistWithCovariance twist
-================================================================================
-MSG: geometry_msgs/PoseWithCovariance
-Pose pose
-float64[36] covariance
-================================================================================
-MSG: geometry_msgs/Pose
-Point position
-Quaternion orientation
-================================================================================
-MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x
-float64 y
-float64 z
-float64 w
-================================================================================
-MSG: geometry_msgs/TwistWithCovariance
-Twist twist
-float64[36] covariance
-================================================================================
-MSG: geometry_msgs/Twist
-Vector3 linear
-Vector3 angular
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
 TWIST_STAMPED = """std_msgs/Header header
 geometry_msgs/Twist twist
 ================================================================================
@@ -133,8 +65,8 @@ def _recording(path: Path, *, clouds: int = 6, bad: int | None = None, second_to
 
     with open(path, "wb") as fh:
         w = Writer(fh)
-        pc = w.register_msgdef("sensor_msgs/msg/PointCloud2", PC2)
-        odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOM)
+        pc = w.register_msgdef("sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF)
+        odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOMETRY_MSGDEF)
         cmd = w.register_msgdef("geometry_msgs/msg/TwistStamped", TWIST_STAMPED)
         zero = {"x": 0.0, "y": 0.0, "z": 0.0}
         for k in range(2 * clouds + 3):
