@@ -13,6 +13,13 @@ from typing import Any
 import click
 
 from occlusion_cli.errors import ConfigError
+from occlusion_cli.segment.methods import (
+    AUTO,
+    AUTO_ORGANIZED,
+    AUTO_UNORGANIZED,
+    get_method,
+    method_names,
+)
 from occlusion_cli.segment.params import SegmentParams
 
 
@@ -65,6 +72,12 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--max-size",), "max_cluster_size", dict(
         type=click.IntRange(min=0), default=_D.max_cluster_size or 0,
         help="Largest cluster kept, in input points (0 = no limit).")),
+    (("--method",), "method", dict(
+        type=click.Choice([*method_names(), AUTO]), default=_D.method,
+        help="Segmentation method after crop and plane removal: "
+        + "; ".join(f"{m}: {get_method(m).summary}" for m in method_names())
+        + f"; {AUTO}: {AUTO_ORGANIZED} on organized clouds, {AUTO_UNORGANIZED} on others. "
+        "The JSON output says which method ran.")),
 ]
 
 

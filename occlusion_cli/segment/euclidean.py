@@ -41,6 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from occlusion_cli.errors import SegmentationError
+from occlusion_cli.segment.methods import MethodInput
 
 # Cell side = tolerance / sqrt(3) * (1 - _SHRINK): the shrink keeps the cell diagonal strictly
 # below the tolerance despite rounding in the cell assignment.
@@ -374,3 +375,14 @@ def euclidean_clusters(
     """
     _validate(points, tolerance_m, min_size, max_size)
     return order_labels(connected_cells(points, float(tolerance_m)), min_size, max_size)
+
+
+def segment_euclidean(inp: MethodInput) -> np.ndarray:
+    """The ``euclidean`` segmentation method (see :mod:`occlusion_cli.segment.methods`):
+    connected components of the kept points under ``params.tolerance_m`` (PCL's semantics).
+    Returns int64 (M,) component ids, -1 outside ``inp.kept``."""
+    out = np.full(len(inp.points), -1, dtype=np.int64)
+    keep = np.flatnonzero(inp.kept)
+    if len(keep):
+        out[keep] = connected_cells(inp.points[keep], inp.params.tolerance_m)
+    return out

@@ -35,6 +35,10 @@ class SegmentParams:
       75,000 (CORE's upper limit; a quarter of a VGA frame is a wall, not an object).
       ``max_cluster_size=None`` means no upper limit. Sizes count input points, also when
       voxel downsampling is on, so the same limits work with and without it.
+    - ``method``: the segmentation method that turns the kept points into segments, by its
+      registered name (:mod:`occlusion_cli.segment.methods`): ``euclidean`` (the paper's;
+      any cloud) or ``auto`` (the best method the cloud allows). Methods that need an
+      organized cloud cannot be combined with ``voxel_m``.
     """
 
     min_range_m: float = xtion.MIN_RANGE_M
@@ -47,6 +51,7 @@ class SegmentParams:
     tolerance_m: float = 0.02
     min_cluster_size: int = 100
     max_cluster_size: int | None = 75_000
+    method: str = "euclidean"
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
@@ -77,5 +82,23 @@ class SegmentParams:
                 f"segment: max_cluster_size ({self.max_cluster_size}) must be an integer "
                 f">= min_cluster_size ({self.min_cluster_size})"
             )
+        self._check_method()
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"segment: seed must be an integer >= 0, got {self.seed!r}")
+
+    def _check_method(self) -> None:
+        from occlusion_cli.segment.methods import AUTO, get_method, method_names
+
+        if self.method == AUTO:
+            return
+        if not isinstance(self.method, str) or self.method not in method_names():
+            raise ConfigError(
+                f"segment: unknown method {self.method!r} "
+                f"(choices: {', '.join([*method_names(), AUTO])})"
+            )
+        if get_method(self.method).organized_only and self.voxel_m is not None:
+            raise ConfigError(
+                f"segment: method {self.method!r} works on the organized image and cannot "
+                f"run after a voxel grid (voxel_m={self.voxel_m}); drop voxel_m or use "
+                f"method 'euclidean'"
+            )

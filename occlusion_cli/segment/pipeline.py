@@ -1,5 +1,6 @@
 """The segmentation pipeline: range crop -> optional voxel grid -> support-plane removal ->
-Euclidean clustering, with every result mapped back to the input points.
+a segmentation method (Euclidean clustering by default; see ``segment/methods.py``), with
+every result mapped back to the input points.
 
 ``segment_cloud(cloud, SegmentParams(...))`` returns a :class:`Segmentation` whose ``labels``
 has one entry per *input* point (-1 = in no cluster), so an organized cloud's labels reshape
@@ -16,8 +17,10 @@ from typing import Any
 import numpy as np
 
 from occlusion_cli.cloud import PointCloud
-from occlusion_cli.segment.euclidean import connected_cells, order_labels
+from occlusion_cli.errors import SegmentationError
+from occlusion_cli.segment.euclidean import order_labels
 from occlusion_cli.segment.filters import fit_plane_ransac, range_mask, voxel_downsample
+from occlusion_cli.segment.methods import MethodInput, resolve_method
 from occlusion_cli.segment.params import SegmentParams
 
 __all__ = ["ClusterInfo", "SegmentParams", "Segmentation", "segment_cloud"]
@@ -56,6 +59,8 @@ class Segmentation:
     - ``plane_mask``: removed as the support plane (all False when plane removal is off).
     - ``plane_coefficients``: (4,) ``a x + b y + c z + d = 0``, unit normal, or None.
     - ``timings_s``: seconds per stage ("crop", "voxel", "plane", "cluster", "total").
+    - ``method``: the name of the segmentation method that ran (``params.method`` resolved:
+      ``auto`` becomes a real method's name).
     """
 
     labels: np.ndarray
@@ -66,6 +71,7 @@ class Segmentation:
     shape: tuple[int, int] | None
     params: SegmentParams
     timings_s: dict[str, float]
+    method: str = "euclidean"
 
     @property
     def kept(self) -> np.ndarray:
@@ -89,6 +95,7 @@ class Segmentation:
     def summary(self) -> dict[str, Any]:
         """A JSON-ready summary: counts per stage, plane, clusters, timings."""
         return {
+            "method": self.method,
             "points": int(len(self.labels)),
             "in_range": int(np.count_nonzero(self.in_range)),
             "plane_inliers": self.plane_inlier_count,
@@ -127,17 +134,22 @@ def _cluster_infos(points: np.ndarray, labels: np.ndarray) -> list[ClusterInfo]:
 
 
 def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Segmentation:
-    """Segment ``cloud`` into Euclidean clusters (see the module doc and :class:`SegmentParams`).
+    """Segment ``cloud`` (see the module doc and :class:`SegmentParams`) with the method
+    ``params.method`` names (:mod:`occlusion_cli.segment.methods`).
 
-    Works on organized and unorganized clouds; NaN points are never clustered. The range crop
-    uses the z coordinate of the points as stored (the sensor's optical axis for camera-frame
-    clouds); ``cloud.sensor_pose`` is not applied. Returns a :class:`Segmentation` over the N
-    input points.
+    Works on organized and unorganized clouds (methods that need an organized one raise
+    :class:`~occlusion_cli.errors.SegmentationError` otherwise; ``auto`` falls back to
+    Euclidean clustering); NaN points are never clustered. The range crop uses the z coordinate
+    of the points as stored (the sensor's optical axis for camera-frame clouds);
+    ``cloud.sensor_pose`` is not applied. Returns a :class:`Segmentation` over the N input
+    points; ``Segmentation.method`` says which method ran.
     """
     params = params or SegmentParams()
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     n = len(cloud)
+    organized = cloud.shape is not None and params.voxel_m is None
+    spec = resolve_method(params.method, organized)
 
     t = time.perf_counter()
     # Depth = z of the points' own frame, as PCL's PassThrough (and CORE) use it. The PCD
@@ -148,31 +160,65 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     pts = cloud.points[range_idx].astype(np.float64)
     timings["crop"] = time.perf_counter() - t
 
+    # The working points: every input point (so an organized cloud stays an image), or the
+    # voxel centroids; work_in_range marks those that passed the crop.
     t = time.perf_counter()
-    if params.voxel_m is not None and len(pts):
-        work, voxel_of = voxel_downsample(pts, params.voxel_m)
+    colors = normals = None
+    if params.voxel_m is not None:
+        if len(pts):
+            work, voxel_of = voxel_downsample(pts, params.voxel_m)
+        else:
+            work, voxel_of = np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+        work_in_range = np.ones(len(work), dtype=bool)
+        work_shape = None
     else:
-        work, voxel_of = pts, np.arange(len(pts))
+        work = cloud.points.astype(np.float64)
+        work_in_range = in_range
+        work_shape = cloud.shape
+        colors, normals = cloud.colors, cloud.normals
     timings["voxel"] = time.perf_counter() - t
 
     t = time.perf_counter()
     plane_coefficients = None
-    work_plane = np.zeros(len(work), dtype=bool)
+    plane_in_range = np.zeros(len(pts) if params.voxel_m is None else len(work), dtype=bool)
     if params.remove_plane:
-        fit = fit_plane_ransac(work, params.plane_distance_m, params.plane_iterations, params.seed)
+        fit_on = pts if params.voxel_m is None else work
+        fit = fit_plane_ransac(
+            fit_on, params.plane_distance_m, params.plane_iterations, params.seed
+        )
         if fit is not None:
-            plane_coefficients, work_plane = fit.coefficients, fit.inliers
+            plane_coefficients, plane_in_range = fit.coefficients, fit.inliers
     plane_mask = np.zeros(n, dtype=bool)
-    plane_mask[range_idx] = work_plane[voxel_of]
+    if params.voxel_m is None:
+        plane_mask[range_idx] = plane_in_range
+        work_plane = plane_mask
+    else:
+        plane_mask[range_idx] = plane_in_range[voxel_of]
+        work_plane = plane_in_range
     timings["plane"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    work_comp = np.full(len(work), -1, dtype=np.int64)
-    keep = ~work_plane
-    if keep.any():
-        work_comp[keep] = connected_cells(work[keep], params.tolerance_m)
-    comp = np.full(n, -1, dtype=np.int64)
-    comp[range_idx] = work_comp[voxel_of]
+    method_input = MethodInput(
+        points=work,
+        kept=work_in_range & ~work_plane,
+        shape=work_shape,
+        params=params,
+        colors=colors,
+        normals=normals,
+        plane=plane_coefficients,
+    )
+    work_comp = np.asarray(spec.load()(method_input), dtype=np.int64)
+    if work_comp.shape != (len(work),):
+        raise SegmentationError(
+            f"segmentation method {spec.name!r} returned {work_comp.shape} ids for "
+            f"{len(work)} points"
+        )
+    work_comp[~method_input.kept] = -1
+    if params.voxel_m is None:
+        comp = work_comp
+    else:
+        comp = np.full(n, -1, dtype=np.int64)
+        comp[range_idx] = work_comp[voxel_of]
     labels = order_labels(comp, params.min_cluster_size, params.max_cluster_size)
     timings["cluster"] = time.perf_counter() - t
 
@@ -187,4 +233,5 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         shape=cloud.shape,
         params=params,
         timings_s=timings,
+        method=spec.name,
     )

@@ -152,3 +152,24 @@ def test_milk_scene_matches_core_via_cli(tmp_path, shared_data, shared_reference
         ious.append(max(len(ours & set(r.tolist())) / len(ours | set(r.tolist())) for r in ref))
     print(f"CLI clusters vs CORE, IoU: {ious}")
     assert min(ious) >= 0.97
+
+
+def test_segment_method_flag_and_config_and_json(tmp_path):
+    src = tmp_path / "scene.pcd"
+    _scene_file(src)
+    result = _run("segment", str(src), "--out", str(tmp_path / "a"), "--min-size", "50",
+                  "--method", "auto")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["params"]["method"] == "auto"
+    (entry,) = summary["files"]
+    from occlusion_cli.segment.methods import AUTO_ORGANIZED
+
+    assert entry["method"] == AUTO_ORGANIZED  # the scene file is organized
+    config = tmp_path / "c.toml"
+    config.write_text('[segment]\nmethod = "euclidean"\nmin-size = 50\n')
+    result = _run("--config", str(config), "segment", str(src), "--out", str(tmp_path / "b"))
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["files"][0]["method"] == "euclidean"
+    bad = _run("segment", str(src), "--out", str(tmp_path / "c"), "--method", "nope")
+    assert bad.exit_code == 2 and "nope" in bad.output

@@ -1,0 +1,158 @@
+"""The registry of segmentation methods: the step of :func:`segment_cloud` that turns the points
+left after the range crop and support-plane removal into segments.
+
+Every method is one function in its own module under ``occlusion_cli/segment/``, registered
+here by name and chosen by ``SegmentParams.method`` (``occlude segment --method NAME``, the
+other frame commands and ``--config`` alike). The table below refers to each function by its
+import path, so reading the names (for ``--help`` or for checking a config) imports nothing
+heavy; a method's module is imported only when it runs.
+
+The interface (:data:`MethodFunction`): a method receives one :class:`MethodInput` and returns
+int64 (M,) segment ids, one per working point: any values >= 0 name segments, -1 = in no
+segment; every point outside ``kept`` must be -1. The pipeline then numbers the segments by
+size, applies the size limits and maps the labels back to the input points (through the voxel
+grid when there is one), so methods do not do any of that.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from occlusion_cli.segment.params import SegmentParams
+
+__all__ = [
+    "AUTO",
+    "MethodFunction",
+    "MethodInput",
+    "MethodSpec",
+    "get_method",
+    "method_names",
+    "register_method",
+    "resolve_method",
+]
+
+# The name that picks the best method the cloud allows (see resolve_method), and what it picks.
+AUTO = "auto"
+AUTO_ORGANIZED = "euclidean"
+AUTO_UNORGANIZED = "euclidean"
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodInput:
+    """What a segmentation method receives (arrays over the M *working* points).
+
+    - ``points``: float64 (M, 3), metres. Without a voxel grid the working points are all the
+      input points in input order (rows outside ``kept`` may be NaN); with one, the voxel
+      centroids.
+    - ``kept``: bool (M,), the points to segment: finite, in range, not on the support plane.
+    - ``shape``: (height, width) when ``points`` is an organized image in row-major order
+      (height * width == M), else None (unorganized input, or a voxel grid).
+    - ``params``: the :class:`~occlusion_cli.segment.params.SegmentParams` of the run (the
+      method reads its own fields from it).
+    - ``colors``: uint8 (M, 3) RGB or None.
+    - ``normals``: float64 (M, 3) normals the cloud already carries, or None (a method that
+      needs normals then estimates them itself).
+    - ``plane``: (4,) support-plane coefficients ``a x + b y + c z + d = 0`` (unit normal
+      towards the sensor) or None when no plane was removed.
+    """
+
+    points: np.ndarray
+    kept: np.ndarray
+    shape: tuple[int, int] | None
+    params: SegmentParams
+    colors: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    plane: np.ndarray | None = None
+
+
+# A method: MethodInput -> int64 (M,) segment ids (-1 = none; -1 wherever not kept).
+MethodFunction = Callable[[MethodInput], "np.ndarray"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodSpec:
+    """One registered method: ``name``, ``target`` (``"package.module:function"``, imported on
+    first use, or the function itself), ``organized_only`` (needs ``MethodInput.shape``: an
+    organized cloud without a voxel grid) and a one-line ``summary`` for ``--help`` and docs."""
+
+    name: str
+    target: str | MethodFunction
+    organized_only: bool
+    summary: str
+
+    def load(self) -> MethodFunction:
+        if callable(self.target):
+            return self.target
+        module, _, function = self.target.partition(":")
+        loaded: MethodFunction = getattr(importlib.import_module(module), function)
+        return loaded
+
+
+_REGISTRY: dict[str, MethodSpec] = {}
+
+
+def register_method(
+    name: str, target: str | MethodFunction, *, organized_only: bool, summary: str
+) -> MethodSpec:
+    """Add a method under ``name`` (lower case, no spaces; not ``auto``). Registering a name
+    twice is an error, so two modules cannot silently replace each other's method."""
+    if not name or name != name.strip().lower() or " " in name or name == AUTO:
+        raise ValueError(f"bad segmentation method name {name!r}")
+    if name in _REGISTRY:
+        raise ValueError(f"segmentation method {name!r} is already registered")
+    spec = MethodSpec(name, target, organized_only, summary)
+    _REGISTRY[name] = spec
+    return spec
+
+
+def method_names() -> list[str]:
+    """The registered method names, in registration order."""
+    return list(_REGISTRY)
+
+
+def get_method(name: str) -> MethodSpec:
+    """The :class:`MethodSpec` of ``name``; :class:`KeyError` naming the choices if unknown."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise KeyError(
+            f"unknown segmentation method {name!r} (choices: {', '.join(method_names())})"
+        ) from None
+
+
+def resolve_method(name: str, organized: bool) -> MethodSpec:
+    """The method that runs for ``name`` on a cloud that is (not) ``organized`` (organized =
+    an image of points, no voxel grid). ``auto`` picks :data:`AUTO_ORGANIZED` for organized
+    clouds and :data:`AUTO_UNORGANIZED` otherwise. A method that needs an organized cloud
+    raises :class:`~occlusion_cli.errors.SegmentationError` on an unorganized one."""
+    from occlusion_cli.errors import SegmentationError
+
+    if name == AUTO:
+        return get_method(AUTO_ORGANIZED if organized else AUTO_UNORGANIZED)
+    try:
+        spec = get_method(name)
+    except KeyError as exc:
+        raise SegmentationError(str(exc.args[0])) from None
+    if spec.organized_only and not organized:
+        raise SegmentationError(
+            f"segmentation method {name!r} needs an organized cloud (an image of points) "
+            f"without a voxel grid; use method 'euclidean' or 'auto' for this one"
+        )
+    return spec
+
+
+# The built-in methods. To add one: a module under segment/ with a MethodFunction, and a line
+# here (so that its name is known without importing it).
+register_method(
+    "euclidean",
+    "occlusion_cli.segment.euclidean:segment_euclidean",
+    organized_only=False,
+    summary="Euclidean clustering with PCL's semantics (--tolerance), the paper's method; any "
+    "cloud; objects that touch become one segment",
+)
