@@ -11,8 +11,8 @@ DEMO_OUT ?= demo-output
 
 setup: $(STAMP)
 
-# Reinstall when the package metadata changes.
-$(STAMP): pyproject.toml | syslibs
+# Reinstall when the package metadata or the compiled kernels' source change.
+$(STAMP): pyproject.toml setup.py occlusion_cli/_kernels/native.c | syslibs
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'

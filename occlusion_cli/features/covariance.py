@@ -277,7 +277,7 @@ def segment_covariances(
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
     if config.uses_normals:
         if normals is None:
-            normals = cloud_normals(cloud, config.normals, normal_support)
+            normals = cloud_normals(cloud, config.normals, normal_support, want=labels >= 0, labels=labels)
         elif np.shape(normals) != (len(cloud), 3):
             raise ValueError(f"normals must have shape ({len(cloud)}, 3), got {np.shape(normals)}")
     in_segment = np.flatnonzero(labels >= 0)

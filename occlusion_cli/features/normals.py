@@ -15,6 +15,7 @@ neighbour count is checked here.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from typing import Any
 
 import numpy as np
@@ -22,7 +23,11 @@ import numpy as np
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
 
-NORMAL_METHODS = ("radius", "knn", "hybrid")
+NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment")
+# Methods that use the organized image grid (occlusion_cli.features.grid_normals).
+GRID_METHODS = ("grid", "grid-segment")
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,17 +36,25 @@ class NormalParams:
 
     - ``method``: ``"radius"`` (every neighbour within ``radius_m``; PCL's and CORE's way),
       ``"knn"`` (the ``k`` nearest points) or ``"hybrid"`` (at most ``k`` within ``radius_m``;
-      much faster on dense clouds).
-    - ``radius_m``: neighbourhood radius in metres (radius, hybrid). CORE uses 0.03 m.
+      much faster on dense clouds); on organized camera clouds also ``"grid"`` (box sums over
+      the image with a window of ``radius_m`` at each pixel's depth, shrunk at depth-change
+      edges, as PCL's IntegralImageNormalEstimation) and ``"grid-segment"`` (the same box, over
+      the pixels of the centre's own segment only). See
+      :mod:`occlusion_cli.features.grid_normals`. A grid method on a cloud that is not an
+      organized pinhole image (lidar, voxelised, moved frames) falls back to ``"radius"``.
+    - ``radius_m``: neighbourhood radius in metres (radius, hybrid, grid). CORE uses 0.03 m.
     - ``k``: number of neighbours (knn) or the cap (hybrid).
     - ``min_neighbours``: fewer neighbours than this (point included) -> NaN normal. Three
       points are the fewest that define a plane (PCL returns NaN below that too).
+    - ``depth_change_factor``: ``grid`` only: a depth step between 4-neighbour pixels larger
+      than this times the depth is an edge that no window crosses (PCL's default, 0.02).
     """
 
     method: str = "radius"
     radius_m: float = 0.03
     k: int = 30
     min_neighbours: int = 3
+    depth_change_factor: float = 0.02
 
     def __post_init__(self) -> None:
         if self.method not in NORMAL_METHODS:
@@ -52,6 +65,13 @@ class NormalParams:
             raise ConfigError(f"normal k must be at least 3, not {self.k}")
         if int(self.min_neighbours) < 3:
             raise ConfigError(f"min_neighbours must be at least 3, not {self.min_neighbours}")
+        if not (np.isfinite(self.depth_change_factor) and self.depth_change_factor >= 0):
+            raise ConfigError(f"depth_change_factor must be a number >= 0, not {self.depth_change_factor}")
+
+    @property
+    def uses_grid(self) -> bool:
+        """Whether the method works on the organized image grid."""
+        return self.method in GRID_METHODS
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -141,10 +161,45 @@ def estimate_normals(
 
 
 def cloud_normals(
-    cloud: PointCloud, params: NormalParams | None = None, support: np.ndarray | None = None
+    cloud: PointCloud,
+    params: NormalParams | None = None,
+    support: np.ndarray | None = None,
+    *,
+    want: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
 ) -> np.ndarray:
-    """:func:`estimate_normals` for a cloud, oriented toward ``cloud.sensor_pose``'s translation.
+    """Normals of a cloud, oriented toward ``cloud.sensor_pose``'s translation.
 
-    Returns ndarray, shape (len(cloud), 3), NaN where no normal could be estimated.
+    ``support`` (N,) bool: the points normals are estimated over (default every finite point).
+    ``want`` (N,) bool: the points that need a normal (default the support); the grid methods
+    compute only those, the spatial-index methods compute every support point.
+    ``labels`` (N,) int: the segment of each point (needed by ``grid-segment``; negative = none).
+
+    Returns ndarray, shape (len(cloud), 3), NaN where no normal was estimated.
     """
-    return estimate_normals(cloud.points, params, cloud.sensor_pose[:3, 3], support)
+    params = params or NormalParams()
+    viewpoint = cloud.sensor_pose[:3, 3]
+    if params.uses_grid:
+        from occlusion_cli.features.grid_normals import estimate_intrinsics, organized_normals
+
+        intrinsics = None if cloud.shape is None else estimate_intrinsics(cloud.points, cloud.shape)
+        if intrinsics is not None and cloud.shape is not None:
+            if support is None:
+                support = np.all(np.isfinite(cloud.points), axis=1)
+            if params.method == "grid-segment" and labels is None:
+                raise ValueError("grid-segment normals need the segment labels")
+            return organized_normals(
+                cloud.points,
+                cloud.shape,
+                intrinsics,
+                radius_m=params.radius_m,
+                support=support,
+                want=want,
+                labels=labels if params.method == "grid-segment" else None,
+                depth_change_factor=params.depth_change_factor if params.method == "grid" else 0.0,
+                min_count=params.min_neighbours,
+                viewpoint=viewpoint,
+            )
+        log.info("normals: the cloud is not an organized pinhole image; %s falls back to radius", params.method)
+        params = dataclasses.replace(params, method="radius")
+    return estimate_normals(cloud.points, params, viewpoint, support)

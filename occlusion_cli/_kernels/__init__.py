@@ -1,0 +1,189 @@
+"""occlude's compiled kernels: the inner loops of the fast paths that numpy cannot make fast.
+
+The C source (``native.c``) is built into the extension ``_native`` by the normal
+``pip install`` (``setup.py``), loaded here through :mod:`ctypes` and wrapped in functions that
+check shapes and dtypes, so a wrong array raises :class:`ValueError` instead of crashing.
+Why C and not numba: the same loops run as fast, but ``import numba`` plus loading cached
+kernels costs about 1.2 s in every new process (every ``occlude`` command and every batch
+worker), and a clean checkout (CI) would JIT-compile them again; the extension loads in
+0.1 ms (docs/performance.md).
+
+Every kernel is single-threaded. Callers: :mod:`occlusion_cli.features.grid_normals`,
+:mod:`occlusion_cli.segment.grid`, :mod:`occlusion_cli.segment.filters`,
+:mod:`occlusion_cli.features.covariance`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import importlib.util
+
+import numpy as np
+
+from occlusion_cli.errors import OccludeError
+
+_P = ctypes.c_void_p
+_I = ctypes.c_int64
+_D = ctypes.c_double
+
+_SIGNATURES = {
+    "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
+    "occ_grid_normals": (ctypes.c_int, [_P, _I, _I, _P, _P, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _P]),
+    "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
+    "occ_plane_inliers": (_I, [_P, _I, _P, _D, _P, _P, _P]),
+    "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
+}
+
+
+class KernelsUnavailableError(OccludeError):
+    """The compiled module is missing (occlude was not installed with ``pip install``)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _library() -> ctypes.CDLL:
+    spec = importlib.util.find_spec("occlusion_cli._kernels._native")
+    if spec is None or spec.origin is None:
+        raise KernelsUnavailableError(
+            "occlude's compiled kernels are not built; reinstall with `pip install -e .` "
+            "(needs a C compiler), or use the exact methods (normals 'radius', cluster 'euclidean')"
+        )
+    lib = ctypes.CDLL(spec.origin)
+    for name, (restype, argtypes) in _SIGNATURES.items():
+        fn = getattr(lib, name)
+        fn.restype = restype
+        fn.argtypes = argtypes
+    return lib
+
+
+def available() -> bool:
+    """Whether the compiled module can be loaded."""
+    try:
+        _library()
+    except (KernelsUnavailableError, OSError):
+        return False
+    return True
+
+
+def _arr(a: np.ndarray, dtype: type, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """``a`` as a C-contiguous array of ``dtype`` with ``shape`` (a copy only when needed)."""
+    out: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
+    if out.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {out.shape}")
+    return out
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+def smallest_eigenvector(cov: np.ndarray) -> np.ndarray:
+    """Unit eigenvector (3,) of the smallest eigenvalue of one symmetric 3x3 matrix (NaN for
+    the zero matrix). The closed form the grid normals use; exposed for tests."""
+    c = _arr(cov, np.float64, (3, 3), "cov")
+    out = np.empty(3)
+    if _library().occ_smallest_eigenvector(_ptr(c), _ptr(out)) != 0:
+        out[:] = np.nan
+    return out
+
+
+def grid_normals(
+    xyz: np.ndarray,
+    label: np.ndarray,
+    want: np.ndarray,
+    fx: float,
+    fy: float,
+    radius_m: float,
+    depth_change_factor: float,
+    min_count: int,
+    max_half_px: int,
+    viewpoint: np.ndarray,
+) -> np.ndarray:
+    """Normals of an organized cloud from box sums over same-label pixels (see native.c).
+
+    ``xyz`` (h, w, 3) metres; ``label`` (h, w) int32, >= 0 for support pixels, and only pixels
+    of the centre's label enter its window; ``want`` (h, w) bool, the pixels that need a
+    normal. ``fx``, ``fy``: focal lengths in pixels. Returns (h, w, 3) float64, NaN where no
+    normal was estimated.
+    """
+    h, w = np.shape(label)
+    pts = _arr(xyz, np.float64, (h, w, 3), "xyz")
+    lab = _arr(label, np.int32, (h, w), "label")
+    wan = _arr(want, np.uint8, (h, w), "want")
+    vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
+    out = np.empty((h, w, 3))
+    status = _library().occ_grid_normals(
+        _ptr(pts), h, w, _ptr(lab), _ptr(wan), float(fx), float(fy), float(radius_m),
+        float(depth_change_factor), int(min_count), int(max_half_px), _ptr(vp), _ptr(out),
+    )
+    if status != 0:
+        raise MemoryError("grid normals: out of memory")
+    return out
+
+
+def grid_components(
+    xyz: np.ndarray, mask: np.ndarray, fx: float, fy: float, tolerance_m: float, max_gap_px: int
+) -> np.ndarray:
+    """Components of the grid-restricted strict-tolerance graph (see native.c).
+
+    ``xyz`` (h, w, 3) metres, finite where ``mask`` (h, w) is set. Returns (h, w) int64 ids
+    0..K-1 (numbered by first pixel), -1 outside the mask.
+    """
+    h, w = np.shape(mask)
+    pts = _arr(xyz, np.float64, (h, w, 3), "xyz")
+    m = _arr(mask, np.uint8, (h, w), "mask")
+    comp = np.empty((h, w), dtype=np.int64)
+    k = _library().occ_grid_components(
+        _ptr(pts), h, w, _ptr(m), float(fx), float(fy), float(tolerance_m), int(max_gap_px), _ptr(comp)
+    )
+    if k < 0:
+        raise MemoryError("grid components: out of memory")
+    return comp
+
+
+def plane_counts(points: np.ndarray, planes: np.ndarray, distance_m: float) -> np.ndarray:
+    """(k,) int64: points (m, 3) strictly closer than ``distance_m`` to each plane (k, 4)."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    pl = _arr(planes, np.float64, (len(planes), 4), "planes")
+    counts = np.empty(len(pl), dtype=np.int64)
+    _library().occ_plane_counts(_ptr(pts), len(pts), _ptr(pl), len(pl), float(distance_m), _ptr(counts))
+    return counts
+
+
+def plane_inliers(
+    points: np.ndarray, plane: np.ndarray, distance_m: float, inliers: np.ndarray, shift: np.ndarray
+) -> tuple[int, np.ndarray]:
+    """Update ``inliers`` (m,) uint8 in place to the points strictly within ``distance_m`` of
+    ``plane`` (4,); return (number of flags changed, moments (10,) of the inliers about
+    ``shift``: count, sums of x y z, sums of xx xy xz yy yz zz). ``points`` must already be
+    C-contiguous float64 (m, 3) (it is passed many times per frame, so it is not copied)."""
+    if points.dtype != np.float64 or not points.flags.c_contiguous or points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError("points must be a C-contiguous float64 (m, 3) array")
+    if inliers.dtype != np.uint8 or not inliers.flags.c_contiguous or inliers.shape != (len(points),):
+        raise ValueError("inliers must be a C-contiguous uint8 (m,) array")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    sh = _arr(shift, np.float64, (3,), "shift")
+    mom = np.empty(10)
+    changed = _library().occ_plane_inliers(
+        _ptr(points), len(points), _ptr(pl), float(distance_m), _ptr(sh), _ptr(inliers), _ptr(mom)
+    )
+    return int(changed), mom
+
+
+def label_scatter(
+    features: np.ndarray, labels: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-label count (L,), mean (L, d) and scatter matrix (L, d, d) of feature rows
+    (n, d) with labels (n,) in -1..L-1 (negative: no label); rows with a non-finite entry are
+    left out."""
+    feats = np.ascontiguousarray(features, dtype=np.float64)
+    if feats.ndim != 2 or feats.shape[1] > 64:
+        raise ValueError(f"features must have shape (n, d <= 64), got {feats.shape}")
+    n, d = feats.shape
+    lab = _arr(labels, np.int64, (n,), "labels")
+    count = np.empty(n_labels, dtype=np.int64)
+    mean = np.empty((n_labels, d))
+    scatter = np.empty((n_labels, d, d))
+    _library().occ_label_scatter(_ptr(feats), n, d, _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter))
+    return count, mean, scatter

@@ -1,0 +1,136 @@
+"""Normals of organized (camera-grid) clouds from box sums over the image, as PCL's
+IntegralImageNormalEstimation computes them, with a window matched to a metric radius.
+
+At a pixel of depth z the window is the box of ``radius_m * fx / z`` by ``radius_m * fy / z``
+pixels on each side: the image footprint of the metric radius at that depth, so a near and a
+far object are smoothed over the same physical size. The covariance of the window's points
+comes from integral images of (1, x, y, z, xx, xy, xz, yy, yz, zz) in constant time per pixel,
+and the normal is its smallest eigenvector. Only *support* pixels enter the sums (CORE's
+support: in range, plane removed), and no window crosses a depth jump: either the window shrinks
+to the distance to the nearest depth-change edge (``grid``: a 4-neighbour more than
+``depth_change_factor * z`` deeper or shallower, as PCL's depth-change map), or only the pixels
+of the centre pixel's own segment count (``grid-segment``; the segmentation has already cut the
+cloud at every gap wider than its tolerance). Normals are computed only at the pixels that need
+them (the segments'), and the loops are compiled (:mod:`occlusion_cli._kernels`).
+
+The box is not the sphere of radius normals: on a slanted surface it reaches further in depth,
+and at silhouettes it holds fewer points. The descriptor it gives is therefore a different
+descriptor; it is judged by classification accuracy (docs/performance.md), not by its angle
+to radius normals alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+# Largest half window in pixels (a 3 cm radius at 0.3 m is 53 px with a Kinect's 525 px focal
+# length); the box sums cost the same at any size, the cap only bounds nonsense depths.
+MAX_HALF_WINDOW_PX = 64
+# A pinhole fit is accepted when every fitted pixel lies within this many pixels of its column
+# and row (real Kinect/Xtion frames and the simulator's: below 0.001 px).
+_PINHOLE_TOLERANCE_PX = 0.05
+# Pixels used for the intrinsics fit: every n-th valid one.
+_FIT_STRIDE = 13
+
+
+@dataclasses.dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of an organized cloud, in pixels: u = fx x / z + cx, v = fy y / z + cy."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsics | None:
+    """The pinhole camera that projects ``points`` (h * w, 3) onto their own pixels, or None
+    when they are not a pinhole image (a lidar's organized scan, a cloud moved out of the
+    camera frame, too few valid points).
+
+    Fitted by least squares on a subsample of the valid pixels (u against x / z, v against
+    y / z); accepted only when every fitted pixel is reproduced to ``_PINHOLE_TOLERANCE_PX``.
+    """
+    h, w = shape
+    pts = np.asarray(points).reshape(h * w, 3)
+    z = pts[::_FIT_STRIDE, 2]
+    index = np.flatnonzero(np.isfinite(z) & (z > 0)) * _FIT_STRIDE
+    if len(index) < 10:
+        return None
+    sub = pts[index].astype(np.float64)
+    ok = np.all(np.isfinite(sub), axis=1)
+    index, sub = index[ok], sub[ok]
+    if len(index) < 10:
+        return None
+    rows, cols = np.divmod(index, w)
+    fitted = []
+    for ratio, pixel in ((sub[:, 0] / sub[:, 2], cols), (sub[:, 1] / sub[:, 2], rows)):
+        design = np.stack([ratio, np.ones_like(ratio)], axis=1)
+        if np.ptp(ratio) <= 0:
+            return None
+        (f, c), *_ = np.linalg.lstsq(design, pixel.astype(np.float64), rcond=None)
+        if not (np.isfinite(f) and f > 0):
+            return None
+        if np.max(np.abs(design @ np.array([f, c]) - pixel)) > _PINHOLE_TOLERANCE_PX:
+            return None
+        fitted.append((float(f), float(c)))
+    (fx, cx), (fy, cy) = fitted
+    return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+
+
+def organized_normals(
+    points: np.ndarray,
+    shape: tuple[int, int],
+    intrinsics: Intrinsics,
+    *,
+    radius_m: float,
+    support: np.ndarray,
+    want: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+    depth_change_factor: float = 0.0,
+    min_count: int = 3,
+    viewpoint: np.ndarray | None = None,
+) -> np.ndarray:
+    """Grid normals of an organized cloud (module doc).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3) with N = h * w, metres, camera frame (z = depth)
+    shape : (h, w)
+    intrinsics : from :func:`estimate_intrinsics`
+    radius_m : metric half width of the window
+    support : bool (N,), the pixels whose points enter the sums
+    want : bool (N,), the pixels that need a normal (default: the support)
+    labels : int (N,), optional: only pixels of the centre pixel's own label (>= 0) enter its
+        window (``grid-segment``); default one label for all support pixels
+    depth_change_factor : > 0 shrinks windows at depth-change edges (``grid``); 0 disables
+    min_count : fewer window points than this -> NaN
+    viewpoint : (3,), normals are flipped toward it (default the origin)
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float64; NaN outside ``want``, on depth-change edges and where
+    the window holds fewer than ``min_count`` points.
+    """
+    from occlusion_cli import _kernels
+
+    h, w = shape
+    n = h * w
+    support = np.asarray(support, dtype=bool)
+    finite = np.isfinite(points[:, 2])
+    if labels is None:
+        lab = np.where(support & finite, 0, -1).astype(np.int32)
+    else:
+        lab = np.where(support & finite, np.asarray(labels), -1).astype(np.int32)
+        lab[lab < 0] = -1
+    wanted = lab >= 0 if want is None else (np.asarray(want, dtype=bool) & (lab >= 0))
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    # Only labelled (finite, support) pixels are read by the kernel, so NaNs elsewhere are fine.
+    xyz = np.ascontiguousarray(points, dtype=np.float64)
+    normals = _kernels.grid_normals(
+        xyz.reshape(h, w, 3), lab.reshape(h, w), wanted.reshape(h, w), intrinsics.fx, intrinsics.fy,
+        radius_m, depth_change_factor, min_count, MAX_HALF_WINDOW_PX, vp,
+    )
+    return normals.reshape(n, 3)

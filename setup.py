@@ -1,0 +1,13 @@
+"""Builds occlude's one compiled module (the fast-path kernels); everything else is in pyproject.toml."""
+
+from setuptools import Extension, setup
+
+setup(
+    ext_modules=[
+        Extension(
+            "occlusion_cli._kernels._native",
+            sources=["occlusion_cli/_kernels/native.c"],
+            extra_compile_args=["-O3", "-std=c99", "-fno-math-errno"],
+        )
+    ]
+)
