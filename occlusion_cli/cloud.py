@@ -14,6 +14,9 @@ A :class:`PointCloud` holds N points and whatever was measured with them:
 - ``sensor_pose``: (4, 4) pose of the sensor in that frame (PCD's VIEWPOINT); identity when the
   points are in the sensor's own frame.
 - ``world_pose``: (4, 4) transform from ``frame_id`` to the world frame (odometry / tf), or None.
+- ``log_time_ns``: log time of the recorded message the cloud came from (MCAP), or of its row
+  in a frames folder's ``poses.csv``; None when the cloud has no recording behind it. Results
+  written with this time line up with the source in a timeline (Foxglove).
 
 The type is a plain container with checked shapes; algorithms live in their own modules.
 """
@@ -54,6 +57,7 @@ class PointCloud:
     frame_id: str = ""
     sensor_pose: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(4))
     world_pose: np.ndarray | None = None
+    log_time_ns: int | None = None
 
     def __post_init__(self) -> None:
         points = np.asarray(self.points)
@@ -96,6 +100,8 @@ class PointCloud:
                 raise ValueError(f"organized shape {height}x{width} does not hold {n} points")
             self.shape = (height, width)
         self.stamp_ns = int(self.stamp_ns)
+        if self.log_time_ns is not None:
+            self.log_time_ns = int(self.log_time_ns)
         self.sensor_pose = _as_pose(self.sensor_pose, "sensor_pose")
         if self.world_pose is not None:
             self.world_pose = _as_pose(self.world_pose, "world_pose")

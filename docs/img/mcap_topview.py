@@ -2,7 +2,7 @@
 
 The real Kinect scene ../shared/data/pcl/milk_cartoon_all_small_clorox.pcd is segmented, the
 aiming circle and point are computed by the motion law, everything is written with
-:class:`~occlusion_cli.io.mcap_writer.ResultMCAPWriter`, and the picture is drawn only from what
+:class:`~occlusion_cli.io.mcap.writer.ResultMCAPWriter`, and the picture is drawn only from what
 the MCAP holds (the ``/occlude/segments`` cloud and the ``/occlude/scene`` SceneUpdate decoded
 with the official Foxglove schema), so it shows what Foxglove gets.
 
@@ -21,12 +21,16 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from occlusion_cli.io.mcap import MCAPReader  # noqa: E402
-from occlusion_cli.io.mcap_writer import AimingOverlay, ResultMCAPWriter  # noqa: E402
+from occlusion_cli.io.mcap.writer import AimingOverlay, ResultMCAPWriter  # noqa: E402
 from occlusion_cli.io.pcd import read_pcd  # noqa: E402
 from occlusion_cli.motion.law import aiming_point  # noqa: E402
 from occlusion_cli.segment.pipeline import SegmentParams, segment_cloud  # noqa: E402
 
 SCENE = ROOT.parent / "shared" / "data" / "pcl" / "milk_cartoon_all_small_clorox.pcd"
+
+
+def _raise(problem: Exception) -> None:
+    raise problem
 
 
 def main() -> None:
@@ -35,7 +39,8 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-    from mcap.reader import make_reader
+
+    from occlusion_cli.io.mcap import McapContainer
 
     cloud = read_pcd(SCENE).replace(frame_id="camera_depth_optical_frame", stamp_ns=1_000_000_000)
     seg = segment_cloud(cloud, SegmentParams(min_range_m=0.0, max_range_m=1.5, tolerance_m=0.05,
@@ -57,9 +62,9 @@ def main() -> None:
         with ResultMCAPWriter(path) as writer:
             writer.write_frame(cloud, seg.labels, aiming=overlay)
         clouds = {m.topic: m.cloud for m in MCAPReader(path).messages()}
-        with open(path, "rb") as fh:
-            (update,) = [SceneUpdate.FromString(m.data)
-                         for *_, m in make_reader(fh).iter_messages(topics=["/occlude/scene"])]
+        with McapContainer(path) as container:
+            (update,) = [SceneUpdate.FromString(bytes(m.data)) for m in container.iter_messages(
+                lambda channel, schema: channel.topic == "/occlude/scene", None, None, _raise)]
 
     shown = clouds["/occlude/segments"]
     keep = np.random.default_rng(0).random(len(shown)) < 0.3

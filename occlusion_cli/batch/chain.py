@@ -360,6 +360,6 @@ ANNOTATED_MCAP_NAME = "annotated.mcap"
 def _annotated_writer(context: Any, classes: Sequence[str]) -> Any:
     """The annotated-MCAP writer of a recording (Foxglove-ready segments and classes), writing
     into the recording's temporary folder."""
-    from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+    from occlusion_cli.io.mcap.writer import ResultMCAPWriter
 
     return ResultMCAPWriter(context.work_dir / ANNOTATED_MCAP_NAME, class_names=list(classes), background_label=-1)

@@ -240,12 +240,10 @@ def estimate_frames(recording: Recording, topic: str | None = None) -> int | Non
         return len(pcd_frames_in(recording.path))
     if recording.kind == MCAP:
         try:
-            from mcap.reader import make_reader
+            from occlusion_cli.io.mcap import CLOUD_TYPES, McapContainer, normalize_type
 
-            from occlusion_cli.io.mcap import CLOUD_TYPES, normalize_type
-
-            with open(recording.path, "rb") as handle:
-                summary = make_reader(handle).get_summary()
+            with McapContainer(recording.path) as container:
+                summary = container.summary
             if summary is None or summary.statistics is None:
                 return None
             count = 0

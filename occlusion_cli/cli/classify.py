@@ -69,7 +69,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
     with contextlib.ExitStack() as stack:
         results_mcap = None
         if mcap_path is not None:
-            from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+            from occlusion_cli.io.mcap.writer import ResultMCAPWriter
 
             # an exception leaves no file: the writer drops its temporary file on the way out
             results_mcap = stack.enter_context(ResultMCAPWriter(mcap_path, class_names=classes, overwrite=True))

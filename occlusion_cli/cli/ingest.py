@@ -2,16 +2,16 @@
 
 Writes ``DIR/000000.pcd``, ``DIR/000001.pcd``, ... (binary_compressed by default, points in the
 cloud's own frame, organized clouds kept organized) and ``DIR/poses.csv`` in the format of
-:mod:`occlusion_cli.io.poses` (frame, stamp_ns, x, y, yaw, and v, omega when the recording has
-Twist commands), plus the extra columns ``cloud_frame tx ty tz qx qy qz qw`` with the full
-transform world <- cloud frame, which :mod:`occlusion_cli.io.frames` reads back as
+:mod:`occlusion_cli.io.transforms` (frame, stamp_ns, x, y, yaw, and v, omega when the recording
+has Twist commands), plus ``log_time_ns`` (the source message's log time), ``cloud_frame`` and
+``tx ty tz qx qy qz qw`` (the full transform world <- cloud frame), which
+:mod:`occlusion_cli.io.frames` reads back as each frame's log time, frame_id and
 ``world_pose``. Only frames whose pose resolves get a row. Prints a JSON summary on stdout.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import re
 from pathlib import Path
 from typing import Any
@@ -39,10 +39,6 @@ def parse_time(value: str | None, recording_start_ns: int | None, name: str) -> 
         return int(text)
     except ValueError:
         raise click.BadParameter(f"{value!r} is neither integer ns nor seconds like '2.5s'", param_hint=name) from None
-
-
-def _yaw(t: Any) -> float:
-    return math.atan2(float(t[1, 0]), float(t[0, 0]))
 
 
 @click.command("ingest")
@@ -78,7 +74,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     from occlusion_cli.io.atomic import make_output_dir
     from occlusion_cli.io.mcap import MCAPReader, SeveralCloudTopicsError
     from occlusion_cli.io.pcd import write_pcd
-    from occlusion_cli.io.poses import PosesTable, write_poses
+    from occlusion_cli.io.transforms import PosesTable, planar_from_pose, write_poses
 
     if topic and msg_type:
         raise click.UsageError("give --topic or --type, not both")
@@ -127,7 +123,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
                 command = reader.commands.at(cloud.stamp_ns) if len(reader.commands) else None
                 rows.append({
                     "frame": name, "stamp_ns": cloud.stamp_ns,
-                    "pose": (float(planar[0, 3]), float(planar[1, 3]), _yaw(planar)),
+                    "pose": planar_from_pose(planar), "log_time_ns": msg.log_time_ns,
                     "command": command, "full": cloud.world_pose, "cloud_frame": cloud.frame_id,
                 })
         except BaseException:
@@ -141,8 +137,11 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
                 poses=np.array([r["pose"] for r in rows]),
                 v=np.array([r["command"][0] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
                 omega=np.array([r["command"][1] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
+                full_poses=np.stack([r["full"] for r in rows]),
+                cloud_frames=[r["cloud_frame"] for r in rows],
+                log_times_ns=np.array([r["log_time_ns"] for r in rows], dtype=np.int64),
             )
-            write_poses(out_dir / "poses.csv", table, _full_pose_columns(rows))
+            write_poses(out_dir / "poses.csv", table)
     from occlusion_cli.cli.output import echo_json
 
     if unordered:
@@ -165,16 +164,3 @@ def _remove_empty(folders: list[Path]) -> None:
             folder.rmdir()
         except OSError:
             return
-
-
-def _full_pose_columns(rows: list[dict[str, Any]]) -> dict[str, list[str | float]]:
-    """The cloud_frame and full world <- cloud transform columns of poses.csv (io.poses
-    ignores extra columns; io.frames reads them)."""
-    from occlusion_cli.io.frames import FULL_POSE_COLUMNS
-    from occlusion_cli.io.rotation import matrix_to_quaternion
-
-    columns: dict[str, list[str | float]] = {"cloud_frame": [r["cloud_frame"] for r in rows]}
-    values = [(*r["full"][:3, 3], *matrix_to_quaternion(r["full"][:3, :3])) for r in rows]
-    for k, name in enumerate(FULL_POSE_COLUMNS):
-        columns[name] = [float(v[k]) for v in values]
-    return columns

@@ -2,16 +2,19 @@
 
 :func:`open_frames` accepts
 
-- a ``.pcd`` file (one frame);
+- a ``.pcd`` file (one frame), with the row of a ``poses.csv`` beside it when that table lists
+  the file;
 - a folder of ``.pcd`` frames (natural name order: ``2.pcd`` before ``10.pcd``), with an optional
-  ``poses.csv`` beside them (format: :mod:`occlusion_cli.io.poses`), which sets each listed
-  frame's ``stamp_ns`` and ``world_pose``;
-- a ``.mcap`` recording (:class:`~occlusion_cli.io.mcap.MCAPReader`: one point-cloud topic,
-  world poses from tf / odometry).
+  ``poses.csv`` beside them (format: :mod:`occlusion_cli.io.transforms`);
+- a ``.mcap`` recording, as a path or a seekable binary stream
+  (:class:`~occlusion_cli.io.mcap.MCAPReader`: one point-cloud topic, world poses from tf /
+  odometry).
 
-``world_pose`` from a folder: when ``poses.csv`` has the extra columns that ``occlude ingest``
-writes (``tx ty tz qx qy qz qw``: the full transform world <- cloud frame), that transform;
-otherwise the planar pose (x, y, yaw) of the row, taken to be the pose of the cloud's frame.
+What a ``poses.csv`` row gives its frame: ``stamp_ns``; ``world_pose`` (the full transform
+world <- cloud frame when the row has the ``tx ty tz qx qy qz qw`` columns that ``occlude
+ingest`` writes, otherwise the planar pose (x, y, yaw) of the row, taken to be the pose of the
+cloud's frame); ``frame_id`` from ``cloud_frame``; ``log_time_ns`` from ``log_time_ns`` (else
+the stamp), so that results of a folder line up with the recording it came from.
 
 Selection works the same for every kind: ``start_ns``/``end_ns`` (stamps for folders, log time
 for MCAP), ``every`` (every Nth frame) and ``skip_bad`` (unreadable frames are recorded in
@@ -20,27 +23,28 @@ for MCAP), ``every`` (every Nth frame) and ``skip_bad`` (unreadable frames are r
 
 from __future__ import annotations
 
-import csv
+import dataclasses
+import io
 import logging
-import math
 import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import IO, TYPE_CHECKING, Any
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import InputError, OccludeError
-from occlusion_cli.io.mcap import MAGIC as MCAP_MAGIC
-from occlusion_cli.io.mcap import MCAPReader, SkippedMessage, pose_matrix
+from occlusion_cli.io.messages import SkippedMessage
+from occlusion_cli.io.transforms import FULL_POSE_COLUMNS, PosesTable, read_poses
+
+if TYPE_CHECKING:
+    from occlusion_cli.io.mcap import MCAPReader
 
 log = logging.getLogger(__name__)
 
 POSES_FILE = "poses.csv"
-# Extra poses.csv columns (ignored by io.poses) holding world <- cloud frame in full.
-FULL_POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+__all__ = ["FULL_POSE_COLUMNS", "FrameSource", "SourceFrame", "apply_pose_row", "input_kind", "iter_frames", "natural_key", "open_frames"]
 
 
 def natural_key(name: str) -> list[Any]:
@@ -48,12 +52,32 @@ def natural_key(name: str) -> list[Any]:
     return [int(tok) if tok.isdigit() else tok for tok in re.split(r"(\d+)", name)]
 
 
-def input_kind(path: str | os.PathLike[str]) -> str:
+def _kind_of_head(head: bytes, suffix: str) -> str | None:
+    if head == MCAP_MAGIC or suffix == ".mcap":
+        return "mcap"
+    if suffix == ".pcd" or head.startswith((b"#", b"VERSION", b"FIELDS")):
+        return "pcd"
+    return None
+
+
+def input_kind(path: str | os.PathLike[str] | IO[bytes]) -> str:
     """"pcd", "folder" or "mcap"; :class:`InputError` for anything else.
 
     Decided by the first bytes where they are distinctive (MCAP's magic, a PCD header), else
-    by the suffix.
+    by the suffix. A binary stream is read (and rewound) for its first bytes.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        name = str(getattr(path, "name", "") or "<stream>")
+        try:
+            where = path.tell()
+            head = path.read(8)
+            path.seek(where)
+        except (OSError, io.UnsupportedOperation) as exc:
+            raise InputError(name, f"cannot read the stream: {exc}") from None
+        kind = _kind_of_head(head, Path(name).suffix.lower())
+        if kind is None:
+            raise InputError(name, "not an input occlude reads (expected PCD or MCAP data)")
+        return kind
     p = Path(path)
     if p.is_dir():
         return "folder"
@@ -64,50 +88,47 @@ def input_kind(path: str | os.PathLike[str]) -> str:
         raise InputError(p, "no such file or folder") from None
     except OSError as exc:
         raise InputError(p, f"cannot open: {exc.strerror or exc}") from None
-    if head == MCAP_MAGIC or p.suffix.lower() == ".mcap":
-        return "mcap"
-    if p.suffix.lower() == ".pcd" or head.startswith((b"#", b"VERSION", b"FIELDS")):
-        return "pcd"
-    raise InputError(p, "not an input occlude reads (expected a .pcd file, a folder of .pcd, or a .mcap)")
+    kind = _kind_of_head(head, p.suffix.lower())
+    if kind is None:
+        raise InputError(p, "not an input occlude reads (expected a .pcd file, a folder of .pcd, or a .mcap)")
+    return kind
 
 
-def planar_pose(x: float, y: float, yaw: float) -> np.ndarray:
-    """4x4 transform of a planar pose (metres, radians ccw about z)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+def _poses_beside(file: Path) -> PosesTable | None:
+    """The poses table of the folder holding ``file``, when it has one that lists the file."""
+    table_path = file.parent / POSES_FILE
+    if not table_path.is_file():
+        return None
+    table = read_poses(table_path)
+    return table if file.name in table.frames else None
 
 
-def _full_poses(path: Path) -> dict[str, np.ndarray]:
-    """frame name -> 4x4 from the optional full-pose columns of a poses.csv (may be empty)."""
-    out: dict[str, np.ndarray] = {}
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
-    if not rows:
-        return out
-    header = [h.strip() for h in rows[0]]
-    if "frame" not in header or not all(c in header for c in FULL_POSE_COLUMNS):
-        return out
-    idx = {c: header.index(c) for c in ("frame", *FULL_POSE_COLUMNS)}
-    for row in rows[1:]:
-        try:
-            vals = [float(row[idx[c]]) for c in FULL_POSE_COLUMNS]
-            out[row[idx["frame"]].strip()] = pose_matrix(vals[:3], vals[3:])
-        except (ValueError, IndexError):
-            continue  # an empty or malformed cell: the planar pose is used instead
-    return out
+@dataclasses.dataclass
+class SourceFrame:
+    """A frame with where it came from: ``cloud``; ``name`` (the PCD file name, or
+    ``<topic>#<index>`` for a recorded message); ``index`` (the file's position in the folder,
+    or the message index on its topic); ``file`` (the PCD file; None for a recording);
+    ``topic`` (None for PCD frames)."""
+
+    cloud: PointCloud
+    name: str
+    index: int
+    file: Path | None = None
+    topic: str | None = None
 
 
 class FrameSource:
     """Iterable of :class:`PointCloud` from any supported input (see module doc).
 
     Attributes: ``kind`` ("pcd", "folder", "mcap"), ``path``, ``skipped`` (what ``skip_bad``
-    passed over), ``poses`` (the folder's :class:`~occlusion_cli.io.poses.PosesTable` or None),
-    ``reader`` (the :class:`MCAPReader` for MCAP input), ``topic`` (the MCAP cloud topic).
+    passed over), ``poses`` (the :class:`~occlusion_cli.io.transforms.PosesTable` of the
+    frames' folder, or None), ``reader`` (the :class:`MCAPReader` for MCAP input), ``topic``
+    (the MCAP cloud topic). :meth:`frames` yields :class:`SourceFrame` (cloud and origin).
     """
 
     def __init__(
         self,
-        path: str | os.PathLike[str],
+        path: str | os.PathLike[str] | IO[bytes],
         *,
         topic: str | None = None,
         start_ns: int | None = None,
@@ -119,16 +140,24 @@ class FrameSource:
     ) -> None:
         if every < 1:
             raise ValueError(f"every must be >= 1, got {every}")
-        self.path = Path(path)
-        self.kind = input_kind(self.path)
+        if isinstance(path, (str, os.PathLike)):
+            self.stream: IO[bytes] | None = None
+            self.path = Path(path)
+        else:
+            self.stream = path
+            self.path = Path(str(getattr(path, "name", "") or "<stream>"))
+        self.kind = input_kind(path)
         self.start_ns, self.end_ns, self.every, self.skip_bad = start_ns, end_ns, every, skip_bad
         self.skipped: list[SkippedMessage] = []
-        self.poses = None
+        self.poses: PosesTable | None = None
         self.reader: MCAPReader | None = None
         self.topic: str | None = topic
+        self.files: list[Path] = []
         if self.kind == "mcap":
+            from occlusion_cli.io.mcap import MCAPReader
+
             self.reader = MCAPReader(
-                self.path,
+                path if self.stream is not None else self.path,
                 topics=None if topic is None else [topic],
                 start_ns=start_ns,
                 end_ns=end_ns,
@@ -148,13 +177,11 @@ class FrameSource:
             self.files = sorted(self.path.glob("*.pcd"), key=lambda p: natural_key(p.name))
             if not self.files:
                 raise InputError(self.path, "folder holds no .pcd files")
-            poses_path = self.path / POSES_FILE
-            self._full: dict[str, np.ndarray] = {}
-            if poses_path.exists():
-                from occlusion_cli.io.poses import read_poses
-
-                self.poses = read_poses(poses_path)
-                self._full = _full_poses(poses_path)
+            if (self.path / POSES_FILE).exists():
+                self.poses = read_poses(self.path / POSES_FILE)
+        elif self.stream is None:
+            self.files = [self.path]
+            self.poses = _poses_beside(self.path)
 
     def __enter__(self) -> FrameSource:
         return self
@@ -167,18 +194,26 @@ class FrameSource:
             self.reader.close()
 
     def __iter__(self) -> Iterator[PointCloud]:
+        for frame in self.frames():
+            yield frame.cloud
+
+    def frames(self) -> Iterator[SourceFrame]:
+        """The frames with their origin (see :class:`SourceFrame`)."""
         if self.kind == "mcap":
             assert self.reader is not None
-            yield from self.reader
+            for msg in self.reader.messages():
+                yield SourceFrame(msg.cloud, f"{msg.topic}#{msg.index}", msg.index, topic=msg.topic)
             return
         from occlusion_cli.io.pcd import read_pcd
 
-        files = [self.path] if self.kind == "pcd" else self.files
+        if self.stream is not None:
+            yield SourceFrame(read_pcd(self.stream), self.path.name, 0)
+            return
         rows: dict[str, int] = {}
         if self.poses is not None:
             rows = {name: i for i, name in enumerate(self.poses.frames)}
         kept = 0
-        for index, file in enumerate(files):
+        for index, file in enumerate(self.files):
             row = rows.get(file.name)
             stamp = None if row is None or self.poses is None else int(self.poses.stamps_ns[row])
             if stamp is not None and (
@@ -198,18 +233,25 @@ class FrameSource:
                 self.skipped.append(SkippedMessage(str(file), index, str(exc)))
                 continue
             if row is not None and self.poses is not None:
-                cloud.stamp_ns = int(self.poses.stamps_ns[row])
-                full = self._full.get(file.name)
-                cloud.world_pose = full if full is not None else planar_pose(*self.poses.poses[row])
-            yield cloud
+                apply_pose_row(cloud, self.poses, row)
+            yield SourceFrame(cloud, file.name, index, file=file)
 
 
-def open_frames(path: str | os.PathLike[str], **options: Any) -> FrameSource:
+def apply_pose_row(cloud: PointCloud, table: PosesTable, row: int) -> None:
+    """Give ``cloud`` what row ``row`` of its poses table says (see the module doc)."""
+    cloud.stamp_ns = int(table.stamps_ns[row])
+    cloud.world_pose = table.world_pose(row)
+    if table.cloud_frames and table.cloud_frames[row]:
+        cloud.frame_id = table.cloud_frames[row]
+    cloud.log_time_ns = int(table.log_times_ns[row]) if table.log_times_ns is not None else cloud.stamp_ns
+
+
+def open_frames(path: str | os.PathLike[str] | IO[bytes], **options: Any) -> FrameSource:
     """Open a .pcd file, a folder of .pcd frames or a .mcap (options as :class:`FrameSource`)."""
     return FrameSource(path, **options)
 
 
-def iter_frames(path: str | os.PathLike[str], **options: Any) -> Iterator[PointCloud]:
+def iter_frames(path: str | os.PathLike[str] | IO[bytes], **options: Any) -> Iterator[PointCloud]:
     """The frames of ``path``, closing the input when done."""
     with FrameSource(path, **options) as source:
         yield from source

@@ -25,12 +25,14 @@ are checked against the file's length before anything is allocated, so a header 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import math
 import os
 import re
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, BinaryIO, Literal
 
@@ -40,7 +42,7 @@ from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import PCDError
 from occlusion_cli.io import lzf
 from occlusion_cli.io.atomic import atomic_write
-from occlusion_cli.io.rotation import matrix_to_quaternion, quaternion_to_matrix
+from occlusion_cli.io.transforms import matrix_to_quaternion, quaternion_to_matrix
 
 Encoding = Literal["ascii", "binary", "binary_compressed"]
 ENCODINGS: tuple[str, ...] = ("ascii", "binary", "binary_compressed")
@@ -289,7 +291,17 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
     )
 
 
-def _open(path: str | os.PathLike[str]) -> tuple[Path, BinaryIO, int]:
+def _open(path: str | os.PathLike[str] | IO[bytes]) -> tuple[Path, BinaryIO, int, bool]:
+    """(name, handle, size, whether we own the handle) of a path or a binary stream."""
+    if not isinstance(path, (str, os.PathLike)):
+        name = Path(str(getattr(path, "name", "") or "<stream>"))
+        try:
+            start = path.tell()
+            size = path.seek(0, io.SEEK_END) - start
+            path.seek(start)
+        except (OSError, io.UnsupportedOperation):
+            raise PCDError(name, "the stream is not seekable (give a file or a BytesIO)") from None
+        return name, path, size, False  # type: ignore[return-value]
     p = Path(path)
     try:
         handle = open(p, "rb")
@@ -300,13 +312,26 @@ def _open(path: str | os.PathLike[str]) -> tuple[Path, BinaryIO, int]:
     except OSError as exc:
         raise PCDError(p, f"cannot open: {exc.strerror or exc}") from None
     size = os.fstat(handle.fileno()).st_size
-    return p, handle, size
+    return p, handle, size, True
 
 
-def read_pcd_header(path: str | os.PathLike[str]) -> PCDHeader:
-    """Parse only the header of the PCD file at ``path`` (reads at most 1 MiB)."""
-    p, handle, size = _open(path)
-    with handle:
+@contextlib.contextmanager
+def _opened(path: str | os.PathLike[str] | IO[bytes]) -> Iterator[tuple[Path, BinaryIO, int]]:
+    name, handle, size, owned = _open(path)
+    start = handle.tell() if not owned else 0
+    try:
+        yield name, handle, size
+    finally:
+        if owned:
+            handle.close()
+        else:
+            handle.seek(start)
+
+
+def read_pcd_header(path: str | os.PathLike[str] | IO[bytes]) -> PCDHeader:
+    """Parse only the header of the PCD file at ``path`` (a path or a seekable binary
+    stream; reads at most 1 MiB)."""
+    with _opened(path) as (p, handle, size):
         prefix = handle.read(MAX_HEADER_BYTES)
     header = _parse_header(p, prefix, size)
     _check_data_length(p, header, size - header.header_length)
@@ -338,18 +363,19 @@ def _check_data_length(path: Path, header: PCDHeader, available: int) -> None:
 # --------------------------------------------------------------------------- reading
 
 
-def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
-    """Read the PCD file at ``path`` into a :class:`PointCloud` (mapping: see module doc).
+def read_pcd(path: str | os.PathLike[str] | IO[bytes]) -> PointCloud:
+    """Read the PCD file at ``path`` (a path or a seekable binary stream, read from its
+    current position) into a :class:`PointCloud` (mapping: see module doc).
 
     Raises :class:`PCDError` naming the file for anything malformed: not a PCD header, bad
     TYPE/SIZE, POINTS != WIDTH x HEIGHT, truncated data, corrupt LZF data, ascii rows with
     the wrong number of values, or a cloud without x y z.
     """
-    p, handle, size = _open(path)
-    with handle:
+    with _opened(path) as (p, handle, size):
+        origin = handle.tell()
         prefix = handle.read(MAX_HEADER_BYTES)
         header = _parse_header(p, prefix, size)
-        handle.seek(header.header_length)
+        handle.seek(origin + header.header_length)
         available = size - header.header_length
         _check_data_length(p, header, available)
         if header.encoding == "binary":

@@ -1,6 +1,6 @@
 """Recordings of robot runs: reading them as :class:`RunFrame` for the replay, and writing one.
 
-A **run** is a folder of PCD frames plus a poses table (:mod:`occlusion_cli.io.poses`) and an
+A **run** is a folder of PCD frames plus a poses table (:mod:`occlusion_cli.io.transforms`) and an
 optional ``run.json`` of settings, or an MCAP recording (:class:`MCAPRun`: clouds of one topic,
 robot poses from tf, logged Twist commands, settings in a metadata record). :func:`open_run`
 opens either; other formats plug in by returning any iterable of :class:`RunFrame`.
@@ -22,7 +22,7 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import MotionError, OccludeError, PosesError
-from occlusion_cli.io.poses import PosesTable, read_poses
+from occlusion_cli.io.transforms import PosesTable, planar_from_pose, read_poses
 from occlusion_cli.motion.frames import CameraMount, camera_pose_in_robot, transform_points
 from occlusion_cli.motion.law import AimingParams
 from occlusion_cli.motion.simulate import ON_LOST, SimulationResult
@@ -120,7 +120,7 @@ def write_simulation_run(
 
     from occlusion_cli.io.atomic import atomic_write_text, make_output_dir
     from occlusion_cli.io.pcd import write_pcd
-    from occlusion_cli.io.poses import write_poses
+    from occlusion_cli.io.transforms import write_poses
     from occlusion_cli.motion.frames import world_to_camera
 
     out = make_output_dir(folder)
@@ -207,14 +207,17 @@ def mount_from_transform(t_robot_optical: np.ndarray, tolerance: float = 1e-6) -
 def _mcap_metadata(path: Path, name: str = "occlude") -> dict[str, str]:
     """The string map of metadata record ``name`` in the MCAP, {} when absent or unreadable
     (settings are optional: a damaged metadata index must not stop the replay)."""
-    try:
-        from mcap.reader import make_reader
+    import struct
 
-        with open(path, "rb") as fh:
-            for record in make_reader(fh).iter_metadata():
+    from occlusion_cli.errors import OccludeError
+    from occlusion_cli.io.mcap import McapContainer
+
+    try:
+        with McapContainer(path) as container:
+            for record in container.iter_metadata():
                 if record.name == name:
                     return dict(record.metadata)
-    except Exception:  # mcap raises its own exception types for damaged files
+    except (OccludeError, ValueError, struct.error, OSError):
         return {}
     return {}
 
@@ -340,7 +343,7 @@ class MCAPRun:
         t = self._tf.lookup(self.world_frame, self.base_frame, stamp_ns, self.tf_tolerance_ns)
         if t is None:
             return None
-        return np.array([t[0, 3], t[1, 3], math.atan2(t[1, 0], t[0, 0])])
+        return np.array(planar_from_pose(t))
 
     def _command(self, start_ns: int, end_ns: int) -> tuple[float, float]:
         import bisect

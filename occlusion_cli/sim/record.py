@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 from typing import Any
 
@@ -32,6 +31,7 @@ import numpy as np
 from occlusion_cli.io.atomic import atomic_write
 from occlusion_cli.io.pcd import pose_to_viewpoint
 from occlusion_cli.io.pointcloud2 import encode_points
+from occlusion_cli.io.transforms import planar_pose
 from occlusion_cli.motion.frames import camera_pose_in_robot
 from occlusion_cli.sim.run import RunResult
 
@@ -81,11 +81,6 @@ def _transform(pose: np.ndarray) -> tuple[dict[str, float], dict[str, float]]:
     return {"x": tx, "y": ty, "z": tz}, {"x": qx, "y": qy, "z": qz, "w": qw}
 
 
-def _planar(x: float, y: float, yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-
-
 def write_run_mcap(result: RunResult, path: str | os.PathLike[str]) -> None:
     """Write ``result`` as a ROS 2 MCAP recording at ``path`` (see module doc)."""
     from mcap.writer import CompressionType
@@ -105,7 +100,7 @@ def write_run_mcap(result: RunResult, path: str | os.PathLike[str]) -> None:
         zeros = [0.0] * 36
         for s in result.steps:
             t = s.stamp_ns
-            trans, rot = _transform(_planar(*s.pose))
+            trans, rot = _transform(planar_pose(*s.pose))
             writer.write_message("/tf", tf_schema, {"transforms": [{
                 "header": {"stamp": _stamp(t), "frame_id": WORLD_FRAME}, "child_frame_id": ROBOT_FRAME,
                 "transform": {"translation": trans, "rotation": rot}}]}, log_time=t, publish_time=t)

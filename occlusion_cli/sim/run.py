@@ -51,7 +51,7 @@ from occlusion_cli.sim.objects import ObjectInstance
 from occlusion_cli.sim.scene import Floor, PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
 
-# poses.csv: the columns of occlusion_cli.io.poses (frame, stamp_ns, x/y/yaw, v/omega in their
+# poses.csv: the columns of occlusion_cli.io.transforms (frame, stamp_ns, x/y/yaw, v/omega in their
 # unit-suffixed spellings), the camera's full world pose (tx..qw, the columns io.frames reads as
 # world <- cloud frame), then what the law saw and computed.
 POSES_COLUMNS = ("frame", "step", "stamp_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_rps",

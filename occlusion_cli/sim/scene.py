@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from occlusion_cli.errors import ConfigError
+from occlusion_cli.io.transforms import planar_from_pose, planar_pose
 from occlusion_cli.sim.objects import ObjectInstance, Texture
 
 LAYOUTS = ("packed", "row", "ring", "scatter")
@@ -26,13 +27,8 @@ LAYOUTS = ("packed", "row", "ring", "scatter")
 CONTACT_CLEARANCE_M = 0.0005
 
 
-def yaw_pose(x_m: float, y_m: float, yaw_rad: float, z_m: float = 0.0) -> np.ndarray:
-    """A (4, 4) pose: rotation ``yaw_rad`` about z, then translation (x, y, z) metres."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    pose = np.eye(4)
-    pose[:2, :2] = [[c, -s], [s, c]]
-    pose[:3, 3] = (x_m, y_m, z_m)
-    return pose
+# A (4, 4) pose: rotation yaw_rad about z, then translation (x, y, z) metres (the one helper).
+yaw_pose = planar_pose
 
 
 @dataclasses.dataclass(eq=False)
@@ -113,7 +109,7 @@ class Scene:
                 "instance_name": o.obj.name,
                 "x_m": float(o.pose[0, 3]),
                 "y_m": float(o.pose[1, 3]),
-                "yaw_rad": float(math.atan2(o.pose[1, 0], o.pose[0, 0])),
+                "yaw_rad": planar_from_pose(o.pose)[2],
                 "size_x_m": float(ext[0]),
                 "size_y_m": float(ext[1]),
                 "size_z_m": float(ext[2]),

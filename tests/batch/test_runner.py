@@ -185,7 +185,7 @@ def test_frame_estimate_counts_foxglove_point_clouds_too(tmp_path, make_recordin
     from occlusion_cli.batch.catalog import MCAP, Recording
     from occlusion_cli.batch.runner import estimate_frames
     from occlusion_cli.io.frames import iter_frames
-    from occlusion_cli.io.mcap_writer import ResultMCAPWriter
+    from occlusion_cli.io.mcap.writer import ResultMCAPWriter
 
     (folder,), _ = make_recordings(1, frames=3)
     path = tmp_path / "annotated.mcap"

@@ -20,7 +20,7 @@ from occlusion_cli.cli.main import cli
 from occlusion_cli.io.frames import open_frames
 from occlusion_cli.io.mcap import MCAPReader
 from occlusion_cli.io.pcd import read_pcd
-from occlusion_cli.io.poses import read_poses
+from occlusion_cli.io.transforms import read_poses
 from occlusion_cli.sim.record import ODOMETRY_MSGDEF, POINTCLOUD2_MSGDEF
 
 TWIST_STAMPED = """std_msgs/Header header

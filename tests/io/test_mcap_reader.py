@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from occlusion_cli.errors import MCAPError
-from occlusion_cli.io.mcap import MCAPReader, slerp, summarize_mcap
+from occlusion_cli.io.mcap import MCAPReader, summarize_mcap
+from occlusion_cli.io.transforms import slerp
 
 OUSTER_FIELDS = ["intensity", "t", "reflectivity", "ring", "noise", "range"]
 
@@ -593,7 +594,7 @@ def test_truncated_file_logs_its_pose_problem_below_warning(tmp_path: Path, capl
         chunk = make_reader(fh).get_summary().chunk_indexes[0]
     cut.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])  # inside a chunk
     reader = MCAPReader(cut)
-    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io.mcap"), pytest.raises(MCAPError, match="truncated"):
+    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io"), pytest.raises(MCAPError, match="truncated"):
         list(reader)
     assert len(reader.pose_problems) == 1 and "truncated" in reader.pose_problems[0].reason
     assert [r.levelno for r in caplog.records if "pose data" in r.getMessage()] == [logging.DEBUG]
@@ -620,7 +621,7 @@ def test_unusable_pose_message_is_warned_once_after_the_clouds(tmp_path: Path, c
             w.write_message("/points", pc_schema, _pc2(t, "cam", _xyzi_blob(pts, inten), len(pts)), log_time=t)
         w.finish()
     reader = MCAPReader(path, tf_tolerance_ns=10)
-    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io.mcap"):
+    with caplog.at_level(logging.DEBUG, logger="occlusion_cli.io"):
         clouds = list(reader)
     assert len(clouds) == 2
     assert [(p.topic, p.index) for p in reader.pose_problems] == [("/tf", 1)]

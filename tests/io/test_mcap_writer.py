@@ -18,7 +18,7 @@ import pytest
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import InputError
 from occlusion_cli.io.mcap import MCAPReader
-from occlusion_cli.io.mcap_writer import AimingOverlay, ResultMCAPWriter
+from occlusion_cli.io.mcap.writer import AimingOverlay, ResultMCAPWriter
 
 
 def _scene(seed: int) -> tuple[PointCloud, np.ndarray]:

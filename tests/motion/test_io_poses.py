@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from occlusion_cli.errors import PosesError
-from occlusion_cli.io.poses import PosesTable, read_poses, write_poses
+from occlusion_cli.io.transforms import PosesTable, read_poses, write_poses
 
 
 def test_round_trip_is_lossless(tmp_path):

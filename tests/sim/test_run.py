@@ -159,7 +159,7 @@ def test_training_views_layout_and_floor_removed(tmp_path):
 def test_run_folder_reads_back_through_the_common_entry_point(tmp_path):
     """The run folder is a real-log folder: io.frames yields its clouds with the camera pose."""
     from occlusion_cli.io.frames import open_frames
-    from occlusion_cli.io.poses import read_poses
+    from occlusion_cli.io.transforms import read_poses
 
     res = _run(8, steps=3)
     write_run(res, tmp_path)

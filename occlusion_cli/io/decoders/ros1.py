@@ -1,0 +1,55 @@
+"""Decoders for the ``ros1`` message encoding (ROS 1 serialization).
+
+- :class:`CloudDecoderFactory`: ``sensor_msgs/PointCloud2`` -> :class:`PointCloud`, parsed
+  here (the point blob is sliced, not copied, and every length is bounded);
+- :class:`MessageDecoderFactory`: any other message with a ``ros1msg`` schema (tf, odometry,
+  twist...) -> a message object, through the ``mcap-ros1-support`` library.
+
+Both follow the mcap library's plug-in convention: ``decoder_for(message_encoding, schema)``
+returns a decoding function, or None when the encoding or type is not theirs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from occlusion_cli.cloud import PointCloud
+from occlusion_cli.io.decoders.serialized import Cursor, PointCloud2Message, parse_pointcloud2_body
+from occlusion_cli.io.messages import POINTCLOUD2, Schema, normalize_type
+
+ENCODING = "ros1"
+
+
+def parse_pointcloud2(buf: memoryview) -> PointCloud2Message:
+    """Parse a ROS 1 serialized sensor_msgs/PointCloud2 (data is a view into ``buf``)."""
+    return parse_pointcloud2_body(Cursor(memoryview(buf), 0, "<", False), ros1=True)
+
+
+class CloudDecoderFactory:
+    """ROS 1 ``sensor_msgs/PointCloud2`` messages to clouds."""
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud] | None:
+        if message_encoding != ENCODING or schema is None or normalize_type(schema.name) != POINTCLOUD2:
+            return None
+        return lambda data: parse_pointcloud2(data).to_cloud()
+
+    def describe(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud2Message] | None:
+        """A parser of the message without its points (``occlude info``)."""
+        if self.decoder_for(message_encoding, schema) is None:
+            return None
+        return parse_pointcloud2
+
+
+class MessageDecoderFactory:
+    """Small ROS 1 messages (tf, odometry, twist) through mcap-ros1-support."""
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
+        if message_encoding != ENCODING or schema is None:
+            return None
+        from mcap_ros1.decoder import DecoderFactory
+
+        from occlusion_cli.io.decoders.support import mcap_schema, silenced
+
+        with silenced():
+            return DecoderFactory().decoder_for(message_encoding, mcap_schema(schema))
