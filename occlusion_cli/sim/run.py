@@ -285,8 +285,10 @@ def render_training_views(
     obj: ObjectInstance, class_names: Sequence[str], sensor: XtionSensor, sampling: ViewSampling,
     seed: int, stream: int, floor: Floor | None = None,
 ) -> list[PointCloud]:
-    """The segments (unorganized clouds of the object's points only) of ``obj`` alone on the
-    floor, one per view; views where fewer than 50 points are returned are skipped."""
+    """The segments of ``obj`` alone on the floor, one per view: organized clouds (the
+    sensor's image) whose points are NaN wherever the object is not (floor and background
+    removed, label 0 there), so that normals from the image grid can be estimated on them as
+    on a frame's segments. Views where fewer than 50 points are returned are skipped."""
     if obj.class_name not in class_names:
         raise ConfigError(f"class {obj.class_name!r} is not in the class table")
     placed = PlacedObject(1, list(class_names).index(obj.class_name) + 1, obj, yaw_pose(0.0, 0.0, 0.0))
@@ -304,7 +306,9 @@ def render_training_views(
         cloud = frame.cloud
         keep = (cloud.fields["label"] == 1) & cloud.finite_mask()
         if np.count_nonzero(keep) >= 50:
-            segments.append(cloud.select(keep))
+            points = np.where(keep[:, None], cloud.points, np.nan).astype(cloud.points.dtype)
+            label = np.where(keep, cloud.fields["label"], 0).astype(cloud.fields["label"].dtype)
+            segments.append(cloud.replace(points=points, fields={**cloud.fields, "label": label}))
     return segments
 
 

@@ -145,13 +145,15 @@ def test_training_views_layout_and_floor_removed(tmp_path):
     assert files == [f"{c}/{c}_000/view_{k:03d}.pcd" for c in ("mug", "shoe") for k in range(4)]
     assert summary["views"] == 8
     seg = read_pcd(tmp_path / "mug" / "mug_000" / "view_000.pcd")
-    assert not seg.is_organized and seg.finite_mask().all() and np.all(seg.fields["label"] == 1)
+    # organized (the sensor's image, for grid normals), NaN wherever the object is not
+    assert seg.shape == (120, 160)
+    assert np.array_equal(seg.finite_mask(), seg.fields["label"] == 1) and seg.finite_mask().sum() >= 50
     # no floor left: in the world frame every point lies within the mug's own bounding box
     segs = render_training_views(objs[0], class_names(), XtionSensor(width=160, height=120), sampling, 7, 1)
     ext = objs[0].mesh.extent_m
     v = objs[0].mesh.vertices
     for s in segs:
-        w = transform_points(s.world_pose, s.points)
+        w = transform_points(s.world_pose, s.points[s.finite_mask()])
         assert np.all(w >= v.min(axis=0) - 0.03) and np.all(w <= v.max(axis=0) + 0.03)
         assert np.ptp(w[:, 2]) > 0.6 * ext[2]
 
