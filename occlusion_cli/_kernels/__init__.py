@@ -30,7 +30,7 @@ _D = ctypes.c_double
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_grid_normals": (ctypes.c_int, [_P, _I, _I, _P, _P, _D, _D, _D, _D, _I, _I, _P, _P]),
-    "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _P]),
+    "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers": (_I, [_P, _I, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
@@ -123,9 +123,11 @@ def grid_normals(
 
 
 def grid_components(
-    xyz: np.ndarray, mask: np.ndarray, fx: float, fy: float, tolerance_m: float, max_gap_px: int
+    xyz: np.ndarray, mask: np.ndarray, fx: float, fy: float, tolerance_m: float, max_gap_px: int,
+    window_px: int = 2,
 ) -> np.ndarray:
-    """Components of the grid-restricted strict-tolerance graph (see native.c).
+    """Components of the grid-restricted strict-tolerance graph (see native.c): links to
+    every pixel within ``window_px`` and along the 8 rays up to the tolerance's footprint.
 
     ``xyz`` (h, w, 3) metres, finite where ``mask`` (h, w) is set. Returns (h, w) int64 ids
     0..K-1 (numbered by first pixel), -1 outside the mask.
@@ -135,7 +137,8 @@ def grid_components(
     m = _arr(mask, np.uint8, (h, w), "mask")
     comp = np.empty((h, w), dtype=np.int64)
     k = _library().occ_grid_components(
-        _ptr(pts), h, w, _ptr(m), float(fx), float(fy), float(tolerance_m), int(max_gap_px), _ptr(comp)
+        _ptr(pts), h, w, _ptr(m), float(fx), float(fy), float(tolerance_m), int(max_gap_px),
+        int(window_px), _ptr(comp)
     )
     if k < 0:
         raise MemoryError("grid components: out of memory")

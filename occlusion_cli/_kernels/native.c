@@ -262,54 +262,94 @@ int occ_grid_normals(const double *xyz, i64 h, i64 w, const int32_t *label, cons
     return 0;
 }
 
-/* ---------------------------------------------------------------------------------------- */
-/* Grid connectivity: Euclidean chaining restricted to the image grid.                      */
+/* Grid connectivity: Euclidean chaining with candidate neighbours looked up on the image.   */
 /*                                                                                          */
-/* Pixels with mask set are linked to the first masked pixel along each of the 8 image      */
-/* directions, skipping unmasked pixels for at most max(1, min(max_gap, tol*f/z)) steps, when */
-/* the two points are strictly closer than tol (the same strict test as PCL's radius        */
-/* search). comp (h*w) int64 receives a component id per masked pixel (0..K-1, in order of  */
-/* first pixel) and -1 elsewhere. Returns K, or -1 when out of memory.                      */
+/* Two masked pixels are linked when their points are strictly closer than tol (the strict  */
+/* test of PCL's radius search) and                                                         */
+/*  - they are within `window` pixels of each other (Chebyshev), or                          */
+/*  - both are border pixels (an 8-neighbour is not masked, or its point is tol or more     */
+/*    away) and they lie within span = min(max_gap, ceil(tol * f / z)) pixels of each other: */
+/*    points further apart in the image than the tolerance's footprint at depth z cannot be */
+/*    closer than tol; inside a surface the chains of near links already join what a longer  */
+/*    link would, and a long link across a hole or past an occluder leaves its surface at a  */
+/*    border pixel and lands on one.                                                         */
+/* comp (h*w) int64 receives a component id per masked pixel (0..K-1, in order of first     */
+/* pixel) and -1 elsewhere. Returns K, or -1 when out of memory.                            */
 /* ---------------------------------------------------------------------------------------- */
 static i64 uf_find(i64 *parent, i64 a) {
     while (parent[a] != a) { parent[a] = parent[parent[a]]; a = parent[a]; }
     return a;
 }
 
+static void uf_union(i64 *parent, i64 p, i64 q) {
+    i64 a = uf_find(parent, p), b = uf_find(parent, q);
+    if (a != b) { if (a < b) parent[b] = a; else parent[a] = b; }
+}
+
 i64 occ_grid_components(const double *xyz, i64 h, i64 w, const uint8_t *mask, double fx, double fy,
-                        double tol, i64 max_gap, i64 *comp) {
+                        double tol, i64 max_gap, i64 window, i64 *comp) {
     const i64 n = h * w;
     i64 *parent = (i64 *)malloc(sizeof(i64) * n);
     if (!parent) return -1;
     for (i64 i = 0; i < n; i++) parent[i] = i;
     const double tol2 = tol * tol;
     const double f = fx > fy ? fx : fy;
-    /* the four forward directions; the backward ones are the same pairs seen from the other end */
-    const int dr[4] = {0, 1, 1, 1}, dc[4] = {1, -1, 0, 1};
+    uint8_t *border = (uint8_t *)calloc(n, 1);
+    if (!border) { free(parent); return -1; }
     for (i64 r = 0; r < h; r++)
         for (i64 c = 0; c < w; c++) {
             i64 p = r * w + c;
             if (!mask[p]) continue;
-            double x = xyz[3 * p], y = xyz[3 * p + 1], z = xyz[3 * p + 2];
-            double span = tol * f / fabs(z);
-            i64 steps = span < (double)max_gap ? (i64)ceil(span) : max_gap;
-            if (steps < 1) steps = 1;
-            for (int k = 0; k < 4; k++) {
-                i64 rr = r, cc = c;
-                for (i64 s = 0; s < steps; s++) {
-                    rr += dr[k]; cc += dc[k];
-                    if (rr >= h || cc < 0 || cc >= w) break;
+            const double x = xyz[3 * p], y = xyz[3 * p + 1], z = xyz[3 * p + 2];
+            for (i64 dr = -1; dr <= 1 && !border[p]; dr++)
+                for (i64 dc = -1; dc <= 1; dc++) {
+                    i64 rr = r + dr, cc = c + dc;
+                    if ((dr == 0 && dc == 0) || rr < 0 || rr >= h || cc < 0 || cc >= w) continue;
+                    i64 q = rr * w + cc;
+                    if (!mask[q]) { border[p] = 1; break; }
+                    double ddx = xyz[3 * q] - x, ddy = xyz[3 * q + 1] - y, ddz = xyz[3 * q + 2] - z;
+                    if (ddx * ddx + ddy * ddy + ddz * ddz >= tol2) { border[p] = 1; break; }
+                }
+            /* the forward half of the near window */
+            for (i64 wr = 0; wr <= window; wr++) {
+                i64 rr = r + wr;
+                if (rr >= h) break;
+                for (i64 wc = -window; wc <= window; wc++) {
+                    if (wr == 0 && wc <= 0) continue;
+                    i64 cc = c + wc;
+                    if (cc < 0 || cc >= w) continue;
                     i64 q = rr * w + cc;
                     if (!mask[q]) continue;
                     double ddx = xyz[3 * q] - x, ddy = xyz[3 * q + 1] - y, ddz = xyz[3 * q + 2] - z;
-                    if (ddx * ddx + ddy * ddy + ddz * ddz < tol2) {
-                        i64 a = uf_find(parent, p), b = uf_find(parent, q);
-                        if (a != b) { if (a < b) parent[b] = a; else parent[a] = b; }
-                    }
-                    break; /* only the first masked pixel along the ray */
+                    if (ddx * ddx + ddy * ddy + ddz * ddz < tol2) uf_union(parent, p, q);
                 }
             }
         }
+    /* long links between border pixels: the forward half of each border pixel's span window */
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            i64 p = r * w + c;
+            if (!border[p]) continue;
+            const double x = xyz[3 * p], y = xyz[3 * p + 1], z = xyz[3 * p + 2];
+            double spanf = ceil(tol * f / fabs(z));
+            i64 span = spanf < (double)max_gap ? (i64)spanf : max_gap;
+            if (span <= window) continue;
+            i64 r1 = r + span >= h ? h - 1 : r + span;
+            i64 c0 = c - span < 0 ? 0 : c - span, c1 = c + span >= w ? w - 1 : c + span;
+            for (i64 rr = r; rr <= r1; rr++) {
+                i64 ar = rr - r;
+                const uint8_t *brow = border + rr * w;
+                for (i64 cc = (rr == r ? c + 1 : c0); cc <= c1; cc++) {
+                    if (!brow[cc]) continue;
+                    i64 ac = cc > c ? cc - c : c - cc;
+                    if (ar <= window && ac <= window) continue;
+                    i64 q = rr * w + cc;
+                    double ddx = xyz[3 * q] - x, ddy = xyz[3 * q + 1] - y, ddz = xyz[3 * q + 2] - z;
+                    if (ddx * ddx + ddy * ddy + ddz * ddz < tol2) uf_union(parent, p, q);
+                }
+            }
+        }
+    free(border);
     i64 k = 0;
     for (i64 i = 0; i < n; i++) {
         if (!mask[i]) { comp[i] = -1; continue; }

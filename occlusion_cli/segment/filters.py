@@ -204,6 +204,113 @@ def _refine_to_fixed_point(
     return model, inliers
 
 
+# The lean RANSAC (fit_plane_lean): hypotheses drawn from and scored on a random sample of
+# LEAN_SAMPLE points by a compiled kernel, LEAN_BLOCK at a time, until one of them was
+# all-inlier with probability LEAN_CONFIDENCE given the best inlier ratio so far (PCL's rule
+# and confidence), at most ``hypotheses``. A table holding half of a frame stops after the
+# first block; a plane with 18 % of the points (office1) needs about 800.
+LEAN_SAMPLE = 5_000
+LEAN_BLOCK = 200
+LEAN_CONFIDENCE = 0.99
+
+
+def fit_plane_lean(
+    points: np.ndarray,
+    distance_m: float,
+    hypotheses: int = 1000,
+    seed: int = 0,
+    sample_size: int = LEAN_SAMPLE,
+) -> PlaneFit | None:
+    """The dominant plane like :func:`fit_plane_ransac`, in a few milliseconds.
+
+    At most ``hypotheses`` random 3-point planes from a random sample of ``sample_size``
+    points are scored on that sample (strict ``< distance_m``) by a compiled kernel, in blocks
+    until PCL's adaptive stopping rule is met (:data:`LEAN_CONFIDENCE`); the best one is
+    refined as in :func:`fit_plane_ransac` (least squares on its inliers among *all* points,
+    inliers re-selected, until they stop changing), each round one compiled pass over the
+    points. Same seed, same plane. Returns None for fewer than 3 points or no
+    non-degenerate hypothesis.
+    """
+    from occlusion_cli import _kernels
+
+    if not (math.isfinite(distance_m) and distance_m > 0):
+        raise SegmentationError(
+            f"plane distance must be a positive number of metres, got {distance_m!r}"
+        )
+    if hypotheses < 1:
+        raise SegmentationError(f"plane hypotheses must be >= 1, got {hypotheses}")
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    m = len(pts)
+    if m < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    # with replacement: a permutation of every point would cost more than the whole fit
+    sample = pts if m <= sample_size else pts[rng.integers(0, m, sample_size)]
+    best_count, model = -1, None
+    drawn = 0
+    while drawn < hypotheses:
+        block = min(LEAN_BLOCK, hypotheses - drawn)
+        drawn += block
+        triples = _distinct_triples(rng, len(sample), block)
+        p0, p1, p2 = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
+        normals = np.cross(p1 - p0, p2 - p0)
+        norms = np.linalg.norm(normals, axis=1)
+        scale = np.maximum(np.linalg.norm(p1 - p0, axis=1) * np.linalg.norm(p2 - p0, axis=1), 1e-300)
+        valid = norms > 1e-9 * scale
+        if valid.any():
+            normals = normals[valid] / norms[valid, None]
+            planes = np.c_[normals, -np.einsum("ij,ij->i", normals, p0[valid])]
+            counts = _kernels.plane_counts(sample, planes, distance_m)
+            k = int(np.argmax(counts))
+            if counts[k] > best_count:
+                best_count, model = int(counts[k]), planes[k]
+        ratio = max(best_count, 0) / len(sample)
+        if ratio >= 1.0 or (
+            ratio > 0 and drawn >= math.log(1 - LEAN_CONFIDENCE) / math.log1p(-(ratio**3))
+        ):
+            break
+    if model is None:
+        return None
+    shift = sample.mean(axis=0)
+    # Most rounds on a subsample (as fit_plane_ransac), the last ones on every point.
+    if m > 2 * _REFINE_SAMPLE:
+        model, _ = _lean_fixed_point(pts[rng.integers(0, m, _REFINE_SAMPLE)], model, distance_m, shift)
+    model, inliers = _lean_fixed_point(pts, model, distance_m, shift)
+    if model[3] < 0:  # orient the normal towards the origin (the sensor)
+        model = -model
+    return PlaneFit(coefficients=model, inliers=inliers.view(bool))
+
+
+def _lean_fixed_point(
+    pts: np.ndarray, model: np.ndarray, distance_m: float, shift: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_refine_to_fixed_point` with one compiled pass per round; inliers as uint8."""
+    from occlusion_cli import _kernels
+
+    inliers = np.zeros(len(pts), dtype=np.uint8)
+    _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift)
+    for _ in range(_REFINE_ROUNDS):
+        if moments[0] < 3:
+            break
+        model = _plane_from_moments(moments, shift)
+        changed, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift)
+        if changed == 0:
+            break
+    return model, inliers
+
+
+def _plane_from_moments(moments: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """Least-squares plane (4,) from inlier moments (count, sums, second-order sums about
+    ``shift``), as :func:`_refine` computes it from the points."""
+    n = moments[0]
+    mean = moments[1:4] / n
+    xx, xy, xz, yy, yz, zz = moments[4:10]
+    scatter = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]) - n * np.outer(mean, mean)
+    _, vectors = np.linalg.eigh(scatter)
+    normal = vectors[:, 0]
+    return np.r_[normal, -normal @ (mean + shift)]
+
+
 def _distinct_triples(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
     """(n, 3) random index triples with three distinct entries each, from 0..m-1 (m >= 3)."""
     a = rng.integers(0, m, n)

@@ -156,3 +156,11 @@ register_method(
     summary="Euclidean clustering with PCL's semantics (--tolerance), the paper's method; any "
     "cloud; objects that touch become one segment",
 )
+register_method(
+    "euclidean-grid",
+    "occlusion_cli.segment.grid:segment_euclidean_grid",
+    organized_only=True,
+    summary="Euclidean clustering (--tolerance) with neighbours looked up on the image grid of "
+    "an organized camera cloud: about 50x faster, the same segments but for small fragments "
+    "at holes (docs/performance.md)",
+)
