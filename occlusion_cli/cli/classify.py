@@ -55,7 +55,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
 
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.errors import DescriptorError, InputError, MissingFieldError
-    from occlusion_cli.io.pcd import read_pcd, write_pcd
+    from occlusion_cli.io.pcd import read_pcd, read_pcd_header, write_pcd
     from occlusion_cli.learn.modelfile import load_model
     from occlusion_cli.pipeline import classify_frame
 
@@ -80,12 +80,15 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path, mcap_path
             except (MissingFieldError, DescriptorError) as exc:  # e.g. a colour model, a colourless frame
                 raise InputError(source, str(exc)) from None
             frame = frame_record(found)
+            for warning in found.segmentation.warnings:
+                log.warning("%s: %s", source, warning)
             labels = found.segmentation.labels.astype(np.int32)
             class_of_point = found.point_classes()
             if frame["unclassified_clusters"]:
                 log.warning("%s: clusters %s have too few valid points to describe", source,
                             frame["unclassified_clusters"])
-            write_pcd(target, cloud.with_fields(cluster=labels, **{"class": class_of_point}))
+            write_pcd(target, cloud.with_fields(cluster=labels, **{"class": class_of_point}),
+                      field_order=read_pcd_header(source).fields)  # input order, new fields last
             if results_mcap is not None:
                 results_mcap.write_frame(
                     cloud, labels,
@@ -111,4 +114,5 @@ def frame_record(found: FrameClassification) -> dict[str, Any]:
             entry["probabilities"] = dict(zip(found.classes, found.probabilities[row].tolist(), strict=True))
         segments.append(entry)
     return {"n_clusters": len(seg.clusters), "unclassified_clusters": found.skipped_ids,
-            "segments": segments, "seconds": round(found.seconds, 3)}
+            "segments": segments, "seconds": round(found.seconds, 3), "method": seg.method,
+            "warnings": list(seg.warnings)}

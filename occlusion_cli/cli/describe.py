@@ -82,6 +82,8 @@ def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descr
     else:
         table, frames = load_frames(list(inputs), descriptor, segment_params)
         for frame in frames:
+            for warning in frame["warnings"]:
+                log.warning("%s: %s", frame["file"], warning)
             if frame["skipped_clusters"]:
                 log.warning("%s: clusters %s have too few valid points to describe", frame["file"],
                             frame["skipped_clusters"])

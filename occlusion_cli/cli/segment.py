@@ -72,7 +72,7 @@ def segment(
 
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.errors import ConfigError, InputError, MissingFieldError
-    from occlusion_cli.io.pcd import read_pcd, write_pcd
+    from occlusion_cli.io.pcd import read_pcd, read_pcd_header, write_pcd
     from occlusion_cli.segment.pipeline import segment_cloud
     from occlusion_cli.segment.scoring import combine_reports, parse_label_set, score_segmentation
 
@@ -104,10 +104,14 @@ def segment(
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
                     raise InputError(source, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
+        for warning in seg.warnings:
+            log.warning("%s: %s", source, warning)
         if "cluster" in cloud.fields:
             log.warning("%s: replacing its existing 'cluster' field", source)
         t1 = time.perf_counter()
-        write_pcd(target, cloud.with_fields(cluster=seg.labels), encoding="binary_compressed")
+        # the input's fields in its order, the cluster field appended
+        write_pcd(target, cloud.with_fields(cluster=seg.labels), encoding="binary_compressed",
+                  field_order=read_pcd_header(source).fields)
         t_write = time.perf_counter() - t1
         entry: dict[str, Any] = {"path": str(source), "output": str(target)}
         entry["shape"] = list(cloud.shape) if cloud.shape else None
@@ -115,7 +119,9 @@ def segment(
         summary["timings_s"] = {"read": t_read, **summary["timings_s"], "write": t_write}
         entry.update(summary)
         if truth is not None:
-            report = score_segmentation(seg.labels, truth, background_set or (), merge_parts)
+            report = score_segmentation(
+                seg.labels, truth, background_set or (), merge_parts, valid=cloud.finite_mask()
+            )
             reports.append(report)
             entry["score"] = report.to_dict()
         log.info("%s: %d clusters -> %s", source, len(seg.clusters), target)

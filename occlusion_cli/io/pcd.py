@@ -32,7 +32,7 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, BinaryIO, Literal
 
@@ -781,7 +781,10 @@ def _format_float(value: float) -> str:
 
 
 def write_pcd(
-    path: str | os.PathLike[str], cloud: PointCloud, encoding: Encoding | str = "binary_compressed"
+    path: str | os.PathLike[str],
+    cloud: PointCloud,
+    encoding: Encoding | str = "binary_compressed",
+    field_order: Sequence[str] | None = None,
 ) -> None:
     """Write ``cloud`` to ``path`` as PCD v0.7, atomically (temp file, then rename).
 
@@ -791,6 +794,10 @@ def write_pcd(
     HEIGHT come from ``cloud.shape`` (unorganized: WIDTH N, HEIGHT 1); VIEWPOINT from
     ``cloud.sensor_pose``. ``encoding`` is "binary_compressed" (LZF, as PCL), "binary" or
     "ascii" (floats written with enough digits to read back bit for bit; NaN as ``nan``).
+    ``field_order`` (PCD field names, e.g. the FIELDS of the file the cloud was read from):
+    those fields come first, in that order, the others after them in the order above; names
+    the cloud does not have are ignored. A labeled copy of a file thus keeps its layout, with
+    the new fields appended.
     """
     p = Path(path)
     if encoding not in ENCODINGS:
@@ -798,6 +805,9 @@ def write_pcd(
             p, f"unknown PCD encoding {encoding!r} (expected one of {', '.join(ENCODINGS)})"
         )
     layout = _layout(p, cloud, encoding)
+    if field_order is not None:
+        rank = {name: i for i, name in enumerate(dict.fromkeys(field_order))}
+        layout.sort(key=lambda entry: rank.get(entry[0], len(rank)))  # stable: others keep order
     header = _header_text(cloud, layout, encoding, p).encode("ascii")
     with atomic_write(p, "wb") as handle:
         handle.write(header)

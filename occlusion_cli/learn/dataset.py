@@ -245,7 +245,8 @@ def load_frames(
     file stem, instance ``"<stem>:<cluster id>"`` (the id of the ``cluster`` field that
     `occlude segment` writes with the same parameters), source = the file. Clusters with too
     few valid points are left out. Returns the table (possibly empty) and one record per
-    frame: ``file``, ``n_clusters``, ``described`` and ``skipped_clusters`` (ids).
+    frame: ``file``, ``n_clusters``, ``described``, ``skipped_clusters`` (ids) and
+    ``warnings`` (the segmentation's, e.g. a range crop that removed most points).
     """
     from occlusion_cli.segment.pipeline import segment_cloud
 
@@ -265,5 +266,6 @@ def load_frames(
             "n_clusters": len(seg.clusters),
             "described": int(len(ids)),
             "skipped_clusters": sorted(set(range(len(seg.clusters))) - set(ids.tolist())),
+            "warnings": list(seg.warnings),
         })
     return _table(rows, config, None), frames

@@ -61,6 +61,8 @@ class Segmentation:
     - ``timings_s``: seconds per stage ("crop", "voxel", "plane", "cluster", "total").
     - ``method``: the name of the segmentation method that ran (``params.method`` resolved:
       ``auto`` becomes a real method's name).
+    - ``warnings``: messages about the input that the caller should show (e.g. the range crop
+      removed most of the finite points); the library does not print them.
     """
 
     labels: np.ndarray
@@ -72,6 +74,7 @@ class Segmentation:
     params: SegmentParams
     timings_s: dict[str, float]
     method: str = "euclidean"
+    warnings: tuple[str, ...] = ()
 
     @property
     def kept(self) -> np.ndarray:
@@ -105,6 +108,7 @@ class Segmentation:
             "clustered_points": int(np.count_nonzero(self.labels >= 0)),
             "clusters": [c.to_dict() for c in self.clusters],
             "timings_s": dict(self.timings_s),
+            "warnings": list(self.warnings),
         }
 
 
@@ -223,6 +227,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     timings["cluster"] = time.perf_counter() - t
 
     clusters = _cluster_infos(cloud.points, labels)
+    warnings = [w for w in (range_crop_warning(cloud.points, in_range, params),) if w]
     timings["total"] = time.perf_counter() - t_start
     return Segmentation(
         labels=labels,
@@ -234,4 +239,30 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         params=params,
         timings_s=timings,
         method=spec.name,
+        warnings=tuple(warnings),
     )
+
+
+# The crop is reported when it removes more than this fraction of the finite points.
+CROP_WARNING_FRACTION = 0.5
+
+
+def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: SegmentParams) -> str:
+    """A message when the range crop removed most (> 50 %) of the finite points, naming the
+    parameter (and its flag) that changes it; "" otherwise. ``points`` (N, 3), ``in_range``
+    bool (N,)."""
+    finite = np.all(np.isfinite(points), axis=1)
+    n_finite = int(np.count_nonzero(finite))
+    kept = int(np.count_nonzero(in_range))
+    if n_finite == 0 or kept >= (1.0 - CROP_WARNING_FRACTION) * n_finite:
+        return ""
+    depth = points[finite, 2]
+    near = int(np.count_nonzero(depth < params.min_range_m))
+    far = int(np.count_nonzero(depth > params.max_range_m))
+    if near >= far:
+        hint = (f"{near:,} are nearer than min_range_m = {params.min_range_m:g} m: lower it "
+                f"(--min-range 0 for close tabletop recordings)")
+    else:
+        hint = f"{far:,} are farther than max_range_m = {params.max_range_m:g} m: raise it (--max-range)"
+    return (f"the range crop kept only {kept:,} of {n_finite:,} finite points "
+            f"({100.0 * kept / n_finite:.0f} %); {hint}")

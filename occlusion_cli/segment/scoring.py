@@ -15,6 +15,10 @@ mOSD labels every geometrically disjoint part of an object separately (10 k + j 
 object k; see the dataset's README): for model-free geometric segmentation the truth segment
 is the label itself (the default). ``merge_parts=True`` scores per object instead
 (label // 10 for labels >= 10), as a model-based method would be scored.
+
+Points without valid coordinates (NaN) are not part of any truth segment when ``valid`` is
+given (the CLI and the benchmark pass the cloud's finite mask): ground truth that labels
+invalid pixels as an object would otherwise hold a segment nothing can find.
 """
 
 from __future__ import annotations
@@ -119,11 +123,14 @@ def score_segmentation(
     truth: np.ndarray,
     background: Iterable[int] = (),
     merge_parts: bool = False,
+    valid: np.ndarray | None = None,
 ) -> ScoreReport:
     """Score cluster ``labels`` (int (N,), -1 = none) against ``truth`` (int (N,)).
 
     Truth values in ``background`` (e.g. mOSD's 0-9: invalid points and the table) are not
-    segments. See the module doc for the definitions.
+    segments. ``valid`` (bool (N,), e.g. ``cloud.finite_mask()``): points without valid
+    coordinates belong to no truth segment whatever their label (no segmentation can find
+    them), and to no cluster. See the module doc for the definitions.
     """
     labels = np.asarray(labels)
     truth = np.asarray(truth)
@@ -132,6 +139,12 @@ def score_segmentation(
     truth = truth.astype(np.int64)
     labels = labels.astype(np.int64)
     bg = np.isin(truth, np.fromiter(background, dtype=np.int64))
+    if valid is not None:
+        valid = np.asarray(valid, dtype=bool)
+        if valid.shape != labels.shape:
+            raise ValueError(f"valid {valid.shape} must have the shape of labels {labels.shape}")
+        bg |= ~valid
+        labels = np.where(valid, labels, -1)
     if merge_parts:
         truth = np.where(truth >= 10, truth // 10, truth)
     seg_values, seg_index = np.unique(

@@ -173,3 +173,47 @@ def test_segment_method_flag_and_config_and_json(tmp_path):
     assert json.loads(result.stdout)["files"][0]["method"] == "euclidean"
     bad = _run("segment", str(src), "--out", str(tmp_path / "c"), "--method", "nope")
     assert bad.exit_code == 2 and "nope" in bad.output
+
+
+def test_labeled_output_keeps_the_input_field_order(tmp_path):
+    # mOSD's files start with the label: FIELDS label x y z rgba
+    src = tmp_path / "scene.pcd"
+    truth = _scene_file(src)
+    cloud = read_pcd(src)
+    n = len(cloud)
+    colored = cloud.replace(colors=np.full((n, 3), 7, dtype=np.uint8)).with_fields(
+        alpha=np.full(n, 255, dtype=np.uint8)
+    )
+    write_pcd(src, colored, encoding="binary", field_order=["label", "x", "y", "z", "rgba"])
+    from occlusion_cli.io.pcd import read_pcd_header
+
+    assert read_pcd_header(src).fields == ("label", "x", "y", "z", "rgba")
+    out = tmp_path / "out"
+    result = _run("segment", str(src), "--out", str(out), "--min-size", "50")
+    assert result.exit_code == 0, result.output
+    target = out / "scene.clusters.pcd"
+    assert read_pcd_header(target).fields == ("label", "x", "y", "z", "rgba", "cluster")
+    back = read_pcd(target)
+    np.testing.assert_array_equal(back.field("label"), truth)
+    np.testing.assert_array_equal(back.colors, colored.colors)
+
+
+def test_range_crop_warning_names_the_option(tmp_path, caplog):
+    src = tmp_path / "scene.pcd"
+    _scene_file(src)  # everything lies at 1.3-1.5 m
+    result = _run("segment", str(src), "--out", str(tmp_path / "o"), "--min-range", "1.45",
+                  "--min-size", "50")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    (warning,) = json.loads(result.stdout)["files"][0]["warnings"]
+    assert "--min-range" in warning and "min_range_m = 1.45 m" in warning
+    logged = [r for r in caplog.records if r.levelname == "WARNING"]
+    assert len(logged) == 1 and "range crop kept only" in logged[0].getMessage()
+    assert "--min-range" in logged[0].getMessage() and str(src) in logged[0].getMessage()
+    caplog.clear()
+    quiet = _run("segment", str(src), "--out", str(tmp_path / "q"), "--min-size", "50")
+    assert json.loads(quiet.stdout)["files"][0]["warnings"] == []
+    assert not [r for r in caplog.records if "range crop" in r.getMessage()]
+    far = _run("segment", str(src), "--out", str(tmp_path / "f"), "--min-range", "0",
+               "--max-range", "1.3", "--min-size", "50")  # fmt: skip
+    (warning,) = json.loads(far.stdout)["files"][0]["warnings"]
+    assert "--max-range" in warning

@@ -46,6 +46,28 @@ def test_combine_is_a_micro_average():
     assert math.isnan(b.precision(0.5))  # no clusters: precision undefined
 
 
+def test_points_without_coordinates_belong_to_no_truth_segment():
+    # Ground truth that labels the 4 invalid points as a fifth object (50) would hold a
+    # segment no segmentation can find; with valid= it is no segment at all.
+    truth = TRUTH.copy()
+    truth[:4] = 50
+    valid = np.ones(20, dtype=bool)
+    valid[:4] = False
+    blind = score_segmentation(LABELS, truth, background=range(10))
+    assert blind.n_segments == 5 and blind.recall(0.5) == 0.8
+    r = score_segmentation(LABELS, truth, background=range(10), valid=valid)
+    assert r.n_segments == 4 and r.recall(0.5) == 1.0
+    assert {s.truth for s in r.segments} == {20, 30, 40, 41}
+    # a cluster label on an invalid point does not count either
+    labels = LABELS.copy()
+    labels[:4] = 0
+    assert score_segmentation(labels, truth, background=range(10), valid=valid).segments == (
+        r.segments
+    )
+    with pytest.raises(ValueError, match="valid"):
+        score_segmentation(LABELS, truth, valid=valid[:5])
+
+
 def test_parse_label_set():
     assert parse_label_set("0-9") == frozenset(range(10))
     assert parse_label_set("0, 3-4,7") == frozenset({0, 3, 4, 7})
