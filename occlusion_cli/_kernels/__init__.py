@@ -29,10 +29,15 @@ _D = ctypes.c_double
 
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
-    "occ_grid_normals": (ctypes.c_int, [_P, _I, _I, _P, _P, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
+    "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
+    "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
+    "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
-    "occ_plane_inliers": (_I, [_P, _I, _P, _D, _P, _P, _P]),
+    "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
 }
 
@@ -88,10 +93,23 @@ def smallest_eigenvector(cov: np.ndarray) -> np.ndarray:
     return out
 
 
-def grid_normals(
-    xyz: np.ndarray,
+def _points(points: np.ndarray, n: int | None = None) -> tuple[np.ndarray, str]:
+    """``points`` as C-contiguous (n, 3) float32 or float64 (as stored: no conversion of a
+    float32 cloud), and the kernel suffix for its type."""
+    pts = np.asarray(points)
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
+    pts = np.ascontiguousarray(pts)
+    if pts.ndim != 2 or pts.shape[1] != 3 or (n is not None and len(pts) != n):
+        raise ValueError(f"points must have shape ({n if n is not None else 'n'}, 3), got {pts.shape}")
+    return pts, ("f32" if pts.dtype == np.float32 else "f64")
+
+
+def grid_normals_at(
+    points: np.ndarray,
+    shape: tuple[int, int],
     label: np.ndarray,
-    want: np.ndarray,
+    index: np.ndarray,
     fx: float,
     fy: float,
     radius_m: float,
@@ -100,21 +118,25 @@ def grid_normals(
     max_half_px: int,
     viewpoint: np.ndarray,
 ) -> np.ndarray:
-    """Normals of an organized cloud from box sums over same-label pixels (see native.c).
+    """Grid normals of an organized cloud at the pixels ``index`` (see native.c).
 
-    ``xyz`` (h, w, 3) metres; ``label`` (h, w) int32, >= 0 for support pixels, and only pixels
-    of the centre's label enter its window; ``want`` (h, w) bool, the pixels that need a
-    normal. ``fx``, ``fy``: focal lengths in pixels. Returns (h, w, 3) float64, NaN where no
-    normal was estimated.
+    ``points`` (h * w, 3) metres, float32 or float64; ``label`` (h * w,) int32, >= 0 for support
+    pixels (only pixels of the centre's label enter its window); ``index`` (k,) int64 pixels
+    that need a normal (label >= 0). ``fx``, ``fy``: focal lengths in pixels. Returns (k, 3)
+    float64 in ``index`` order, NaN where no normal was estimated.
     """
-    h, w = np.shape(label)
-    pts = _arr(xyz, np.float64, (h, w, 3), "xyz")
-    lab = _arr(label, np.int32, (h, w), "label")
-    wan = _arr(want, np.uint8, (h, w), "want")
+    h, w = shape
+    pts, suffix = _points(points, h * w)
+    lab = _arr(label, np.int32, (h * w,), "label")
+    idx = np.ascontiguousarray(index, dtype=np.int64)
+    if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= h * w)):
+        raise ValueError("index must be a 1-D array of pixel indices")
+    if len(idx) and np.any(lab[idx] < 0):
+        raise ValueError("every indexed pixel must be a support pixel (label >= 0)")
     vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
-    out = np.empty((h, w, 3))
-    status = _library().occ_grid_normals(
-        _ptr(pts), h, w, _ptr(lab), _ptr(wan), float(fx), float(fy), float(radius_m),
+    out = np.empty((len(idx), 3))
+    status = getattr(_library(), f"occ_grid_normals_at_{suffix}")(
+        _ptr(pts), h, w, _ptr(lab), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
         float(depth_change_factor), int(min_count), int(max_half_px), _ptr(vp), _ptr(out),
     )
     if status != 0:
@@ -122,9 +144,32 @@ def grid_normals(
     return out
 
 
+def range_mask(points: np.ndarray, min_z: float, max_z: float) -> np.ndarray:
+    """bool (n,): finite points with ``min_z <= z <= max_z`` (both inclusive)."""
+    pts, suffix = _points(points)
+    out = np.empty(len(pts), dtype=np.uint8)
+    getattr(_library(), f"occ_range_mask_{suffix}")(_ptr(pts), len(pts), float(min_z), float(max_z), _ptr(out))
+    return out.view(bool)
+
+
+def label_stats(
+    points: np.ndarray, labels: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per label 0..L-1 of ``labels`` (n,) (negative = none): point count (L,) int64, coordinate
+    sums (L, 3), minima (L, 3) and maxima (L, 3) of ``points`` (n, 3)."""
+    pts, suffix = _points(points)
+    lab = _arr(labels, np.int32, (len(pts),), "labels")
+    count = np.empty(n_labels, dtype=np.int64)
+    sums, lo, hi = np.empty((n_labels, 3)), np.empty((n_labels, 3)), np.empty((n_labels, 3))
+    getattr(_library(), f"occ_label_stats_{suffix}")(
+        _ptr(pts), len(pts), _ptr(lab), int(n_labels), _ptr(count), _ptr(sums), _ptr(lo), _ptr(hi)
+    )
+    return count, sums, lo, hi
+
+
 def grid_components(
     xyz: np.ndarray, mask: np.ndarray, fx: float, fy: float, tolerance_m: float, max_gap_px: int,
-    window_px: int = 2,
+    window_px: int = 1,
 ) -> np.ndarray:
     """Components of the grid-restricted strict-tolerance graph (see native.c): links to
     every pixel within ``window_px`` and along the 8 rays up to the tolerance's footprint.
@@ -155,21 +200,26 @@ def plane_counts(points: np.ndarray, planes: np.ndarray, distance_m: float) -> n
 
 
 def plane_inliers(
-    points: np.ndarray, plane: np.ndarray, distance_m: float, inliers: np.ndarray, shift: np.ndarray
+    points: np.ndarray, plane: np.ndarray, distance_m: float, inliers: np.ndarray, shift: np.ndarray,
+    mask: np.ndarray | None = None, moments: bool = True,
 ) -> tuple[int, np.ndarray]:
     """Update ``inliers`` (m,) uint8 in place to the points strictly within ``distance_m`` of
-    ``plane`` (4,); return (number of flags changed, moments (10,) of the inliers about
-    ``shift``: count, sums of x y z, sums of xx xy xz yy yz zz). ``points`` must already be
-    C-contiguous float64 (m, 3) (it is passed many times per frame, so it is not copied)."""
+    ``plane`` (4,) (only points where ``mask`` (m,) uint8 is set, when given); return (number
+    of flags changed, moments (10,) of the inliers about ``shift``: count, sums of x y z, sums
+    of xx xy xz yy yz zz; empty when ``moments`` is False). ``points`` must already be C-contiguous float64 (m, 3) (it is
+    passed many times per frame, so it is not copied); rows outside ``mask`` may be NaN."""
     if points.dtype != np.float64 or not points.flags.c_contiguous or points.ndim != 2 or points.shape[1] != 3:
         raise ValueError("points must be a C-contiguous float64 (m, 3) array")
     if inliers.dtype != np.uint8 or not inliers.flags.c_contiguous or inliers.shape != (len(points),):
         raise ValueError("inliers must be a C-contiguous uint8 (m,) array")
+    if mask is not None and (mask.dtype != np.uint8 or not mask.flags.c_contiguous or mask.shape != (len(points),)):
+        raise ValueError("mask must be a C-contiguous uint8 (m,) array")
     pl = _arr(plane, np.float64, (4,), "plane")
     sh = _arr(shift, np.float64, (3,), "shift")
-    mom = np.empty(10)
+    mom = np.empty(10 if moments else 0)
     changed = _library().occ_plane_inliers(
-        _ptr(points), len(points), _ptr(pl), float(distance_m), _ptr(sh), _ptr(inliers), _ptr(mom)
+        _ptr(points), len(points), None if mask is None else _ptr(mask), _ptr(pl), float(distance_m),
+        _ptr(sh), _ptr(inliers), _ptr(mom) if moments else None,
     )
     return int(changed), mom
 

@@ -34,8 +34,28 @@ static int smallest_eigenvector(double a00, double a01, double a02, double a11, 
     double q = trace / 3.0;
     double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
     double p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12);
-    double lambda;
-    if (p2 <= 1e-30) {
+    double lambda = -1.0;
+    /* Newton on det(A - l I) from l = 0: the determinant is convex below the mean eigenvalue,
+       so the iteration rises monotonically to the smallest eigenvalue, in a few steps when it
+       is well below the others (a surface patch); the closed form below is the fallback. */
+    {
+        double c2 = trace;
+        double c1 = a00 * a11 - a01 * a01 + a00 * a22 - a02 * a02 + a11 * a22 - a12 * a12;
+        double c0 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
+        double l = 0.0;
+        for (int it = 0; it < 30; it++) {
+            double f = ((c2 - l) * l - c1) * l + c0;   /* det(A - l I) = -l^3 + c2 l^2 - c1 l + c0 */
+            double df = (2.0 * c2 - 3.0 * l) * l - c1;
+            if (!(df < 0)) break;
+            double step = f / df;
+            l -= step;
+            if (fabs(step) <= 1e-13 * (trace > 0 ? trace : 1.0)) { lambda = l; break; }
+        }
+        if (!(lambda >= -1e-12) || lambda > q) lambda = -1.0;
+    }
+    if (lambda >= -1e-12) {
+        /* converged */
+    } else if (p2 <= 1e-30) {
         lambda = q; /* isotropic: every direction is an eigenvector */
     } else {
         double p = sqrt(p2 / 6.0);
@@ -100,173 +120,11 @@ int occ_smallest_eigenvector(const double *cov, double *normal) {
 }
 
 /* ---------------------------------------------------------------------------------------- */
-/* Organized-grid normals from box sums (integral images).                                   */
-/*                                                                                          */
-/* xyz (h*w, 3) double, row-major pixels; label (h*w) int32: pixels with label >= 0 are the  */
-/* support, and only pixels of the centre's own label enter its window (a label can be one   */
-/* segment, or 0 for "every support pixel"); want (h*w) uint8: pixels that need a normal     */
-/* (must be support pixels). The window at a pixel of depth z is the box of half sizes       */
-/* radius*fx/z by radius*fy/z pixels (the metric radius at that depth), shrunk to the        */
-/* chessboard distance to the nearest depth-change edge when depth_change_factor > 0: a      */
-/* support pixel is an edge when a 4-neighbour of the same label differs in depth by more    */
-/* than depth_change_factor * z (PCL's IntegralImageNormalEstimation does the same with its  */
-/* depth-change map). Edge pixels themselves get NaN, as in PCL. Normals are flipped toward  */
-/* viewpoint; pixels with fewer than min_count window points get NaN.                        */
-/* Returns 0, or -1 when out of memory.                                                      */
-/* ---------------------------------------------------------------------------------------- */
-int occ_grid_normals(const double *xyz, i64 h, i64 w, const int32_t *label, const uint8_t *want,
-                     double fx, double fy, double radius, double depth_change_factor,
-                     i64 min_count, i64 max_half, const double *viewpoint, double *out) {
-    const i64 n = h * w;
-    for (i64 i = 0; i < 3 * n; i++) out[i] = NAN;
-    int32_t max_label = -1;
-    for (i64 i = 0; i < n; i++)
-        if (want[i] && label[i] > max_label) max_label = label[i];
-    if (max_label < 0) return 0;
-    const i64 L = (i64)max_label + 1;
-    i64 *bb = (i64 *)malloc(sizeof(i64) * 4 * L); /* r0 r1 c0 c1 inclusive over support */
-    uint8_t *has_want = (uint8_t *)calloc(L, 1);
-    int32_t *dist = NULL;
-    if (!bb || !has_want) { free(bb); free(has_want); return -1; }
-    for (i64 l = 0; l < L; l++) { bb[4 * l] = h; bb[4 * l + 1] = -1; bb[4 * l + 2] = w; bb[4 * l + 3] = -1; }
-    for (i64 r = 0; r < h; r++)
-        for (i64 c = 0; c < w; c++) {
-            int32_t l = label[r * w + c];
-            if (l < 0 || l >= L) continue;
-            i64 *b = bb + 4 * l;
-            if (r < b[0]) b[0] = r;
-            if (r > b[1]) b[1] = r;
-            if (c < b[2]) b[2] = c;
-            if (c > b[3]) b[3] = c;
-            if (want[r * w + c]) has_want[l] = 1;
-        }
-    if (depth_change_factor > 0) {
-        /* chessboard distance to the nearest edge pixel (two raster passes) */
-        dist = (int32_t *)malloc(sizeof(int32_t) * n);
-        if (!dist) { free(bb); free(has_want); return -1; }
-        const int32_t BIG = 1 << 29;
-        for (i64 r = 0; r < h; r++)
-            for (i64 c = 0; c < w; c++) {
-                i64 p = r * w + c;
-                int32_t l = label[p];
-                int edge = 0;
-                if (l >= 0) {
-                    double z = xyz[3 * p + 2], lim = depth_change_factor * fabs(z);
-                    i64 nb[4] = {c > 0 ? p - 1 : -1, c + 1 < w ? p + 1 : -1, r > 0 ? p - w : -1, r + 1 < h ? p + w : -1};
-                    for (int k = 0; k < 4; k++)
-                        if (nb[k] >= 0 && label[nb[k]] == l && fabs(xyz[3 * nb[k] + 2] - z) > lim) edge = 1;
-                }
-                dist[p] = edge ? 0 : BIG;
-            }
-        for (i64 r = 0; r < h; r++)
-            for (i64 c = 0; c < w; c++) {
-                i64 p = r * w + c;
-                int32_t d = dist[p];
-                if (c > 0 && dist[p - 1] + 1 < d) d = dist[p - 1] + 1;
-                if (r > 0) {
-                    if (dist[p - w] + 1 < d) d = dist[p - w] + 1;
-                    if (c > 0 && dist[p - w - 1] + 1 < d) d = dist[p - w - 1] + 1;
-                    if (c + 1 < w && dist[p - w + 1] + 1 < d) d = dist[p - w + 1] + 1;
-                }
-                dist[p] = d;
-            }
-        for (i64 r = h - 1; r >= 0; r--)
-            for (i64 c = w - 1; c >= 0; c--) {
-                i64 p = r * w + c;
-                int32_t d = dist[p];
-                if (c + 1 < w && dist[p + 1] + 1 < d) d = dist[p + 1] + 1;
-                if (r + 1 < h) {
-                    if (dist[p + w] + 1 < d) d = dist[p + w] + 1;
-                    if (c + 1 < w && dist[p + w + 1] + 1 < d) d = dist[p + w + 1] + 1;
-                    if (c > 0 && dist[p + w - 1] + 1 < d) d = dist[p + w - 1] + 1;
-                }
-                dist[p] = d;
-            }
-    }
-    i64 max_area = 0;
-    for (i64 l = 0; l < L; l++) {
-        if (!has_want[l]) continue;
-        i64 area = (bb[4 * l + 1] - bb[4 * l] + 2) * (bb[4 * l + 3] - bb[4 * l + 2] + 2);
-        if (area > max_area) max_area = area;
-    }
-    double *S = (double *)malloc(sizeof(double) * 10 * max_area);
-    if (!S) { free(bb); free(has_want); free(dist); return -1; }
-    for (i64 l = 0; l < L; l++) {
-        if (!has_want[l]) continue;
-        const i64 r0 = bb[4 * l], r1 = bb[4 * l + 1], c0 = bb[4 * l + 2], c1 = bb[4 * l + 3];
-        const i64 bh = r1 - r0 + 1, bw = c1 - c0 + 1, W = bw + 1;
-        /* shift by one point of the label so the sums stay well conditioned */
-        double sx = 0, sy = 0, sz = 0;
-        for (i64 r = r0, found = 0; r <= r1 && !found; r++)
-            for (i64 c = c0; c <= c1; c++)
-                if (label[r * w + c] == l) { i64 p = r * w + c; sx = xyz[3 * p]; sy = xyz[3 * p + 1]; sz = xyz[3 * p + 2]; found = 1; break; }
-        memset(S, 0, sizeof(double) * 10 * W); /* first row of the integral image */
-        for (i64 r = 0; r < bh; r++) {
-            double acc[10] = {0};
-            double *row = S + 10 * (r + 1) * W, *up = S + 10 * r * W;
-            for (int k = 0; k < 10; k++) row[k] = 0.0;
-            for (i64 c = 0; c < bw; c++) {
-                i64 p = (r + r0) * w + (c + c0);
-                if (label[p] == l) {
-                    double x = xyz[3 * p] - sx, y = xyz[3 * p + 1] - sy, z = xyz[3 * p + 2] - sz;
-                    acc[0] += 1.0; acc[1] += x; acc[2] += y; acc[3] += z;
-                    acc[4] += x * x; acc[5] += x * y; acc[6] += x * z;
-                    acc[7] += y * y; acc[8] += y * z; acc[9] += z * z;
-                }
-                double *o = row + 10 * (c + 1);
-                const double *u = up + 10 * (c + 1);
-                for (int k = 0; k < 10; k++) o[k] = u[k] + acc[k];
-            }
-        }
-        for (i64 r = r0; r <= r1; r++)
-            for (i64 c = c0; c <= c1; c++) {
-                i64 p = r * w + c;
-                if (label[p] != l || !want[p]) continue;
-                double z = xyz[3 * p + 2];
-                if (!(z > 0) || !isfinite(z)) continue;
-                double hu = floor(radius * fx / z), hv = floor(radius * fy / z);
-                if (hu > (double)max_half) hu = (double)max_half;
-                if (hv > (double)max_half) hv = (double)max_half;
-                i64 ku = (i64)hu, kv = (i64)hv;
-                if (ku < 1) ku = 1;
-                if (kv < 1) kv = 1;
-                if (dist) {
-                    i64 d = dist[p];
-                    if (d < 1) continue; /* on a depth-change edge: NaN, as PCL */
-                    if (ku > d) ku = d;
-                    if (kv > d) kv = d;
-                }
-                i64 ra = r - r0 - kv, rb = r - r0 + kv + 1, ca = c - c0 - ku, cb = c - c0 + ku + 1;
-                if (ra < 0) ra = 0;
-                if (ca < 0) ca = 0;
-                if (rb > bh) rb = bh;
-                if (cb > bw) cb = bw;
-                const double *A = S + 10 * (rb * W + cb), *B = S + 10 * (ra * W + cb);
-                const double *C = S + 10 * (rb * W + ca), *D = S + 10 * (ra * W + ca);
-                double s[10];
-                for (int k = 0; k < 10; k++) s[k] = A[k] - B[k] - C[k] + D[k];
-                double cnt = s[0];
-                if (cnt < (double)min_count - 0.5) continue;
-                double mx = s[1] / cnt, my = s[2] / cnt, mz = s[3] / cnt;
-                double nrm[3];
-                if (smallest_eigenvector(s[4] / cnt - mx * mx, s[5] / cnt - mx * my, s[6] / cnt - mx * mz,
-                                         s[7] / cnt - my * my, s[8] / cnt - my * mz, s[9] / cnt - mz * mz,
-                                         nrm, NULL) != 0)
-                    continue;
-                double vx = viewpoint[0] - xyz[3 * p], vy = viewpoint[1] - xyz[3 * p + 1], vz = viewpoint[2] - z;
-                if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; }
-                out[3 * p] = nrm[0]; out[3 * p + 1] = nrm[1]; out[3 * p + 2] = nrm[2];
-            }
-    }
-    free(S); free(bb); free(has_want); free(dist);
-    return 0;
-}
-
 /* Grid connectivity: Euclidean chaining with candidate neighbours looked up on the image.   */
 /*                                                                                          */
 /* Two masked pixels are linked when their points are strictly closer than tol (the strict  */
 /* test of PCL's radius search) and                                                         */
-/*  - they are within `window` pixels of each other (Chebyshev), or                          */
+/*  - they are within `window` pixels of each other (Chebyshev; 1 = 8-neighbours), or        */
 /*  - both are border pixels (an 8-neighbour is not masked, or its point is tol or more     */
 /*    away) and they lie within span = min(max_gap, ceil(tol * f / z)) pixels of each other: */
 /*    points further apart in the image than the tolerance's footprint at depth z cannot be */
@@ -377,22 +235,35 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
     }
 }
 
-/* Inliers of one plane (strict |distance| < dist) over all points, written to inliers (m)   */
-/* uint8, and their moments: mom = [count, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz] about   */
-/* the point shift (3). Returns how many inlier flags changed from the previous contents.   */
-i64 occ_plane_inliers(const double *pts, i64 m, const double *plane, double dist, const double *shift,
-                      uint8_t *inliers, double *mom) {
+/* Inliers of one plane (strict |distance| < dist) over the points (those with mask set, or   */
+/* all when mask is NULL; unmasked points are never inliers), written to inliers (m) uint8,    */
+/* and their moments: mom = [count, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz] about the point  */
+/* shift (3), unless mom is NULL. Returns how many inlier flags changed from the previous     */
+/* contents. (Unmasked rows may be NaN: their comparison is false, and masked off anyway.)   */
+i64 occ_plane_inliers(const double *pts, i64 m, const uint8_t *mask, const double *plane, double dist,
+                      const double *shift, uint8_t *inliers, double *mom) {
     const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
-    for (int k = 0; k < 10; k++) mom[k] = 0.0;
     i64 changed = 0;
+    if (!mom) { /* inliers only */
+        for (i64 i = 0; i < m; i++) {
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
+            uint8_t in = (e < dist) & (e > -dist) & (mask ? mask[i] : 1);
+            changed += in != inliers[i];
+            inliers[i] = in;
+        }
+        return changed;
+    }
+    for (int k = 0; k < 10; k++) mom[k] = 0.0;
     for (i64 i = 0; i < m; i++) {
-        double x = pts[3 * i], y = pts[3 * i + 1], z = pts[3 * i + 2];
-        double e = a * x + b * y + c * z + d;
-        uint8_t in = (e < dist) & (e > -dist);
+        uint8_t in = 0;
+        if (!mask || mask[i]) {
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
+            in = (e < dist) & (e > -dist);
+        }
         changed += in != inliers[i];
         inliers[i] = in;
         if (in) {
-            x -= shift[0]; y -= shift[1]; z -= shift[2];
+            double x = pts[3 * i] - shift[0], y = pts[3 * i + 1] - shift[1], z = pts[3 * i + 2] - shift[2];
             mom[0] += 1.0; mom[1] += x; mom[2] += y; mom[3] += z;
             mom[4] += x * x; mom[5] += x * y; mom[6] += x * z; mom[7] += y * y; mom[8] += y * z; mom[9] += z * z;
         }
@@ -442,6 +313,265 @@ void occ_label_scatter(const double *feats, i64 n, i64 d, const i64 *labels, i64
             for (i64 b = 0; b < a; b++) s[a * d + b] = s[b * d + a];
     }
 }
+
+/* ---------------------------------------------------------------------------------------- */
+/* Kernels over the points as the cloud stores them (float32 or float64), generated for both */
+/* types so that no full-frame conversion is needed.                                        */
+/* ---------------------------------------------------------------------------------------- */
+
+/* Chessboard distance of every pixel to the nearest depth-change edge pixel (a support pixel  */
+/* with a same-label 4-neighbour more than dcf * z deeper or shallower), two raster passes.   */
+#define DEFINE_EDGE_DISTANCE(SUFFIX, T)                                                            \
+static void edge_distance_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, double dcf,  \
+                                   int32_t *dist) {                                                \
+    const int32_t BIG = 1 << 29;                                                                    \
+    for (i64 r = 0; r < h; r++)                                                                     \
+        for (i64 c = 0; c < w; c++) {                                                               \
+            i64 p = r * w + c;                                                                      \
+            int32_t l = label[p];                                                                   \
+            int edge = 0;                                                                           \
+            if (l >= 0) {                                                                           \
+                double z = (double)xyz[3 * p + 2], lim = dcf * fabs(z);                             \
+                i64 nb[4] = {c > 0 ? p - 1 : -1, c + 1 < w ? p + 1 : -1, r > 0 ? p - w : -1, r + 1 < h ? p + w : -1}; \
+                for (int t = 0; t < 4; t++)                                                         \
+                    if (nb[t] >= 0 && label[nb[t]] == l && fabs((double)xyz[3 * nb[t] + 2] - z) > lim) edge = 1; \
+            }                                                                                       \
+            dist[p] = edge ? 0 : BIG;                                                               \
+        }                                                                                           \
+    for (i64 r = 0; r < h; r++)                                                                     \
+        for (i64 c = 0; c < w; c++) {                                                               \
+            i64 p = r * w + c;                                                                      \
+            int32_t d = dist[p];                                                                    \
+            if (c > 0 && dist[p - 1] + 1 < d) d = dist[p - 1] + 1;                                  \
+            if (r > 0) {                                                                            \
+                if (dist[p - w] + 1 < d) d = dist[p - w] + 1;                                       \
+                if (c > 0 && dist[p - w - 1] + 1 < d) d = dist[p - w - 1] + 1;                      \
+                if (c + 1 < w && dist[p - w + 1] + 1 < d) d = dist[p - w + 1] + 1;                  \
+            }                                                                                       \
+            dist[p] = d;                                                                            \
+        }                                                                                           \
+    for (i64 r = h - 1; r >= 0; r--)                                                                \
+        for (i64 c = w - 1; c >= 0; c--) {                                                          \
+            i64 p = r * w + c;                                                                      \
+            int32_t d = dist[p];                                                                    \
+            if (c + 1 < w && dist[p + 1] + 1 < d) d = dist[p + 1] + 1;                              \
+            if (r + 1 < h) {                                                                        \
+                if (dist[p + w] + 1 < d) d = dist[p + w] + 1;                                       \
+                if (c + 1 < w && dist[p + w + 1] + 1 < d) d = dist[p + w + 1] + 1;                  \
+                if (c > 0 && dist[p + w - 1] + 1 < d) d = dist[p + w - 1] + 1;                      \
+            }                                                                                       \
+            dist[p] = d;                                                                            \
+        }                                                                                           \
+}
+
+DEFINE_EDGE_DISTANCE(f32, float)
+DEFINE_EDGE_DISTANCE(f64, double)
+
+/* Organized-grid normals from box sums (integral images), at a list of pixels.               */
+/*                                                                                          */
+/* xyz (h*w, 3), row-major pixels; label (h*w) int32: pixels with label >= 0 are the support, */
+/* and only pixels of the centre's own label enter its window (a label can be one segment,    */
+/* or 0 for "every support pixel"); index (k) int64: the pixels that need a normal (label    */
+/* >= 0). The window at a pixel of depth z is the box of half sizes radius*fx/z by           */
+/* radius*fy/z pixels (the metric radius at that depth; at least 1, at most max_half),       */
+/* shrunk to the chessboard distance to the nearest depth-change edge when dcf > 0 (a       */
+/* support pixel with a same-label 4-neighbour more than dcf * z away in depth, as PCL's     */
+/* IntegralImageNormalEstimation's depth-change map); edge pixels themselves get NaN, as in   */
+/* PCL. The window's covariance comes from integral images of (1, x, y, z, xx, ... zz) over  */
+/* each label's box; the normal is its smallest eigenvector, flipped toward viewpoint.        */
+/* out (k, 3) in index order; NaN where fewer than min_count window points. Returns 0, or    */
+/* -1 when out of memory.                                                                     */
+#define DEFINE_GRID_NORMALS_AT(SUFFIX, T)                                                          \
+int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const i64 *index, \
+                                 i64 k, double fx, double fy, double radius, double dcf,              \
+                                 i64 min_count, i64 max_half, const double *viewpoint, double *out) { \
+    for (i64 i = 0; i < 3 * k; i++) out[i] = NAN;                                                   \
+    if (k == 0) return 0;                                                                           \
+    int32_t max_label = -1;                                                                         \
+    for (i64 i = 0; i < k; i++) if (label[index[i]] > max_label) max_label = label[index[i]];       \
+    if (max_label < 0) return 0;                                                                    \
+    const i64 L = (i64)max_label + 1;                                                               \
+    i64 *bb = (i64 *)malloc(sizeof(i64) * 4 * L);                                                  \
+    i64 *start = (i64 *)calloc(L + 1, sizeof(i64));                                                 \
+    i64 *order = (i64 *)malloc(sizeof(i64) * k);                                                    \
+    if (!bb || !start || !order) { free(bb); free(start); free(order); return -1; }                \
+    for (i64 l = 0; l < L; l++) { bb[4*l] = h; bb[4*l+1] = -1; bb[4*l+2] = w; bb[4*l+3] = -1; }     \
+    /* counting sort of the wanted pixels by label */                                               \
+    for (i64 i = 0; i < k; i++) { int32_t l = label[index[i]]; if (l >= 0) start[l + 1]++; }        \
+    for (i64 l = 0; l < L; l++) start[l + 1] += start[l];                                           \
+    {                                                                                               \
+        i64 *fill = (i64 *)malloc(sizeof(i64) * (L + 1));                                          \
+        if (!fill) { free(bb); free(start); free(order); return -1; }                               \
+        memcpy(fill, start, sizeof(i64) * (L + 1));                                                 \
+        for (i64 i = 0; i < k; i++) { int32_t l = label[index[i]]; if (l >= 0) order[fill[l]++] = i; } \
+        free(fill);                                                                                 \
+    }                                                                                               \
+    /* the support box of each wanted label, grown by the largest window around its wanted pixels */ \
+    for (i64 i = 0; i < k; i++) {                                                                   \
+        i64 p = index[i]; int32_t l = label[p];                                                     \
+        if (l < 0) continue;                                                                        \
+        i64 r = p / w, c = p % w, *b = bb + 4 * l;                                                  \
+        if (r < b[0]) b[0] = r;                                                                     \
+        if (r > b[1]) b[1] = r;                                                                     \
+        if (c < b[2]) b[2] = c;                                                                     \
+        if (c > b[3]) b[3] = c;                                                                     \
+    }                                                                                               \
+    /* the window of each wanted pixel: its half sizes, shrunk at depth-change edges */             \
+    int32_t *half = (int32_t *)malloc(sizeof(int32_t) * 2 * k);                                     \
+    int32_t *dist = NULL;                                                                           \
+    if (dcf > 0) {                                                                                  \
+        dist = (int32_t *)malloc(sizeof(int32_t) * h * w);                                          \
+        if (dist) edge_distance_##SUFFIX(xyz, h, w, label, dcf, dist);                              \
+    }                                                                                               \
+    i64 *grow = (i64 *)calloc(2 * L, sizeof(i64));                                                 \
+    if (!half || !grow || (dcf > 0 && !dist)) {                                                     \
+        free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1;          \
+    }                                                                                               \
+    for (i64 i = 0; i < k; i++) {                                                                   \
+        i64 p = index[i];                                                                           \
+        double z = (double)xyz[3 * p + 2];                                                          \
+        half[2*i] = half[2*i+1] = 0;                                                                \
+        if (!(z > 0) || !isfinite(z) || label[p] < 0) continue;                                     \
+        double hu = floor(radius * fx / z), hv = floor(radius * fy / z);                            \
+        if (hu > (double)max_half) hu = (double)max_half;                                           \
+        if (hv > (double)max_half) hv = (double)max_half;                                           \
+        i64 ku = hu < 1 ? 1 : (i64)hu, kv = hv < 1 ? 1 : (i64)hv;                                   \
+        if (dist) {                                                                                 \
+            i64 d = dist[p];                                                                        \
+            if (d < 1) continue; /* on an edge: NaN, as PCL */                                      \
+            if (ku > d) ku = d;                                                                     \
+            if (kv > d) kv = d;                                                                     \
+        }                                                                                           \
+        half[2*i] = (int32_t)ku; half[2*i+1] = (int32_t)kv;                                         \
+        if (ku > grow[2*label[p]]) grow[2*label[p]] = ku;                                           \
+        if (kv > grow[2*label[p]+1]) grow[2*label[p]+1] = kv;                                       \
+    }                                                                                               \
+    /* each label's box: its wanted pixels grown by their largest window, within its support */ \
+    i64 *sb = (i64 *)malloc(sizeof(i64) * 4 * L);                                                  \
+    if (!sb) { free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1; } \
+    for (i64 l = 0; l < L; l++) { sb[4*l] = h; sb[4*l+1] = -1; sb[4*l+2] = w; sb[4*l+3] = -1; }     \
+    for (i64 r = 0; r < h; r++) {                                                                   \
+        const int32_t *lrow = label + r * w;                                                        \
+        for (i64 c = 0; c < w; c++) {                                                               \
+            int32_t l = lrow[c];                                                                    \
+            if (l < 0 || l >= L) continue;                                                          \
+            i64 *b = sb + 4 * l;                                                                    \
+            if (r < b[0]) b[0] = r;                                                                 \
+            if (r > b[1]) b[1] = r;                                                                 \
+            if (c < b[2]) b[2] = c;                                                                 \
+            if (c > b[3]) b[3] = c;                                                                 \
+        }                                                                                           \
+    }                                                                                               \
+    i64 max_area = 0;                                                                               \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        if (bb[4*l+1] < 0) continue;                                                                \
+        i64 *b = bb + 4 * l, *t = sb + 4 * l, gu = grow[2*l], gv = grow[2*l+1];                     \
+        b[0] = b[0] - gv < t[0] ? t[0] : b[0] - gv;                                                 \
+        b[1] = b[1] + gv > t[1] ? t[1] : b[1] + gv;                                                 \
+        b[2] = b[2] - gu < t[2] ? t[2] : b[2] - gu;                                                 \
+        b[3] = b[3] + gu > t[3] ? t[3] : b[3] + gu;                                                 \
+        i64 area = (b[1] - b[0] + 2) * (b[3] - b[2] + 2);                                           \
+        if (area > max_area) max_area = area;                                                       \
+    }                                                                                               \
+    free(sb);                                                                                       \
+    double *S = (double *)malloc(sizeof(double) * 10 * (max_area > 0 ? max_area : 1));              \
+    if (!S) { free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1; }  \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        if (start[l] == start[l + 1]) continue;                                                     \
+        const i64 r0 = bb[4*l], r1 = bb[4*l+1], c0 = bb[4*l+2], c1 = bb[4*l+3];                      \
+        const i64 bh = r1 - r0 + 1, bw = c1 - c0 + 1, W = bw + 1;                                   \
+        const i64 p0 = index[order[start[l]]];                                                      \
+        const double sx = (double)xyz[3*p0], sy = (double)xyz[3*p0+1], sz = (double)xyz[3*p0+2];    \
+        memset(S, 0, sizeof(double) * 10 * W);                                                      \
+        for (i64 r = 0; r < bh; r++) {                                                              \
+            double acc[10] = {0};                                                                   \
+            double *row = S + 10 * (r + 1) * W, *up = S + 10 * r * W;                               \
+            for (int t = 0; t < 10; t++) row[t] = 0.0;                                              \
+            const int32_t *lrow = label + (r + r0) * w + c0;                                        \
+            const T *prow = xyz + 3 * ((r + r0) * w + c0);                                          \
+            for (i64 c = 0; c < bw; c++) {                                                          \
+                if (lrow[c] == l) {                                                                 \
+                    double x = (double)prow[3*c] - sx, y = (double)prow[3*c+1] - sy, z = (double)prow[3*c+2] - sz; \
+                    acc[0] += 1.0; acc[1] += x; acc[2] += y; acc[3] += z;                           \
+                    acc[4] += x * x; acc[5] += x * y; acc[6] += x * z;                              \
+                    acc[7] += y * y; acc[8] += y * z; acc[9] += z * z;                              \
+                }                                                                                   \
+                double *o = row + 10 * (c + 1);                                                     \
+                const double *u = up + 10 * (c + 1);                                                \
+                for (int t = 0; t < 10; t++) o[t] = u[t] + acc[t];                                  \
+            }                                                                                       \
+        }                                                                                           \
+        for (i64 j = start[l]; j < start[l + 1]; j++) {                                             \
+            i64 i = order[j], p = index[i];                                                         \
+            i64 ku = half[2*i], kv = half[2*i+1];                                                   \
+            if (ku < 1) continue;                                                                   \
+            i64 r = p / w, c = p % w;                                                               \
+            i64 ra = r - r0 - kv, rb = r - r0 + kv + 1, ca = c - c0 - ku, cb = c - c0 + ku + 1;     \
+            if (ra < 0) ra = 0;                                                                     \
+            if (ca < 0) ca = 0;                                                                     \
+            if (rb > bh) rb = bh;                                                                   \
+            if (cb > bw) cb = bw;                                                                   \
+            const double *A = S + 10 * (rb * W + cb), *B = S + 10 * (ra * W + cb);                  \
+            const double *C = S + 10 * (rb * W + ca), *D = S + 10 * (ra * W + ca);                  \
+            double sm[10];                                                                          \
+            for (int t = 0; t < 10; t++) sm[t] = A[t] - B[t] - C[t] + D[t];                         \
+            double cnt = sm[0];                                                                     \
+            if (cnt < (double)min_count - 0.5) continue;                                            \
+            double mx = sm[1] / cnt, my = sm[2] / cnt, mz = sm[3] / cnt;                            \
+            double nrm[3];                                                                          \
+            if (smallest_eigenvector(sm[4]/cnt - mx*mx, sm[5]/cnt - mx*my, sm[6]/cnt - mx*mz,        \
+                                     sm[7]/cnt - my*my, sm[8]/cnt - my*mz, sm[9]/cnt - mz*mz,        \
+                                     nrm, NULL) != 0) continue;                                     \
+            double vx = viewpoint[0] - (double)xyz[3*p], vy = viewpoint[1] - (double)xyz[3*p+1];    \
+            double vz = viewpoint[2] - (double)xyz[3*p+2];                                          \
+            if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; } \
+            out[3*i] = nrm[0]; out[3*i+1] = nrm[1]; out[3*i+2] = nrm[2];                            \
+        }                                                                                           \
+    }                                                                                               \
+    free(bb); free(start); free(order); free(half); free(grow); free(S); free(dist);                \
+    return 0;                                                                                       \
+}
+
+/* Range crop: out[i] = 1 when the point is finite and zmin <= z <= zmax (PCL's PassThrough,  */
+/* both limits inclusive). Returns the number kept.                                          */
+#define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
+i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out) {         \
+    i64 kept = 0;                                                                                   \
+    for (i64 i = 0; i < n; i++) {                                                                   \
+        double x = (double)xyz[3*i], y = (double)xyz[3*i+1], z = (double)xyz[3*i+2];                \
+        uint8_t in = isfinite(x) && isfinite(y) && isfinite(z) && z >= zmin && z <= zmax;           \
+        out[i] = in; kept += in;                                                                    \
+    }                                                                                               \
+    return kept;                                                                                    \
+}
+
+/* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
+#define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
+void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \
+                              double *sum, double *lo, double *hi) {                               \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        count[l] = 0;                                                                               \
+        for (int a = 0; a < 3; a++) { sum[3*l+a] = 0.0; lo[3*l+a] = INFINITY; hi[3*l+a] = -INFINITY; } \
+    }                                                                                               \
+    for (i64 i = 0; i < n; i++) {                                                                   \
+        int32_t l = labels[i];                                                                      \
+        if (l < 0 || l >= L) continue;                                                              \
+        count[l]++;                                                                                 \
+        for (int a = 0; a < 3; a++) {                                                               \
+            double v = (double)xyz[3*i+a];                                                          \
+            sum[3*l+a] += v;                                                                        \
+            if (v < lo[3*l+a]) lo[3*l+a] = v;                                                       \
+            if (v > hi[3*l+a]) hi[3*l+a] = v;                                                       \
+        }                                                                                           \
+    }                                                                                               \
+}
+
+DEFINE_GRID_NORMALS_AT(f32, float)
+DEFINE_GRID_NORMALS_AT(f64, double)
+DEFINE_RANGE_MASK(f32, float)
+DEFINE_RANGE_MASK(f64, double)
+DEFINE_LABEL_STATS(f32, float)
+DEFINE_LABEL_STATS(f64, double)
 
 /* The file is an extension module only so that `pip install` builds it; it has no Python API. */
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",

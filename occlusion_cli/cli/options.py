@@ -13,6 +13,7 @@ from typing import Any
 import click
 
 from occlusion_cli.errors import ConfigError
+from occlusion_cli.features.normal_names import DEFAULT_NORMAL_METHOD, NORMAL_METHODS
 from occlusion_cli.segment.methods import (
     AUTO,
     AUTO_ORGANIZED,
@@ -20,7 +21,7 @@ from occlusion_cli.segment.methods import (
     get_method,
     method_names,
 )
-from occlusion_cli.segment.params import SegmentParams
+from occlusion_cli.segment.params import PLANE_METHODS, SegmentParams
 
 
 class FiniteFloatRange(click.FloatRange):
@@ -59,6 +60,10 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         help="RANSAC inlier threshold: distance to the plane, metres (strict).")),
     (("--plane-iterations",), "plane_iterations", dict(
         type=click.IntRange(min=1), default=_D.plane_iterations, help="RANSAC hypotheses (count).")),
+    (("--plane-method",), "plane_method", dict(
+        type=click.Choice(list(PLANE_METHODS)), default=_D.plane_method,
+        help="lean: hypotheses scored on a 5,000-point sample, refined on all points (fast); "
+        "ransac: every hypothesis scored on 10,000 points (the exact reference).")),
     (("--seed",), "seed", dict(
         type=click.IntRange(min=0), default=_D.seed,
         help="RANSAC random seed; the same seed gives the same result.")),
@@ -145,8 +150,11 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--normalisation", type=click.Choice(["raw", "core"]), default="raw", show_default=True,
                      help="raw: metres, 0-255 colour (the paper); core: positions / largest |coordinate|, "
                      "colour / 255 (the authors' engine)."),
-        click.option("--normal-method", type=click.Choice(["radius", "knn", "hybrid"]), default="radius",
-                     show_default=True, help="Normal neighbourhood: all within radius, k nearest, or at most k within radius."),
+        click.option("--normal-method", type=click.Choice(list(NORMAL_METHODS)), default=DEFAULT_NORMAL_METHOD,
+                     show_default=True, help="Normal neighbourhood: all within radius, k nearest, at most k "
+                     "within radius; grid: a box of the radius at each pixel's depth on the image of an "
+                     "organized camera cloud, cut at depth jumps; grid-segment: that box over the pixel's own "
+                     "segment (grid methods fall back to radius on other clouds)."),
         click.option("--normal-radius", type=FiniteFloatRange(min=0, min_open=True), default=0.03,
                      show_default=True, help="Normal neighbourhood radius, metres."),
         click.option("--normal-k", type=click.IntRange(min=3), default=30, show_default=True,

@@ -39,7 +39,7 @@ from occlusion_cli.errors import (
     MissingFieldError,
     SegmentTooSmallError,
 )
-from occlusion_cli.features.normals import NormalParams, cloud_normals
+from occlusion_cli.features.normals import NormalParams, cloud_normals_at
 from occlusion_cli.features.spd import log_euclidean_vectors
 
 if TYPE_CHECKING:
@@ -272,37 +272,98 @@ def segment_covariances(
         raise ValueError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
     if labels.dtype.kind not in "iu":
         raise ValueError(f"labels must be integers, got {labels.dtype}")
-    labels = labels.astype(np.int64)
+    labels = labels.astype(np.int64, copy=False)
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
-    if config.uses_normals:
-        if normals is None:
-            normals = cloud_normals(cloud, config.normals, normal_support, want=labels >= 0, labels=labels)
-        elif np.shape(normals) != (len(cloud), 3):
-            raise ValueError(f"normals must have shape ({len(cloud)}, 3), got {np.shape(normals)}")
-    in_segment = np.flatnonzero(labels >= 0)
-    order = in_segment[np.argsort(labels[in_segment], kind="stable")]
-    seg_ids, starts = np.unique(labels[order], return_index=True)
-    bounds = list(starts) + [len(order)]
-    ids: list[int] = []
-    covs: list[np.ndarray] = []
-    for k, seg in enumerate(seg_ids):
-        idx = order[bounds[k] : bounds[k + 1]]
-        feats = feature_matrix(
-            cloud.points[idx],
-            None if cloud.colors is None else cloud.colors[idx],
-            None if normals is None else np.asarray(normals)[idx],
-            config,
-        )
-        try:
-            covs.append(covariance_of_features(feats, config, segment=f"segment {int(seg)}"))
-        except SegmentTooSmallError:
-            if skip_small:
-                continue
-            raise
-        ids.append(int(seg))
+    if normals is not None and np.shape(normals) != (len(cloud), 3):
+        raise ValueError(f"normals must have shape ({len(cloud)}, 3), got {np.shape(normals)}")
     d = config.dimension
-    return np.asarray(ids, dtype=np.int64), (np.stack(covs) if covs else np.zeros((0, d, d)))
+    in_segment = np.flatnonzero(labels >= 0)
+    if len(in_segment) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, d, d))
+    seg_ids, compact = _compact_labels(labels[in_segment])
+    seg_normals = None
+    if config.uses_normals:
+        if normals is not None:
+            seg_normals = np.asarray(normals)[in_segment]
+        else:
+            # estimated once for the frame, over the support, and only where segments are
+            support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
+            seg_normals = cloud_normals_at(cloud, config.normals, support, in_segment, labels)
+    feats = feature_matrix(
+        cloud.points[in_segment],
+        None if cloud.colors is None else cloud.colors[in_segment],
+        seg_normals,
+        config,
+    )
+    covs, valid = _covariances_by_label(feats, compact, len(seg_ids), config)
+    small = valid < config.min_points
+    if small.any() and not skip_small:
+        k = int(np.flatnonzero(small)[0])
+        total = int(np.count_nonzero(compact == k))
+        raise SegmentTooSmallError(
+            f"segment {int(seg_ids[k])}: {int(valid[k])} valid points (of {total}), at least "
+            f"{config.min_points} needed"
+        )
+    keep = ~small
+    covs = covs[keep]
+    if not np.all(np.isfinite(covs)):
+        bad = int(seg_ids[keep][np.flatnonzero(~np.isfinite(covs).all(axis=(1, 2)))[0]])
+        raise DescriptorError(f"segment {bad}: covariance is not finite (feature values too large)")
+    return seg_ids[keep], covs
+
+
+def _compact_labels(seg_labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct ids (L,) int64, index 0..L-1 of each entry) for labels >= 0; a lookup
+    table when the ids are small (segment numbers), a sort otherwise."""
+    top = int(seg_labels.max())
+    if top < 4 * len(seg_labels) + 1024:
+        present = np.flatnonzero(np.bincount(seg_labels, minlength=top + 1))
+        lookup = np.full(top + 1, -1, dtype=np.int64)
+        lookup[present] = np.arange(len(present))
+        return present.astype(np.int64), lookup[seg_labels]
+    ids, inverse = np.unique(seg_labels, return_inverse=True)
+    return ids.astype(np.int64), inverse.ravel().astype(np.int64)
+
+
+def _covariances_by_label(
+    feats: np.ndarray, compact: np.ndarray, n_labels: int, config: DescriptorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`covariance_of_features` of every label at once: the per-label scatter of the
+    finite rows in one compiled pass, then the normalisation and the resolution floor.
+    Returns (covariances (L, d, d), valid rows per label (L,)); labels with fewer than two
+    valid rows get a meaningless matrix (the caller drops them by the count)."""
+    from occlusion_cli import _kernels
+
+    count, _, scatter = _kernels.label_scatter(feats, compact, n_labels)
+    xyz = np.array([name in FEATURE_GROUPS["xyz"] for name in config.features])
+    rgb = np.array([name in FEATURE_GROUPS["rgb"] for name in config.features])
+    factor = np.ones((n_labels, config.dimension))
+    floor = np.where(xyz, config.position_resolution_m, np.where(rgb, config.colour_resolution,
+                                                                 config.normal_resolution))
+    floor = np.broadcast_to(floor, (n_labels, config.dimension)).copy()
+    if config.normalisation == "core":
+        if xyz.any():
+            scale = _largest_abs_position(feats, compact, n_labels, xyz)
+            factor[:, xyz] = scale[:, None]
+            floor[:, xyz] /= scale[:, None]
+        factor[:, rgb] = 255.0
+        floor[:, rgb] /= 255.0
+    cov = scatter / np.maximum(count - 1, 1)[:, None, None]
+    cov /= factor[:, :, None] * factor[:, None, :]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    idx = np.arange(config.dimension)
+    cov[:, idx, idx] += floor**2 / 12.0
+    return cov, count
+
+
+def _largest_abs_position(feats: np.ndarray, compact: np.ndarray, n_labels: int, xyz: np.ndarray) -> np.ndarray:
+    """(L,) CORE's position scale: the largest |x|, |y| or |z| over each label's finite rows
+    (1 where that is 0)."""
+    valid = np.all(np.isfinite(feats), axis=1)
+    largest = np.zeros(n_labels)
+    np.maximum.at(largest, compact[valid], np.max(np.abs(feats[valid][:, xyz]), axis=1))
+    return np.where(largest > 0, largest, 1.0)
 
 
 def describe(

@@ -31,8 +31,8 @@ MAX_HALF_WINDOW_PX = 64
 # A pinhole fit is accepted when every fitted pixel lies within this many pixels of its column
 # and row (real Kinect/Xtion frames and the simulator's: below 0.001 px).
 _PINHOLE_TOLERANCE_PX = 0.05
-# Pixels used for the intrinsics fit: every n-th valid one.
-_FIT_STRIDE = 13
+# Pixels looked at for the intrinsics fit: about this many, evenly spaced.
+_FIT_PIXELS = 4000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,8 +55,10 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
     """
     h, w = shape
     pts = np.asarray(points).reshape(h * w, 3)
-    z = pts[::_FIT_STRIDE, 2]
-    index = np.flatnonzero(np.isfinite(z) & (z > 0)) * _FIT_STRIDE
+    # an odd stride, so the sampled pixels do not all fall in a few columns
+    stride = max(1, (h * w) // _FIT_PIXELS) | 1
+    z = pts[::stride, 2]
+    index = np.flatnonzero(np.isfinite(z) & (z > 0)) * stride
     if len(index) < 10:
         return None
     sub = pts[index].astype(np.float64)
@@ -114,23 +116,61 @@ def organized_normals(
     ndarray, shape (N, 3), float64; NaN outside ``want``, on depth-change edges and where
     the window holds fewer than ``min_count`` points.
     """
+    lab = _support_labels(points, support, labels)
+    wanted = lab >= 0 if want is None else (np.asarray(want, dtype=bool) & (lab >= 0))
+    index = np.flatnonzero(wanted)
+    normals = np.full((len(lab), 3), np.nan)
+    normals[index] = _normals_at(points, shape, intrinsics, lab, index, radius_m, depth_change_factor,
+                                 min_count, viewpoint)
+    return normals
+
+
+def organized_normals_at(
+    points: np.ndarray,
+    shape: tuple[int, int],
+    intrinsics: Intrinsics,
+    index: np.ndarray,
+    *,
+    radius_m: float,
+    support: np.ndarray,
+    labels: np.ndarray | None = None,
+    depth_change_factor: float = 0.0,
+    min_count: int = 3,
+    viewpoint: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`organized_normals` at the pixels ``index`` (k,) only: (k, 3), NaN for pixels
+    outside the support (no full-frame array is made)."""
+    lab = _support_labels(points, support, labels)
+    index = np.asarray(index, dtype=np.int64)
+    out = np.full((len(index), 3), np.nan)
+    ok = lab[index] >= 0
+    out[ok] = _normals_at(points, shape, intrinsics, lab, index[ok], radius_m, depth_change_factor,
+                          min_count, viewpoint)
+    return out
+
+
+def _support_labels(points: np.ndarray, support: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
+    """int32 (N,): the label whose pixels share windows (0 for all without ``labels``) at
+    finite support pixels, -1 elsewhere."""
+    keep = np.asarray(support, dtype=bool) & np.isfinite(points[:, 2])
+    if labels is None:
+        return np.where(keep, 0, -1).astype(np.int32)
+    lab = np.where(keep, np.asarray(labels), -1).astype(np.int32)
+    lab[lab < 0] = -1
+    return lab
+
+
+def _normals_at(
+    points: np.ndarray, shape: tuple[int, int], intrinsics: Intrinsics, lab: np.ndarray,
+    index: np.ndarray, radius_m: float, depth_change_factor: float, min_count: int,
+    viewpoint: np.ndarray | None,
+) -> np.ndarray:
     from occlusion_cli import _kernels
 
-    h, w = shape
-    n = h * w
-    support = np.asarray(support, dtype=bool)
-    finite = np.isfinite(points[:, 2])
-    if labels is None:
-        lab = np.where(support & finite, 0, -1).astype(np.int32)
-    else:
-        lab = np.where(support & finite, np.asarray(labels), -1).astype(np.int32)
-        lab[lab < 0] = -1
-    wanted = lab >= 0 if want is None else (np.asarray(want, dtype=bool) & (lab >= 0))
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
-    # Only labelled (finite, support) pixels are read by the kernel, so NaNs elsewhere are fine.
-    xyz = np.ascontiguousarray(points, dtype=np.float64)
-    normals = _kernels.grid_normals(
-        xyz.reshape(h, w, 3), lab.reshape(h, w), wanted.reshape(h, w), intrinsics.fx, intrinsics.fy,
-        radius_m, depth_change_factor, min_count, MAX_HALF_WINDOW_PX, vp,
+    # Only labelled (finite, support) pixels are read by the kernel, so NaNs elsewhere are fine;
+    # float32 clouds are read as stored.
+    return _kernels.grid_normals_at(
+        points, shape, lab, index, intrinsics.fx, intrinsics.fy, radius_m, depth_change_factor,
+        min_count, MAX_HALF_WINDOW_PX, vp,
     )
-    return normals.reshape(n, 3)

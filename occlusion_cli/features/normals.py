@@ -22,10 +22,7 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
-
-NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment")
-# Methods that use the organized image grid (occlusion_cli.features.grid_normals).
-GRID_METHODS = ("grid", "grid-segment")
+from occlusion_cli.features.normal_names import DEFAULT_NORMAL_METHOD, GRID_METHODS, NORMAL_METHODS
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +47,7 @@ class NormalParams:
       than this times the depth is an edge that no window crosses (PCL's default, 0.02).
     """
 
-    method: str = "radius"
+    method: str = DEFAULT_NORMAL_METHOD
     radius_m: float = 0.03
     k: int = 30
     min_neighbours: int = 3
@@ -127,7 +124,7 @@ def estimate_normals(
     """
     import open3d as o3d
 
-    params = params or NormalParams()
+    params = _spatial(params or NormalParams())
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
@@ -178,28 +175,59 @@ def cloud_normals(
     Returns ndarray, shape (len(cloud), 3), NaN where no normal was estimated.
     """
     params = params or NormalParams()
-    viewpoint = cloud.sensor_pose[:3, 3]
-    if params.uses_grid:
-        from occlusion_cli.features.grid_normals import estimate_intrinsics, organized_normals
+    n = len(cloud)
+    if support is None:
+        support = np.all(np.isfinite(cloud.points), axis=1)
+    index = np.flatnonzero(support if want is None else (np.asarray(want, dtype=bool) & support))
+    if not params.uses_grid or _intrinsics(cloud) is None:
+        return estimate_normals(cloud.points, _spatial(params), cloud.sensor_pose[:3, 3], support)
+    normals = np.full((n, 3), np.nan)
+    normals[index] = cloud_normals_at(cloud, params, support, index, labels)
+    return normals
 
-        intrinsics = None if cloud.shape is None else estimate_intrinsics(cloud.points, cloud.shape)
-        if intrinsics is not None and cloud.shape is not None:
-            if support is None:
-                support = np.all(np.isfinite(cloud.points), axis=1)
-            if params.method == "grid-segment" and labels is None:
-                raise ValueError("grid-segment normals need the segment labels")
-            return organized_normals(
-                cloud.points,
-                cloud.shape,
-                intrinsics,
-                radius_m=params.radius_m,
-                support=support,
-                want=want,
-                labels=labels if params.method == "grid-segment" else None,
-                depth_change_factor=params.depth_change_factor if params.method == "grid" else 0.0,
-                min_count=params.min_neighbours,
-                viewpoint=viewpoint,
-            )
+
+def cloud_normals_at(
+    cloud: PointCloud,
+    params: NormalParams,
+    support: np.ndarray,
+    index: np.ndarray,
+    labels: np.ndarray | None = None,
+) -> np.ndarray:
+    """Normals (k, 3) at the points ``index`` (k,) only, as :func:`cloud_normals` computes them
+    (the grid methods never touch the rest of the frame; the spatial-index methods estimate
+    over the whole support and return the rows of ``index``)."""
+    viewpoint = cloud.sensor_pose[:3, 3]
+    intrinsics = _intrinsics(cloud) if params.uses_grid else None
+    if intrinsics is None or cloud.shape is None:
+        return estimate_normals(cloud.points, _spatial(params), viewpoint, support)[index]
+    from occlusion_cli.features.grid_normals import organized_normals_at
+
+    if params.method == "grid-segment" and labels is None:
+        raise ValueError("grid-segment normals need the segment labels")
+    return organized_normals_at(
+        cloud.points,
+        cloud.shape,
+        intrinsics,
+        index,
+        radius_m=params.radius_m,
+        support=support,
+        labels=labels if params.method == "grid-segment" else None,
+        depth_change_factor=params.depth_change_factor if params.method == "grid" else 0.0,
+        min_count=params.min_neighbours,
+        viewpoint=viewpoint,
+    )
+
+
+def _intrinsics(cloud: PointCloud) -> Any:
+    """The cloud's pinhole intrinsics, or None when it is not an organized camera image."""
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+
+    return None if cloud.shape is None else estimate_intrinsics(cloud.points, cloud.shape)
+
+
+def _spatial(params: NormalParams) -> NormalParams:
+    """The spatial-index method that stands in for a grid method on clouds without a grid."""
+    if params.uses_grid:
         log.info("normals: the cloud is not an organized pinhole image; %s falls back to radius", params.method)
-        params = dataclasses.replace(params, method="radius")
-    return estimate_normals(cloud.points, params, viewpoint, support)
+        return dataclasses.replace(params, method="radius")
+    return params

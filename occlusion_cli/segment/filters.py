@@ -43,11 +43,12 @@ def range_mask(
     """
     pts = np.asarray(points)
     if sensor_pose is None or np.array_equal(sensor_pose, np.eye(4)):
-        depth = pts[:, 2]
-    else:
-        pose = np.asarray(sensor_pose, dtype=np.float64)
-        # z_sensor = (R^T (p - t))_z = (p - t) . R[:, 2]
-        depth = (pts - pose[:3, 3]) @ pose[:3, 2]
+        from occlusion_cli import _kernels
+
+        return _kernels.range_mask(pts, min_range_m, max_range_m)  # one compiled pass
+    pose = np.asarray(sensor_pose, dtype=np.float64)
+    # z_sensor = (R^T (p - t))_z = (p - t) . R[:, 2]
+    depth = (pts - pose[:3, 3]) @ pose[:3, 2]
     finite = np.all(np.isfinite(pts), axis=1)
     with np.errstate(invalid="ignore"):
         return finite & (depth >= min_range_m) & (depth <= max_range_m)
@@ -220,16 +221,20 @@ def fit_plane_lean(
     hypotheses: int = 1000,
     seed: int = 0,
     sample_size: int = LEAN_SAMPLE,
+    mask: np.ndarray | None = None,
 ) -> PlaneFit | None:
     """The dominant plane like :func:`fit_plane_ransac`, in a few milliseconds.
 
     At most ``hypotheses`` random 3-point planes from a random sample of ``sample_size``
     points are scored on that sample (strict ``< distance_m``) by a compiled kernel, in blocks
     until PCL's adaptive stopping rule is met (:data:`LEAN_CONFIDENCE`); the best one is
-    refined as in :func:`fit_plane_ransac` (least squares on its inliers among *all* points,
-    inliers re-selected, until they stop changing), each round one compiled pass over the
-    points. Same seed, same plane. Returns None for fewer than 3 points or no
+    refined as in :func:`fit_plane_ransac` (least squares on its inliers, inliers
+    re-selected, until they stop changing; on a 30,000-point subsample of larger clouds, then
+    refitted once to its inliers among all points), each pass compiled. Same seed, same plane. Returns None for fewer than 3 points or no
     non-degenerate hypothesis.
+
+    ``mask`` (M,) bool: fit to the points where it is set only (the others may be NaN, and are
+    never inliers); saves gathering the in-range points of a frame into a new array.
     """
     from occlusion_cli import _kernels
 
@@ -240,12 +245,14 @@ def fit_plane_lean(
     if hypotheses < 1:
         raise SegmentationError(f"plane hypotheses must be >= 1, got {hypotheses}")
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    m = len(pts)
+    flags = None if mask is None else np.ascontiguousarray(mask, dtype=np.uint8)
+    where = np.arange(len(pts)) if flags is None else np.flatnonzero(flags)
+    m = len(where)
     if m < 3:
         return None
     rng = np.random.default_rng(seed)
     # with replacement: a permutation of every point would cost more than the whole fit
-    sample = pts if m <= sample_size else pts[rng.integers(0, m, sample_size)]
+    sample = pts[where] if m <= sample_size else pts[where[rng.integers(0, m, sample_size)]]
     best_count, model = -1, None
     drawn = 0
     while drawn < hypotheses:
@@ -272,28 +279,37 @@ def fit_plane_lean(
     if model is None:
         return None
     shift = sample.mean(axis=0)
-    # Most rounds on a subsample (as fit_plane_ransac), the last ones on every point.
     if m > 2 * _REFINE_SAMPLE:
-        model, _ = _lean_fixed_point(pts[rng.integers(0, m, _REFINE_SAMPLE)], model, distance_m, shift)
-    model, inliers = _lean_fixed_point(pts, model, distance_m, shift)
+        # The fixed point of a 30,000-point subsample, one least-squares refit to its inliers
+        # among all points, and the inliers of that plane (fit_plane_ransac iterates on all
+        # points until nothing changes; the inlier IoU against it is >= 0.99 on real frames).
+        model, _ = _lean_fixed_point(pts[where[rng.integers(0, m, _REFINE_SAMPLE)]], model, distance_m, shift)
+        inliers = np.zeros(len(pts), dtype=np.uint8)
+        _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags)
+        if moments[0] >= 3:
+            model = _plane_from_moments(moments, shift)
+            _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags, moments=False)
+    else:
+        model, inliers = _lean_fixed_point(pts, model, distance_m, shift, flags)
     if model[3] < 0:  # orient the normal towards the origin (the sensor)
         model = -model
     return PlaneFit(coefficients=model, inliers=inliers.view(bool))
 
 
 def _lean_fixed_point(
-    pts: np.ndarray, model: np.ndarray, distance_m: float, shift: np.ndarray
+    pts: np.ndarray, model: np.ndarray, distance_m: float, shift: np.ndarray, mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_refine_to_fixed_point` with one compiled pass per round; inliers as uint8."""
     from occlusion_cli import _kernels
 
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
     inliers = np.zeros(len(pts), dtype=np.uint8)
-    _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift)
+    _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, mask)
     for _ in range(_REFINE_ROUNDS):
         if moments[0] < 3:
             break
         model = _plane_from_moments(moments, shift)
-        changed, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift)
+        changed, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, mask)
         if changed == 0:
             break
     return model, inliers

@@ -3,20 +3,21 @@ segmentation method): PCL's strict-tolerance chaining, with the candidate neighb
 restricted to the image instead of a 3-D search.
 
 Two kept pixels are linked when their points are strictly closer than ``tolerance_m`` (the
-test of :mod:`occlusion_cli.segment.euclidean`) and one is the first kept pixel met from the
-other along one of the 8 image directions, skipping pixels that are not kept (NaN, out of
-range, support plane) for at most ``tolerance_m * f / z`` steps: beyond that no two points of
-a surface at depth z can be closer than the tolerance. Segments are the connected components.
+test of :mod:`occlusion_cli.segment.euclidean`) and either they are 8-neighbours, or both are
+*border* pixels (a pixel with an 8-neighbour that is not kept -- NaN, out of range, support
+plane -- or whose point is ``tolerance_m`` or more away) at most ``tolerance_m * f / z`` pixels
+apart: further apart in the image, two points at depth z cannot be closer than the tolerance.
+Segments are the connected components, found by union-find in one compiled pass.
 
 What this changes against exact Euclidean clustering (counted on real frames in
-tests/segment/test_grid.py): a link of the exact graph is missed only when its two points are
-not on one image ray with nothing kept between them, and no chain of grid links joins them
-either. On a surface seen by a depth camera every point's near neighbours are its adjacent
-pixels, so this happens only across holes and occlusion gaps of irregular shape: a few small
-fragments (tens of points) at segment borders, which the minimum segment size then drops or
-leaves as separate small segments. The grid never links points that exact clustering keeps
-apart (every link passes the same strict distance test), so grid segments are never merges
-of exact ones: each grid segment lies inside one exact cluster.
+tests/segment/test_grid.py): inside a surface, chains of neighbour links join whatever a
+longer exact link would; a long link across a hole, a missing-depth gap or past a thin
+occluder leaves its surface at a border pixel and lands on one, and those are all tested. An
+exact link is missed only if it starts or ends at an interior pixel while no border-to-border
+or neighbour chain joins the same two parts -- possible in principle, not seen on the 11 real
+frames measured (identical partitions, office1's 1,113 clusters included). The grid never
+links points that exact clustering keeps apart (every link passes the same strict distance
+test), so each grid segment lies inside one exact cluster: grid segments are never merges.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ from occlusion_cli.segment.methods import MethodInput
 
 log = logging.getLogger(__name__)
 
-# Longest gap (pixels) a link may bridge; tolerance * f / z reaches it only below 0.33 m for
-# a 2 cm tolerance and a 525 px focal length.
+# Longest link (pixels) between border pixels; tolerance * f / z reaches it only below 0.33 m
+# for a 2 cm tolerance and a 525 px focal length.
 MAX_GAP_PX = 32
 
 

@@ -9,6 +9,9 @@ import math
 from occlusion_cli import xtion
 from occlusion_cli.errors import ConfigError
 
+# Support-plane fitting: the lean RANSAC (default) or the full one (the exact reference).
+PLANE_METHODS = ("lean", "ransac")
+
 
 @dataclasses.dataclass(frozen=True)
 class SegmentParams:
@@ -23,8 +26,12 @@ class SegmentParams:
       (default) for no downsampling. Each input point takes its voxel's label.
     - ``remove_plane``: remove the dominant plane (the table or floor) before clustering.
     - ``plane_distance_m``: RANSAC inlier threshold (strict). Default 0.015 m, as CORE.
-    - ``plane_iterations``: RANSAC hypotheses. Default 1000: with a plane holding 20 % of the
-      points the chance of never drawing three of its points is 0.992**1000 = 3e-4.
+    - ``plane_iterations``: RANSAC hypotheses (at most). Default 1000: with a plane holding
+      20 % of the points the chance of never drawing three of its points is 0.992**1000 = 3e-4.
+    - ``plane_method``: ``"lean"`` (default: hypotheses scored on a 5,000-point sample by a
+      compiled kernel, PCL's adaptive stop, refined on all points; a few ms, inliers equal to
+      the full fit's on real frames, :func:`~occlusion_cli.segment.filters.fit_plane_lean`) or
+      ``"ransac"`` (the exact reference, :func:`~occlusion_cli.segment.filters.fit_plane_ransac`).
     - ``seed``: RANSAC random seed; the same seed gives the same result.
     - ``tolerance_m``: Euclidean clustering tolerance; neighbours are *strictly* closer than
       this (PCL's radius search). Default 0.02 m: twice the Xtion's point spacing at 3.5 m
@@ -47,6 +54,7 @@ class SegmentParams:
     remove_plane: bool = True
     plane_distance_m: float = 0.015
     plane_iterations: int = 1000
+    plane_method: str = "lean"
     seed: int = 0
     tolerance_m: float = 0.02
     min_cluster_size: int = 100
@@ -81,6 +89,10 @@ class SegmentParams:
             raise ConfigError(
                 f"segment: max_cluster_size ({self.max_cluster_size}) must be an integer "
                 f">= min_cluster_size ({self.min_cluster_size})"
+            )
+        if self.plane_method not in PLANE_METHODS:
+            raise ConfigError(
+                f"segment: plane_method must be one of {', '.join(PLANE_METHODS)}, not {self.plane_method!r}"
             )
         self._check_method()
         if not isinstance(self.seed, int) or self.seed < 0:

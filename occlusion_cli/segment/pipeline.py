@@ -19,7 +19,12 @@ import numpy as np
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import SegmentationError
 from occlusion_cli.segment.euclidean import order_labels
-from occlusion_cli.segment.filters import fit_plane_ransac, range_mask, voxel_downsample
+from occlusion_cli.segment.filters import (
+    fit_plane_lean,
+    fit_plane_ransac,
+    range_mask,
+    voxel_downsample,
+)
 from occlusion_cli.segment.methods import MethodInput, resolve_method
 from occlusion_cli.segment.params import SegmentParams
 
@@ -109,18 +114,12 @@ class Segmentation:
 
 
 def _cluster_infos(points: np.ndarray, labels: np.ndarray) -> list[ClusterInfo]:
+    from occlusion_cli import _kernels
+
     k = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
     if k == 0:
         return []
-    sel = labels >= 0
-    lab = labels[sel]
-    pts = points[sel].astype(np.float64)
-    counts = np.bincount(lab, minlength=k)
-    sums = np.stack([np.bincount(lab, weights=pts[:, d], minlength=k) for d in range(3)], axis=1)
-    lo = np.full((k, 3), np.inf)
-    hi = np.full((k, 3), -np.inf)
-    np.minimum.at(lo, lab, pts)
-    np.maximum.at(hi, lab, pts)
+    counts, sums, lo, hi = _kernels.label_stats(points, labels, k)  # one compiled pass
     return [
         ClusterInfo(
             id=i,
@@ -157,7 +156,10 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     # 180 deg about x" while its points are plainly optical-frame, z = depth 1.8-5.4 m).
     in_range = range_mask(cloud.points, params.min_range_m, params.max_range_m)
     range_idx = np.flatnonzero(in_range)
-    pts = cloud.points[range_idx].astype(np.float64)
+    # The in-range points as a new array, only where a step needs them (the voxel grid, the
+    # full RANSAC); the lean plane fit reads them in place through the mask.
+    lean_in_place = params.voxel_m is None and params.plane_method == "lean"
+    pts = np.zeros((0, 3)) if lean_in_place else cloud.points[range_idx].astype(np.float64)
     timings["crop"] = time.perf_counter() - t
 
     # The working points: every input point (so an organized cloud stays an image), or the
@@ -180,17 +182,22 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
 
     t = time.perf_counter()
     plane_coefficients = None
-    plane_in_range = np.zeros(len(pts) if params.voxel_m is None else len(work), dtype=bool)
-    if params.remove_plane:
+    plane_in_range = np.zeros(len(range_idx) if params.voxel_m is None else len(work), dtype=bool)
+    plane_mask = np.zeros(n, dtype=bool)
+    if params.remove_plane and lean_in_place:
+        fit = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations, params.seed,
+                             mask=in_range)
+        if fit is not None:
+            plane_coefficients, plane_mask = fit.coefficients, fit.inliers
+    elif params.remove_plane:
         fit_on = pts if params.voxel_m is None else work
-        fit = fit_plane_ransac(
-            fit_on, params.plane_distance_m, params.plane_iterations, params.seed
-        )
+        fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
+        fit = fit_plane(fit_on, params.plane_distance_m, params.plane_iterations, params.seed)
         if fit is not None:
             plane_coefficients, plane_in_range = fit.coefficients, fit.inliers
-    plane_mask = np.zeros(n, dtype=bool)
     if params.voxel_m is None:
-        plane_mask[range_idx] = plane_in_range
+        if not lean_in_place:
+            plane_mask[range_idx] = plane_in_range
         work_plane = plane_mask
     else:
         plane_mask[range_idx] = plane_in_range[voxel_of]

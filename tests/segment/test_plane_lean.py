@@ -44,7 +44,8 @@ def test_lean_plane_degenerate_inputs():
 ])
 def test_lean_plane_inliers_match_the_full_ransac_on_real_frames(shared_data, name):
     """Measured IoU 1.000 on milk and the mOSD scenes (a table or floor with 60-85 % of the
-    points) and 0.9998-1.000 on office1 (no dominant plane: 18 % of the points), seeds 0-2."""
+    points) and 0.992-0.997 on office1 (no dominant plane: 18 % of the points, 2-5 m away,
+    where the last refit on all points moves the noisy wall's border), seeds 0-2."""
     from occlusion_cli.io.pcd import read_pcd
 
     cloud = read_pcd(shared_data(name))

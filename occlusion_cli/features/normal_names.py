@@ -1,0 +1,10 @@
+"""The names of the normal-estimation methods and the default one, free of heavy imports so
+that the command line can offer them without loading numpy (see
+:mod:`occlusion_cli.features.normals`)."""
+
+from __future__ import annotations
+
+NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment")
+# Methods that use the organized image grid (occlusion_cli.features.grid_normals).
+GRID_METHODS = ("grid", "grid-segment")
+DEFAULT_NORMAL_METHOD = "radius"
