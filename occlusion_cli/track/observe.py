@@ -1,0 +1,306 @@
+"""One frame's segments as world-frame observations, with what the frame says about each view.
+
+:func:`observe_frame` takes a cloud and its segmentation (and, when classified, the class
+probabilities of the described segments) and returns a :class:`FrameObservations`:
+
+- every segment as an :class:`Observation` in the world frame (``cloud.world_pose``; a cloud
+  without one stays in its own frame, which is only right for a camera that does not move):
+  centroid, a subsample of its points, its footprint as ground-plane cells (the unit the
+  tracker associates by), its class probabilities, and where the sensor was;
+- ``completeness`` of each view (organized clouds only): the share of the segment's outline in
+  the image that is free, i.e. neither next to a nearer surface (something in front hides part
+  of it) nor on the image border (the view cuts it). The floor (the removed support plane) is
+  never an occluder: it is nearer than an object's foot in every view. A fully visible object
+  scores 1; the paper's Fig. 10 shuttle, of which only the nose shows beside the shoe, scores low;
+- ``occluded_pairs``: pairs of segments with a nearer surface between them in the image, across
+  most of the rows (or columns) they share. Two segments of one track with an occluder between
+  them are one object split by what stands in front of it (the tracker keeps them together);
+  without one they are two objects that segmentation had merged before;
+- ``view``: a pinhole model fitted to the organized cloud, which tells the tracker whether a
+  track that was not seen is gone (the camera sees a surface beyond where it stood), or was
+  out of view, behind something, or there but not segmented on its own.
+
+Depth is the distance from the sensor (the norm of the cloud-frame points), so the tests work
+in any cloud frame whose origin is the sensor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from occlusion_cli.cloud import PointCloud
+    from occlusion_cli.segment.pipeline import Segmentation
+
+# Two surfaces nearer than this along a ray are one surface (the clustering tolerance's scale).
+DEPTH_MARGIN_M = 0.02
+# Only segments this close (centroids, metres) are tested for an occluder between them.
+PAIR_RADIUS_M = 0.6
+# Points kept per observation (evenly spaced), for figures and nearest-point questions.
+KEEP_POINTS = 600
+_OFFSET = 1 << 20
+_STRIDE = 1 << 21
+
+
+def cell_keys(points_xy: np.ndarray, cell_m: float) -> np.ndarray:
+    """Sorted unique int64 keys of the ground-plane cells (side ``cell_m``) holding points (N, 2+)."""
+    ij = np.floor(np.asarray(points_xy, dtype=np.float64)[:, :2] / cell_m).astype(np.int64) + _OFFSET
+    return np.unique(ij[:, 0] * _STRIDE + ij[:, 1])
+
+
+def cell_centres(keys: np.ndarray, cell_m: float) -> np.ndarray:
+    """(K, 2) world x, y of the centres of cells ``keys`` (the inverse of :func:`cell_keys`)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    ij = np.stack([keys // _STRIDE, keys % _STRIDE], axis=1) - _OFFSET
+    return (ij + 0.5) * cell_m
+
+
+def neighbour_keys(keys: np.ndarray, reach: int = 1) -> np.ndarray:
+    """Keys of the cells within ``reach`` cells (Chebyshev) of ``keys``, ``keys`` included."""
+    steps = np.array([di * _STRIDE + dj for di in range(-reach, reach + 1) for dj in range(-reach, reach + 1)],
+                     dtype=np.int64)
+    return np.unique((np.asarray(keys, dtype=np.int64)[:, None] + steps[None, :]).ravel())
+
+
+@dataclasses.dataclass(eq=False)
+class Observation:
+    """One segment of one frame, in the world frame (metres).
+
+    - ``frame``, ``stamp_ns``, ``segment_id``: where it comes from (the segmentation's label).
+    - ``n_points``: the segment's points; ``points``: (M, 3) up to :data:`KEEP_POINTS` of them.
+    - ``centroid``: (3,) mean of all its points; ``cells``: (K,) ground-plane cell keys.
+    - ``probabilities``: (k,) class probabilities (model order), None when not classified;
+      ``label``: the predicted class name or None.
+    - ``completeness``: 0-1 share of the outline that is free (NaN when unknown:
+      unorganized clouds).
+    - ``sensor``: (3,) the sensor's position when the frame was taken.
+    """
+
+    frame: int
+    stamp_ns: int
+    segment_id: int
+    n_points: int
+    centroid: np.ndarray
+    points: np.ndarray
+    cells: np.ndarray
+    sensor: np.ndarray
+    probabilities: np.ndarray | None = None
+    label: str | None = None
+    completeness: float = float("nan")
+
+    @property
+    def weight_completeness(self) -> float:
+        """Completeness for weighting: an unknown one counts as complete (1)."""
+        return 1.0 if not np.isfinite(self.completeness) else float(self.completeness)
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameView:
+    """What the camera of one frame could see: a pinhole model of an organized cloud.
+
+    ``world_to_cloud`` (4, 4); ``fx, fy, cx, cy`` pixels; ``depth`` (H, W) distance from the
+    sensor (NaN: no return); ``shape`` (H, W).
+    """
+
+    world_to_cloud: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth: np.ndarray
+
+    def status(self, point_world: np.ndarray, radius_m: float) -> str:
+        """What the frame shows where an object of ``radius_m`` around ``point_world`` would be:
+        ``"outside"`` (behind the camera, out of the image, or no return there), ``"occluded"``
+        (a surface nearer than the object), ``"present"`` (a surface at the object's place) or
+        ``"absent"`` (a surface beyond it: the camera sees through where the object was)."""
+        p = self.world_to_cloud[:3, :3] @ np.asarray(point_world, dtype=np.float64) + self.world_to_cloud[:3, 3]
+        if p[2] <= 0:
+            return "outside"
+        h, w = self.depth.shape
+        col = int(round(self.fx * p[0] / p[2] + self.cx))
+        row = int(round(self.fy * p[1] / p[2] + self.cy))
+        if not (0 <= row < h and 0 <= col < w):
+            return "outside"
+        window = self.depth[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2]
+        window = window[np.isfinite(window)]
+        if len(window) == 0:
+            return "outside"
+        surface, distance = float(np.median(window)), float(np.linalg.norm(p))
+        if surface < distance - radius_m - DEPTH_MARGIN_M:
+            return "occluded"
+        if surface > distance + radius_m + DEPTH_MARGIN_M:
+            return "absent"
+        return "present"
+
+
+@dataclasses.dataclass(eq=False)
+class FrameObservations:
+    """The observations of one frame (see the module doc)."""
+
+    frame: int
+    stamp_ns: int
+    sensor: np.ndarray
+    observations: list[Observation]
+    occluded_pairs: frozenset[tuple[int, int]] = frozenset()
+    view: FrameView | None = None
+
+    def occluder_between(self, a: int, b: int) -> bool:
+        """True when segments ``a`` and ``b`` (segment ids) have a nearer surface between them."""
+        return (min(a, b), max(a, b)) in self.occluded_pairs
+
+
+def observe_frame(
+    frame: int,
+    cloud: PointCloud,
+    segmentation: Segmentation,
+    *,
+    cell_m: float,
+    ids: Sequence[int] | np.ndarray | None = None,
+    probabilities: np.ndarray | None = None,
+    labels: Sequence[str] | np.ndarray | None = None,
+) -> FrameObservations:
+    """The :class:`FrameObservations` of ``cloud`` segmented as ``segmentation``.
+
+    ``ids`` (n,), ``probabilities`` (n, k) and ``labels`` (n,): the classified segments (e.g.
+    a :class:`~occlusion_cli.pipeline.FrameClassification`'s); segments not among ``ids`` are
+    observed without a class. ``cell_m``: side of the ground-plane cells (metres).
+    """
+    to_world = cloud.world_pose if cloud.world_pose is not None else np.eye(4)
+    sensor_cloud = np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3]
+    sensor = to_world[:3, :3] @ sensor_cloud + to_world[:3, 3]
+    lab = np.asarray(segmentation.labels)
+    row_of = {} if ids is None else {int(i): k for k, i in enumerate(np.asarray(ids).tolist())}
+    depth_image = label_image = None
+    if cloud.shape is not None:
+        depth_image = np.linalg.norm(cloud.points.astype(np.float64) - sensor_cloud, axis=1).reshape(cloud.shape)
+        label_image = lab.reshape(cloud.shape)
+    completeness = (_completeness(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape))
+                    if label_image is not None and depth_image is not None else {})
+    observations = []
+    for info in segmentation.clusters:
+        index = np.flatnonzero(lab == info.id)
+        pts = cloud.points[index].astype(np.float64)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) == 0:
+            continue
+        world = pts @ to_world[:3, :3].T + to_world[:3, 3]
+        keep = world[np.linspace(0, len(world) - 1, min(KEEP_POINTS, len(world))).astype(np.int64)]
+        k = row_of.get(int(info.id))
+        observations.append(Observation(
+            frame=int(frame), stamp_ns=int(cloud.stamp_ns), segment_id=int(info.id), n_points=len(world),
+            centroid=world.mean(axis=0), points=keep, cells=cell_keys(world, cell_m), sensor=sensor,
+            probabilities=None if k is None or probabilities is None else np.asarray(probabilities[k], dtype=np.float64),
+            label=None if k is None or labels is None else str(labels[k]),
+            completeness=completeness.get(int(info.id), float("nan")),
+        ))
+    pairs: frozenset[tuple[int, int]] = frozenset()
+    view = None
+    if label_image is not None and depth_image is not None:
+        pairs = _occluded_pairs(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape),
+                                {o.segment_id: o.centroid for o in observations})
+        view = _fit_view(cloud, depth_image, to_world)
+    return FrameObservations(int(frame), int(cloud.stamp_ns), sensor, observations, pairs, view)
+
+
+def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> dict[int, float]:
+    """Per segment id: the share of its outline pixel pairs that are neither next to a nearer
+    non-floor surface nor on the image border (see the module doc)."""
+    h, w = labels.shape
+    ids = np.unique(labels[labels >= 0])
+    if len(ids) == 0:
+        return {}
+    free = np.zeros(int(ids.max()) + 1)
+    total = np.zeros(int(ids.max()) + 1)
+    padded_lab = np.pad(labels, 1, constant_values=-2)  # -2: beyond the image border
+    padded_dep = np.pad(depth, 1, constant_values=np.nan)
+    padded_plane = np.pad(plane, 1, constant_values=False)
+    own = labels >= 0
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        shifted = (slice(1 + dy, h + 1 + dy), slice(1 + dx, w + 1 + dx))
+        other = padded_lab[shifted]
+        edge = own & (other != labels)
+        if not edge.any():
+            continue
+        other_depth = padded_dep[shifted]
+        nearer = np.isfinite(other_depth) & ~padded_plane[shifted] & (other_depth < depth - DEPTH_MARGIN_M)
+        blocked = (other == -2) | nearer
+        seg = labels[edge]
+        total += np.bincount(seg, minlength=len(total))
+        free += np.bincount(seg, weights=(~blocked[edge]).astype(np.float64), minlength=len(total))
+    return {int(i): float(free[i] / total[i]) for i in ids if total[i] > 0}
+
+
+def _extent_per_line(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each row of ``mask`` (H, W): present, first and last True column."""
+    present = np.asarray(mask.any(axis=1))
+    first = np.argmax(mask, axis=1)
+    last = mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
+    return present, first, last
+
+
+def _gap_occluded(a: np.ndarray, b: np.ndarray, occluder: np.ndarray) -> tuple[int, int]:
+    """Rows where the column gap between masks ``a`` and ``b`` exists, and how many of them are
+    mostly covered by ``occluder`` pixels."""
+    pa, fa, la = _extent_per_line(a)
+    pb, fb, lb = _extent_per_line(b)
+    both = pa & pb
+    start = np.where(la < fb, la + 1, lb + 1)
+    stop = np.where(la < fb, fb, fa)  # exclusive
+    gap = both & ((la < fb) | (lb < fa)) & (stop > start)
+    if not gap.any():
+        return 0, 0
+    csum = np.concatenate([np.zeros((occluder.shape[0], 1)), np.cumsum(occluder, axis=1)], axis=1)
+    rows = np.flatnonzero(gap)
+    covered = csum[rows, stop[rows]] - csum[rows, start[rows]]
+    return len(rows), int(np.count_nonzero(covered >= 0.5 * (stop[rows] - start[rows])))
+
+
+def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
+                    centroids: dict[int, np.ndarray]) -> frozenset[tuple[int, int]]:
+    """Pairs (a, b), a < b, of nearby segments with a nearer surface between them in most of the
+    rows (or columns) where a gap separates them."""
+    finite = np.isfinite(depth) & ~plane
+    ids = sorted(centroids)
+    median = {i: float(np.median(depth[labels == i])) for i in ids}
+    out = set()
+    for x, a in enumerate(ids):
+        for b in ids[x + 1:]:
+            if np.linalg.norm(centroids[a] - centroids[b]) > PAIR_RADIUS_M:
+                continue
+            occluder = finite & (depth < min(median[a], median[b]) - DEPTH_MARGIN_M)
+            ma, mb = labels == a, labels == b
+            for m1, m2, occ in ((ma, mb, occluder), (ma.T, mb.T, occluder.T)):
+                rows, covered = _gap_occluded(m1, m2, occ)
+                if rows and covered >= 0.5 * rows:
+                    out.add((a, b))
+                    break
+    return frozenset(out)
+
+
+def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray) -> FrameView | None:
+    """A pinhole model (col = fx x / z + cx, row = fy y / z + cy) fitted to the organized cloud's
+    valid points; None when the cloud is not a pinhole image (residual over half a pixel)."""
+    assert cloud.shape is not None
+    h, w = cloud.shape
+    pts = cloud.points.astype(np.float64)
+    valid = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > 0)
+    index = np.flatnonzero(valid)
+    if len(index) < 20:
+        return None
+    index = index[np.linspace(0, len(index) - 1, min(2000, len(index))).astype(np.int64)]
+    rows, cols = np.divmod(index, w)
+    fits = []
+    for pixel, coord in ((cols, pts[index, 0]), (rows, pts[index, 1])):
+        ratio = coord / pts[index, 2]
+        design = np.column_stack([ratio, np.ones_like(ratio)])
+        solution, *_ = np.linalg.lstsq(design, pixel.astype(np.float64), rcond=None)
+        if np.max(np.abs(design @ solution - pixel)) > 0.5 or solution[0] <= 0:
+            return None
+        fits.append(solution)
+    (fx, cx), (fy, cy) = fits
+    return FrameView(np.linalg.inv(to_world), float(fx), float(fy), float(cx), float(cy), depth.reshape(h, w))

@@ -1,0 +1,183 @@
+"""The tracker on constructed cases: observations made by hand in the world frame, so that the
+truth of every case (which object each segment is) is known by construction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from occlusion_cli.errors import ConfigError
+from occlusion_cli.track.observe import FrameObservations, FrameView, Observation, cell_keys
+from occlusion_cli.track.tracker import Tracker, TrackerParams
+
+CELL = TrackerParams().cell_m
+SENSOR = np.array([0.0, -2.0, 0.3])
+
+
+def cylinder(cx: float, cy: float, radius: float = 0.05, height: float = 0.12, seed: int = 0) -> np.ndarray:
+    """Surface points (N, 3) of an upright cylinder: the half facing the sensor at -y."""
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(-math.pi, 0.0, 400)  # the side toward -y
+    z = rng.uniform(0.0, height, 400)
+    return np.column_stack([cx + radius * np.cos(angle), cy + radius * np.sin(angle), z])
+
+
+def box_face(x0: float, x1: float, y: float = 0.0, height: float = 0.2, seed: int = 0) -> np.ndarray:
+    """Points (N, 3) on the -y face of a box from x0 to x1."""
+    rng = np.random.default_rng(seed)
+    n = int(4000 * (x1 - x0))
+    return np.column_stack([rng.uniform(x0, x1, n), np.full(n, y) + rng.normal(0, 0.002, n), rng.uniform(0, height, n)])
+
+
+def observation(frame: int, segment: int, points: np.ndarray, probabilities=None, completeness=1.0) -> Observation:
+    return Observation(frame=frame, stamp_ns=frame * 200_000_000, segment_id=segment, n_points=len(points),
+                       centroid=points.mean(axis=0), points=points, cells=cell_keys(points, CELL), sensor=SENSOR,
+                       probabilities=None if probabilities is None else np.asarray(probabilities, dtype=np.float64),
+                       completeness=completeness)
+
+
+def frame(k: int, *segments: np.ndarray, occluded=(), view=None, probabilities=None) -> FrameObservations:
+    obs = [observation(k, i, pts, None if probabilities is None else probabilities[i]) for i, pts in enumerate(segments)]
+    return FrameObservations(k, k * 200_000_000, SENSOR, obs, frozenset(occluded), view)
+
+
+def track_of(assigned, segment: int) -> int:
+    (track, _role), = assigned[segment]
+    return track
+
+
+A = (0.0, 0.0)
+B = (0.105, 0.0)  # 5 mm from A: touching, as far as 2 cm segmentation goes
+
+
+def test_two_touching_objects_merged_for_a_few_frames_keep_their_identities():
+    tracker = Tracker()
+    ids_before, ids_after = set(), set()
+    for k in range(4):
+        got = tracker.update(frame(k, cylinder(*A, seed=k), cylinder(*B, seed=100 + k)))
+        ids_before.add((track_of(got, 0), track_of(got, 1)))
+    for k in range(4, 8):  # touching: segmentation returns them as one segment
+        merged = np.concatenate([cylinder(*A, seed=k), cylinder(*B, seed=100 + k)])
+        got = tracker.update(frame(k, merged))
+        assert sorted(t for t, role in got[0]) == sorted(next(iter(ids_before)))
+        assert {role for _, role in got[0]} == {"merge"}
+    for k in range(8, 12):
+        got = tracker.update(frame(k, cylinder(*A, seed=k), cylinder(*B, seed=100 + k)))
+        ids_after.add((track_of(got, 0), track_of(got, 1)))
+    assert len(ids_before) == 1 and ids_after == ids_before  # the same two tracks throughout
+    assert len(tracker.objects()) == 2
+    a, b = next(iter(ids_before))
+    roles = [v.role for v in tracker.tracks[a].views]
+    assert roles == ["alone"] * 4 + ["merge"] * 4 + ["alone"] * 4
+    assert not [e for e in tracker.events if e.kind in ("divide", "join", "end")]
+
+
+def test_a_track_started_on_a_merged_segment_divides_when_the_objects_separate():
+    # first seen merged (the robot's start view), then apart with nothing in between
+    tracker = Tracker()
+    for k in range(3):
+        tracker.update(frame(k, np.concatenate([cylinder(*A, seed=k), cylinder(*B, seed=100 + k)]),
+                            probabilities=[[0.1, 0.1, 0.8]]))  # the merge looks like class 2
+    assert len(tracker.objects()) == 1
+    for k in range(3, 8):
+        got = tracker.update(frame(k, cylinder(*A, seed=k), cylinder(*B, seed=100 + k),
+                                   probabilities=[[0.7, 0.2, 0.1], [0.2, 0.7, 0.1]]))
+        assert track_of(got, 0) != track_of(got, 1)
+    assert [e.kind for e in tracker.events].count("divide") == 1
+    objects = tracker.objects()
+    assert len(objects) == 2
+    from occlusion_cli.track.fusion import summarize
+
+    named = {summarize(t, ["can", "mug", "box"], CELL).label for t in objects}
+    assert named == {"can", "mug"}  # the merged views no longer speak for either object
+    for t in objects:
+        assert {v.role for v in t.views if v.frame < 3} <= {"merge"}
+
+
+def test_an_object_split_by_an_occluder_stays_one_track():
+    tracker = Tracker()
+    for k in range(4):
+        got = tracker.update(frame(k, box_face(-0.15, 0.15, seed=k)))
+    whole = track_of(got, 0)
+    for k in range(4, 8):  # a bottle in front hides the middle: two pieces, an occluder between
+        got = tracker.update(frame(k, box_face(-0.15, -0.03, seed=k), box_face(0.03, 0.15, seed=50 + k),
+                                   occluded={(0, 1)}))
+        assert got[0] == [(whole, "split")] and got[1] == [(whole, "split")]
+    assert len(tracker.objects()) == 1
+    assert "divide" not in [e.kind for e in tracker.events]
+
+
+def test_the_same_pieces_without_an_occluder_between_them_are_two_objects():
+    tracker = Tracker()
+    for k in range(4):
+        tracker.update(frame(k, box_face(-0.15, 0.15, seed=k)))
+    got = tracker.update(frame(4, box_face(-0.15, -0.03, seed=4), box_face(0.03, 0.15, seed=54)))
+    assert track_of(got, 0) != track_of(got, 1)
+    assert [e.kind for e in tracker.events].count("divide") == 1
+
+
+def test_pieces_first_seen_apart_behind_an_occluder_are_joined_when_seen_whole():
+    tracker = Tracker()
+    for k in range(3):
+        got = tracker.update(frame(k, box_face(-0.15, -0.03, seed=k), box_face(0.03, 0.15, seed=50 + k),
+                                   occluded={(0, 1)}))
+    assert track_of(got, 0) != track_of(got, 1)  # nothing says yet that they are one object
+    got = tracker.update(frame(3, box_face(-0.15, 0.15, seed=3)))
+    assert [e.kind for e in tracker.events].count("join") == 1
+    assert len(got[0]) == 1 and got[0][0][1] == "alone"
+    assert len(tracker.objects()) == 1
+
+
+def camera_view(depth_m: float) -> FrameView:
+    """The camera of SENSOR looking along +y (optical z = world y, x = x, y = -z), seeing a
+    surface at ``depth_m`` in every pixel."""
+    world_to_cloud = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0.3], [0, 1, 0, 2.0], [0, 0, 0, 1]])
+    return FrameView(world_to_cloud, fx=60.0, fy=60.0, cx=39.5, cy=29.5, depth=np.full((60, 80), depth_m))
+
+
+def test_an_object_hidden_for_a_few_frames_keeps_its_track():
+    tracker = Tracker()
+    for k in range(4):
+        got = tracker.update(frame(k, cylinder(*A, seed=k), cylinder(0.4, 0.0, seed=100 + k), view=camera_view(2.0)))
+    hidden = track_of(got, 0)
+    for k in range(4, 12):  # something 1 m from the camera hides it, for longer than max_misses
+        tracker.update(frame(k, cylinder(0.4, 0.0, seed=100 + k), view=camera_view(1.0)))
+        assert tracker.tracks[hidden].status == "hidden"
+    got = tracker.update(frame(12, cylinder(*A, seed=12), cylinder(0.4, 0.0, seed=112), view=camera_view(2.0)))
+    assert track_of(got, 0) == hidden
+    assert tracker.tracks[hidden].status == "active"
+    assert any(e.kind == "resume" and e.tracks == (hidden,) for e in tracker.events)
+    assert len(tracker.objects()) == 2
+
+
+def test_an_object_that_is_gone_ends_its_track_and_a_new_one_starts_where_it_was():
+    p = TrackerParams()
+    tracker = Tracker(p)
+    for k in range(4):
+        got = tracker.update(frame(k, cylinder(*A, seed=k), cylinder(0.4, 0.0, seed=100 + k), view=camera_view(2.0)))
+    gone = track_of(got, 0)
+    for k in range(4, 4 + p.max_misses):  # the camera sees the wall 3 m away through where it stood
+        tracker.update(frame(k, cylinder(0.4, 0.0, seed=100 + k), view=camera_view(3.0)))
+    assert tracker.tracks[gone].status == "ended"
+    assert [e.kind for e in tracker.events if e.tracks == (gone,)][-1] == "end"
+    got = tracker.update(frame(20, cylinder(*A, seed=20), view=camera_view(2.0)))
+    assert track_of(got, 0) != gone
+
+
+def test_a_segment_seen_once_is_dropped_as_noise():
+    tracker = Tracker()
+    got = tracker.update(frame(0, cylinder(*A), view=camera_view(2.0)))
+    noise = track_of(got, 0)
+    for k in range(1, 3):
+        tracker.update(frame(k, view=camera_view(3.0)))
+    assert noise not in tracker.tracks
+    assert [e.kind for e in tracker.events] == ["start", "drop"]
+    assert tracker.objects() == []
+
+
+def test_bad_parameters_are_config_errors():
+    for bad in ({"cell_m": 0.0}, {"link_share": 1.5}, {"alone_share": 0.1}, {"max_misses": 0}):
+        with pytest.raises(ConfigError):
+            TrackerParams(**bad)
