@@ -28,9 +28,12 @@ A recipe names a dataset and says what to simulate; ``--seed`` picks the instanc
     rate_hz = 5.0
     start_distance_m = 2.0           # from the cluster centre, camera facing it
     start_bearing_deg = -90.0
+    perception = "segmentation"      # what the law is fed: the user's segmentation (default)
+                                     # or "truth" (the ground-truth labels, for comparison)
     # path = "path.csv"              # instead of the law: follow poses (columns x_m, y_m,
                                      # yaw_rad, or x, y, yaw; metres, radians; world frame)
     [law]                            # any AimingParams field: k_v, k_w, d0_m, r0_m, ...
+    [segment]                        # any SegmentParams field, for the perception
 
 ``kind = "training_views"``: every class alone, ``instances_per_class`` instances, each seen
 from ``[views]`` ``n_views`` viewpoints (``distance_m``, ``height_m`` ranges).
@@ -62,7 +65,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 KINDS = ("run", "training_views")
-_SECTIONS = {"dataset", "objects", "scene", "sensor", "mount", "run", "law", "views"}
+_SECTIONS = {"dataset", "objects", "scene", "sensor", "mount", "run", "law", "views", "segment"}
 
 
 @dataclasses.dataclass
@@ -236,7 +239,9 @@ def _make_dataset(
 ) -> dict[str, Any]:
     from occlusion_cli.motion.frames import CameraMount
     from occlusion_cli.motion.law import AimingParams
+    from occlusion_cli.segment.params import SegmentParams
     from occlusion_cli.sim.run import (
+        PERCEPTIONS,
         ViewSampling,
         simulate_run,
         start_pose_facing,
@@ -286,7 +291,7 @@ def _make_dataset(
         "yaw_deg": ("yaw_rad", math.radians), "pitch_deg": ("pitch_rad", math.radians)})
     params = _build(AimingParams, recipe.table("law"), "law")
     run_t = recipe.table("run")
-    known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg", "path"}
+    known_run = {"steps", "rate_hz", "start_distance_m", "start_bearing_deg", "path", "perception"}
     if set(run_t) - known_run:
         raise ConfigError(f"[run] unknown keys {sorted(set(run_t) - known_run)} (known: {sorted(known_run)})")
     start = start_pose_facing(scene, _run_value(run_t, "start_distance_m", 2.0, float),
@@ -297,8 +302,13 @@ def _make_dataset(
         if steps:
             path = path[:steps]
         start = path[0]
+    perception = run_t.get("perception", "segmentation")
+    if perception not in PERCEPTIONS:
+        raise ConfigError(f"[run] perception must be one of {', '.join(PERCEPTIONS)}, got {perception!r}")
+    segment_params = _build(SegmentParams, recipe.table("segment"), "segment") if recipe.table("segment") else None
     result = simulate_run(scene, sensor, start, seed=seed, n_steps=steps or _run_value(run_t, "steps", 120, int),
-                          rate_hz=_run_value(run_t, "rate_hz", 5.0, float), mount=mount, params=params, path=path)
+                          rate_hz=_run_value(run_t, "rate_hz", 5.0, float), mount=mount, params=params, path=path,
+                          perception=perception, segment_params=segment_params)
     summary = write_run(result, out_dir, meta)
     if mcap:
         from occlusion_cli.sim.record import write_run_mcap

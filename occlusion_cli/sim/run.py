@@ -1,17 +1,29 @@
 """Simulated robot runs around a cluster, and isolated training views of single objects.
 
 A **run**: the robot starts at a pose and, each step, the simulated Xtion (on a
-:class:`~occlusion_cli.motion.frames.CameraMount`) renders a frame; the object points of that
-frame (ground-truth labels, as a perfect segmentation would give) are moved into the robot frame
-and fed to the aiming-point law of :mod:`occlusion_cli.motion.law`; the commanded (V, omega)
-drives the unicycle for one step. The loop is :func:`occlusion_cli.motion.simulate.closed_loop`,
-with the rendered frame as what the camera sees. Record k holds the pose at which frame k was
-taken and the command computed from frame k, exactly as ``motion.simulate`` records, so replaying frame k's stored cloud (float32, optical frame) with
-the mount reproduces the command. A run can also follow a given path of poses instead.
+:class:`~occlusion_cli.motion.frames.CameraMount`) renders a frame; a *perception* function
+says which points of that frame are objects; those points are moved into the robot frame and
+fed to the aiming-point law of :mod:`occlusion_cli.motion.law`; the commanded (V, omega) drives
+the unicycle for one step. The loop is :func:`occlusion_cli.motion.simulate.closed_loop`, with
+the rendered frame as what the camera sees.
+
+Perception (``perception=``, a function cloud -> (N,) int32 object cluster per point, -1 =
+none): by default :func:`segmentation_perception`, the segmentation a user runs
+(:func:`occlusion_cli.segment.segment_cloud` with the given or default
+:class:`~occlusion_cli.segment.params.SegmentParams`: range crop, support plane removed,
+objects clustered), so the robot steers by what it perceives and ground truth stays out of the
+loop (it is written beside the frames, for scoring only). :func:`truth_perception` (the
+ground-truth labels, as a perfect segmentation would give) is kept for comparison. The
+perceived clusters are stored with each frame as its ``cluster`` field, so replaying frame k's
+stored cloud (float32, optical frame; ``replay-trajectory`` selects the ``cluster`` field) with
+the mount reproduces the command: record k holds the pose at which frame k was taken and the
+command computed from frame k, exactly as ``motion.simulate`` records. A run can also follow a
+given path of poses instead (no perception is needed then: nothing steers).
 
 On disk (``write_run``)::
 
     OUT/frame_000000.pcd          organized cloud, optical frame, rgb + label + class_id
+                                  (+ cluster: what the robot perceived, closed loop only)
     OUT/poses.csv                 per-step frame name, robot pose, commands, camera pose
     OUT/ground_truth.csv          per frame and object in view: visible / alone pixels
     OUT/instances.csv             the scene's objects (ids, class, pose, size)
@@ -29,7 +41,7 @@ import dataclasses
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +59,7 @@ from occlusion_cli.motion.frames import (
 )
 from occlusion_cli.motion.law import AimingParams
 from occlusion_cli.motion.simulate import closed_loop
+from occlusion_cli.segment.params import SegmentParams
 from occlusion_cli.sim.objects import ObjectInstance
 from occlusion_cli.sim.scene import Floor, PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
@@ -87,7 +100,9 @@ class RunStep:
 
 @dataclasses.dataclass
 class RunResult:
-    """A simulated run; ``params`` and ``on_lost`` are None when it followed a given path."""
+    """A simulated run; ``params``, ``on_lost`` and ``perception`` are None when it followed a
+    given path. ``perception``: the name of what steered it (``segmentation``, ``truth``, or a
+    custom function's name); ``segment_params``: the segmentation's, None for the defaults."""
 
     scene: Scene
     sensor: XtionSensor
@@ -96,6 +111,8 @@ class RunResult:
     rate_hz: float
     steps: list[RunStep]
     on_lost: str | None = None
+    perception: str | None = None
+    segment_params: SegmentParams | None = None
 
 
 def start_pose_facing(scene: Scene, distance_m: float, bearing_deg: float, mount: CameraMount) -> np.ndarray:
@@ -108,10 +125,45 @@ def start_pose_facing(scene: Scene, distance_m: float, bearing_deg: float, mount
     return np.array([x, y, math.atan2(math.sin(yaw), math.cos(yaw))])
 
 
-def object_points_robot(cloud: PointCloud, mount: CameraMount) -> np.ndarray:
-    """The labelled (object) points of a frame, (M, 3) in the robot frame, from the stored
-    float32 optical-frame points, so that a replay from files computes the same thing."""
-    keep = (cloud.fields["label"] > 0) & cloud.finite_mask()
+PERCEPTIONS = ("segmentation", "truth")
+Perception = Callable[[PointCloud], np.ndarray]
+
+
+def truth_perception(cloud: PointCloud) -> np.ndarray:
+    """The simulator's ground truth as perception: (N,) int32 cluster = instance id - 1 on
+    labelled points, -1 elsewhere (a perfect segmentation; for comparison only)."""
+    label = cloud.field("label").astype(np.int64)
+    return np.where(label > 0, label - 1, -1).astype(np.int32)
+
+
+def segmentation_perception(params: SegmentParams | None = None) -> Perception:
+    """The user's segmentation as perception: :func:`occlusion_cli.segment.segment_cloud` with
+    ``params`` (default :class:`~occlusion_cli.segment.params.SegmentParams()`, so the default
+    method of ``occlude segment``), returning its (N,) int32 cluster labels."""
+    from occlusion_cli.segment import segment_cloud
+
+    def perceive(cloud: PointCloud) -> np.ndarray:
+        return segment_cloud(cloud, params).labels.astype(np.int32)
+
+    return perceive
+
+
+def make_perception(name: str, params: SegmentParams | None = None) -> Perception:
+    """The perception called ``name`` (one of :data:`PERCEPTIONS`)."""
+    if name == "segmentation":
+        return segmentation_perception(params)
+    if name == "truth":
+        return truth_perception
+    raise ConfigError(f"perception must be one of {', '.join(PERCEPTIONS)}, got {name!r}")
+
+
+def object_points_robot(cloud: PointCloud, mount: CameraMount, clusters: np.ndarray | None = None) -> np.ndarray:
+    """The perceived object points of a frame (``clusters`` >= 0; default the cloud's
+    ``cluster`` field, else its ground-truth ``label`` > 0), (M, 3) in the robot frame, from the
+    stored float32 optical-frame points, so that a replay from files computes the same thing."""
+    if clusters is None:
+        clusters = cloud.fields["cluster"] if "cluster" in cloud.fields else cloud.fields["label"].astype(np.int64) - 1
+    keep = (np.asarray(clusters) >= 0) & cloud.finite_mask()
     return transform_points(camera_pose_in_robot(mount), cloud.points[keep])
 
 
@@ -128,11 +180,15 @@ def simulate_run(
     path: np.ndarray | None = None,
     start_stamp_ns: int = 0,
     on_lost: str = "memory",
+    perception: Perception | str = "segmentation",
+    segment_params: SegmentParams | None = None,
 ) -> RunResult:
     """Drive the robot for ``n_steps`` frames at ``rate_hz``.
 
     Closed loop (``path`` None): :func:`occlusion_cli.motion.simulate.closed_loop` with the
-    law of ``params`` fed by each frame's labelled points; when a frame shows no object,
+    law of ``params`` fed by each frame's perceived object points (``perception``: a function
+    cloud -> (N,) cluster labels, or the name of one of :data:`PERCEPTIONS`, ``segmentation``
+    with ``segment_params`` by default; see the module doc); when a frame shows no object,
     ``on_lost`` decides (default ``"memory"``: the law runs on the last points seen,
     remembered in the world frame through odometry, status ``memory``); before anything was
     seen the robot stands still (status ``lost``). With ``path`` (T, 3) of poses the robot
@@ -142,9 +198,17 @@ def simulate_run(
     if not (rate_hz > 0 and math.isfinite(rate_hz)) or n_steps < 1:
         raise ConfigError("a run needs rate_hz > 0 and n_steps >= 1")
 
+    name = perception if isinstance(perception, str) else getattr(perception, "__name__", "custom")
+    perceive_clusters = make_perception(perception, segment_params) if isinstance(perception, str) else perception
+
+    def render(step: int, stamp_ns: int, pose: np.ndarray) -> SensorFrame:
+        return sensor.render(scene, camera_pose_in_world(pose, mount), frame_rng(seed, step), stamp_ns=stamp_ns)
+
     def perceive(step: int, stamp_ns: int, pose: np.ndarray) -> tuple[np.ndarray, SensorFrame]:
-        frame = sensor.render(scene, camera_pose_in_world(pose, mount), frame_rng(seed, step), stamp_ns=stamp_ns)
-        return object_points_robot(frame.cloud, mount), frame
+        frame = render(step, stamp_ns, pose)
+        clusters = np.asarray(perceive_clusters(frame.cloud), dtype=np.int32)
+        frame.cloud = frame.cloud.with_fields(cluster=clusters)
+        return object_points_robot(frame.cloud, mount, clusters), frame
 
     if path is None:
         params = params or AimingParams()
@@ -153,7 +217,8 @@ def simulate_run(
         steps = [RunStep(s.step, s.stamp_ns, s.pose, s.decision.v, s.decision.omega, s.observation,
                          len(s.decision.seen_world), s.decision.status, s.decision.aim_world,
                          s.decision.centroid_world) for s in loop]
-        return RunResult(scene, sensor, mount, params, rate_hz, steps, on_lost)
+        return RunResult(scene, sensor, mount, params, rate_hz, steps, on_lost, name,
+                         segment_params if name == "segmentation" else None)
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 3 or len(path) < 1 or not np.all(np.isfinite(path)):
         raise ConfigError("path must be finite poses of shape (T, 3): x_m, y_m, yaw_rad")
@@ -162,14 +227,15 @@ def simulate_run(
     steps = []
     for k, pose in enumerate(path):
         stamp = start_stamp_ns + int(round(k * 1e9 / rate_hz))
-        pts, frame = perceive(k, stamp, pose)
+        frame = render(k, stamp, pose)
         if k + 1 < len(path):
             nxt = path[k + 1]
             v = float(np.hypot(*(nxt[:2] - pose[:2]))) / dt
             omega = math.atan2(math.sin(nxt[2] - pose[2]), math.cos(nxt[2] - pose[2])) / dt
         else:
             v = omega = 0.0
-        steps.append(RunStep(k, stamp, pose.copy(), v, omega, frame, len(pts), "path", nan2, nan2))
+        labelled = int(np.count_nonzero((frame.cloud.fields["label"] > 0) & frame.cloud.finite_mask()))
+        steps.append(RunStep(k, stamp, pose.copy(), v, omega, frame, labelled, "path", nan2, nan2))
     return RunResult(scene, sensor, mount, None, rate_hz, steps, None)
 
 
@@ -253,6 +319,11 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
         "law": None if result.params is None else dataclasses.asdict(result.params),
         # what the loop does on a frame without objects (motion.replay reads this key)
         "on_lost": result.on_lost,
+        # what the robot steered by: the segmentation a user runs, or the ground truth
+        "perception": None if result.perception is None else {
+            "method": result.perception,
+            "segment": dataclasses.asdict(result.segment_params or SegmentParams()) if result.perception == "segmentation" else None,
+        },
         "frame_id": "camera_optical",
         "visible_fraction": visibility_summary(gt),
         **(meta or {}),

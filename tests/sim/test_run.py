@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from occlusion_cli.errors import ConfigError
 from occlusion_cli.io.pcd import read_pcd
 from occlusion_cli.motion.frames import CameraMount, camera_pose_in_robot, transform_points
 from occlusion_cli.motion.law import AimingParams, aiming_point
@@ -63,29 +65,58 @@ def test_same_seed_same_bytes_different_seed_different(tmp_path):
     assert ha["frame_000000.pcd"] != hc["frame_000000.pcd"]
 
 
-def test_logged_commands_are_the_law_on_the_stored_frames(tmp_path):
-    """Replaying each written frame (float32 points, label field) with the mount gives the
-    logged command: the run is usable as a replay fixture."""
+def test_logged_commands_are_the_law_on_what_the_users_segmentation_finds(tmp_path):
+    """The robot steers by perception: replaying each written frame (float32 points) with the
+    mount and segmenting it as `occlude segment` does (default SegmentParams) gives the stored
+    cluster field and the logged command: ground truth is not in the loop."""
+    from occlusion_cli.segment import segment_cloud
+
     mount = CameraMount()
     write_run(_run(5, steps=6, sensor=XtionSensor(width=160, height=120)), tmp_path)
     with open(tmp_path / "poses.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6
+    assert json.loads((tmp_path / "run.json").read_text())["perception"]["method"] == "segmentation"
+    differs = 0
     for row in rows:
         cloud = read_pcd(tmp_path / row["frame"])
-        keep = (cloud.fields["label"] > 0) & cloud.finite_mask()
+        labels = segment_cloud(cloud).labels
+        np.testing.assert_array_equal(cloud.fields["cluster"], labels)
+        keep = (labels >= 0) & cloud.finite_mask()
+        differs += int(np.any(keep != ((cloud.fields["label"] > 0) & cloud.finite_mask())))
         pts = transform_points(camera_pose_in_robot(mount), cloud.points[keep])
         law = aiming_point(pts, AimingParams())
         assert float(row["v_mps"]) == pytest.approx(law.v, abs=1e-12)
         assert float(row["omega_rps"]) == pytest.approx(law.omega, abs=1e-12)
         assert int(row["object_points"]) == keep.sum()
+    assert differs > 0  # perception is not the ground truth (clusters drop thin parts, floor noise...)
+
+
+def test_the_ground_truth_loop_stays_available_for_comparison(tmp_path):
+    scene = _scene(5)
+    mount = CameraMount()
+    res = simulate_run(scene, XtionSensor(width=160, height=120), start_pose_facing(scene, 1.8, -90, mount), seed=5,
+                       n_steps=4, mount=mount, perception="truth")
+    write_run(res, tmp_path)
+    with open(tmp_path / "poses.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        cloud = read_pcd(tmp_path / row["frame"])
+        keep = (cloud.fields["label"] > 0) & cloud.finite_mask()
+        np.testing.assert_array_equal(cloud.fields["cluster"] >= 0, keep)
+        law = aiming_point(transform_points(camera_pose_in_robot(mount), cloud.points[keep]), AimingParams())
+        assert float(row["omega_rps"]) == pytest.approx(law.omega, abs=1e-12)
+    assert json.loads((tmp_path / "run.json").read_text())["perception"] == {"method": "truth", "segment": None}
+    with pytest.raises(ConfigError, match="perception"):
+        simulate_run(scene, SMALL, start_pose_facing(scene, 1.8, -90, mount), seed=5, n_steps=1, perception="oracle")
 
 
 def test_closed_loop_circles_the_cluster():
     scene = _scene(6)
     mount = CameraMount()
-    res = simulate_run(scene, SMALL, start_pose_facing(scene, 1.8, -90, mount), seed=6, n_steps=60,
-                       rate_hz=5.0, mount=mount)
+    # 160 x 120: at 80 x 60 a far object has fewer points than segmentation's 100-point minimum
+    res = simulate_run(scene, XtionSensor(width=160, height=120), start_pose_facing(scene, 1.8, -90, mount), seed=6,
+                       n_steps=60, rate_hz=5.0, mount=mount)
     poses = np.array([s.pose for s in res.steps])
     c = scene.center_xy
     angles = np.unwrap(np.arctan2(poses[:, 1] - c[1], poses[:, 0] - c[0]))
