@@ -46,3 +46,16 @@ def shared_data():
 def shared_reference():
     """``shared_reference("core_milk/milk_default_c0.cov17")`` -> Path, like ``shared_data``."""
     return lambda rel: _require(reference_root() / rel)
+
+
+@pytest.fixture(scope="session")
+def rosbag2_mcap(tmp_path_factory) -> Path:
+    """The real rosbag2 recording (``mcap/rosbag2_*.tar.xz``) unpacked once per session into a
+    temporary folder: the path of its 164 MB ``.mcap``."""
+    import tarfile
+
+    archive = _require(shared_root() / "mcap" / "rosbag2_2023_08_05-16_08_51.tar.xz")
+    folder = tmp_path_factory.mktemp("rosbag2")
+    with tarfile.open(archive) as tar:
+        tar.extractall(folder, filter="data")
+    return next(folder.rglob("*.mcap"))

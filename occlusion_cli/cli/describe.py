@@ -1,10 +1,12 @@
 """`occlude describe INPUT... --out TABLE.csv`: covariance descriptors of segments, as a table.
 
 INPUT is either one dataset — a ``DATASET/<class>/<instance>/*.pcd`` folder or a ``.toml``
-scene manifest (docs/classification.md) — or one or more PCD frames, which are segmented with
-the options of `occlude segment` (normals over the filtered cloud, as `classify` does). The
+scene manifest (docs/classification.md) — or one or more frames (PCD files or MCAP
+recordings, read through the one entry point), which are segmented with the options of
+`occlude segment` (normals over the filtered cloud, as `classify` does). The
 table has one row per segment: ``id`` (row number), ``class`` (empty for frames), ``group``,
-``instance`` (for frames ``<stem>:<cluster id>``), ``source`` and the d (d + 1) / 2 numbers
+``instance`` (for frames ``<stem>:<cluster id>``, ``<stem>_<message index>:<cluster id>``
+for a recorded message), ``source`` and the d (d + 1) / 2 numbers
 ``v0 ...`` of its log-Euclidean vector (45 for all nine features). A JSON summary goes to
 stdout.
 """
@@ -20,6 +22,7 @@ from typing import Any
 
 import click
 
+from occlusion_cli.cli.frame_inputs import check_frame_inputs, frame_source_options
 from occlusion_cli.cli.options import (
     check_writable,
     descriptor_options,
@@ -54,13 +57,14 @@ def _is_dataset(path: Path) -> bool:
               help="CSV file for the descriptor table.")
 @descriptor_options
 @segment_options
+@frame_source_options
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descriptor: Any,
-             segment_params: SegmentParams, overwrite: bool) -> None:
-    """Describe every segment of a DATASET (folder or .toml manifest), or of PCD FRAMEs
-    segmented with the segmentation options (which apply to frames only), by its covariance
-    descriptor (a CSV table)."""
+             segment_params: SegmentParams, topic: str | None, overwrite: bool) -> None:
+    """Describe every segment of a DATASET (folder or .toml manifest), or of FRAMEs (PCD
+    files, MCAP recordings) segmented with the segmentation options (which apply to frames
+    only), by its covariance descriptor (a CSV table)."""
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.io.atomic import atomic_write_text
     from occlusion_cli.learn.dataset import load_dataset, load_frames
@@ -80,7 +84,8 @@ def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descr
         table = load_dataset(datasets[0], descriptor)
         summary = {"dataset": str(datasets[0]), "class_counts": table.class_counts()}
     else:
-        table, frames = load_frames(list(inputs), descriptor, segment_params)
+        check_frame_inputs(list(inputs), topic)
+        table, frames = load_frames(list(inputs), descriptor, segment_params, topic)
         for frame in frames:
             for warning in frame["warnings"]:
                 log.warning("%s: %s", frame["file"], warning)

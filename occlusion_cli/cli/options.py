@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -165,6 +165,14 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def resume_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    """``--resume``: keep the complete outputs of an interrupted run of the same settings."""
+    return click.option(
+        "--resume", is_flag=True,
+        help="Keep outputs an interrupted run of the same settings already wrote (checked: "
+        "settings and input must be identical) and do only the rest.")(command)
+
+
 def check_writable(path: Path, overwrite: bool) -> None:
     """Refuse (usage error, exit 2) to replace an existing ``path`` without ``--overwrite``."""
     if path.exists() and not overwrite:
@@ -207,35 +215,3 @@ def check_outputs(outputs: dict[str, Path | None], overwrite: bool) -> None:
     for path in outputs.values():
         if path is not None:
             check_creatable(path)
-
-
-def outputs_per_input(files: Sequence[Path], out_dir: Path, suffix: str, overwrite: bool) -> list[Path]:
-    """``out_dir / (stem + suffix)`` for every input file, checked before any work starts: no
-    two inputs may share an output (``a/x.pcd`` and ``b/x.pcd`` would silently overwrite one
-    another's result in the same run), none may replace its own input, and none may replace
-    an existing file without ``--overwrite``."""
-    outputs = [out_dir / f"{f.stem}{suffix}" for f in files]
-    seen: dict[Path, Path] = {}
-    for source, target in zip(files, outputs, strict=True):
-        if target in seen:
-            raise click.UsageError(f"{seen[target]} and {source} would both be written to {target}")
-        seen[target] = source
-        if target.exists() and target.resolve() == source.resolve():
-            raise click.UsageError(f"{source}: the output would replace the input")
-        check_writable(target, overwrite)
-    return outputs
-
-
-def check_pcd_inputs(files: Sequence[Path]) -> None:
-    """Parse every input's PCD header (:func:`~occlusion_cli.io.pcd.read_pcd_header`: the
-    format, the fields, their types and sizes, and whether the file holds as much binary data
-    as the header announces) before any output is written, so that a bad later frame stops a
-    multi-frame command before the earlier frames' outputs exist; otherwise the rerun, once
-    the frame is fixed, would refuse those outputs without ``--overwrite``. Raises
-    :class:`~occlusion_cli.errors.PCDError` naming the file. Damage that only decoding the data
-    can find (corrupt LZF blocks, ascii rows with the wrong number of values) still stops the
-    command at that frame."""
-    from occlusion_cli.io.pcd import read_pcd_header
-
-    for path in files:
-        read_pcd_header(path)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import signal
+import sys
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import click
@@ -14,8 +17,27 @@ __all__ = ["echo_json", "format_table", "to_json"]
 
 
 def echo_json(value: Any) -> None:
-    """Print ``value`` as JSON on stdout."""
-    click.echo(to_json(value))
+    """Print ``value`` as JSON on stdout, whole or not at all: the text is built first, then
+    written with SIGINT and SIGTERM held back (a Ctrl-C during the write takes effect right
+    after it), so an interrupted command never leaves half a document on stdout."""
+    text = to_json(value) + "\n"
+    with _signals_held():
+        click.echo(text, nl=False)
+        sys.stdout.flush()
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    held = {signal.SIGINT, signal.SIGTERM}
+    try:
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    except (AttributeError, ValueError, OSError):  # not the main thread, or no such call
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

@@ -1,13 +1,18 @@
-"""`occlude segment FILE... --out DIR`: Euclidean segmentation of PCD frames.
+"""`occlude segment INPUT... --out DIR`: Euclidean segmentation of frames.
 
-Writes one labeled PCD per input (every input field kept, plus an int32 ``cluster`` field,
--1 = in no cluster) and prints a JSON summary on stdout: per file the clusters (point count,
-centroid, bounding box), stage counts and timings, and, with ``--truth-field``, scores against
-the ground truth per file and over all files.
+INPUT is a PCD frame, a folder of PCD frames (with its ``poses.csv``) or an MCAP recording
+(every cloud of its point-cloud topic), read through the one entry point
+(:mod:`occlusion_cli.cli.frame_inputs`). Writes one labeled PCD per frame (every input field
+kept, plus an int32 ``cluster`` field, -1 = in no cluster) and prints a JSON summary on
+stdout: per frame the clusters (point count, centroid, bounding box), stage counts and
+timings, where it came from (stamp, log time, frame_id; topic and index for a recording), and,
+with ``--truth-field``, scores against the ground truth per frame and over all frames.
 
-Every input's PCD header is checked before the first output is written, so a broken later
-frame leaves nothing behind; data that is damaged past a valid header stops the command at
-that frame, after the earlier frames' outputs are written.
+Every input is checked before the first output is written, so a broken later frame leaves
+nothing behind; data that is damaged past a valid header stops the command at that frame,
+after the earlier frames' outputs are written. ``--resume`` then keeps those outputs (their
+settings and input are checked) and finishes the rest; stdout is one complete JSON document
+or nothing.
 """
 
 from __future__ import annotations
@@ -20,16 +25,22 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import check_pcd_inputs, outputs_per_input, segment_options
+from occlusion_cli.cli.frame_inputs import (
+    FrameOutputs,
+    check_frame_inputs,
+    frame_source_options,
+    input_field_order,
+    iter_input_frames,
+    source_record,
+)
+from occlusion_cli.cli.options import resume_option, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
 
 
 @click.command("segment")
-@click.argument(
-    "files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
-)
+@click.argument("files", metavar="INPUT...", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option(
     "--out",
     "out_dir",
@@ -56,7 +67,9 @@ log = logging.getLogger(__name__)
     help="Score per object (truth // 10 for values >= 10, mOSD's object id) instead of "
     "per disjoint part (the raw truth value, the default).",
 )
+@frame_source_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+@resume_option
 def segment(
     files: tuple[Path, ...],
     out_dir: Path,
@@ -64,15 +77,17 @@ def segment(
     truth_field: str | None,
     background: str,
     merge_parts: bool,
+    topic: str | None,
     overwrite: bool,
+    resume: bool,
 ) -> None:
-    """Find the objects in PCD frames: range crop, optional voxel grid, support-plane removal
-    and Euclidean clustering (PCL's semantics). Prints a JSON summary on stdout."""
+    """Find the objects in frames (PCD files, folders of PCD frames, MCAP recordings): range
+    crop, optional voxel grid, support-plane removal and Euclidean clustering (PCL's
+    semantics). Prints a JSON summary on stdout."""
     import numpy as np
 
     from occlusion_cli.cli.output import echo_json
     from occlusion_cli.errors import ConfigError, InputError, MissingFieldError
-    from occlusion_cli.io.pcd import read_pcd, read_pcd_header, write_pcd
     from occlusion_cli.segment.pipeline import segment_cloud
     from occlusion_cli.segment.scoring import combine_reports, parse_label_set, score_segmentation
 
@@ -83,40 +98,48 @@ def segment(
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint="--background") from None
 
-    outputs = outputs_per_input(files, out_dir, ".clusters.pcd", overwrite)
-    check_pcd_inputs(files)
+    kinds = check_frame_inputs(files, topic)
+    outputs = FrameOutputs(out_dir, ".clusters.pcd", {
+        "command": "segment", "params": dataclasses.asdict(segment_params), "truth_field": truth_field,
+        "background": background, "merge_parts": merge_parts, "topic": topic,
+    }, overwrite=overwrite, resume=resume)
+    outputs.check(files, kinds)
 
     results: list[dict[str, Any]] = []
     reports = []
-    for source, target in zip(files, outputs, strict=True):
-        t0 = time.perf_counter()
-        cloud = read_pcd(source)
+    t0 = time.perf_counter()
+    for source, frame in iter_input_frames(files, topic):
         t_read = time.perf_counter() - t0
+        cloud = frame.cloud
+        where = frame.file or source
+        target = outputs.name(source, frame)
+        previous = outputs.previous(target, source, frame)
+        if previous is not None:
+            results.append(previous)
+            if truth_field is not None and "score" in previous:
+                reports.append(_report_of(previous["score"]))
+            t0 = time.perf_counter()
+            continue
         truth = None
         if truth_field is not None:
             try:
                 truth = cloud.field(truth_field)
             except MissingFieldError as exc:
-                raise InputError(source, f"--truth-field {truth_field}: {exc}") from None
+                raise InputError(where, f"--truth-field {truth_field}: {exc}") from None
             if truth.ndim != 1:
-                raise InputError(source, f"truth field {truth_field!r} has COUNT > 1")
+                raise InputError(where, f"truth field {truth_field!r} has COUNT > 1")
             if truth.dtype.kind == "f":
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
-                    raise InputError(source, f"truth field {truth_field!r} is not integer-valued")
+                    raise InputError(where, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
         for warning in seg.warnings:
-            log.warning("%s: %s", source, warning)
+            log.warning("%s: %s", frame.name, warning)
         if "cluster" in cloud.fields:
-            log.warning("%s: replacing its existing 'cluster' field", source)
-        t1 = time.perf_counter()
-        # the input's fields in its order, the cluster field appended
-        write_pcd(target, cloud.with_fields(cluster=seg.labels), encoding="binary_compressed",
-                  field_order=read_pcd_header(source).fields)
-        t_write = time.perf_counter() - t1
-        entry: dict[str, Any] = {"path": str(source), "output": str(target)}
+            log.warning("%s: replacing its existing 'cluster' field", where)
+        entry: dict[str, Any] = {"path": str(source), "frame": frame.name, "output": str(target),
+                                 "source": source_record(frame)}
         entry["shape"] = list(cloud.shape) if cloud.shape else None
         summary = seg.summary()
-        summary["timings_s"] = {"read": t_read, **summary["timings_s"], "write": t_write}
         entry.update(summary)
         if truth is not None:
             report = score_segmentation(
@@ -124,8 +147,17 @@ def segment(
             )
             reports.append(report)
             entry["score"] = report.to_dict()
-        log.info("%s: %d clusters -> %s", source, len(seg.clusters), target)
+        t1 = time.perf_counter()
+        entry["timings_s"] = {"read": t_read, **summary["timings_s"]}
+        # the input's fields in its order, the cluster field appended
+        outputs.write(target, source, frame, cloud.with_fields(cluster=seg.labels), entry,
+                      field_order=input_field_order(frame))
+        entry["timings_s"]["write"] = time.perf_counter() - t1
+        log.info("%s: %d clusters -> %s", frame.name, len(seg.clusters), target)
         results.append(entry)
+        t0 = time.perf_counter()
+    if outputs.reused:
+        log.info("--resume: kept %d complete output(s) of an earlier run", outputs.reused)
 
     out: dict[str, Any] = {
         "params": dataclasses.asdict(segment_params),
@@ -135,3 +167,21 @@ def segment(
         out["truth"] = {"field": truth_field, "background": background, "merge_parts": merge_parts}
         out["overall_score"] = combine_reports(reports).to_dict(with_segments=False)
     echo_json(out)
+
+
+def _report_of(score: dict[str, Any]) -> Any:
+    """The score report of a resumed frame, rebuilt from its JSON record (precision is
+    matched / clusters, so the matched counts come back exactly)."""
+    from occlusion_cli.segment.scoring import THRESHOLDS, ScoreReport, SegmentScore
+
+    keys = {t: f"iou{int(round(t * 100))}" for t in THRESHOLDS}
+    clusters = int(score["clusters"])
+    return ScoreReport(
+        segments=[SegmentScore(**s) for s in score["per_segment"]],
+        n_clusters=clusters,
+        found={t: int(score[k]["found"]) for t, k in keys.items()},
+        matched_clusters={t: round(float(score[k]["precision"]) * clusters) if clusters else 0
+                          for t, k in keys.items()},
+        merges=int(score["merges"]),
+        splits=int(score["splits"]),
+    )

@@ -90,7 +90,8 @@ class PCDHeader:
 
     ``fields``/``sizes``/``types``/``counts`` are parallel tuples in file order (padding
     fields ``_`` included). ``viewpoint`` is PCL's (tx, ty, tz, qw, qx, qy, qz).
-    ``header_length`` is the byte offset where the data starts. For binary_compressed files
+    ``header_length`` is the byte offset where the data starts. ``comments``: the text of
+    the header's ``#`` lines (without the ``#``), in order. For binary_compressed files
     ``compressed_size``/``uncompressed_size`` are the two uint32 after the header (None for
     other encodings, or when the file ends before them).
     """
@@ -108,6 +109,7 @@ class PCDHeader:
     header_length: int
     compressed_size: int | None = None
     uncompressed_size: int | None = None
+    comments: tuple[str, ...] = ()
 
     @property
     def point_step(self) -> int:
@@ -149,6 +151,7 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
     pos = 0
     header_length = -1
     first_keyword_seen = False
+    comments: list[str] = []
     while pos < len(prefix):
         end = prefix.find(b"\n", pos)
         if end < 0:
@@ -163,7 +166,10 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
                 path, f"header line at byte {line_start} is not ASCII text (not a PCD file?)"
             ) from None
         tokens = line.split()
-        if not tokens or tokens[0].startswith("#"):
+        if tokens and tokens[0].startswith("#"):
+            comments.append(line.strip()[1:].strip())
+            continue
+        if not tokens:
             continue
         key = tokens[0].upper()
         if key not in _KEYWORDS:
@@ -288,6 +294,7 @@ def _parse_header(path: Path, prefix: bytes, file_size: int) -> PCDHeader:
         header_length=header_length,
         compressed_size=compressed_size,
         uncompressed_size=uncompressed_size,
+        comments=tuple(comments),
     )
 
 
@@ -750,7 +757,8 @@ def _layout(path: Path, cloud: PointCloud, encoding: str) -> list[tuple[str, np.
 
 
 def _header_text(
-    cloud: PointCloud, layout: list[tuple[str, np.ndarray, str]], encoding: str, path: Path
+    cloud: PointCloud, layout: list[tuple[str, np.ndarray, str]], encoding: str, path: Path,
+    comments: Sequence[str] = (),
 ) -> str:
     n = len(cloud)
     height, width = cloud.shape if cloud.shape is not None else (1, n)
@@ -760,6 +768,7 @@ def _header_text(
         raise PCDError(path, f"cannot write VIEWPOINT: {exc}") from None
     lines = [
         "# .PCD v0.7 - Point Cloud Data file format",
+        *(f"# {c}" for c in comments),
         "VERSION 0.7",
         "FIELDS " + " ".join(name for name, _, _ in layout),
         "SIZE " + " ".join(str(v.dtype.itemsize) for _, v, _ in layout),
@@ -785,6 +794,8 @@ def write_pcd(
     cloud: PointCloud,
     encoding: Encoding | str = "binary_compressed",
     field_order: Sequence[str] | None = None,
+    *,
+    comments: Sequence[str] = (),
 ) -> None:
     """Write ``cloud`` to ``path`` as PCD v0.7, atomically (temp file, then rename).
 
@@ -798,6 +809,8 @@ def write_pcd(
     those fields come first, in that order, the others after them in the order above; names
     the cloud does not have are ignored. A labeled copy of a file thus keeps its layout, with
     the new fields appended.
+    ``comments``: extra ``#`` header lines (one line of ASCII text each; PCL ignores them,
+    :func:`read_pcd_header` returns them).
     """
     p = Path(path)
     if encoding not in ENCODINGS:
@@ -808,7 +821,10 @@ def write_pcd(
     if field_order is not None:
         rank = {name: i for i, name in enumerate(dict.fromkeys(field_order))}
         layout.sort(key=lambda entry: rank.get(entry[0], len(rank)))  # stable: others keep order
-    header = _header_text(cloud, layout, encoding, p).encode("ascii")
+    for c in comments:
+        if not c.isascii() or "\n" in c or "\r" in c:
+            raise PCDError(p, "a header comment must be one line of ASCII text")
+    header = _header_text(cloud, layout, encoding, p, comments).encode("ascii")
     with atomic_write(p, "wb") as handle:
         handle.write(header)
         if encoding == "binary":

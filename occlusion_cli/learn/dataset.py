@@ -236,36 +236,44 @@ def load_scene_manifest(path: Path, config: DescriptorConfig) -> DescriptorTable
 
 
 def load_frames(
-    paths: list[Path], config: DescriptorConfig, segment_params: Any
+    paths: list[Path], config: DescriptorConfig, segment_params: Any, topic: str | None = None
 ) -> tuple[DescriptorTable, list[dict[str, Any]]]:
-    """Segment unlabelled PCD frames with ``segment_params`` (a
-    :class:`~occlusion_cli.segment.SegmentParams`) and describe every cluster.
+    """Segment unlabelled frames with ``segment_params`` (a
+    :class:`~occlusion_cli.segment.SegmentParams`) and describe every cluster. A path is a PCD
+    frame or an MCAP recording (every cloud of its point-cloud topic, or ``topic``), opened
+    through :func:`occlusion_cli.io.frames.open_frames`.
 
     Rows follow the scene-manifest convention: class ``""`` (unknown), group = the frame's
-    file stem, instance ``"<stem>:<cluster id>"`` (the id of the ``cluster`` field that
-    `occlude segment` writes with the same parameters), source = the file. Clusters with too
-    few valid points are left out. Returns the table (possibly empty) and one record per
-    frame: ``file``, ``n_clusters``, ``described``, ``skipped_clusters`` (ids) and
-    ``warnings`` (the segmentation's, e.g. a range crop that removed most points).
+    file stem (``<stem>_<message index:06d>`` for a recorded message), instance
+    ``"<group>:<cluster id>"`` (the id of the ``cluster`` field that `occlude segment` writes
+    with the same parameters), source = the file. Clusters with too few valid points are left
+    out. Returns the table (possibly empty) and one record per frame: ``file``, ``frame``,
+    ``n_clusters``, ``described``, ``skipped_clusters`` (ids) and ``warnings`` (the
+    segmentation's, e.g. a range crop that removed most points).
     """
+    from occlusion_cli.io.frames import input_kind, open_frames
     from occlusion_cli.segment.pipeline import segment_cloud
 
     rows: list[tuple[np.ndarray, str, str, str, str]] = []
     frames: list[dict[str, Any]] = []
     for path in paths:
-        cloud = _read(path)
-        seg = segment_cloud(cloud, segment_params)
-        try:
-            ids, vectors = describe_segmentation(cloud, seg, config)
-        except OccludeError as exc:  # e.g. colour features on a cloud without colours
-            raise InputError(path, str(exc)) from None
-        group = Path(path).stem
-        rows += [(vec, "", group, f"{group}:{i}", str(path)) for i, vec in zip(ids.tolist(), vectors, strict=True)]
-        frames.append({
-            "file": str(path),
-            "n_clusters": len(seg.clusters),
-            "described": int(len(ids)),
-            "skipped_clusters": sorted(set(range(len(seg.clusters))) - set(ids.tolist())),
-            "warnings": list(seg.warnings),
-        })
+        chosen = topic if input_kind(path) == "mcap" else None
+        with open_frames(path, topic=chosen) as source:
+            for frame in source.frames():
+                cloud = frame.cloud
+                seg = segment_cloud(cloud, segment_params)
+                try:
+                    ids, vectors = describe_segmentation(cloud, seg, config)
+                except OccludeError as exc:  # e.g. colour features on a cloud without colours
+                    raise InputError(path, str(exc)) from None
+                group = Path(path).stem if frame.topic is None else f"{Path(path).stem}_{frame.index:06d}"
+                rows += [(vec, "", group, f"{group}:{i}", str(path)) for i, vec in zip(ids.tolist(), vectors, strict=True)]
+                frames.append({
+                    "file": str(path),
+                    "frame": frame.name,
+                    "n_clusters": len(seg.clusters),
+                    "described": int(len(ids)),
+                    "skipped_clusters": sorted(set(range(len(seg.clusters))) - set(ids.tolist())),
+                    "warnings": list(seg.warnings),
+                })
     return _table(rows, config, None), frames

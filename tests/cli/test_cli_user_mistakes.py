@@ -229,11 +229,13 @@ CASES: dict[str, Case] = {
     "info-text-mcap": case("info {text_mcap}", 1, ["{text_mcap}", "MCAP"]),
     # segment
     "segment-missing": case("segment {missing} --out {out}", 2, ["{missing}"]),
-    "segment-dir": case("segment {dir} --out {out}", 2, ["{dir}"]),
+    # a folder is a folder of frames (io.frames); an empty one says so
+    "segment-dir": case("segment {dir} --out {out}", 1, ["{dir}", "no .pcd"]),
     "segment-empty": case("segment {empty} --out {out}", 1, ["{empty}", "empty"]),
     "segment-text-pcd": case("segment {text_pcd} --out {out}", 1, ["{text_pcd}", "PCD"]),
-    "segment-model-as-frame": case("segment {model} --out {out}", 1, ["{model}", "PCD"]),
-    "segment-mcap-as-frame": case("segment {mcap} --out {out}", 1, ["{mcap}"]),
+    "segment-model-as-frame": case("segment {model} --out {out}", 1, ["{model}", ".pcd"]),
+    # an MCAP recording is an input like any other (issue 14); a damaged one is an error
+    "segment-truncated-mcap": case("segment {truncated_mcap} --out {out}", 1, ["{truncated_mcap}"]),
     "segment-out-is-file": case("segment {frame} --out {file}", 2, ["--out", "{file}"], ()),
     "segment-out-under-file": case("segment {frame} --out {under_file}", 1, ["{under_file}"], ()),
     "segment-tolerance-zero": case("segment {frame} --out {out} --tolerance 0", 2, ["--tolerance"]),
@@ -256,7 +258,7 @@ CASES: dict[str, Case] = {
     "classify-pcd-as-model-message": case("classify {text_pcd} {frame} --out {out}", 1,
                                           ["{text_pcd}", "npz"]),
     "classify-text-frame": case("classify {model} {text_pcd} --out {out}", 1, ["{text_pcd}"]),
-    "classify-frame-dir": case("classify {model} {dir} --out {out}", 2, ["{dir}"]),
+    "classify-frame-dir": case("classify {model} {dir} --out {out}", 1, ["{dir}", "no .pcd"]),
     "classify-out-is-file": case("classify {model} {frame} --out {file}", 2, ["{file}"], ()),
     "classify-out-under-file": case("classify {model} {frame} --out {under_file}", 1, ["{under_file}"], ()),
     "classify-mcap-under-file": case("classify {model} {frame} --out {out} --min-range 0 --mcap "

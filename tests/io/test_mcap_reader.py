@@ -12,7 +12,6 @@ import base64
 import json
 import math
 import struct
-import tarfile
 import tracemalloc
 from pathlib import Path
 
@@ -284,21 +283,8 @@ def test_ouster_cloud_gets_tf_static_pose(shared_data) -> None:
     np.testing.assert_allclose(cloud.world_pose, expected, atol=1e-12)
 
 
-def _unpack_rosbag2(tmp_dir: Path, tar_path: Path) -> Path:
-    with tarfile.open(tar_path) as tar:
-        tar.extractall(tmp_dir, filter="data")
-    return next(tmp_dir.rglob("*.mcap"))
-
-
-# The bag unpacks to 164 MB: unpack it once per session, whichever test needs it first.
-_ROSBAG2_CACHE: dict[str, Path] = {}
-
-
-def test_rosbag2_bag_streams_all_clouds_in_bounded_memory(shared_data, tmp_path_factory) -> None:
-    tar_path = shared_data("mcap/rosbag2_2023_08_05-16_08_51.tar.xz")
-    if "bag" not in _ROSBAG2_CACHE:
-        _ROSBAG2_CACHE["bag"] = _unpack_rosbag2(tmp_path_factory.mktemp("rosbag2"), tar_path)
-    bag = _ROSBAG2_CACHE["bag"]
+def test_rosbag2_bag_streams_all_clouds_in_bounded_memory(rosbag2_mcap) -> None:
+    bag = rosbag2_mcap
     size = bag.stat().st_size
     tracemalloc.start()
     try:

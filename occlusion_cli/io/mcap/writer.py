@@ -1,7 +1,9 @@
 """Write segment / classify results as an MCAP that Foxglove displays without any set-up.
 
-Per frame, in the cloud's own ``frame_id`` and at its ``stamp_ns`` (log time = stamp), so the
-file overlays the original recording when both are opened together:
+Per frame, in the cloud's own ``frame_id``, with the cloud's ``stamp_ns`` as every message's
+header timestamp and the source message's log time (``cloud.log_time_ns``; the stamp when the
+cloud has none) as every message's log time, so the file overlays the original recording when
+both are opened together (one result per source cloud, on the source's timeline):
 
 - ``<prefix>/segments`` — ``foxglove.PointCloud``: x y z (float32), ``rgb`` (packed uint32,
   coloured by segment), ``label`` (int32, the segment id; the background label keeps grey) and
@@ -164,8 +166,9 @@ class ResultMCAPWriter:
 
         ``labels`` (N,) int: segment id per point (default ``cloud.fields["label"]``);
         ``segment_classes``: segment id -> predicted class name; ``segment_scores``: segment id
-        -> confidence (shown in the text label). Non-finite points are dropped from the clouds
-        (Foxglove cannot place them); boxes use the finite points of each segment.
+        -> confidence (shown in the text label); ``log_time_ns``: the messages' log time
+        (default: ``cloud.log_time_ns``, else its stamp). Non-finite points are dropped from the
+        clouds (Foxglove cannot place them); boxes use the finite points of each segment.
         """
         from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -177,7 +180,10 @@ class ResultMCAPWriter:
             raise ValueError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
         segment_classes = dict(segment_classes or {})
         segment_scores = dict(segment_scores or {})
-        stamp = int(cloud.stamp_ns if log_time_ns is None else log_time_ns)
+        stamp = int(cloud.stamp_ns)
+        if log_time_ns is None:
+            log_time_ns = cloud.log_time_ns if cloud.log_time_ns is not None else stamp
+        log_time = int(log_time_ns)
         finite = cloud.finite_mask()
         pts = cloud.points[finite].astype(np.float32)
         lab = labels[finite]
@@ -196,7 +202,7 @@ class ResultMCAPWriter:
         ):
             out = base.replace(colors=colors, fields={"label": lab, "class": cls})
             self._writer.write_message(
-                f"{self.prefix}/{topic}", _foxglove_cloud(out), log_time=stamp, publish_time=stamp
+                f"{self.prefix}/{topic}", _foxglove_cloud(out), log_time=log_time, publish_time=log_time
             )
 
         update = SceneUpdate()
@@ -214,7 +220,7 @@ class ResultMCAPWriter:
                             {"label": str(seg), "class": name or "", "points": str(len(seg_pts))})
         if aiming is not None:
             _add_aiming_entity(update, aiming, aiming.frame_id or cloud.frame_id, stamp)
-        self._writer.write_message(f"{self.prefix}/scene", update, log_time=stamp, publish_time=stamp)
+        self._writer.write_message(f"{self.prefix}/scene", update, log_time=log_time, publish_time=log_time)
         self.frames += 1
 
 
