@@ -29,8 +29,8 @@ _D = ctypes.c_double
 
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
-    "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
-    "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
@@ -117,13 +117,16 @@ def grid_normals_at(
     min_count: int,
     max_half_px: int,
     viewpoint: np.ndarray,
+    group: np.ndarray | None = None,
 ) -> np.ndarray:
     """Grid normals of an organized cloud at the pixels ``index`` (see native.c).
 
     ``points`` (h * w, 3) metres, float32 or float64; ``label`` (h * w,) int32, >= 0 for support
     pixels (only pixels of the centre's label enter its window); ``index`` (k,) int64 pixels
-    that need a normal (label >= 0). ``fx``, ``fy``: focal lengths in pixels. Returns (k, 3)
-    float64 in ``index`` order, NaN where no normal was estimated.
+    that need a normal (label >= 0). ``fx``, ``fy``: focal lengths in pixels. ``group`` (k,)
+    int: which indexed pixels share one integral-image tile (pixels of a group must share a
+    label; default: the label). Returns (k, 3) float64 in ``index`` order, NaN where no normal
+    was estimated.
     """
     h, w = shape
     pts, suffix = _points(points, h * w)
@@ -134,9 +137,12 @@ def grid_normals_at(
     if len(idx) and np.any(lab[idx] < 0):
         raise ValueError("every indexed pixel must be a support pixel (label >= 0)")
     vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
+    grp = lab[idx] if group is None else _arr(group, np.int32, (len(idx),), "group")
+    if len(idx) and grp.min() < 0:
+        raise ValueError("groups must be >= 0")  # (a pixel whose label is not its group's gets NaN)
     out = np.empty((len(idx), 3))
     status = getattr(_library(), f"occ_grid_normals_at_{suffix}")(
-        _ptr(pts), h, w, _ptr(lab), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
+        _ptr(pts), h, w, _ptr(lab), _ptr(grp), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
         float(depth_change_factor), int(min_count), int(max_half_px), _ptr(vp), _ptr(out),
     )
     if status != 0:

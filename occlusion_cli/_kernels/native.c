@@ -372,7 +372,9 @@ DEFINE_EDGE_DISTANCE(f64, double)
 /* xyz (h*w, 3), row-major pixels; label (h*w) int32: pixels with label >= 0 are the support, */
 /* and only pixels of the centre's own label enter its window (a label can be one segment,    */
 /* or 0 for "every support pixel"); index (k) int64: the pixels that need a normal (label    */
-/* >= 0). The window at a pixel of depth z is the box of half sizes radius*fx/z by           */
+/* >= 0); group (k) int32: the tile of each indexed pixel (pixels of one group share one    */
+/* integral image over the union of their windows, and must share a label; e.g. the segment, */
+/* so that a few small tiles replace one frame-sized image). The window at a pixel of depth z is the box of half sizes radius*fx/z by           */
 /* radius*fy/z pixels (the metric radius at that depth; at least 1, at most max_half),       */
 /* shrunk to the chessboard distance to the nearest depth-change edge when dcf > 0 (a       */
 /* support pixel with a same-label 4-neighbour more than dcf * z away in depth, as PCL's     */
@@ -382,56 +384,37 @@ DEFINE_EDGE_DISTANCE(f64, double)
 /* out (k, 3) in index order; NaN where fewer than min_count window points. Returns 0, or    */
 /* -1 when out of memory.                                                                     */
 #define DEFINE_GRID_NORMALS_AT(SUFFIX, T)                                                          \
-int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const i64 *index, \
-                                 i64 k, double fx, double fy, double radius, double dcf,              \
-                                 i64 min_count, i64 max_half, const double *viewpoint, double *out) { \
+int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const int32_t *group, \
+                                 const i64 *index, i64 k, double fx, double fy, double radius,        \
+                                 double dcf, i64 min_count, i64 max_half, const double *viewpoint,    \
+                                 double *out) {                                                       \
     for (i64 i = 0; i < 3 * k; i++) out[i] = NAN;                                                   \
     if (k == 0) return 0;                                                                           \
-    int32_t max_label = -1;                                                                         \
-    for (i64 i = 0; i < k; i++) if (label[index[i]] > max_label) max_label = label[index[i]];       \
-    if (max_label < 0) return 0;                                                                    \
-    const i64 L = (i64)max_label + 1;                                                               \
-    i64 *bb = (i64 *)malloc(sizeof(i64) * 4 * L);                                                  \
-    i64 *start = (i64 *)calloc(L + 1, sizeof(i64));                                                 \
+    int32_t max_group = -1;                                                                         \
+    for (i64 i = 0; i < k; i++) if (group[i] > max_group) max_group = group[i];                     \
+    if (max_group < 0) return 0;                                                                    \
+    const i64 G = (i64)max_group + 1;                                                               \
+    i64 *bb = (i64 *)malloc(sizeof(i64) * 4 * G);                                                  \
+    i64 *start = (i64 *)calloc(G + 1, sizeof(i64));                                                 \
+    i64 *fill = (i64 *)malloc(sizeof(i64) * (G + 1));                                               \
     i64 *order = (i64 *)malloc(sizeof(i64) * k);                                                    \
-    if (!bb || !start || !order) { free(bb); free(start); free(order); return -1; }                \
-    for (i64 l = 0; l < L; l++) { bb[4*l] = h; bb[4*l+1] = -1; bb[4*l+2] = w; bb[4*l+3] = -1; }     \
-    /* counting sort of the wanted pixels by label */                                               \
-    for (i64 i = 0; i < k; i++) { int32_t l = label[index[i]]; if (l >= 0) start[l + 1]++; }        \
-    for (i64 l = 0; l < L; l++) start[l + 1] += start[l];                                           \
-    {                                                                                               \
-        i64 *fill = (i64 *)malloc(sizeof(i64) * (L + 1));                                          \
-        if (!fill) { free(bb); free(start); free(order); return -1; }                               \
-        memcpy(fill, start, sizeof(i64) * (L + 1));                                                 \
-        for (i64 i = 0; i < k; i++) { int32_t l = label[index[i]]; if (l >= 0) order[fill[l]++] = i; } \
-        free(fill);                                                                                 \
-    }                                                                                               \
-    /* the support box of each wanted label, grown by the largest window around its wanted pixels */ \
-    for (i64 i = 0; i < k; i++) {                                                                   \
-        i64 p = index[i]; int32_t l = label[p];                                                     \
-        if (l < 0) continue;                                                                        \
-        i64 r = p / w, c = p % w, *b = bb + 4 * l;                                                  \
-        if (r < b[0]) b[0] = r;                                                                     \
-        if (r > b[1]) b[1] = r;                                                                     \
-        if (c < b[2]) b[2] = c;                                                                     \
-        if (c > b[3]) b[3] = c;                                                                     \
-    }                                                                                               \
-    /* the window of each wanted pixel: its half sizes, shrunk at depth-change edges */             \
     int32_t *half = (int32_t *)malloc(sizeof(int32_t) * 2 * k);                                     \
-    int32_t *dist = NULL;                                                                           \
-    if (dcf > 0) {                                                                                  \
-        dist = (int32_t *)malloc(sizeof(int32_t) * h * w);                                          \
-        if (dist) edge_distance_##SUFFIX(xyz, h, w, label, dcf, dist);                              \
-    }                                                                                               \
-    i64 *grow = (i64 *)calloc(2 * L, sizeof(i64));                                                 \
-    if (!half || !grow || (dcf > 0 && !dist)) {                                                     \
-        free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1;          \
-    }                                                                                               \
+    int32_t *dist = dcf > 0 ? (int32_t *)malloc(sizeof(int32_t) * h * w) : NULL;                    \
+    double *S = NULL;                                                                               \
+    int status = -1;                                                                                \
+    if (!bb || !start || !fill || !order || !half || (dcf > 0 && !dist)) goto done_##SUFFIX;         \
+    if (dist) edge_distance_##SUFFIX(xyz, h, w, label, dcf, dist);                                  \
+    /* counting sort of the wanted pixels by group (the tile their integral image covers) */        \
+    for (i64 i = 0; i < k; i++) if (group[i] >= 0) start[group[i] + 1]++;                           \
+    for (i64 g = 0; g < G; g++) start[g + 1] += start[g];                                           \
+    memcpy(fill, start, sizeof(i64) * (G + 1));                                                     \
+    for (i64 i = 0; i < k; i++) if (group[i] >= 0) order[fill[group[i]]++] = i;                     \
+    /* the window of each wanted pixel: its half sizes, shrunk at depth-change edges */             \
     for (i64 i = 0; i < k; i++) {                                                                   \
         i64 p = index[i];                                                                           \
         double z = (double)xyz[3 * p + 2];                                                          \
         half[2*i] = half[2*i+1] = 0;                                                                \
-        if (!(z > 0) || !isfinite(z) || label[p] < 0) continue;                                     \
+        if (!(z > 0) || !isfinite(z) || label[p] < 0 || group[i] < 0) continue;                     \
         double hu = floor(radius * fx / z), hv = floor(radius * fy / z);                            \
         if (hu > (double)max_half) hu = (double)max_half;                                           \
         if (hv > (double)max_half) hv = (double)max_half;                                           \
@@ -443,44 +426,36 @@ int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
             if (kv > d) kv = d;                                                                     \
         }                                                                                           \
         half[2*i] = (int32_t)ku; half[2*i+1] = (int32_t)kv;                                         \
-        if (ku > grow[2*label[p]]) grow[2*label[p]] = ku;                                           \
-        if (kv > grow[2*label[p]+1]) grow[2*label[p]+1] = kv;                                       \
     }                                                                                               \
-    /* each label's box: its wanted pixels grown by their largest window, within its support */ \
-    i64 *sb = (i64 *)malloc(sizeof(i64) * 4 * L);                                                  \
-    if (!sb) { free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1; } \
-    for (i64 l = 0; l < L; l++) { sb[4*l] = h; sb[4*l+1] = -1; sb[4*l+2] = w; sb[4*l+3] = -1; }     \
-    for (i64 r = 0; r < h; r++) {                                                                   \
-        const int32_t *lrow = label + r * w;                                                        \
-        for (i64 c = 0; c < w; c++) {                                                               \
-            int32_t l = lrow[c];                                                                    \
-            if (l < 0 || l >= L) continue;                                                          \
-            i64 *b = sb + 4 * l;                                                                    \
-            if (r < b[0]) b[0] = r;                                                                 \
-            if (r > b[1]) b[1] = r;                                                                 \
-            if (c < b[2]) b[2] = c;                                                                 \
-            if (c > b[3]) b[3] = c;                                                                 \
-        }                                                                                           \
-    }                                                                                               \
+    /* each group's tile: the union of its pixels' windows */                                       \
     i64 max_area = 0;                                                                               \
-    for (i64 l = 0; l < L; l++) {                                                                   \
-        if (bb[4*l+1] < 0) continue;                                                                \
-        i64 *b = bb + 4 * l, *t = sb + 4 * l, gu = grow[2*l], gv = grow[2*l+1];                     \
-        b[0] = b[0] - gv < t[0] ? t[0] : b[0] - gv;                                                 \
-        b[1] = b[1] + gv > t[1] ? t[1] : b[1] + gv;                                                 \
-        b[2] = b[2] - gu < t[2] ? t[2] : b[2] - gu;                                                 \
-        b[3] = b[3] + gu > t[3] ? t[3] : b[3] + gu;                                                 \
+    for (i64 g = 0; g < G; g++) {                                                                   \
+        i64 *b = bb + 4 * g;                                                                        \
+        b[0] = h; b[1] = -1; b[2] = w; b[3] = -1;                                                   \
+        for (i64 j = start[g]; j < start[g + 1]; j++) {                                             \
+            i64 i = order[j], p = index[i], r = p / w, c = p % w, ku = half[2*i], kv = half[2*i+1]; \
+            if (ku < 1) continue;                                                                   \
+            if (r - kv < b[0]) b[0] = r - kv;                                                       \
+            if (r + kv > b[1]) b[1] = r + kv;                                                       \
+            if (c - ku < b[2]) b[2] = c - ku;                                                       \
+            if (c + ku > b[3]) b[3] = c + ku;                                                       \
+        }                                                                                           \
+        if (b[1] < 0) continue;                                                                     \
+        if (b[0] < 0) b[0] = 0;                                                                     \
+        if (b[2] < 0) b[2] = 0;                                                                     \
+        if (b[1] >= h) b[1] = h - 1;                                                                \
+        if (b[3] >= w) b[3] = w - 1;                                                                \
         i64 area = (b[1] - b[0] + 2) * (b[3] - b[2] + 2);                                           \
         if (area > max_area) max_area = area;                                                       \
     }                                                                                               \
-    free(sb);                                                                                       \
-    double *S = (double *)malloc(sizeof(double) * 10 * (max_area > 0 ? max_area : 1));              \
-    if (!S) { free(bb); free(start); free(order); free(half); free(grow); free(dist); return -1; }  \
-    for (i64 l = 0; l < L; l++) {                                                                   \
-        if (start[l] == start[l + 1]) continue;                                                     \
-        const i64 r0 = bb[4*l], r1 = bb[4*l+1], c0 = bb[4*l+2], c1 = bb[4*l+3];                      \
+    S = (double *)malloc(sizeof(double) * 10 * (max_area > 0 ? max_area : 1));                      \
+    if (!S) goto done_##SUFFIX;                                                                     \
+    for (i64 g = 0; g < G; g++) {                                                                   \
+        if (start[g] == start[g + 1] || bb[4*g+1] < 0) continue;                                    \
+        const i64 r0 = bb[4*g], r1 = bb[4*g+1], c0 = bb[4*g+2], c1 = bb[4*g+3];                      \
         const i64 bh = r1 - r0 + 1, bw = c1 - c0 + 1, W = bw + 1;                                   \
-        const i64 p0 = index[order[start[l]]];                                                      \
+        const i64 p0 = index[order[start[g]]];                                                      \
+        const int32_t l = label[p0]; /* every wanted pixel of a group shares its label */            \
         const double sx = (double)xyz[3*p0], sy = (double)xyz[3*p0+1], sz = (double)xyz[3*p0+2];    \
         memset(S, 0, sizeof(double) * 10 * W);                                                      \
         for (i64 r = 0; r < bh; r++) {                                                              \
@@ -501,10 +476,10 @@ int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                 for (int t = 0; t < 10; t++) o[t] = u[t] + acc[t];                                  \
             }                                                                                       \
         }                                                                                           \
-        for (i64 j = start[l]; j < start[l + 1]; j++) {                                             \
+        for (i64 j = start[g]; j < start[g + 1]; j++) {                                             \
             i64 i = order[j], p = index[i];                                                         \
             i64 ku = half[2*i], kv = half[2*i+1];                                                   \
-            if (ku < 1) continue;                                                                   \
+            if (ku < 1 || label[p] != l) continue;                                                  \
             i64 r = p / w, c = p % w;                                                               \
             i64 ra = r - r0 - kv, rb = r - r0 + kv + 1, ca = c - c0 - ku, cb = c - c0 + ku + 1;     \
             if (ra < 0) ra = 0;                                                                     \
@@ -528,8 +503,10 @@ int occ_grid_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
             out[3*i] = nrm[0]; out[3*i+1] = nrm[1]; out[3*i+2] = nrm[2];                            \
         }                                                                                           \
     }                                                                                               \
-    free(bb); free(start); free(order); free(half); free(grow); free(S); free(dist);                \
-    return 0;                                                                                       \
+    status = 0;                                                                                     \
+done_##SUFFIX:                                                                                      \
+    free(bb); free(start); free(fill); free(order); free(half); free(dist); free(S);                \
+    return status;                                                                                  \
 }
 
 /* Range crop: out[i] = 1 when the point is finite and zmin <= z <= zmax (PCL's PassThrough,  */

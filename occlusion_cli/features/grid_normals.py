@@ -134,18 +134,26 @@ def organized_normals_at(
     radius_m: float,
     support: np.ndarray,
     labels: np.ndarray | None = None,
+    segment_windows: bool = True,
     depth_change_factor: float = 0.0,
     min_count: int = 3,
     viewpoint: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`organized_normals` at the pixels ``index`` (k,) only: (k, 3), NaN for pixels
-    outside the support (no full-frame array is made)."""
-    lab = _support_labels(points, support, labels)
+    outside the support (no full-frame array is made). ``labels`` (N,): the segments; with
+    ``segment_windows`` only a pixel's own segment enters its window (``grid-segment``),
+    without, every support pixel does (``grid``) and the segments only tile the work."""
+    lab = _support_labels(points, support, labels if segment_windows else None)
     index = np.asarray(index, dtype=np.int64)
     out = np.full((len(index), 3), np.nan)
     ok = lab[index] >= 0
+    # Tiles: one integral image per segment (a few small images instead of a frame-sized one).
+    group = None
+    if labels is not None and not segment_windows:
+        group = np.asarray(labels)[index[ok]]
+        group = np.where(group >= 0, group, 0).astype(np.int32)
     out[ok] = _normals_at(points, shape, intrinsics, lab, index[ok], radius_m, depth_change_factor,
-                          min_count, viewpoint)
+                          min_count, viewpoint, group)
     return out
 
 
@@ -163,7 +171,7 @@ def _support_labels(points: np.ndarray, support: np.ndarray, labels: np.ndarray 
 def _normals_at(
     points: np.ndarray, shape: tuple[int, int], intrinsics: Intrinsics, lab: np.ndarray,
     index: np.ndarray, radius_m: float, depth_change_factor: float, min_count: int,
-    viewpoint: np.ndarray | None,
+    viewpoint: np.ndarray | None, group: np.ndarray | None = None,
 ) -> np.ndarray:
     from occlusion_cli import _kernels
 
@@ -172,5 +180,5 @@ def _normals_at(
     # float32 clouds are read as stored.
     return _kernels.grid_normals_at(
         points, shape, lab, index, intrinsics.fx, intrinsics.fy, radius_m, depth_change_factor,
-        min_count, MAX_HALF_WINDOW_PX, vp,
+        min_count, MAX_HALF_WINDOW_PX, vp, group,
     )

@@ -7,4 +7,4 @@ from __future__ import annotations
 NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment")
 # Methods that use the organized image grid (occlusion_cli.features.grid_normals).
 GRID_METHODS = ("grid", "grid-segment")
-DEFAULT_NORMAL_METHOD = "radius"
+DEFAULT_NORMAL_METHOD = "grid"

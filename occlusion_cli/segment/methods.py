@@ -39,7 +39,9 @@ __all__ = [
 
 # The name that picks the best method the cloud allows (see resolve_method), and what it picks.
 AUTO = "auto"
-AUTO_ORGANIZED = "euclidean"
+# euclidean-grid gives exact clustering's partition on every real frame measured, 10-50x faster
+# (docs/performance.md); unorganized clouds and voxel grids keep the spatial index.
+AUTO_ORGANIZED = "euclidean-grid"
 AUTO_UNORGANIZED = "euclidean"
 
 

@@ -43,9 +43,11 @@ class SegmentParams:
       ``max_cluster_size=None`` means no upper limit. Sizes count input points, also when
       voxel downsampling is on, so the same limits work with and without it.
     - ``method``: the segmentation method that turns the kept points into segments, by its
-      registered name (:mod:`occlusion_cli.segment.methods`): ``euclidean`` (the paper's;
-      any cloud) or ``auto`` (the best method the cloud allows). Methods that need an
-      organized cloud cannot be combined with ``voxel_m``.
+      registered name (:mod:`occlusion_cli.segment.methods`): ``euclidean`` (the paper's,
+      exact, with a spatial index; any cloud), ``euclidean-grid`` (the same clustering with
+      neighbours looked up on the image of an organized camera cloud) or ``auto`` (default:
+      the best method the cloud allows, ``euclidean-grid`` on organized clouds, ``euclidean``
+      on others). Methods that need an organized cloud cannot be combined with ``voxel_m``.
     """
 
     min_range_m: float = xtion.MIN_RANGE_M
@@ -59,7 +61,7 @@ class SegmentParams:
     tolerance_m: float = 0.02
     min_cluster_size: int = 100
     max_cluster_size: int | None = 75_000
-    method: str = "euclidean"
+    method: str = "auto"
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:

@@ -57,15 +57,15 @@ def probe():
     del registry._REGISTRY["probe-rows"]
 
 
-def test_euclidean_is_registered_and_the_default():
+def test_euclidean_is_registered_first_and_auto_is_the_default():
     assert registry.method_names()[0] == "euclidean"
-    assert SegmentParams().method == "euclidean"
+    assert SegmentParams().method == "auto"  # euclidean-grid on organized clouds, else euclidean
     assert not registry.get_method("euclidean").organized_only
 
 
 def test_euclidean_method_equals_euclidean_clusters_on_the_kept_points():
     cloud, _ = make_scene()
-    params = SegmentParams(tolerance_m=0.02, min_cluster_size=50)
+    params = SegmentParams(tolerance_m=0.02, min_cluster_size=50, method="euclidean")
     seg = segment_cloud(cloud, params)
     assert seg.method == "euclidean" and seg.summary()["method"] == "euclidean"
     kept = np.flatnonzero(seg.kept)
