@@ -30,6 +30,7 @@ SUBCOMMANDS: dict[str, str] = {
     "ingest": "occlusion_cli.cli.ingest:ingest",
     "segment": "occlusion_cli.cli.segment:segment",
     "simulate": "occlusion_cli.cli.simulate:simulate",
+    "study": "occlusion_cli.cli.study:study",
     "replay-trajectory": "occlusion_cli.cli.replay:replay_trajectory",
 }
 

@@ -335,15 +335,31 @@ def write_run(result: RunResult, out_dir: str | os.PathLike[str], meta: dict[str
 @dataclasses.dataclass(frozen=True)
 class ViewSampling:
     """Where training views are taken from: ``n_views`` azimuths evenly spread (with jitter),
-    distances uniform in ``distance_m``, camera heights uniform in ``height_m`` (metres)."""
+    distances uniform in ``distance_m``, camera heights uniform in ``height_m`` (metres).
+
+    ``partial_views``: for each view, this many more copies with part of the object hidden, as
+    an object in front or the image border hides it in a cluttered run (the paper's Fig. 10: a
+    classifier trained on whole objects fails on partial views). Each copy keeps the object's
+    image rows above a cut (the lower part hidden behind a nearer object), or its columns on
+    one side of a cut (hidden beside one), the cut leaving a share drawn uniformly in
+    ``partial_keep`` of the object's extent in the image.
+    """
 
     n_views: int = 12
     distance_m: tuple[float, float] = (1.0, 2.0)
     height_m: tuple[float, float] = (0.25, 0.7)
+    partial_views: int = 0
+    partial_keep: tuple[float, float] = (0.4, 0.85)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_views, int) and self.n_views >= 1):
             raise ConfigError(f"n_views must be a whole number >= 1, got {self.n_views!r}")
+        if not (isinstance(self.partial_views, int) and self.partial_views >= 0):
+            raise ConfigError(f"partial_views must be a whole number >= 0, got {self.partial_views!r}")
+        keep = self.partial_keep
+        if not (isinstance(keep, tuple) and len(keep) == 2 and all(isinstance(v, (int, float)) for v in keep)
+                and 0 < keep[0] <= keep[1] <= 1):
+            raise ConfigError(f"partial_keep must be a range [low, high] within (0, 1], got {keep!r}")
         for name in ("distance_m", "height_m"):
             pair = getattr(self, name)
             ok = (isinstance(pair, tuple) and len(pair) == 2
@@ -376,11 +392,31 @@ def render_training_views(
         frame = sensor.render(scene, look_at(eye, target), frame_rng(seed, k, stream), stamp_ns=k, visibility=False)
         cloud = frame.cloud
         keep = (cloud.fields["label"] == 1) & cloud.finite_mask()
-        if np.count_nonzero(keep) >= 50:
-            points = np.where(keep[:, None], cloud.points, np.nan).astype(cloud.points.dtype)
-            label = np.where(keep, cloud.fields["label"], 0).astype(cloud.fields["label"].dtype)
-            segments.append(cloud.replace(points=points, fields={**cloud.fields, "label": label}))
+        if np.count_nonzero(keep) < 50:
+            continue
+        masks = [keep] + [_partial(keep, cloud.shape, sampling.partial_keep, rng) for _ in range(sampling.partial_views)]
+        for mask in masks:
+            if np.count_nonzero(mask) >= 50:
+                points = np.where(mask[:, None], cloud.points, np.nan).astype(cloud.points.dtype)
+                label = np.where(mask, cloud.fields["label"], 0).astype(cloud.fields["label"].dtype)
+                segments.append(cloud.replace(points=points, fields={**cloud.fields, "label": label}))
     return segments
+
+
+def _partial(keep: np.ndarray, shape: tuple[int, int] | None, share: tuple[float, float],
+             rng: np.random.Generator) -> np.ndarray:
+    """``keep`` (N,) with the object's lower part, or its left or right part, cut away (see
+    :class:`ViewSampling`)."""
+    assert shape is not None  # rendered frames are organized
+    rows, cols = np.divmod(np.flatnonzero(keep), shape[1])
+    side = int(rng.integers(3))
+    q = float(rng.uniform(*share))
+    row_of, col_of = np.divmod(np.arange(len(keep)), shape[1])
+    if side == 0:  # the lower part hidden behind something nearer
+        return keep & (row_of <= rows.min() + q * (rows.max() - rows.min()))
+    if side == 1:
+        return keep & (col_of <= cols.min() + q * (cols.max() - cols.min()))
+    return keep & (col_of >= cols.max() - q * (cols.max() - cols.min()))
 
 
 def write_training_views(
