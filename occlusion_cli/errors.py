@@ -30,8 +30,16 @@ class PCDError(InputError):
     """A PCD file is malformed (bad header, truncated data, corrupt compression, ...)."""
 
 
-class MCAPError(InputError):
+class RecordingError(InputError):
+    """A recording (MCAP file, ROS 1 bag, rosbag2 folder) or one of its messages cannot be read."""
+
+
+class MCAPError(RecordingError):
     """An MCAP recording or one of its messages cannot be decoded."""
+
+
+class BagError(RecordingError):
+    """A ROS 1 bag or a rosbag2 folder (or one of its messages) cannot be read."""
 
 
 class PosesError(InputError):

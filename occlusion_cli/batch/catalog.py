@@ -2,8 +2,9 @@
 
 Three things live here:
 
-- **Discovery**: turn the command line's inputs (MCAP files, folders of PCD frames, single PCD
-  files, glob patterns, list files of one path a line) into a list of :class:`Recording`.
+- **Discovery**: turn the command line's inputs (MCAP files, ROS 1 bags, rosbag2 folders or
+  ``.db3`` files, folders of PCD frames, single PCD files, glob patterns, list files of one
+  path a line) into a list of :class:`Recording`.
 - **Hashing**: a real content hash of each recording (BLAKE2b of the file's bytes; for a folder,
   of its sorted frame names with each frame's hash) and a hash of the configuration, so that a
   rerun knows what is already done and notices a changed input, configuration or model.
@@ -32,8 +33,13 @@ RECORDINGS_DIR = "recordings"
 
 # Kinds of recording.
 MCAP = "mcap"
+ROSBAG1 = "rosbag1"
+ROSBAG2 = "rosbag2"
 PCD_FOLDER = "pcd_folder"
 PCD_FILE = "pcd_file"
+#: Kinds read through the recording readers (occlusion_cli.io.recording).
+RECORDING_KINDS = (MCAP, ROSBAG1, ROSBAG2)
+ROSBAG2_METADATA = "metadata.yaml"
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -57,9 +63,11 @@ _GLOB_CHARS = set("*?[")
 
 @dataclasses.dataclass(frozen=True)
 class Recording:
-    """One recorded run: an MCAP file, a folder of PCD frames, or a single PCD file.
+    """One recorded run: an MCAP file, a ROS 1 bag, a rosbag2 folder or ``.db3``, a folder of
+    PCD frames, or a single PCD file.
 
-    ``path`` is absolute; ``kind`` is one of ``"mcap"``, ``"pcd_folder"``, ``"pcd_file"``.
+    ``path`` is absolute; ``kind`` is one of ``"mcap"``, ``"rosbag1"``, ``"rosbag2"``,
+    ``"pcd_folder"``, ``"pcd_file"``.
     """
 
     path: str
@@ -70,7 +78,7 @@ class Recording:
         """The recording's output folder name: its stem plus a short hash of its full path, so
         that two runs called ``run1`` in different folders do not collide."""
         stem = Path(self.path).name
-        if self.kind in (MCAP, PCD_FILE):
+        if self.kind in (MCAP, ROSBAG1, PCD_FILE) or (self.kind == ROSBAG2 and not os.path.isdir(self.path)):
             stem = Path(stem).stem
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in stem).strip(".") or "rec"
         digest = hashlib.blake2b(self.path.encode("utf-8"), digest_size=5).hexdigest()
@@ -79,10 +87,14 @@ class Recording:
 
 def _kind_of(path: Path) -> str | None:
     if path.is_dir():
-        return PCD_FOLDER
+        return ROSBAG2 if (path / ROSBAG2_METADATA).is_file() else PCD_FOLDER
     suffix = path.suffix.lower()
     if suffix == ".mcap":
         return MCAP
+    if suffix == ".bag":
+        return ROSBAG1
+    if suffix == ".db3":
+        return ROSBAG2
     if suffix == ".pcd":
         return PCD_FILE
     return None
@@ -114,7 +126,8 @@ def _read_list_file(path: Path) -> list[str]:
 def discover_recordings(inputs: Sequence[str | os.PathLike[str]]) -> list[Recording]:
     """Expand command-line inputs into recordings, in the order given, without duplicates.
 
-    Each input is an ``.mcap`` file, a folder of ``.pcd`` frames, a ``.pcd`` file, a glob
+    Each input is an ``.mcap`` file, a ROS 1 ``.bag``, a rosbag2 folder (with
+    ``metadata.yaml``) or ``.db3``, a folder of ``.pcd`` frames, a ``.pcd`` file, a glob
     pattern (``runs/*.mcap``, ``runs/**/``; expanded here when the shell did not), or a list file
     (any other file: one path per line, ``#`` comments, relative to the list file).
     Raises :class:`InputError` naming the input when it does not exist, a pattern matches
@@ -137,7 +150,7 @@ def discover_recordings(inputs: Sequence[str | os.PathLike[str]]) -> list[Record
         kind = _kind_of(path)
         if kind is None:
             if from_list is not None:
-                raise InputError(path, f"is neither an .mcap, a .pcd nor a folder (listed in {from_list})")
+                raise InputError(path, f"is neither a recording (.mcap, .bag, .db3), a .pcd nor a folder (listed in {from_list})")
             for entry in _read_list_file(path):
                 add(entry, path)
             return
@@ -171,15 +184,20 @@ def hash_recording(recording: Recording) -> tuple[str, int]:
     A folder's hash covers the sorted names of its ``.pcd`` frames and of its ``poses.csv``
     (which sets the frames' stamps and world poses), with each file's own hash, so renaming,
     adding, removing or editing any of them changes it. Other files in the folder do not count.
+    A rosbag2 folder's hash covers its ``metadata.yaml`` and storage files the same way.
     """
-    if recording.kind != PCD_FOLDER:
+    if not os.path.isdir(recording.path):
         return hash_file(recording.path), os.path.getsize(recording.path)
     digest = hashlib.blake2b(digest_size=32)
     size = 0
-    members = pcd_frames_in(recording.path)
-    poses = Path(recording.path) / POSES_NAME
-    if poses.is_file():
-        members.append(poses)
+    if recording.kind == ROSBAG2:
+        members = sorted(p for p in Path(recording.path).iterdir()
+                         if p.is_file() and (p.name == ROSBAG2_METADATA or p.suffix.lower() in (".db3", ".mcap", ".zstd")))
+    else:
+        members = pcd_frames_in(recording.path)
+        poses = Path(recording.path) / POSES_NAME
+        if poses.is_file():
+            members.append(poses)
     for frame in members:
         digest.update(f"{frame.name}\0{hash_file(frame)}\n".encode())
         size += frame.stat().st_size

@@ -83,7 +83,9 @@ class BatchConfig:
       :class:`~occlusion_cli.segment.SegmentParams`); empty means its defaults.
     - ``object_radius_m``: how close a segment must be to an object to join it (metres).
     - ``write_mcap``: also write an annotated MCAP per recording.
-    - ``topic``: the point-cloud topic to read from MCAP recordings (None: the reader's choice).
+    - ``topic``: the cloud topic to read from recordings (None: the reader's choice).
+    - ``rgbd``: how depth image topics become clouds (``color_topic``, ``pair_tolerance_ns``:
+      the fields of :class:`~occlusion_cli.io.rgbd.RgbdOptions`); empty means its defaults.
     - ``processor``: ``"module:function"`` of the per-recording processing.
     """
 
@@ -93,6 +95,7 @@ class BatchConfig:
     write_mcap: bool = False
     topic: str | None = None
     processor: str = DEFAULT_PROCESSOR
+    rgbd: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def options(self, model_hash: str | None) -> dict[str, Any]:
         """The JSON-able options every job gets (also what the configuration hash covers)."""
@@ -103,6 +106,8 @@ class BatchConfig:
             "object_radius_m": float(self.object_radius_m),
             "write_mcap": bool(self.write_mcap),
             "topic": self.topic,
+            # only when set, so that the hash of a batch without depth images is unchanged
+            **({"rgbd": dict(sorted(self.rgbd.items()))} if self.rgbd else {}),
         }
 
 

@@ -37,9 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from occlusion_cli.batch.catalog import (
-    MCAP,
     PCD_FILE,
     PCD_FOLDER,
+    RECORDING_KINDS,
     RECORDINGS_DIR,
     Recording,
 )
@@ -181,10 +181,15 @@ def iter_recording_frames(recording: Recording, options: Mapping[str, Any]) -> I
     """
     from occlusion_cli.io.frames import iter_frames
 
-    if recording.kind not in (MCAP, PCD_FILE, PCD_FOLDER):
+    if recording.kind not in (*RECORDING_KINDS, PCD_FILE, PCD_FOLDER):
         raise ValueError(f"unknown recording kind {recording.kind!r}")
     topic = options.get("topic")
-    yield from iter_frames(recording.path, **({"topic": topic} if topic else {}))
+    extra: dict[str, Any] = {"topic": topic} if topic else {}
+    if options.get("rgbd"):
+        from occlusion_cli.io.rgbd import RgbdOptions
+
+        extra["rgbd"] = RgbdOptions(**options["rgbd"])
+    yield from iter_frames(recording.path, **extra)
 
 
 class _TimedFrames:

@@ -17,7 +17,7 @@ from typing import IO, Any
 
 import click
 
-from occlusion_cli.cli.options import FiniteFloatRange, segment_options
+from occlusion_cli.cli.options import FiniteFloatRange, rgbd_options, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -157,7 +157,8 @@ def _sigterm_as_interrupt() -> Iterator[None]:
               help="Run on a Dask LocalCluster started for this batch (one thread per worker).")
 @click.option("--mcap", "write_mcap", is_flag=True,
               help="Also write recordings/<name>/annotated.mcap (segments and classes for Foxglove).")
-@click.option("--topic", default=None, help="Point-cloud topic to read from MCAP recordings (needed when a recording has several; default: its only one).")
+@click.option("--topic", default=None, help="Cloud topic to read from recordings: point clouds or depth images (needed when a recording has several; default: its only one).")
+@rgbd_options
 @click.option("--overwrite", is_flag=True,
               help="Redo recordings whose results came from another input content, configuration "
               "or model (without it such a batch refuses to start).")
@@ -175,13 +176,15 @@ def batch(
     local_cluster: bool,
     write_mcap: bool,
     topic: str | None,
+    rgbd: Any,
     overwrite: bool,
     segment_params: SegmentParams,
     object_radius: float | None,
     progress: bool,
 ) -> None:
-    """Process many recordings: INPUT is an .mcap file, a folder of .pcd frames, a .pcd file, a
-    glob pattern (quoted: 'runs/*.mcap') or a text file listing one of those per line.
+    """Process many recordings: INPUT is an .mcap file, a ROS 1 .bag, a rosbag2 folder or .db3, a
+    folder of .pcd frames, a .pcd file, a glob pattern (quoted: 'runs/*.mcap') or a text file
+    listing one of those per line.
 
     Every frame is segmented, each segment described and classified, and segments are fused
     across frames into objects. Per recording: frames, segments and objects as Parquet under
@@ -208,6 +211,7 @@ def batch(
         object_radius_m=DEFAULT_OBJECT_RADIUS_M if object_radius is None else object_radius,
         write_mcap=write_mcap,
         topic=topic,
+        rgbd={} if rgbd is None else {"color_topic": rgbd.color_topic, "pair_tolerance_ns": rgbd.pair_tolerance_ns},
     )
     if scheduler is not None:
         backend: Any = DaskBackend(scheduler=scheduler)

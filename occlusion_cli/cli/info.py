@@ -28,14 +28,16 @@ log = logging.getLogger(__name__)
 
 
 def file_kind(path: Path) -> str:
-    """The kind of input file at ``path``: "pcd" or "mcap" (as :func:`occlusion_cli.io.frames.input_kind`
-    decides it). Raises :class:`InputError` for missing files, folders and kinds occlude does not read.
+    """The kind of input at ``path``: "pcd", "mcap", "rosbag1" or "rosbag2" (as
+    :func:`occlusion_cli.io.frames.input_kind` decides it). Raises :class:`InputError` for
+    missing files, folders that are not rosbag2 recordings and kinds occlude does not read.
     """
     from occlusion_cli.io.frames import input_kind
 
-    if path.is_dir():
-        raise InputError(path, "is a directory, not a point-cloud file")
-    return input_kind(path)
+    kind = input_kind(path)
+    if kind == "folder":
+        raise InputError(path, "is a directory, not a point-cloud file or a rosbag2 recording (no metadata.yaml)")
+    return kind
 
 
 def cloud_statistics(points: np.ndarray) -> dict[str, Any]:
@@ -100,14 +102,26 @@ def describe_pcd(path: Path) -> dict[str, Any]:
 def describe_mcap(path: Path) -> dict[str, Any]:
     """The `info` record of one MCAP recording: profile, time span, per topic the type and
     message count, and for point-cloud topics the fields and sizes (raises MCAPError)."""
-    from occlusion_cli.io.mcap import summarize_mcap
+    from occlusion_cli.io.mcap import McapContainer, summarize_mcap
+    from occlusion_cli.io.recording import cloud_sources
 
-    return summarize_mcap(path)
+    record = summarize_mcap(path)
+    if record.get("indexed"):  # depth image topics are cloud sources too (their first messages say so)
+        with McapContainer(path) as container:
+            record["cloud_sources"] = cloud_sources(container)
+    return record
+
+
+def describe_bag(path: Path) -> dict[str, Any]:
+    """The `info` record of a ROS 1 bag or a rosbag2 recording (raises BagError)."""
+    from occlusion_cli.io.rosbag.summary import summarize_bag
+
+    return summarize_bag(path, file_kind(path))
 
 
 def render_mcap_table(record: dict[str, Any]) -> str:
     """A human-readable block for an MCAP record: key/value rows, then one row per topic."""
-    rows = [(key, _cell(value)) for key, value in record.items() if key != "topics"]
+    rows = [(key, _cell(value)) for key, value in record.items() if key not in ("topics", "cloud_sources")]
     text = format_table(["property", "value"], rows)
     topic_rows = [
         [
@@ -121,6 +135,12 @@ def render_mcap_table(record: dict[str, Any]) -> str:
     ]
     if topic_rows:
         text += "\n\n" + format_table(["topic", "type", "messages", "size", "fields"], topic_rows)
+    source_rows = [
+        [s["topic"], s["kind"], s.get("color") or "-", s.get("camera_info") or "-", s.get("problem") or "-"]
+        for s in record.get("cloud_sources", [])
+    ]
+    if source_rows:
+        text += "\n\n" + format_table(["cloud source", "kind", "colour", "camera info", "problem"], source_rows)
     return text
 
 
@@ -128,6 +148,8 @@ def render_mcap_table(record: dict[str, Any]) -> str:
 DESCRIBERS: dict[str, Callable[[Path], dict[str, Any]]] = {
     "pcd": describe_pcd,
     "mcap": describe_mcap,
+    "rosbag1": describe_bag,
+    "rosbag2": describe_bag,
 }
 
 
@@ -152,7 +174,7 @@ def _cell(value: Any) -> str:
 
 def render_table(record: dict[str, Any]) -> str:
     """A human-readable block for one record: key/value rows, then the fields table."""
-    if record.get("format") == "mcap":
+    if record.get("format") in ("mcap", "rosbag1", "rosbag2"):
         return render_mcap_table(record)
     rows = [(key, _cell(value)) for key, value in record.items() if key != "fields"]
     text = format_table(["property", "value"], rows)
@@ -173,13 +195,15 @@ def render_table(record: dict[str, Any]) -> str:
 )
 @click.pass_context
 def info(ctx: click.Context, files: tuple[Path, ...], as_table: bool) -> None:
-    """Describe point-cloud FILES (.pcd, .mcap).
+    """Describe point-cloud FILES (.pcd, .mcap, ROS 1 .bag, rosbag2 folders or .db3).
 
     A PCD file: format, encoding, fields (name, type, size, count), point count, organized
     shape, finite and NaN point counts, bounds of the finite points (m) and the depth range
     along the optical axis z (m: min, 5th percentile, median, 95th, max). An MCAP recording:
     profile, time span, per topic the type, encoding and message count, and for point-cloud
-    topics the fields and size of the first message.
+    topics the fields and size of the first message; a ROS bag the same. ``cloud_sources``
+    lists what can be read as clouds: point-cloud topics, and depth image topics with the
+    colour, CameraInfo and field images that pair with them.
 
     JSON (a list, one object per file) on stdout. An unreadable file gives one line on
     stderr; the others are still described, and the exit code is 1. A file read only in part

@@ -1,4 +1,7 @@
-"""`occlude ingest RUN.mcap --out DIR`: a recording's point clouds as PCD frames + poses.csv.
+"""`occlude ingest RECORDING --out DIR`: a recording's point clouds as PCD frames + poses.csv.
+
+RECORDING is an MCAP file, a ROS 1 bag, or a rosbag2 folder (or .db3); its cloud topic a
+point-cloud topic or a depth image topic (organized clouds from depth, colour and CameraInfo).
 
 Writes ``DIR/000000.pcd``, ``DIR/000001.pcd``, ... (binary_compressed by default, points in the
 cloud's own frame, organized clouds kept organized) and ``DIR/poses.csv`` in the format of
@@ -18,7 +21,7 @@ from typing import Any
 
 import click
 
-from occlusion_cli.cli.options import FiniteFloatRange
+from occlusion_cli.cli.options import FiniteFloatRange, rgbd_options
 
 log = logging.getLogger(__name__)
 
@@ -42,10 +45,10 @@ def parse_time(value: str | None, recording_start_ns: int | None, name: str) -> 
 
 
 @click.command("ingest")
-@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("recording", type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for the PCD frames and poses.csv (created if missing).")
-@click.option("--topic", default=None, help="Point-cloud topic to ingest (default: the only one).")
+@click.option("--topic", default=None, help="Cloud topic to ingest: point clouds or depth images (default: the only one).")
 @click.option("--type", "msg_type", default=None,
               help="Choose the cloud topic by message type instead, e.g. sensor_msgs/PointCloud2.")
 @click.option("--start", default=None, help="First log time: integer ns, or seconds from the start like 2.5s.")
@@ -60,20 +63,25 @@ def parse_time(value: str | None, recording_start_ns: int | None, name: str) -> 
               help="How far past the first/last tf sample a pose may still be used.")
 @click.option("--encoding", default="binary_compressed", show_default=True,
               type=click.Choice(["binary_compressed", "binary", "ascii"]), help="PCD encoding.")
+@rgbd_options
 @click.option("--overwrite", is_flag=True, help="Replace frames and poses.csv left in --out by an earlier run.")
 def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | None, start: str | None,
            end: str | None, every: int, skip_bad: bool, world_frame: str | None, base_frame: str,
-           tf_tolerance_ms: float, encoding: str, overwrite: bool) -> None:
-    """Convert the point clouds of RECORDING (.mcap) into PCD frames plus a poses table.
+           tf_tolerance_ms: float, encoding: str, rgbd: Any, overwrite: bool) -> None:
+    """Convert the point clouds of RECORDING (.mcap, ROS 1 .bag, rosbag2 folder or .db3) into
+    PCD frames plus a poses table.
 
     Every other command then works on DIR (or on the .mcap directly). Skipped messages are
     listed in the JSON summary and logged on stderr.
     """
     import numpy as np
 
+    from occlusion_cli.errors import InputError
     from occlusion_cli.io.atomic import make_output_dir
-    from occlusion_cli.io.mcap import MCAPReader, SeveralCloudTopicsError
+    from occlusion_cli.io.cloud_reader import SeveralCloudTopicsError
+    from occlusion_cli.io.frames import RECORDING_KINDS, input_kind
     from occlusion_cli.io.pcd import write_pcd
+    from occlusion_cli.io.recording import open_cloud_reader
     from occlusion_cli.io.transforms import PosesTable, planar_from_pose, write_poses
 
     if topic and msg_type:
@@ -81,9 +89,19 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     stale = [p for p in out_dir.glob("*") if FRAME_NAME.match(p.name) or p.name == "poses.csv"] if out_dir.exists() else []
     if stale and not overwrite:
         raise click.UsageError(f"{out_dir} already holds {len(stale)} frame/poses files; pass --overwrite to replace them")
-    reader = MCAPReader(recording, topics=[topic] if topic else None, types=[msg_type] if msg_type else None,
-                        every=every, skip_bad=skip_bad, world_frame=world_frame,
-                        tf_tolerance_ns=round(tf_tolerance_ms * 1e6))
+    kind = input_kind(recording)
+    if kind == "folder":
+        raise click.BadParameter(f"{recording} is a directory but not a rosbag2 recording (no metadata.yaml)",
+                                 param_hint="RECORDING")
+    if kind not in RECORDING_KINDS:
+        raise InputError(recording, f"a {kind.upper()} file is not a recording (expected MCAP, a ROS 1 bag, "
+                         "or a rosbag2 folder or .db3)")
+    try:
+        reader = open_cloud_reader(recording, kind, topic=topic, types=[msg_type] if msg_type else None, rgbd=rgbd,
+                                   every=every, skip_bad=skip_bad, world_frame=world_frame,
+                                   tf_tolerance_ns=round(tf_tolerance_ms * 1e6))
+    except SeveralCloudTopicsError as exc:
+        raise click.UsageError(f"{exc}: choose one with --topic") from None
     with reader:
         start_ns = parse_time(start, reader.start_time_ns, "--start")
         end_ns = parse_time(end, reader.start_time_ns, "--end")
@@ -154,6 +172,8 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
         "poses": len(rows),
         "frames_without_pose": written - len(rows),
         "skipped": [{"topic": s.topic, "index": s.index, "reason": s.reason} for s in reader.skipped],
+        **({"unpaired": [{"topic": s.topic, "index": s.index, "reason": s.reason} for s in unpaired]}
+           if (unpaired := getattr(reader, "unpaired", None)) else {}),
     })
 
 

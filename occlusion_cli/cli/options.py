@@ -165,6 +165,35 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def rgbd_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Add the options that say how a recording's depth images become clouds (``--color-topic``,
+    ``--pair-tolerance-ms``) and hand the command one ``rgbd`` argument: an
+    :class:`~occlusion_cli.io.rgbd.RgbdOptions`, or None when both keep their defaults."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        color, tolerance_ms = kwargs.pop("color_topic"), kwargs.pop("pair_tolerance_ms")
+        kwargs["rgbd"] = None
+        if color != "auto" or tolerance_ms != 20.0:
+            from occlusion_cli.io.rgbd import RgbdOptions
+
+            kwargs["rgbd"] = RgbdOptions(color_topic=None if color.lower() == "none" else color,
+                                         pair_tolerance_ns=round(tolerance_ms * 1e6))
+        return command(*args, **kwargs)
+
+    options = [
+        click.option("--color-topic", default="auto", show_default=True,
+                     help="Recordings of depth images: the colour image topic, 'auto' (the registered colour "
+                     "image of the camera's namespace) or 'none' (depth alone). See docs/input-formats.md."),
+        click.option("--pair-tolerance-ms", default=20.0, show_default=True, type=FiniteFloatRange(min=0),
+                     help="Recordings of depth images: how far apart (header stamps) depth, colour and "
+                     "CameraInfo may be to pair, milliseconds."),
+    ]
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
 def check_writable(path: Path, overwrite: bool) -> None:
     """Refuse (usage error, exit 2) to replace an existing ``path`` without ``--overwrite``."""
     if path.exists() and not overwrite:

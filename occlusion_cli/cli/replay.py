@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from occlusion_cli.cli.options import FINITE_FLOAT
+from occlusion_cli.cli.options import FINITE_FLOAT, rgbd_options
 
 
 def _frame_list(text: str | None) -> list[int] | None:
@@ -49,9 +49,9 @@ TABLE_COLUMNS = (
 @click.option("--points-frame", type=click.Choice(["camera", "robot", "world"]), default=None,
               help="Frame the points are given in (camera = optical frame: z forward, x right, y down) "
               "[camera; MCAP: moved into the robot frame through tf when the chain resolves].")
-@click.option("--topic", default=None, help="MCAP: the point-cloud topic [the only one].")
-@click.option("--base-frame", default="base_link", show_default=True, help="MCAP: the robot's tf frame.")
-@click.option("--world-frame", default=None, help="MCAP: the world tf frame [root of the base frame's tree].")
+@click.option("--topic", default=None, help="Recordings: the cloud topic, point clouds or depth images [the only one].")
+@click.option("--base-frame", default="base_link", show_default=True, help="Recordings: the robot's tf frame.")
+@click.option("--world-frame", default=None, help="Recordings: the world tf frame [root of the base frame's tree].")
 @click.option("--tf-tolerance", type=FINITE_FLOAT, default=0.0, show_default=True, callback=_non_negative,
               help="MCAP: how far (s) before the first / after the last pose sample a frame may use it.")
 @click.option("--objects", "method", type=click.Choice(["auto", "cluster", "label", "height", "all"]), default="auto",
@@ -82,6 +82,7 @@ TABLE_COLUMNS = (
 @click.option("--figures", "figures_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Write top-down figures (one per --frames frame, plus trajectories.png) here.")
 @click.option("--frames", "frames_text", default=None, help="Frame indices to draw, e.g. 0,10,20 [first, middle, last].")
+@rgbd_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topic: str | None, base_frame: str,
                       world_frame: str | None, tf_tolerance: float, method: str, background_label: int,
@@ -90,9 +91,9 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
                       k_w: float | None, d0: float | None, r0: float | None, v_max: float | None,
                       w_max: float | None, mode: str | None, direction: str | None, force_what_if: bool,
                       fov: bool, on_lost: str | None, band: float, table_path: Path | None,
-                      figures_dir: Path | None, frames_text: str | None, overwrite: bool) -> None:
-    """Replay RUN (a folder of PCD frames + poses.csv, or an .mcap recording) through the
-    aiming-point law.
+                      figures_dir: Path | None, frames_text: str | None, rgbd: object, overwrite: bool) -> None:
+    """Replay RUN (a folder of PCD frames + poses.csv, or a recording: .mcap, ROS 1 .bag,
+    rosbag2 folder or .db3) through the aiming-point law.
 
     For every frame the object points give C, r, A and (V, omega), compared with the logged
     commands (poses.csv columns v, omega; MCAP: the last Twist / TwistStamped published from the
@@ -137,11 +138,11 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
             if p.exists():
                 raise click.UsageError(f"{p} exists (use --overwrite to replace it)")
 
-    from occlusion_cli.io.frames import input_kind
+    from occlusion_cli.io.frames import RECORDING_KINDS, input_kind
 
-    is_mcap = run.is_file() and input_kind(run) == "mcap"
+    is_mcap = input_kind(run) in RECORDING_KINDS  # any recording, not only MCAP
     if not is_mcap and (topic is not None or world_frame is not None):
-        raise click.UsageError("--topic / --world-frame apply to MCAP recordings only")
+        raise click.UsageError("--topic / --world-frame apply to recordings (MCAP, ROS bags) only")
     mcap_run = None
     mount_source = "default"
     if is_mcap:
@@ -149,7 +150,8 @@ def replay_trajectory(run: Path, poses_name: str, points_frame: str | None, topi
         explicit = points_frame is not None or any(
             v is not None for v in (camera_yaw_deg, camera_height, camera_pitch_deg))
         mcap_run = open_run(run, topic=topic, base_frame=base_frame, world_frame=world_frame,
-                            tf_tolerance_ns=int(round(tf_tolerance * 1e9)), use_tf_for_points=not explicit)
+                            tf_tolerance_ns=int(round(tf_tolerance * 1e9)), use_tf_for_points=not explicit,
+                            rgbd=rgbd)
         settings = mcap_run_settings(run)
     else:
         settings = load_run_settings(run) if run.is_dir() else {}

@@ -11,8 +11,9 @@ Poses come from ``tf2_msgs/TFMessage`` (``/tf`` and ``/tf_static``), ``nav_msgs/
 (an odometry message is one more tf edge, header.frame_id -> child_frame_id) and
 ``foxglove.FrameTransform(s)``; commands from ``geometry_msgs/Twist`` and ``TwistStamped``.
 
-Every failure is an :class:`~occlusion_cli.errors.MCAPError` naming the file, the topic and
-the message index (0-based, per topic, in log-time order). With ``skip_bad=True`` a bad
+Every failure is an :class:`~occlusion_cli.errors.MCAPError` (a reader over another container
+sets :attr:`CloudReader.error_type`, e.g. ``BagError``) naming the file, the topic and the
+message index (0-based, per topic, in log-time order). With ``skip_bad=True`` a bad
 message, a corrupt chunk, an unsupported schema or a truncated tail is recorded in
 ``reader.skipped`` and reading goes on.
 """
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from occlusion_cli.cloud import PointCloud
-from occlusion_cli.errors import MCAPError
+from occlusion_cli.errors import MCAPError, RecordingError
 from occlusion_cli.io import decoders
 from occlusion_cli.io.messages import (
     CLOUD_TYPES,
@@ -43,6 +44,7 @@ from occlusion_cli.io.messages import (
     Channel,
     MessageSource,
     Problem,
+    RawMessage,
     Schema,
     SkippedMessage,
     normalize_type,
@@ -53,7 +55,7 @@ from occlusion_cli.io.transforms import TransformBuffer
 log = logging.getLogger(__name__)
 
 
-class SeveralCloudTopicsError(MCAPError):
+class SeveralCloudTopicsError(RecordingError):
     """The file has more than one point-cloud topic and none was chosen (``topics`` lists them)."""
 
     def __init__(self, path: str | os.PathLike[str], topics: list[str]) -> None:
@@ -191,6 +193,9 @@ class CloudReader:
     stamp (``stamp_ns``; the log time when the header has none) and ``frame_id``.
     """
 
+    #: The typed error this reader raises (a reader over another container sets its own).
+    error_type: type[RecordingError] = MCAPError
+
     def __init__(
         self,
         source: MessageSource,
@@ -229,7 +234,7 @@ class CloudReader:
             missing = [t for t in self.topics if t not in names]
             if missing:
                 source.close()
-                raise MCAPError(self.path, f"no topic {', '.join(missing)} (topics: {', '.join(sorted(names))})")
+                raise self.error_type(self.path, f"no topic {', '.join(missing)} (topics: {', '.join(sorted(names))})")
 
     # context manager
     def __enter__(self) -> CloudReader:
@@ -291,18 +296,18 @@ class CloudReader:
             if check is not None:  # a summary pointing at the wrong schema is damage, not absence
                 check(self._fatal)
             if self.types is not None:
-                raise MCAPError(self.path, f"has no topic of type {', '.join(self._types_asked)} "
+                raise self.error_type(self.path, f"has no topic of type {', '.join(self._types_asked)} "
                                 f"(types: {', '.join(self._types_present()) or 'none'})")
-            raise MCAPError(self.path, "has no point-cloud topic (see `occlude info`)")
+            raise self.error_type(self.path, "has no point-cloud topic (see `occlude info`)")
         self.topics = topics
         return topics[0]
 
     def _fatal(self, problem: Problem) -> None:
-        raise MCAPError(self.path, problem.describe())
+        raise self.error_type(self.path, problem.describe())
 
     def _bad(self, problem: Problem) -> None:
         if not self.skip_bad:
-            raise MCAPError(self.path, problem.describe())
+            raise self.error_type(self.path, problem.describe())
         log.warning("%s: skipped %s", self.path, problem.describe())
         self.skipped.append(problem.skipped())
 
@@ -314,11 +319,10 @@ class CloudReader:
             return
         self._poses_loaded = True
 
-        def wanted(ch: Channel, schema: Schema | None) -> bool:
-            return schema is not None and normalize_type(schema.name) in POSE_TYPES | TWIST_TYPES
-
         decoder_of: dict[int, Any] = {}
-        for raw in self.source.iter_messages(wanted, None, None, self._bad_pose):
+        for raw in self.source.iter_messages(self._first_pass_wanted, None, None, self._bad_pose):
+            if self._first_pass_other(raw):
+                continue
             ch, schema = raw.channel, raw.schema
             assert schema is not None
             if ch.id not in decoder_of:
@@ -336,6 +340,14 @@ class CloudReader:
                                  msg, raw.log_time_ns)
             except Exception as exc:  # a damaged pose message costs one pose, not the run
                 self._bad_pose(Problem(ch.topic, raw.index, f"undecodable {schema.name}: {str(exc)[:200]}"))
+
+    def _first_pass_wanted(self, channel: Channel, schema: Schema | None) -> bool:
+        """Channels the first pass reads: poses and commands (a subclass adds its own)."""
+        return schema is not None and normalize_type(schema.name) in POSE_TYPES | TWIST_TYPES
+
+    def _first_pass_other(self, raw: RawMessage) -> bool:
+        """Take a first-pass message that is not a pose or command (True when taken)."""
+        return False
 
     def _bad_pose(self, problem: Problem) -> None:
         # Pose problems never stop cloud reading: clouds then simply lack world_pose. Debug
@@ -390,7 +402,11 @@ class CloudReader:
         if self.topics is not None and not self.has_summary:
             missing = [t for t in self.topics if t not in seen_topics]
             if missing:
-                raise MCAPError(self.path, f"no messages on topic {', '.join(missing)}")
+                raise self.error_type(self.path, f"no messages on topic {', '.join(missing)}")
+        self._warn_unusable_poses()
+
+    def _warn_unusable_poses(self) -> None:
+        """One warning after a stream for the pose messages it could not use."""
         # The same damage met by both passes (skip_bad) was already logged as skipped.
         logged = {s.reason.rsplit(": ", 1)[-1] for s in self.skipped}
         unlogged = [p for p in self.pose_problems if p.reason.rsplit(": ", 1)[-1] not in logged]

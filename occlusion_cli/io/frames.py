@@ -8,7 +8,12 @@
   ``poses.csv`` beside them (format: :mod:`occlusion_cli.io.transforms`);
 - a ``.mcap`` recording, as a path or a seekable binary stream
   (:class:`~occlusion_cli.io.mcap.MCAPReader`: one point-cloud topic, world poses from tf /
-  odometry).
+  odometry);
+- a ROS 1 ``.bag``, a rosbag2 folder (``metadata.yaml`` with ``.db3`` or ``.mcap`` storage) or
+  a lone ``.db3`` (:mod:`occlusion_cli.io.rosbag`), read the same way.
+
+The cloud topic of a recording may also be a depth image topic: its clouds are then made from
+the depth, colour and CameraInfo images (:mod:`occlusion_cli.io.rgbd`; ``rgbd`` options).
 
 What a ``poses.csv`` row gives its frame: ``stamp_ns``; ``world_pose`` (the full transform
 world <- cloud frame when the row has the ``tx ty tz qx qy qz qw`` columns that ``occlude
@@ -38,12 +43,17 @@ from occlusion_cli.io.messages import SkippedMessage
 from occlusion_cli.io.transforms import FULL_POSE_COLUMNS, PosesTable, read_poses
 
 if TYPE_CHECKING:
-    from occlusion_cli.io.mcap import MCAPReader
+    from occlusion_cli.io.cloud_reader import CloudReader
+    from occlusion_cli.io.rgbd import RgbdOptions
 
 log = logging.getLogger(__name__)
 
 POSES_FILE = "poses.csv"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+BAG_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+#: Kinds that are recordings (read through occlusion_cli.io.recording).
+RECORDING_KINDS = ("mcap", "rosbag1", "rosbag2")
 __all__ = ["FULL_POSE_COLUMNS", "FrameSource", "SourceFrame", "apply_pose_row", "input_kind", "iter_frames", "natural_key", "open_frames"]
 
 
@@ -53,15 +63,20 @@ def natural_key(name: str) -> list[Any]:
 
 
 def _kind_of_head(head: bytes, suffix: str) -> str | None:
-    if head == MCAP_MAGIC or suffix == ".mcap":
+    if head[:8] == MCAP_MAGIC or suffix == ".mcap":
         return "mcap"
+    if head.startswith(BAG_MAGIC) or suffix == ".bag":
+        return "rosbag1"
+    if head.startswith(SQLITE_MAGIC) or suffix == ".db3":
+        return "rosbag2"
     if suffix == ".pcd" or head.startswith((b"#", b"VERSION", b"FIELDS")):
         return "pcd"
     return None
 
 
 def input_kind(path: str | os.PathLike[str] | IO[bytes]) -> str:
-    """"pcd", "folder" or "mcap"; :class:`InputError` for anything else.
+    """"pcd", "folder", "mcap", "rosbag1" (a ROS 1 bag) or "rosbag2" (a folder with
+    ``metadata.yaml``, or a ``.db3``); :class:`InputError` for anything else.
 
     Decided by the first bytes where they are distinctive (MCAP's magic, a PCD header), else
     by the suffix. A binary stream is read (and rewound) for its first bytes.
@@ -70,7 +85,7 @@ def input_kind(path: str | os.PathLike[str] | IO[bytes]) -> str:
         name = str(getattr(path, "name", "") or "<stream>")
         try:
             where = path.tell()
-            head = path.read(8)
+            head = path.read(16)
             path.seek(where)
         except (OSError, io.UnsupportedOperation) as exc:
             raise InputError(name, f"cannot read the stream: {exc}") from None
@@ -80,17 +95,18 @@ def input_kind(path: str | os.PathLike[str] | IO[bytes]) -> str:
         return kind
     p = Path(path)
     if p.is_dir():
-        return "folder"
+        return "rosbag2" if (p / "metadata.yaml").is_file() else "folder"
     try:
         with open(p, "rb") as fh:
-            head = fh.read(8)
+            head = fh.read(16)
     except FileNotFoundError:
         raise InputError(p, "no such file or folder") from None
     except OSError as exc:
         raise InputError(p, f"cannot open: {exc.strerror or exc}") from None
     kind = _kind_of_head(head, p.suffix.lower())
     if kind is None:
-        raise InputError(p, "not an input occlude reads (expected a .pcd file, a folder of .pcd, or a .mcap)")
+        raise InputError(p, "not an input occlude reads (expected a .pcd file, a folder of .pcd, a .mcap, "
+                         "a ROS 1 .bag, or a rosbag2 folder or .db3)")
     return kind
 
 
@@ -120,10 +136,13 @@ class SourceFrame:
 class FrameSource:
     """Iterable of :class:`PointCloud` from any supported input (see module doc).
 
-    Attributes: ``kind`` ("pcd", "folder", "mcap"), ``path``, ``skipped`` (what ``skip_bad``
-    passed over), ``poses`` (the :class:`~occlusion_cli.io.transforms.PosesTable` of the
-    frames' folder, or None), ``reader`` (the :class:`MCAPReader` for MCAP input), ``topic``
-    (the MCAP cloud topic). :meth:`frames` yields :class:`SourceFrame` (cloud and origin).
+    Attributes: ``kind`` ("pcd", "folder", "mcap", "rosbag1", "rosbag2"), ``path``,
+    ``skipped`` (what ``skip_bad`` passed over), ``poses`` (the
+    :class:`~occlusion_cli.io.transforms.PosesTable` of the frames' folder, or None),
+    ``reader`` (the :class:`~occlusion_cli.io.cloud_reader.CloudReader` of a recording),
+    ``topic`` (the recording's cloud topic). :meth:`frames` yields :class:`SourceFrame`.
+    ``rgbd`` (:class:`~occlusion_cli.io.rgbd.RgbdOptions`) says how a depth image topic
+    becomes clouds.
     """
 
     def __init__(
@@ -137,6 +156,7 @@ class FrameSource:
         skip_bad: bool = False,
         world_frame: str | None = None,
         tf_tolerance_ns: int = 0,
+        rgbd: RgbdOptions | None = None,
     ) -> None:
         if every < 1:
             raise ValueError(f"every must be >= 1, got {every}")
@@ -150,15 +170,17 @@ class FrameSource:
         self.start_ns, self.end_ns, self.every, self.skip_bad = start_ns, end_ns, every, skip_bad
         self.skipped: list[SkippedMessage] = []
         self.poses: PosesTable | None = None
-        self.reader: MCAPReader | None = None
+        self.reader: CloudReader | None = None
         self.topic: str | None = topic
         self.files: list[Path] = []
-        if self.kind == "mcap":
-            from occlusion_cli.io.mcap import MCAPReader
+        if self.kind in RECORDING_KINDS:
+            from occlusion_cli.io.recording import open_cloud_reader
 
-            self.reader = MCAPReader(
+            self.reader = open_cloud_reader(
                 path if self.stream is not None else self.path,
-                topics=None if topic is None else [topic],
+                self.kind,
+                topic=topic,
+                rgbd=rgbd,
                 start_ns=start_ns,
                 end_ns=end_ns,
                 every=every,
@@ -199,7 +221,7 @@ class FrameSource:
 
     def frames(self) -> Iterator[SourceFrame]:
         """The frames with their origin (see :class:`SourceFrame`)."""
-        if self.kind == "mcap":
+        if self.kind in RECORDING_KINDS:
             assert self.reader is not None
             for msg in self.reader.messages():
                 yield SourceFrame(msg.cloud, f"{msg.topic}#{msg.index}", msg.index, topic=msg.topic)
@@ -247,7 +269,7 @@ def apply_pose_row(cloud: PointCloud, table: PosesTable, row: int) -> None:
 
 
 def open_frames(path: str | os.PathLike[str] | IO[bytes], **options: Any) -> FrameSource:
-    """Open a .pcd file, a folder of .pcd frames or a .mcap (options as :class:`FrameSource`)."""
+    """Open a .pcd file, a folder of .pcd frames or a recording (options as :class:`FrameSource`)."""
     return FrameSource(path, **options)
 
 

@@ -1,8 +1,9 @@
 """Recordings of robot runs: reading them as :class:`RunFrame` for the replay, and writing one.
 
 A **run** is a folder of PCD frames plus a poses table (:mod:`occlusion_cli.io.transforms`) and an
-optional ``run.json`` of settings, or an MCAP recording (:class:`MCAPRun`: clouds of one topic,
-robot poses from tf, logged Twist commands, settings in a metadata record). :func:`open_run`
+optional ``run.json`` of settings, or a recording — MCAP, ROS 1 bag, rosbag2 — (:class:`MCAPRun`:
+clouds of one topic, point clouds or depth images, robot poses from tf, logged Twist commands,
+settings in a metadata record or a JSON file beside it). :func:`open_run`
 opens either; other formats plug in by returning any iterable of :class:`RunFrame`.
 :func:`write_simulation_run` writes a :func:`~occlusion_cli.motion.simulate.simulate` result as
 a folder run. What is computed on the frames is :mod:`occlusion_cli.motion.replay`.
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from occlusion_cli.cloud import PointCloud
-from occlusion_cli.errors import MotionError, OccludeError, PosesError
+from occlusion_cli.errors import MotionError, OccludeError, PosesError, RecordingError
 from occlusion_cli.io.transforms import PosesTable, planar_from_pose, read_poses
 from occlusion_cli.motion.frames import CameraMount, camera_pose_in_robot, transform_points
 from occlusion_cli.motion.law import AimingParams
@@ -65,22 +66,23 @@ def open_run(
     world_frame: str | None = None,
     tf_tolerance_ns: int = 0,
     use_tf_for_points: bool = True,
+    rgbd: object = None,
 ) -> list[RunFrame] | MCAPRun:
     """The frames of a recording, in time order.
 
     ``path``: a folder holding ``poses_name`` and the PCD frames it names (``frame`` column,
     relative to the folder). Without a ``frame`` column the table's rows are paired in order
     with the sorted ``*.pcd`` files of the folder (or of its ``frames/`` subfolder); the counts
-    must match. Or an ``.mcap`` recording: an :class:`MCAPRun` (the other keywords are its
-    options; they do not apply to folders).
+    must match. Or a recording (``.mcap``, ROS 1 ``.bag``, rosbag2 folder or ``.db3``): an
+    :class:`MCAPRun` (the other keywords are its options; they do not apply to folders).
     """
-    from occlusion_cli.io.frames import input_kind
+    from occlusion_cli.io.frames import RECORDING_KINDS, input_kind
     from occlusion_cli.io.pcd import read_pcd
 
     folder = Path(path)
-    if folder.is_file() and input_kind(folder) == "mcap":
+    if folder.exists() and input_kind(folder) in RECORDING_KINDS:
         return MCAPRun(folder, topic=topic, base_frame=base_frame, world_frame=world_frame,
-                       tf_tolerance_ns=tf_tolerance_ns, use_tf_for_points=use_tf_for_points)
+                       tf_tolerance_ns=tf_tolerance_ns, use_tf_for_points=use_tf_for_points, rgbd=rgbd)
     if not folder.is_dir():
         raise MotionError(f"{folder}: not a run folder (expected PCD frames + {poses_name})")
     table = read_poses(folder / poses_name, require_frame=False)
@@ -223,18 +225,21 @@ def _mcap_metadata(path: Path, name: str = "occlude") -> dict[str, str]:
 
 
 def mcap_run_settings(path: str | os.PathLike[str]) -> dict[str, object]:
-    """Law parameters, mount and on_lost rule of an MCAP run (``params``, ``mount``,
+    """Law parameters, mount and on_lost rule of a recorded run (``params``, ``mount``,
     ``on_lost``, each present only when recorded).
 
-    Looked for, in order: the metadata record ``occlude`` (keys ``law``, ``mount``, JSON
+    Looked for, in order: the MCAP metadata record ``occlude`` (keys ``law``, ``mount``, JSON
     objects; ``on_lost``, a string); else a JSON file with the recording's stem beside it
-    (``run.mcap`` -> ``run.json``, which ``occlude simulate --mcap`` writes with the same run).
-    The mount of the tf tree is :attr:`MCAPRun.mount`, not this.
+    (``run.mcap`` or ``run.bag`` or the rosbag2 folder ``run/`` -> ``run.json``, which
+    ``occlude simulate`` writes with the same run). The mount of the tf tree is
+    :attr:`MCAPRun.mount`, not this.
     """
     import json
 
+    from occlusion_cli.io.frames import input_kind
+
     path = Path(path)
-    meta = _mcap_metadata(path)
+    meta = _mcap_metadata(path) if path.is_file() and input_kind(path) == "mcap" else {}
     parsed: dict[str, object] = {}
     for key in ("law", "mount"):
         if key in meta:
@@ -254,9 +259,11 @@ def _constant(cloud: PointCloud) -> Callable[[], PointCloud]:
 
 
 class MCAPRun:
-    """The frames of an MCAP recording, as :class:`RunFrame`, streamed (one cloud in memory).
+    """The frames of a recording (MCAP, ROS 1 bag, rosbag2), as :class:`RunFrame`, streamed
+    (one cloud in memory).
 
-    - **Clouds**: the one point-cloud topic of the file, or ``topic``.
+    - **Clouds**: the one point-cloud topic of the file (else its one depth image topic), or
+      ``topic``; ``rgbd`` (:class:`~occlusion_cli.io.rgbd.RgbdOptions`) for depth images.
     - **Robot pose** of a frame: T_world<-base_frame from the tf tree (``/tf``, ``/tf_static``
       and odometry) at the cloud's stamp, interpolated between samples, reduced to (x, y, yaw);
       ``world_frame`` defaults to the root of ``base_frame``'s tree. A frame whose pose does
@@ -278,7 +285,7 @@ class MCAPRun:
     :attr:`mount` is the camera mount read from the tf tree (base_frame <- cloud frame at the
     first cloud), or None (no such chain, or a rolled camera); :attr:`cloud_frame` the first
     cloud's frame_id. Errors (no point-cloud topic, several without ``topic``, no poses)
-    are :class:`~occlusion_cli.errors.MCAPError` naming the file.
+    are :class:`~occlusion_cli.errors.MCAPError` (``BagError`` for bags) naming the file.
     """
 
     def __init__(
@@ -290,11 +297,15 @@ class MCAPRun:
         world_frame: str | None = None,
         tf_tolerance_ns: int = 0,
         use_tf_for_points: bool = True,
+        rgbd: object = None,
     ) -> None:
-        from occlusion_cli.errors import MCAPError
-        from occlusion_cli.io.frames import open_frames
+        from occlusion_cli.io.frames import input_kind, open_frames
+        from occlusion_cli.io.recording import error_type_of
 
         self.path = Path(path)
+        self.kind = input_kind(self.path)
+        self.rgbd = rgbd
+        self._error = error_type_of(self.kind)
         self.base_frame = base_frame.lstrip("/")
         self.tf_tolerance_ns = int(tf_tolerance_ns)
         self.use_tf_for_points = use_tf_for_points
@@ -302,7 +313,7 @@ class MCAPRun:
         self.mount: CameraMount | None = None
         self.cloud_frame = ""
         try:
-            with open_frames(self.path, topic=topic) as source:
+            with open_frames(self.path, topic=topic, rgbd=rgbd) as source:
                 self.topic = source.topic
                 reader = source.reader
                 assert reader is not None
@@ -310,29 +321,31 @@ class MCAPRun:
                 self._tf = reader.transforms
                 self._commands = reader.commands
                 pose_problems = list(reader.pose_problems)
-        except MCAPError:
-            raise
+        except RecordingError as exc:
+            if isinstance(exc, self._error):
+                raise
+            raise self._error(self.path, getattr(exc, "problem", str(exc))) from None  # several topics
         except OccludeError as exc:  # io.frames says InputError for topic problems
-            raise MCAPError(self.path, getattr(exc, "problem", str(exc))) from None
+            raise self._error(self.path, getattr(exc, "problem", str(exc))) from None
         frames = self._tf.frames()
         if self.base_frame not in frames:
             if pose_problems:  # the file is damaged: say so rather than blame --base-frame
-                raise MCAPError(self.path, f"no robot poses: the pose data is damaged "
+                raise self._error(self.path, f"no robot poses: the pose data is damaged "
                                            f"({pose_problems[0].reason}); frames read: {', '.join(sorted(frames)) or 'none'}")
             known = ", ".join(sorted(frames)) or "none"
-            raise MCAPError(self.path, f"no robot poses: the tf tree has no frame {self.base_frame!r} "
+            raise self._error(self.path, f"no robot poses: the tf tree has no frame {self.base_frame!r} "
                                        f"(frames: {known}); choose one with --base-frame")
         self.world_frame = (world_frame or self._tf.root(self.base_frame)).lstrip("/")
         if self.world_frame == self.base_frame:
-            raise MCAPError(self.path, f"no robot poses: {self.base_frame!r} has no parent in the tf tree")
+            raise self._error(self.path, f"no robot poses: {self.base_frame!r} has no parent in the tf tree")
         if self.world_frame not in frames:
-            raise MCAPError(self.path, f"no frame {self.world_frame!r} in the tf tree (frames: {', '.join(sorted(frames))})")
+            raise self._error(self.path, f"no frame {self.world_frame!r} in the tf tree (frames: {', '.join(sorted(frames))})")
         # The first cloud says the topic (files without a summary) and the camera frame.
         clouds = self._clouds()
         first = next(clouds, None)
         clouds.close()  # closes the reader
         if first is None:
-            raise MCAPError(self.path, f"no point clouds on {self.topic or 'any topic'}")
+            raise self._error(self.path, f"no point clouds on {self.topic or 'any topic'}")
         self.cloud_frame = first[1].frame_id.lstrip("/")
         t = self._tf.lookup(self.base_frame, self.cloud_frame, int(first[1].stamp_ns), self.tf_tolerance_ns) \
             if self.cloud_frame else None
@@ -356,20 +369,17 @@ class MCAPRun:
         return self._commands.v[hi - 1], self._commands.omega[hi - 1]
 
     def _clouds(self) -> Generator[tuple[str, PointCloud], None, None]:
-        from occlusion_cli.errors import MCAPError
-        from occlusion_cli.io.mcap import MCAPReader
+        from occlusion_cli.io.recording import open_cloud_reader
 
-        with MCAPReader(self.path, topics=None if self.topic is None else [self.topic], read_poses=False) as reader:
+        with open_cloud_reader(self.path, self.kind, topic=self.topic, read_poses=False, rgbd=self.rgbd) as reader:
             for msg in reader.messages():
                 if self.topic is None:  # a file without a summary: the topic shows while reading
                     self.topic = msg.topic
                 elif msg.topic != self.topic:
-                    raise MCAPError(self.path, f"has point clouds on {self.topic} and {msg.topic}; choose one with --topic")
+                    raise self._error(self.path, f"has point clouds on {self.topic} and {msg.topic}; choose one with --topic")
                 yield f"{msg.topic}#{msg.index}", msg.cloud
 
     def __iter__(self) -> Iterator[RunFrame]:
-        from occlusion_cli.errors import MCAPError
-
         self.skipped_no_pose = 0
         pending: tuple[str, PointCloud] | None = None
         previous_stamp: int | None = None
@@ -412,7 +422,7 @@ class MCAPRun:
         if index == 0:
             what = "no point clouds" if self.skipped_no_pose == 0 else (
                 f"no cloud has a robot pose ({self.world_frame} <- {self.base_frame}) at its stamp")
-            raise MCAPError(self.path, f"{what} on {self.topic or 'any topic'}")
+            raise self._error(self.path, f"{what} on {self.topic or 'any topic'}")
 
 
 def recorded_rate_hz(stamps_ns: np.ndarray, default_hz: float = 30.0) -> float:

@@ -11,6 +11,7 @@ returns a decoding function, or None when the encoding or type is not theirs.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -47,9 +48,16 @@ class MessageDecoderFactory:
     def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[bytes], Any] | None:
         if message_encoding != ENCODING or schema is None:
             return None
-        from mcap_ros1.decoder import DecoderFactory
+        return _decoder(schema.name, schema.encoding, schema.data)
 
-        from occlusion_cli.io.decoders.support import mcap_schema, silenced
 
-        with silenced():
-            return DecoderFactory().decoder_for(message_encoding, mcap_schema(schema))
+@functools.lru_cache(maxsize=128)
+def _decoder(name: str, encoding: str, definition: bytes) -> Callable[[bytes], Any] | None:
+    # Cached by definition: genpy generates and execs a module per type (about 70 ms), and a
+    # bag or a replay opens the same types many times.
+    from mcap_ros1.decoder import DecoderFactory
+
+    from occlusion_cli.io.decoders.support import mcap_schema, silenced
+
+    with silenced():
+        return DecoderFactory().decoder_for(ENCODING, mcap_schema(Schema(0, name, encoding, definition)))

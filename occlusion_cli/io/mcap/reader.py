@@ -24,14 +24,14 @@ log = logging.getLogger(__name__)
 class MCAPReader(CloudReader):
     """Stream point clouds (with poses) from an MCAP file or seekable binary stream.
 
-    ``source``: a path or an ``IO[bytes]``; the other options are :class:`CloudReader`'s
+    ``source``: a path, an ``IO[bytes]`` or an open :class:`McapContainer`; the other options are :class:`CloudReader`'s
     (topics, types, start_ns, end_ns, every, skip_bad, world_frame, tf_tolerance_ns,
     read_poses). A damaged summary is not fatal: the data section is read in order, with one
     warning (``summary_problem`` says why).
     """
 
-    def __init__(self, source: str | os.PathLike[str] | IO[bytes], **options: Any) -> None:
-        container = McapContainer(source)
+    def __init__(self, source: str | os.PathLike[str] | IO[bytes] | McapContainer, **options: Any) -> None:
+        container = source if isinstance(source, McapContainer) else McapContainer(source)
         self.container = container
         if container.summary_problem:
             log.warning("%s: %s; reading the data section in order", container.name, container.summary_problem)
