@@ -13,7 +13,8 @@ log = logging.getLogger(__name__)
 # Files a previous `simulate` wrote, removed by --overwrite before writing again (so that a
 # shorter run leaves no stale frames behind). Nothing else in the folder is touched.
 _OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv",
-                 "instances.csv", "run.json", "dataset.json", "run.mcap")
+                 "instances.csv", "run.json", "dataset.json", "run.mcap", "run.bag", "run_images.mcap")
+_OWN_FOLDERS = ("run",)  # a rosbag2 recording (--record rosbag2), removed only when it is one
 
 
 @click.command("simulate")
@@ -29,9 +30,15 @@ _OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv
 @click.option("--height", default=None, type=click.IntRange(min=12), help="Image height in pixels (overrides [sensor]).")
 @click.option("--mcap/--no-mcap", "write_mcap", default=False, show_default=True,
               help="Also write a run as OUT/run.mcap (ROS 2 PointCloud2 with label, Odometry, Twist, tf).")
+@click.option("--record", "recordings", multiple=True, type=click.Choice(["bag", "rosbag2", "mcap-images"]),
+              help="Also write a run as depth + colour images with CameraInfo, as an RGB-D driver records them: "
+              "bag = OUT/run.bag (ROS 1), rosbag2 = OUT/run/ (.db3), mcap-images = OUT/run_images.mcap. Repeatable.")
+@click.option("--depth-encoding", type=click.Choice(["16UC1", "32FC1"]), default="16UC1", show_default=True,
+              help="Depth images of --record: 16UC1 millimetres (as drivers publish) or 32FC1 metres.")
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in --out.")
 def simulate(recipe_path: str, seed: int, out_dir: str, steps: int | None, width: int | None,
-             height: int | None, write_mcap: bool, overwrite: bool) -> None:
+             height: int | None, write_mcap: bool, recordings: tuple[str, ...], depth_encoding: str,
+             overwrite: bool) -> None:
     """Simulate a dataset: a circling robot run (PCD frames + poses.csv + ground truth) or
     isolated training views (OUT/<class>/<instance>/*.pcd). Prints a JSON summary."""
     from occlusion_cli.cli.output import echo_json
@@ -39,14 +46,21 @@ def simulate(recipe_path: str, seed: int, out_dir: str, steps: int | None, width
 
     out = Path(out_dir)
     existing = [p for pattern in _OWN_PATTERNS for p in out.glob(pattern)] if out.is_dir() else []
+    existing += [out / name for name in _OWN_FOLDERS if (out / name / "metadata.yaml").is_file()]
     if existing and not overwrite:
         raise click.UsageError(f"{out} already holds a dataset; pass --overwrite to replace it")
     recipe = load_recipe(recipe_path)
     for p in existing:
-        p.unlink()
+        if p.is_dir():
+            import shutil
+
+            shutil.rmtree(p)
+        else:
+            p.unlink()
     overrides = {k: v for k, v in (("width", width), ("height", height)) if v is not None}
     start = time.perf_counter()
-    summary = make_dataset(recipe, seed, out, steps=steps, sensor_overrides=overrides, mcap=write_mcap)
+    summary = make_dataset(recipe, seed, out, steps=steps, sensor_overrides=overrides, mcap=write_mcap,
+                           recordings=recordings, depth_encoding=depth_encoding)
     log.info("simulated %s (seed %d) into %s in %.1f s", recipe.name, seed, out, time.perf_counter() - start)
     for key in ("sensor", "mount", "law", "sampling"):
         summary.pop(key, None)  # in run.json / dataset.json; keep stdout short

@@ -218,16 +218,20 @@ def _run_value(run_t: dict[str, Any], key: str, default: Any, kind: type) -> Any
 def make_dataset(
     recipe: Recipe, seed: int, out_dir: str | os.PathLike[str], *, steps: int | None = None,
     sensor_overrides: dict[str, Any] | None = None, mcap: bool = False,
+    recordings: tuple[str, ...] = (), depth_encoding: str = "16UC1",
 ) -> dict[str, Any]:
     """Simulate ``recipe`` with ``seed`` into ``out_dir``; returns the dataset summary.
 
-    ``mcap``: a run is also written as ``OUT/run.mcap`` (ROS 2 recording, see ``record.py``).
+    ``mcap``: a run is also written as ``OUT/run.mcap`` (ROS 2 recording, see ``record.py``);
+    ``recordings``: also as depth + colour images in the recordings named there
+    (:data:`occlusion_cli.sim.record.SIMULATE_RECORDINGS`: ``bag``, ``rosbag2``, ``mcap-images``).
     A setting that cannot be used is a :class:`ConfigError` naming the recipe file.
     """
     from occlusion_cli.errors import MotionError
 
     try:
-        return _make_dataset(recipe, seed, out_dir, steps=steps, sensor_overrides=sensor_overrides, mcap=mcap)
+        return _make_dataset(recipe, seed, out_dir, steps=steps, sensor_overrides=sensor_overrides, mcap=mcap,
+                             recordings=recordings, depth_encoding=depth_encoding)
     except (ConfigError, MotionError) as exc:  # one place says which recipe the setting is in
         where = str(recipe.path) if recipe.path else f"recipe {recipe.name!r}"
         raise ConfigError(f"{where}: {exc}") from None
@@ -236,6 +240,7 @@ def make_dataset(
 def _make_dataset(
     recipe: Recipe, seed: int, out_dir: str | os.PathLike[str], *, steps: int | None,
     sensor_overrides: dict[str, Any] | None, mcap: bool,
+    recordings: tuple[str, ...] = (), depth_encoding: str = "16UC1",
 ) -> dict[str, Any]:
     from occlusion_cli.motion.frames import CameraMount
     from occlusion_cli.motion.law import AimingParams
@@ -315,4 +320,11 @@ def _make_dataset(
 
         write_run_mcap(result, Path(out_dir) / "run.mcap")
         summary["mcap"] = str(Path(out_dir) / "run.mcap")
+    if recordings:
+        from occlusion_cli.sim.record import SIMULATE_RECORDINGS, write_run_recording
+
+        for name in recordings:
+            kind, file_name = SIMULATE_RECORDINGS[name]
+            write_run_recording(result, Path(out_dir) / file_name, kind, depth_encoding=depth_encoding)
+            summary.setdefault("recordings", {})[name] = str(Path(out_dir) / file_name)
     return summary

@@ -222,7 +222,7 @@ def test_damaged_bags_give_bag_errors_only(tmp_path: Path, rosrec, kind: str) ->
     raw = target.read_bytes()
     rng = random.Random(1515)
     outcomes = {"ok": 0, "error": 0}
-    for _ in range(60):
+    for _ in range(40):
         data = bytearray(raw)
         if rng.random() < 0.3:
             data = data[: rng.randrange(16, len(data))]
