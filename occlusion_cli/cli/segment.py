@@ -132,8 +132,8 @@ def segment(
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
                     raise InputError(where, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
-        for warning in seg.warnings:
-            log.warning("%s: %s", frame.name, warning)
+        for warning in seg.warnings:  # a file by its path; a recorded message by recording and topic#index
+            log.warning("%s: %s", frame.file or f"{source} {frame.name}", warning)
         if "cluster" in cloud.fields:
             log.warning("%s: replacing its existing 'cluster' field", where)
         entry: dict[str, Any] = {"path": str(source), "frame": frame.name, "output": str(target),
