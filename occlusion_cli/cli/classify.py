@@ -33,6 +33,7 @@ from occlusion_cli.cli.frame_inputs import (
     FrameOutputs,
     check_frame_inputs,
     file_sha256,
+    frame_label,
     frame_source_options,
     input_field_order,
     iter_input_frames,
@@ -111,10 +112,10 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
                 raise InputError(frame.file or source, str(exc)) from None
             record = frame_record(found)
             for warning in found.segmentation.warnings:
-                log.warning("%s: %s", frame.name, warning)
+                log.warning("%s: %s", frame_label(source, frame), warning)
             labels = found.segmentation.labels.astype(np.int32)
             if record["unclassified_clusters"]:
-                log.warning("%s: clusters %s have too few valid points to describe", frame.name,
+                log.warning("%s: clusters %s have too few valid points to describe", frame_label(source, frame),
                             record["unclassified_clusters"])
             entry = {"file": str(source), "frame": frame.name, "source": source_record(frame),
                      **({"out": str(target)} if target is not None else {}), **record}

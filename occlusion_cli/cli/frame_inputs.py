@@ -84,6 +84,11 @@ def iter_input_frames(files: Sequence[Path], topic: str | None = None) -> Iterat
                 yield path, frame
 
 
+def frame_label(source: Path, frame: SourceFrame) -> str:
+    """How log lines name a frame: its PCD file, or ``<recording> <topic>#<index>``."""
+    return str(frame.file or source) if frame.topic is None else f"{source} {frame.name}"
+
+
 def input_field_order(frame: SourceFrame) -> tuple[str, ...] | None:
     """The FIELDS of a PCD frame's file (a labeled copy keeps its layout); None for a
     recorded message (its fields keep the decoder's order)."""

@@ -28,6 +28,7 @@ import click
 from occlusion_cli.cli.frame_inputs import (
     FrameOutputs,
     check_frame_inputs,
+    frame_label,
     frame_source_options,
     input_field_order,
     iter_input_frames,
@@ -133,9 +134,9 @@ def segment(
                     raise InputError(where, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
         for warning in seg.warnings:
-            log.warning("%s: %s", frame.name, warning)
+            log.warning("%s: %s", frame_label(source, frame), warning)
         if "cluster" in cloud.fields:
-            log.warning("%s: replacing its existing 'cluster' field", where)
+            log.warning("%s: replacing its existing 'cluster' field", frame_label(source, frame))
         entry: dict[str, Any] = {"path": str(source), "frame": frame.name, "output": str(target),
                                  "source": source_record(frame)}
         entry["shape"] = list(cloud.shape) if cloud.shape else None
