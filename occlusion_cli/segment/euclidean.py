@@ -124,6 +124,27 @@ def _validate(
     return pts
 
 
+def _components_across_gaps(pts: np.ndarray, tol: float) -> np.ndarray:
+    """connected_cells for a cloud too large for one grid: split along the first axis with a
+    gap >= ``tol`` between consecutive sorted coordinates (points on either side are at least
+    ``tol`` apart, so never joined) and cluster each part on its own grid."""
+    for axis in range(3):
+        order = np.argsort(pts[:, axis], kind="stable")
+        cuts = np.flatnonzero(np.diff(pts[order, axis]) >= tol) + 1
+        if not len(cuts):
+            continue
+        labels = np.empty(len(pts), dtype=np.int64)
+        next_id = 0
+        for part in np.split(order, cuts):
+            ids = connected_cells(pts[part], tol)
+            labels[part] = ids + next_id
+            next_id += int(ids.max()) + 1
+        return labels
+    raise SegmentationError(
+        f"cloud extent {np.ptp(pts, axis=0).max():.3g} m is too large for tolerance {tol} m"
+    )
+
+
 def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
     """Component id of every point under strict-tolerance chaining (unordered, unfiltered).
 
@@ -138,6 +159,13 @@ def connected_cells(points: np.ndarray, tolerance_m: float) -> np.ndarray:
     tol2 = tol * tol
     side = tol / math.sqrt(3.0) * (1.0 - _SHRINK)
     origin = pts.min(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        span = (pts.max(axis=0) - origin) / side
+        cells = float(np.prod(span + 5.0))
+    if not math.isfinite(cells) or cells > _MAX_CELLS:
+        # Far outliers (x = 1e30) would overflow the int64 cell keys: split the cloud where it
+        # has gaps of at least the tolerance (nothing connects across them) and cluster each part.
+        return _components_across_gaps(pts, tol)
     coords = np.floor((pts - origin) / side).astype(np.int64)
     # Room for offsets of +-2 on every axis: shift by 2 and size each axis + 4.
     coords += 2

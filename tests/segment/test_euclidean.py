@@ -154,3 +154,21 @@ def test_empty_and_invalid_input():
         euclidean_clusters(np.zeros((2, 2)), 0.1)
     with pytest.raises(SegmentationError, match="max_size"):
         euclidean_clusters(np.zeros((2, 3)), 0.1, 5, 2)
+
+
+def test_far_outlier_stays_alone_and_numpy_stays_quiet():
+    """One point at x = 1e30 used to overflow the int64 cell keys: the wrapped key could equal
+    a real cell's, pulling the outlier into a cluster, with numpy's cast warning on stderr."""
+    import warnings
+
+    rng = np.random.default_rng(5)
+    blob = rng.normal(scale=0.004, size=(200, 3))
+    other = rng.normal(scale=0.004, size=(150, 3)) + [0.5, 0.0, 0.0]
+    for outlier in ([1e30, 0.0, 0.0], [0.0, -1e300, 2.0], [3e17, 3e17, 3e17]):
+        pts = np.vstack([blob, other, [outlier]])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any numpy RuntimeWarning fails the test
+            labels = euclidean_clusters(pts, 0.02)
+        reference = brute_force_labels(pts[:-1], 0.02)
+        np.testing.assert_array_equal(labels[:-1], reference)
+        assert labels[-1] not in set(labels[:-1].tolist())  # alone, in its own cluster
