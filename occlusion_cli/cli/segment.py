@@ -28,6 +28,7 @@ import click
 from occlusion_cli.cli.frame_inputs import (
     FrameOutputs,
     check_frame_inputs,
+    frame_label,
     frame_source_options,
     input_field_order,
     iter_input_frames,
@@ -132,10 +133,10 @@ def segment(
                 if not np.all(np.isfinite(truth)) or not np.all(truth == np.round(truth)):
                     raise InputError(where, f"truth field {truth_field!r} is not integer-valued")
         seg = segment_cloud(cloud, segment_params)
-        for warning in seg.warnings:  # a file by its path; a recorded message by recording and topic#index
-            log.warning("%s: %s", frame.file or f"{source} {frame.name}", warning)
+        for warning in seg.warnings:
+            log.warning("%s: %s", frame_label(source, frame), warning)
         if "cluster" in cloud.fields:
-            log.warning("%s: replacing its existing 'cluster' field", where)
+            log.warning("%s: replacing its existing 'cluster' field", frame_label(source, frame))
         entry: dict[str, Any] = {"path": str(source), "frame": frame.name, "output": str(target),
                                  "source": source_record(frame)}
         entry["shape"] = list(cloud.shape) if cloud.shape else None
