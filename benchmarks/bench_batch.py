@@ -12,6 +12,15 @@ Times are wall-clock seconds of the whole `run_batch` call (planning, hashing, w
 processing, writing), median of ``--runs`` runs, each into a fresh output folder.
 
     python benchmarks/bench_batch.py [--inputs synthetic|mosd] [--recordings 6] [--frames 4] [--runs 3]
+
+``--inputs sim-vga`` measures one worker's throughput *once started* on simulated VGA
+recordings (``datasets/paper6.toml`` at 640 x 480, seed 0, as ``occlude simulate`` makes them:
+a PCD folder, and the same run as MCAP), classified with a model trained on the simulator's
+paper6 training views (seed 0) with the default descriptor: two recordings of ``--short`` and
+``--frames`` frames are run, and frames/s = extra frames / extra seconds, start-up = the rest
+(the process pool, imports, model, planning). Pinned to one CPU (``--cpu``):
+
+    python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3]
 """
 
 from __future__ import annotations
@@ -54,15 +63,69 @@ def mosd_inputs(root: Path, data: Path, recordings: int, frames: int) -> list[Pa
     return folders
 
 
+def sim_vga_throughput(args: argparse.Namespace) -> None:
+    """One local worker on simulated VGA recordings: start-up and frames/s apart (module doc)."""
+    from occlusion_cli.features.covariance import DescriptorConfig
+    from occlusion_cli.learn.dataset import load_segment_folders
+    from occlusion_cli.learn.estimator import LogEuclideanSVC
+    from occlusion_cli.learn.modelfile import save_model, training_set_sha256
+    from occlusion_cli.sim.recipe import load_recipe, make_dataset
+
+    os.sched_setaffinity(0, {args.cpu})  # the worker process inherits it
+    datasets = Path(__file__).resolve().parents[1] / "datasets"
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        root = Path(tmp)
+        make_dataset(load_recipe(datasets / "paper6_train.toml"), 0, root / "train")
+        config = DescriptorConfig()
+        table = load_segment_folders(root / "train", config)
+        model = root / "model.npz"
+        est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
+        save_model(model, est, config, training_set_sha256(table.vectors, table.classes))
+        runs = {}
+        for n in (args.short, args.frames):
+            make_dataset(load_recipe(datasets / "paper6.toml"), 0, root / f"run{n}", steps=n,
+                         sensor_overrides={"width": 640, "height": 480}, mcap=True)
+            runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
+        batch = BatchConfig(model_path=os.fspath(model), segment={})
+        rows = []
+        for kind in ("PCD folder", "MCAP"):
+            seconds = {}
+            for n in (args.short, args.frames):
+                times = []
+                for run in range(args.runs):
+                    out = root / f"out-{kind.replace(' ', '_')}-{n}-{run}"
+                    t = time.perf_counter()
+                    summary = run_batch([runs[n][kind]], out, batch, LocalPoolBackend(1))
+                    times.append(time.perf_counter() - t)
+                    if not summary.ok or summary.frames != n:
+                        raise SystemExit(f"batch failed: {summary.failures}")
+                seconds[n] = statistics.median(times)
+            per_frame = (seconds[args.frames] - seconds[args.short]) / (args.frames - args.short)
+            startup = seconds[args.short] - args.short * per_frame
+            rows.append([kind, args.short, round(seconds[args.short], 2), args.frames,
+                         round(seconds[args.frames], 2), round(1000 * per_frame, 1), round(1 / per_frame, 1),
+                         round(startup, 2)])
+        print(f"one local worker, pinned to CPU {args.cpu}; simulated paper6 at 640 x 480, seed 0; "
+              f"median of {args.runs} runs")
+        print(format_table(["recording", "frames", "s", "frames", "s", "ms/frame", "frames/s once started",
+                            "start-up s"], rows))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--inputs", choices=("synthetic", "mosd"), default="synthetic")
+    parser.add_argument("--inputs", choices=("synthetic", "mosd", "sim-vga"), default="synthetic")
+    parser.add_argument("--short", type=int, default=24, help="sim-vga: frames of the short recording")
+    parser.add_argument("--cpu", type=int, default=0, help="sim-vga: the one CPU to pin to")
     parser.add_argument("--recordings", type=int, default=6)
     parser.add_argument("--frames", type=int, default=4, help="frames per recording")
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster row")
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data")
     args = parser.parse_args()
+    if args.inputs == "sim-vga":
+        args.frames = args.frames if args.frames != 4 else 120
+        sim_vga_throughput(args)
+        return
 
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)

@@ -115,12 +115,16 @@ def _table(rows: Sequence[Mapping[str, Any]], schema):
 
 def frame_row(index: int, cloud: PointCloud, n_segments: int) -> dict[str, Any]:
     """The frames-table row of one frame."""
+    from occlusion_cli import _kernels
+
+    # the finite points counted in one compiled pass (numpy's isfinite + all costs ~1.5 ms a VGA frame)
+    n_finite = int(np.count_nonzero(_kernels.range_mask(cloud.points, -np.inf, np.inf)))
     return {
         "frame_index": index,
         "stamp_ns": cloud.stamp_ns,
         "frame_id": cloud.frame_id,
         "n_points": len(cloud),
-        "n_finite": int(cloud.finite_mask().sum()),
+        "n_finite": n_finite,
         "n_segments": n_segments,
     }
 

@@ -246,13 +246,27 @@ def fit_plane_lean(
         raise SegmentationError(f"plane hypotheses must be >= 1, got {hypotheses}")
     pts = np.ascontiguousarray(points, dtype=np.float64)
     flags = None if mask is None else np.ascontiguousarray(mask, dtype=np.uint8)
-    where = np.arange(len(pts)) if flags is None else np.flatnonzero(flags)
-    m = len(where)
+    m = len(pts) if flags is None else int(np.count_nonzero(flags))
     if m < 3:
         return None
     rng = np.random.default_rng(seed)
-    # with replacement: a permutation of every point would cost more than the whole fit
-    sample = pts[where] if m <= sample_size else pts[where[rng.integers(0, m, sample_size)]]
+
+    def draw(k: int) -> np.ndarray:
+        """k random indices of fitted points, with replacement (a permutation of every point
+        would cost more than the whole fit); under a mask by rejection, so no index list of
+        the masked points is built."""
+        if flags is None:
+            return rng.integers(0, len(pts), k)
+        picked: list[np.ndarray] = []
+        need = k
+        while need > 0:
+            candidates = rng.integers(0, len(pts), int(need * len(pts) / m) + 64)
+            candidates = candidates[flags[candidates].view(bool)][:need]
+            picked.append(candidates)
+            need -= len(candidates)
+        return np.concatenate(picked)
+
+    sample = (pts if flags is None else pts[flags.view(bool)]) if m <= sample_size else pts[draw(sample_size)]
     best_count, model = -1, None
     drawn = 0
     while drawn < hypotheses:
@@ -283,7 +297,7 @@ def fit_plane_lean(
         # The fixed point of a 30,000-point subsample, one least-squares refit to its inliers
         # among all points, and the inliers of that plane (fit_plane_ransac iterates on all
         # points until nothing changes; the inlier IoU against it is >= 0.99 on real frames).
-        model, _ = _lean_fixed_point(pts[where[rng.integers(0, m, _REFINE_SAMPLE)]], model, distance_m, shift)
+        model, _ = _lean_fixed_point(pts[draw(_REFINE_SAMPLE)], model, distance_m, shift)
         inliers = np.zeros(len(pts), dtype=np.uint8)
         _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags)
         if moments[0] >= 3:
