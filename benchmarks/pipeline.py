@@ -99,17 +99,26 @@ def train_models(data: Path, tmp: Path) -> dict[str, Any]:
         lines += ["[[scene]]", f'file = "{data / "mosd" / f"learn{scene}.pcd"}"', f'class = "{cls}"']
     manifest = tmp / "train.toml"
     manifest.write_text("\n".join(lines) + "\n")
-    models = {}
-    for name, config in (("default", DescriptorConfig()),
-                         ("exact", DescriptorConfig(normals=NormalParams(method="radius")))):
-        table = load_dataset(manifest, config)
-        est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
-        models[name] = TrainedModel(estimator=est, descriptor=config, training_set={}, versions={})
     from sklearn.svm import SVC
 
-    table = load_dataset(manifest, DescriptorConfig(normals=NormalParams(method="hybrid", radius_m=RADIUS_M, k=KNN)))
-    models["open3d"] = SVC(kernel="rbf", C=10.0, gamma="scale").fit(table.vectors, table.classes)
+    models = {}
+    # frames without colour (the lidar) get models of the geometric features
+    for features, suffix in (("xyz,rgb,normals", ""), ("xyz,normals", "-xyz")):
+        for name, config in (("default", DescriptorConfig(features=features)),
+                             ("exact", DescriptorConfig(features=features, normals=NormalParams(method="radius")))):
+            table = load_dataset(manifest, config)
+            est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
+            models[name + suffix] = TrainedModel(estimator=est, descriptor=config, training_set={}, versions={})
+        hybrid = DescriptorConfig(features=features, normals=NormalParams(method="hybrid", radius_m=RADIUS_M, k=KNN))
+        table = load_dataset(manifest, hybrid)
+        models["open3d" + suffix] = SVC(kernel="rbf", C=10.0, gamma="scale").fit(table.vectors, table.classes)
     return models
+
+
+def models_for(models: dict[str, Any], cloud: Any) -> dict[str, Any]:
+    """The models a frame is classified with: all nine features, or x y z + normals without colour."""
+    suffix = "" if cloud.colors is not None else "-xyz"
+    return {name: models[name + suffix] for name in ("default", "exact", "open3d")}
 
 
 def occlude_run(cloud: Any, model: Any, params: Any) -> dict[str, float]:
@@ -165,14 +174,14 @@ def open3d_run(cloud: Any, svc: Any, rel: str) -> dict[str, float]:
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(RADIUS_M, KNN))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     pts, nrm = np.asarray(pc.points), np.asarray(pc.normals)
-    rgb = np.asarray(pc.colors) * 255.0 if pc.has_colors() else np.zeros_like(pts)
-    feats = np.hstack([pts, rgb, nrm])
+    feats = np.hstack([pts, np.asarray(pc.colors) * 255.0, nrm]) if pc.has_colors() else np.hstack([pts, nrm])
+    d = feats.shape[1]
     vectors = []
     counts = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, int)
-    iu = np.triu_indices(9)
+    iu = np.triu_indices(d)
     scale = np.where(iu[0] == iu[1], 1.0, np.sqrt(2.0))
     for k in np.flatnonzero(counts >= MIN_POINTS):
-        cov = np.cov(feats[labels == k].T) + np.eye(9) * 1e-9
+        cov = np.cov(feats[labels == k].T) + np.eye(d) * 1e-9
         vals, vecs = np.linalg.eigh(cov)
         log = (vecs * np.log(np.maximum(vals, 1e-12))) @ vecs.T
         vectors.append(log[iu] * scale)
@@ -208,12 +217,13 @@ def memory_child(side: str, data: Path, frames: list[str]) -> None:
 
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         for rel, cloud in clouds:
+            mine = models_for(models, cloud)
             if side == "occlude":
                 from occlusion_cli.pipeline import classify_frame
 
-                classify_frame(cloud, models["default"], segment_params(rel))
+                classify_frame(cloud, mine["default"], segment_params(rel))
             else:
-                open3d_run(cloud, models["open3d"], rel)
+                open3d_run(cloud, mine["open3d"], rel)
         after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"before_mb": before, "peak_mb": after}))
 
@@ -258,13 +268,14 @@ def main() -> int:
                     theirs.append(time.process_time() - c)
                 read_ours, read_theirs = statistics.median(ours), statistics.median(theirs)
             params = segment_params(rel)
-            occlude_run(cloud, models["default"], params)  # warm up both
-            open3d_run(cloud, models["open3d"], rel)
+            mine = models_for(models, cloud)
+            occlude_run(cloud, mine["default"], params)  # warm up both
+            open3d_run(cloud, mine["open3d"], rel)
             a: list[dict[str, float]] = []
             b: list[dict[str, float]] = []
             for _ in range(args.runs):  # interleaved
-                a.append(occlude_run(cloud, models["default"], params))
-                b.append(open3d_run(cloud, models["open3d"], rel))
+                a.append(occlude_run(cloud, mine["default"], params))
+                b.append(open3d_run(cloud, mine["open3d"], rel))
 
             def med(runs: list[dict[str, float]], key: str) -> float:
                 return 1000 * statistics.median(r[key] for r in runs)
@@ -275,7 +286,7 @@ def main() -> int:
                 times = []
                 for _ in range(args.exact_runs):
                     c = time.process_time()
-                    classify_frame(cloud, models["exact"], exact_params)
+                    classify_frame(cloud, mine["exact"], exact_params)
                     times.append(time.process_time() - c)
                 exact = 1000 * statistics.median(times)
             name = Path(rel).stem[:24] if not rel.startswith("sim:") else rel[4:]
@@ -295,10 +306,10 @@ def main() -> int:
                 times = []
                 for _ in range(max(3, args.runs // 2)):
                     c = time.process_time()
-                    classify_frame(cloud, models["default"], p)
+                    classify_frame(cloud, mine["default"], p)
                     times.append(time.process_time() - c)
                 method_rows.append([name, method, round(1000 * statistics.median(times), 1)])
-            print(f"done {rel}", file=sys.stderr, flush=True)
+            print(f"done {rel}: {rows[-1]} {stage_rows[-1]} {method_rows[-2:]}", file=sys.stderr, flush=True)
 
     memory = {}
     for side in ("occlude", "open3d"):

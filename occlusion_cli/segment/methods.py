@@ -163,6 +163,6 @@ register_method(
     "occlusion_cli.segment.grid:segment_euclidean_grid",
     organized_only=True,
     summary="Euclidean clustering (--tolerance) with neighbours looked up on the image grid of "
-    "an organized camera cloud: about 50x faster, the same segments but for small fragments "
-    "at holes (docs/performance.md)",
+    "an organized camera cloud: 10-50x faster, the same partition as euclidean on every real "
+    "frame measured (docs/performance.md)",
 )

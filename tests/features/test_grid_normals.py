@@ -137,6 +137,7 @@ def test_grid_normals_equal_a_brute_force_box_covariance(method):
     assert checked > 500
 
 
+@pytest.mark.slow
 @pytest.mark.shared_data
 @pytest.mark.parametrize("name", ["mosd/learn33.pcd"])
 @pytest.mark.parametrize("method, median_deg, p75_deg", [("grid", 5.0, 12.0), ("grid-segment", 5.0, 12.0)])

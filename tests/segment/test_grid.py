@@ -75,6 +75,7 @@ def test_points_exactly_one_tolerance_apart_are_not_linked():
     assert len(np.unique(comp)) == 1
 
 
+@pytest.mark.slow
 @pytest.mark.shared_data
 @pytest.mark.parametrize("name", [
     "pcl/milk_cartoon_all_small_clorox.pcd", "pcl/office1.pcd",
