@@ -21,7 +21,7 @@ from occlusion_cli.segment.methods import (
     get_method,
     method_names,
 )
-from occlusion_cli.segment.params import PLANE_METHODS, SegmentParams
+from occlusion_cli.segment.params import PLANE_METHODS, PLANE_SELECTIONS, SegmentParams
 
 
 class FiniteFloatRange(click.FloatRange):
@@ -64,6 +64,12 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         type=click.Choice(list(PLANE_METHODS)), default=_D.plane_method,
         help="lean: hypotheses scored on a 5,000-point sample, refined on all points (fast); "
         "ransac: every hypothesis scored on 10,000 points (the exact reference).")),
+    (("--plane-selection",), "plane_selection", dict(
+        type=click.Choice(list(PLANE_SELECTIONS)), default=_D.plane_selection,
+        help="Which plane is the support. dominant: the largest plane, its inliers removed "
+        "(PCL, CORE); support: the largest plane with nothing beneath it, removed with "
+        "everything beneath it and a depth-noise margin above it (finds the table when boxes "
+        "fill the view, keeps object parts just above it).")),
     (("--seed",), "seed", dict(
         type=click.IntRange(min=0), default=_D.seed,
         help="RANSAC random seed; the same seed gives the same result.")),
@@ -83,6 +89,18 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         + "; ".join(f"{m}: {get_method(m).summary}" for m in method_names())
         + f"; {AUTO}: {AUTO_ORGANIZED} on organized clouds, {AUTO_UNORGANIZED} on others. "
         "The JSON output says which method ran.")),
+    (("--crease-chord",), "crease_chord_m", dict(
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.crease_chord_m,
+        help="crease method: distance, metres, from a point to the two points on either side "
+        "whose chord it is compared with to find concave creases.")),
+    (("--crease-seed-sigmas",), "crease_seed_sigmas", dict(
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.crease_seed_sigmas,
+        help="crease method: a pixel this many depth-noise sigmas behind its chord is on a "
+        "crease (no seed).")),
+    (("--crease-merge-sigmas",), "crease_merge_sigmas", dict(
+        type=FiniteFloatRange(min=0, min_open=True), default=_D.crease_merge_sigmas,
+        help="crease method: adjacent regions merge when the median concavity along their "
+        "border is below this many sigmas.")),
 ]
 
 

@@ -157,6 +157,14 @@ register_method(
     "cloud; objects that touch become one segment",
 )
 register_method(
+    "crease",
+    "occlusion_cli.segment.crease:segment_crease",
+    organized_only=True,
+    summary="connected surfaces of a depth image, split at concave creases and depth steps "
+    "(thresholds from the sensor's depth noise); separates touching objects; organized "
+    "clouds only",
+)
+register_method(
     "euclidean-grid",
     "occlusion_cli.segment.grid:segment_euclidean_grid",
     organized_only=True,

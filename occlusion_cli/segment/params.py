@@ -11,6 +11,7 @@ from occlusion_cli.errors import ConfigError
 
 # Support-plane fitting: the lean RANSAC (default) or the full one (the exact reference).
 PLANE_METHODS = ("lean", "ransac")
+PLANE_SELECTIONS = ("dominant", "support")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +47,13 @@ class SegmentParams:
       registered name (:mod:`occlusion_cli.segment.methods`): ``euclidean`` (the paper's;
       any cloud) or ``auto`` (the best method the cloud allows). Methods that need an
       organized cloud cannot be combined with ``voxel_m``.
+    - ``plane_selection``: which plane is the support (:mod:`occlusion_cli.segment.support`):
+      ``"dominant"`` (the largest plane and its inliers, as PCL and CORE) or ``"support"``
+      (the largest plane with nothing beneath it, removed with everything beneath it and a
+      noise margin above it; robust when the objects cover most of the view).
+    - ``crease_chord_m``, ``crease_seed_sigmas``, ``crease_merge_sigmas``: the ``crease``
+      method's chord (metres) and its seed and merge thresholds (depth-noise sigmas); see
+      :mod:`occlusion_cli.segment.crease`.
     """
 
     min_range_m: float = xtion.MIN_RANGE_M
@@ -60,6 +68,10 @@ class SegmentParams:
     min_cluster_size: int = 100
     max_cluster_size: int | None = 75_000
     method: str = "euclidean"
+    plane_selection: str = "dominant"
+    crease_chord_m: float = 0.01
+    crease_seed_sigmas: float = 2.0
+    crease_merge_sigmas: float = 3.0
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
@@ -94,6 +106,13 @@ class SegmentParams:
             raise ConfigError(
                 f"segment: plane_method must be one of {', '.join(PLANE_METHODS)}, not {self.plane_method!r}"
             )
+        if self.plane_selection not in PLANE_SELECTIONS:
+            raise ConfigError(
+                f"segment: plane_selection must be one of {', '.join(PLANE_SELECTIONS)}, "
+                f"not {self.plane_selection!r}"
+            )
+        for name in ("crease_chord_m", "crease_seed_sigmas", "crease_merge_sigmas"):
+            positive(name, getattr(self, name))
         self._check_method()
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"segment: seed must be an integer >= 0, got {self.seed!r}")

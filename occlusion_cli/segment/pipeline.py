@@ -27,6 +27,7 @@ from occlusion_cli.segment.filters import (
 )
 from occlusion_cli.segment.methods import MethodInput, resolve_method
 from occlusion_cli.segment.params import SegmentParams
+from occlusion_cli.segment.support import select_support_plane
 
 __all__ = ["ClusterInfo", "SegmentParams", "Segmentation", "segment_cloud"]
 
@@ -66,6 +67,8 @@ class Segmentation:
     - ``timings_s``: seconds per stage ("crop", "voxel", "plane", "cluster", "total").
     - ``method``: the name of the segmentation method that ran (``params.method`` resolved:
       ``auto`` becomes a real method's name).
+    - ``plane_rule``: how the support plane was chosen (``params.plane_selection``; see
+      :mod:`occlusion_cli.segment.support`), None when no plane was removed.
     - ``warnings``: messages about the input that the caller should show (e.g. the range crop
       removed most of the finite points); the library does not print them.
     """
@@ -80,6 +83,7 @@ class Segmentation:
     timings_s: dict[str, float]
     method: str = "euclidean"
     warnings: tuple[str, ...] = ()
+    plane_rule: str | None = None
 
     @property
     def kept(self) -> np.ndarray:
@@ -110,6 +114,7 @@ class Segmentation:
             "plane_coefficients": None
             if self.plane_coefficients is None
             else [float(v) for v in self.plane_coefficients],
+            "plane_rule": self.plane_rule,
             "clustered_points": int(np.count_nonzero(self.labels >= 0)),
             "clusters": [c.to_dict() for c in self.clusters],
             "timings_s": dict(self.timings_s),
@@ -188,17 +193,30 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     plane_coefficients = None
     plane_in_range = np.zeros(len(range_idx) if params.voxel_m is None else len(work), dtype=bool)
     plane_mask = np.zeros(n, dtype=bool)
-    if params.remove_plane and lean_in_place:
+    plane_rule = None
+    fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
+    if params.remove_plane and params.plane_selection != "dominant":
+        # which plane is the support (segment/support.py); needs the points as an array
+        fit_on = work if params.voxel_m is not None else (
+            cloud.points[range_idx].astype(np.float64) if lean_in_place else pts)
+        support = select_support_plane(
+            fit_on, params.plane_selection, params.plane_distance_m, params.plane_iterations,
+            params.seed, fit=fit_plane,
+        )
+        if support is not None:
+            plane_coefficients, plane_in_range, plane_rule = (
+                support.coefficients, support.removed, support.rule)
+        lean_in_place = False  # plane_in_range is over the in-range points
+    elif params.remove_plane and lean_in_place:
         fit = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations, params.seed,
                              mask=in_range)
         if fit is not None:
-            plane_coefficients, plane_mask = fit.coefficients, fit.inliers
+            plane_coefficients, plane_mask, plane_rule = fit.coefficients, fit.inliers, "dominant"
     elif params.remove_plane:
         fit_on = pts if params.voxel_m is None else work
-        fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
         fit = fit_plane(fit_on, params.plane_distance_m, params.plane_iterations, params.seed)
         if fit is not None:
-            plane_coefficients, plane_in_range = fit.coefficients, fit.inliers
+            plane_coefficients, plane_in_range, plane_rule = fit.coefficients, fit.inliers, "dominant"
     if params.voxel_m is None:
         if not lean_in_place:
             plane_mask[range_idx] = plane_in_range
@@ -247,6 +265,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         timings_s=timings,
         method=spec.name,
         warnings=tuple(warnings),
+        plane_rule=plane_rule,
     )
 
 

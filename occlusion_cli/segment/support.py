@@ -1,0 +1,164 @@
+"""Which plane is the support (the table or the floor), and which points go with it.
+
+Plane *fitting* (RANSAC and its fast variants, :mod:`occlusion_cli.segment.filters`) finds the
+dominant plane of a set of points; this module decides whether that plane is the support the
+objects stand on, and if not, which other plane is. Two rules (``SegmentParams.plane_selection``):
+
+- ``dominant`` (PCL's and CORE's pipeline, the paper's): the plane with the most points, and its
+  inliers (closer than ``plane_distance_m``) are removed.
+- ``support``: objects stand *on* the support, so (almost) nothing lies beneath it, while
+  beneath a box top or a box side lie the table and the rest of the box. Planes are fitted one
+  after another (each on the points the earlier ones left, up to :data:`MAX_CANDIDATES`, with
+  an inlier distance of :data:`NOISE_SIGMAS` sigma_z at the points' median depth, at most
+  ``plane_distance_m``: a real plane's points lie within the depth noise of it, while a plane
+  cut through a box top and a piece of table does not collect them), and
+  the support is the largest (at least :data:`MIN_CANDIDATE_FRACTION` of all points within
+  ``plane_distance_m``) whose far side holds at most :data:`MAX_BENEATH_FRACTION` of the other points
+  (farther than ``plane_distance_m`` beyond it, seen from the sensor). When the objects cover
+  most of the view the largest plane is often a box face; this rule still finds the table.
+  If no candidate qualifies, the dominant rule is used (and the result says so). Removed are
+  the points beneath the plane and those above it by less than the depth noise
+  (:data:`NOISE_SIGMAS` sigma_z(z), at most ``plane_distance_m``): object parts just above the
+  table (handles, rims, the bottom of a bowl) stay, and the table's own warp and the sensor's
+  depth distortion at the image corners (which bend it *away* from the sensor) go.
+
+Functions take the fitter (``fit(points, distance_m, iterations, seed) -> PlaneFit | None``),
+so a faster RANSAC can be used for the candidates without changing the selection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+
+from occlusion_cli import xtion
+from occlusion_cli.segment.filters import PlaneFit, fit_plane_ransac
+from occlusion_cli.segment.params import PLANE_SELECTIONS as SELECTIONS
+
+__all__ = ["SELECTIONS", "SupportPlane", "select_support_plane"]
+
+# Candidate planes tried by the "support" rule, and the smallest share of the points one must
+# hold: enough for a table seen between boxes that fill the view (9-40 % of the points in the
+# crops of mOSD scenes the tests use), few enough to stay cheap (one fit per candidate, and
+# only when the dominant plane is not the support).
+MAX_CANDIDATES = 6
+MIN_CANDIDATE_FRACTION = 0.03
+# A support has at most this share of the other points beneath it (sensor noise, the odd
+# stray return); beneath a box top lie the table and the box (30-100 % in those crops).
+MAX_BENEATH_FRACTION = 0.05
+# Points at most this many depth-noise sigmas above the support are removed with it. Table
+# points on mOSD (0.6-1.5 m) lie within +-3.4 mm of the fitted plane at 1-99 % (1.5-2.5 mm
+# standard deviation, close to the sensor model's 1.4-4.2 mm there); 4 sigma keeps object
+# parts 6-9 mm above the table.
+NOISE_SIGMAS = 4.0
+# Least-squares refits of the chosen plane to the points within that margin (converges in 2-4).
+REFIT_ROUNDS = 10
+
+Fitter = Callable[[np.ndarray, float, int, int], "PlaneFit | None"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SupportPlane:
+    """The chosen support plane of M points.
+
+    ``coefficients`` (4,) ``a x + b y + c z + d = 0`` with unit normal towards the sensor;
+    ``removed`` bool (M,) the points that go with it; ``rule`` how it was chosen
+    (``"dominant"``, ``"support"``, or ``"dominant (no plane with nothing beneath)"``);
+    ``candidates`` how many planes were fitted.
+    """
+
+    coefficients: np.ndarray
+    removed: np.ndarray
+    rule: str
+    candidates: int
+
+
+def _oriented(coefficients: np.ndarray) -> np.ndarray:
+    """Normal towards the sensor at the origin (d > 0)."""
+    return -coefficients if coefficients[3] < 0 else coefficients
+
+
+def beneath_fraction(points: np.ndarray, coefficients: np.ndarray, distance_m: float) -> float:
+    """Share of the points not within ``distance_m`` of the plane that lie farther than
+    ``distance_m`` beyond it, seen from the sensor at the origin (``points`` (M, 3))."""
+    height = points @ coefficients[:3] + coefficients[3]
+    off = np.abs(height) >= distance_m
+    n_off = int(np.count_nonzero(off))
+    return float(np.count_nonzero(height <= -distance_m)) / n_off if n_off else 0.0
+
+
+def select_support_plane(
+    points: np.ndarray,
+    selection: str,
+    distance_m: float,
+    iterations: int,
+    seed: int,
+    fit: Fitter = fit_plane_ransac,
+) -> SupportPlane | None:
+    """The support plane of ``points`` ((M, 3) finite metres, sensor at the origin) by the
+    rule ``selection`` (module doc), or None when no plane can be fitted."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
+    pts = np.asarray(points, dtype=np.float64)
+    first = fit(pts, distance_m, iterations, seed)
+    if first is None:
+        return None
+    dominant = _oriented(first.coefficients)
+    if selection == "dominant":
+        return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
+
+    chosen, rule, n_fits = None, "support", 1
+    if beneath_fraction(pts, dominant, distance_m) <= MAX_BENEATH_FRACTION:
+        chosen = dominant
+    else:
+        left = np.flatnonzero(~first.inliers)
+        best_count = -1
+        # candidates are real planes: their points lie within the depth noise of them
+        near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(pts[:, 2], 0.0)))))
+        while n_fits < MAX_CANDIDATES and len(left) >= 3:
+            candidate = fit(pts[left], near, iterations, seed + n_fits)
+            n_fits += 1
+            if candidate is None or candidate.inlier_count < 3:
+                break
+            coefficients = _oriented(candidate.coefficients)
+            # its support among all points (earlier planes took some of the table with them)
+            count = int(np.count_nonzero(np.abs(pts @ coefficients[:3] + coefficients[3]) < near))
+            if (
+                count > best_count
+                and count >= MIN_CANDIDATE_FRACTION * len(pts)
+                and beneath_fraction(pts, coefficients, distance_m) <= MAX_BENEATH_FRACTION
+            ):
+                chosen, best_count = coefficients, count
+            left = left[~candidate.inliers]
+        if chosen is None:  # fall back to the dominant rule, its inliers and nothing else
+            return SupportPlane(dominant, first.inliers.copy(),
+                                "dominant (no plane with nothing beneath)", n_fits)
+    # depth along the optical axis, as the sensor model has it (camera-frame points)
+    margin = np.minimum(distance_m, NOISE_SIGMAS * xtion.depth_sigma_m(np.maximum(pts[:, 2], 0.0)))
+    chosen = _refit_within_noise(pts, chosen, margin)
+    height = pts @ chosen[:3] + chosen[3]
+    return SupportPlane(chosen, height < margin, rule, n_fits)
+
+
+def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """Least-squares plane of the points within ``margin`` (M,) of ``plane``, repeated until
+    they stop changing (at most :data:`REFIT_ROUNDS`): RANSAC's inliers within
+    ``plane_distance_m`` include the low parts of objects standing on a small visible piece of
+    table, which tilt its fit; the points within the depth noise are the table's own."""
+    inliers = np.abs(pts @ plane[:3] + plane[3]) < margin
+    for _ in range(REFIT_ROUNDS):
+        if np.count_nonzero(inliers) < 3:
+            break
+        chosen = pts[inliers]
+        centroid = chosen.mean(axis=0)
+        _, vectors = np.linalg.eigh((chosen - centroid).T @ (chosen - centroid))
+        normal = vectors[:, 0]
+        refit = _oriented(np.r_[normal, -normal @ centroid])
+        refit_inliers = np.abs(pts @ refit[:3] + refit[3]) < margin
+        plane, done = refit, np.array_equal(refit_inliers, inliers)
+        inliers = refit_inliers
+        if done:
+            break
+    return plane
