@@ -13,59 +13,45 @@ from occlusion_cli.demo import DemoSettings, run_demo
 
 def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
     out = tmp_path / "demo"
-    summary = run_demo(out, DemoSettings(seed=1, steps=6))
-    for name in ("model.npz", "per_frame.csv", "summary.json", "run/poses.csv", "train/instances.csv"):
+    summary = run_demo(out, DemoSettings(seed=1, steps=8))
+    for name in ("model.npz", "per_frame.csv", "object_frames.csv", "summary.json", "run/poses.csv",
+                 "train/instances.csv", "static/poses.csv"):
         assert (out / name).is_file(), name
-    assert len(summary["figures"]) >= 3  # Fig. 5, first and best class views, recognition plot
+    assert len(summary["figures"]) >= 5  # the study's three, the class views, Fig. 5
     for fig in summary["figures"]:
         assert open(fig, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    study = summary["study"]
+    n = summary["objects_total"]
+    assert n == 6 and study["objects"] == n
+    # 8 frames sweep far less than a circle: the numbers are over all of them
+    assert study["full_circle"] is False and study["frames_full"] == 8
     with open(out / "per_frame.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    with open(out / "run" / "poses.csv", newline="") as handle:
-        rows0 = next(csv.DictReader(handle))  # the run's start pose
-    assert len(rows) == summary["frames"] == 6
-    n = summary["objects_total"]
-    assert n == 6
+    assert len(rows) == 8
     for row in rows:
-        assert int(row["segments_correct"]) <= int(row["segments"])
-        assert 0 <= int(row["objects_fused"]) <= n
-        assert int(row["objects_named"]) <= min(int(row["objects_visible"]), n)
-    assert summary["objects_named_from_first_view"] == int(rows[0]["objects_named"])
-    # the running fusion, after the last frame, is the summary's fused verdict
-    assert int(rows[-1]["objects_fused"]) == summary["objects_named_after_fusing_the_circle"]
-    assert 0 <= summary["objects_named_after_fusing_the_circle"] <= n
-    # the control: as many frames, all from the start pose of the run, of the same objects
-    control = summary["static_control"]
-    assert control["frames"] == summary["frames"]
-    assert 0 <= control["objects_named_after_fusing_all_frames"] <= n
+        assert 0 <= int(row["objects_named"]) <= int(row["objects_in_view"]) <= n
+        assert 0 <= int(row["objects_fused"]) <= n and 0 <= int(row["still_objects_fused"]) <= n
+    assert int(rows[-1]["objects_fused"]) == study["fused_circle"][0]
+    # the control stood at the run's start pose for as many frames, seeing the same objects
+    with open(out / "run" / "poses.csv", newline="") as handle:
+        start = next(csv.DictReader(handle))
     with open(out / "static" / "poses.csv", newline="") as handle:
-        static_rows = list(csv.DictReader(handle))
-    assert len(static_rows) == summary["frames"]
-    assert {(r["x_m"], r["y_m"], r["yaw_rad"]) for r in static_rows} == {(rows0["x_m"], rows0["y_m"], rows0["yaw_rad"])}
-    # an object is segmented in a frame at most once however many pieces it falls into, and
-    # only in frames where the simulator's ground truth has points of it
-    with open(out / "run" / "ground_truth.csv", newline="") as handle:
-        truth = list(csv.DictReader(handle))
-    for obj in summary["objects"]:
-        in_view = sum(int(r["instance_id"]) == obj["instance_id"] and int(r["valid_points"]) > 0 for r in truth)
-        assert obj["views_named_correctly"] <= obj["views_segmented"] <= in_view
-    # six classes: chance is 1/6 of segments; the trained model must do far better
-    assert summary["segment_accuracy_over_run"] > 0.5
+        still = list(csv.DictReader(handle))
+    assert len(still) == study["still_frames"] == 8
+    assert {(r["x_m"], r["y_m"], r["yaw_rad"]) for r in still} == {(start["x_m"], start["y_m"], start["yaw_rad"])}
+    assert (out / "static" / "instances.csv").read_text() == (out / "run" / "instances.csv").read_text()
+    # the robot steered by its segmentation, not by the labels
+    assert json.loads((out / "run" / "run.json").read_text())["perception"]["method"] == "segmentation"
+    # single-view counts agree with the per-object table; a named object-view is one in view
+    named, in_view = study["single_view"]
+    assert named == sum(o["views_named_correctly"] for o in summary["objects"])
+    assert in_view == sum(o["views_in_view"] for o in summary["objects"])
+    # six classes: chance is 1/6; the trained model must do far better on the segments it names
+    correct, owned = study["segments"]
+    assert owned > 0 and correct / owned > 0.5
+    assert sum(o["fused_correct"] for o in summary["objects"]) == study["fused_circle"][0]
     on_disk = json.loads((out / "summary.json").read_text())
-    assert on_disk["objects_named_after_fusing_the_circle"] == summary["objects_named_after_fusing_the_circle"]
-
-
-def test_frames_that_do_not_pair_with_poses_are_an_input_error(tmp_path):
-    import pytest
-
-    from occlusion_cli.demo import _paired
-    from occlusion_cli.errors import InputError
-
-    rows = [{"frame": "a"}, {"frame": "b"}]
-    assert [r["frame"] for r, _ in _paired(rows, ["A", "B"], tmp_path)] == ["a", "b"]
-    for clouds, what in ((["A"], "fewer frames"), (["A", "B", "C"], "more frames")):
-        with pytest.raises(InputError, match=what):
-            list(_paired(rows, clouds, tmp_path))
+    assert on_disk["study"]["fused_circle"] == list(study["fused_circle"])
 
 
 def test_demo_refuses_a_non_empty_folder_without_overwrite(tmp_path):

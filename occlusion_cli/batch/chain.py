@@ -1,12 +1,11 @@
 """The batch's processing chain and the shape of its tables.
 
 For every frame of a recording: segment, describe each segment by its covariance descriptor,
-classify it with the model (all three by :func:`occlusion_cli.pipeline.classify_frame`); then fuse the classified segments of all frames into objects:
-a segment joins the nearest object whose mean position is within ``object_radius_m`` (world
-frame when the frames carry ``world_pose``, else the clouds' own frame), at most one segment
-per object and frame, and an object's class is the majority of its segments' labels, ties
-going to the higher mean class probability (several views vote, which is the point of
-circling the objects).
+classify it with the model (all three by :func:`occlusion_cli.pipeline.classify_frame`), and
+track it (:class:`occlusion_cli.track.recording.RecordingTracker`, the one fusion every command
+uses: segments moved to the world frame with each frame's pose, associated with object tracks,
+their class probabilities fused per track; docs/study.md). Frames with world poses are tracked
+in the world; frames without are taken as seen by a camera that did not move.
 
 Tables (pyarrow; column units in names):
 
@@ -14,14 +13,20 @@ Tables (pyarrow; column units in names):
   ``n_finite`` int64, ``n_segments`` int32.
 - segments: ``frame_index``, ``segment_id`` int32, ``n_points`` int64, ``centroid_x_m``,
   ``centroid_y_m``, ``centroid_z_m`` (cloud frame), ``position_x_m`` .. ``position_z_m``
-  (fusion frame), ``object_id`` int32 (null if unclassified), ``descriptor`` list<float64>
+  (fusion frame), ``object_id`` int32 (its track; null for a segment covering several tracks,
+  or one no track kept), ``track_role`` str (``alone``, ``split``: one of several pieces of the
+  track in the frame, ``merge``: it covers several tracks, listed in ``merged_object_ids``),
+  ``merged_object_ids`` list<int32>, ``completeness`` float64 (0-1, the share of its outline
+  nothing nearer hides; null for unorganized clouds), ``descriptor`` list<float64>
   (d (d + 1) / 2 numbers, null if the segment could not be described), ``label`` str,
   ``confidence`` float64, ``prob_<class>`` float64 per model class, ``skipped`` str (why a
   segment has no descriptor, else null).
-- objects: ``object_id`` int32, ``n_frames`` int32, ``first_frame``, ``last_frame`` int32,
-  ``position_x_m`` .. ``position_z_m`` (mean, fusion frame), ``position_frame`` str,
-  ``label`` str, ``votes`` int32 (segments that said ``label``), ``confidence`` float64 (mean
-  probability of ``label``), ``prob_<class>`` float64 (mean over the object's segments).
+- objects: ``object_id`` int32, ``status`` str (``active``, ``hidden``, ``ended``,
+  ``tentative``: seen in fewer than two frames), ``n_frames`` int32 (frames with a view),
+  ``first_frame``, ``last_frame`` int32, ``position_x_m`` .. ``position_z_m`` (its footprint
+  centre, fusion frame), ``position_frame`` str, ``label`` str (the fused class),
+  ``views`` int32 (views with class evidence), ``angle_swept_deg`` float64 (around the object,
+  by those views), ``confidence`` float64, ``prob_<class>`` float64 (the fused belief).
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from occlusion_cli.errors import BatchError, ConfigError
 from occlusion_cli.pipeline import FrameClassification, classify_frame
 from occlusion_cli.segment.params import SegmentParams
 
-DEFAULT_OBJECT_RADIUS_M = 0.10
+DEFAULT_FUSION_RULE = "log"
 
 
 # --------------------------------------------------------------------------------------------
@@ -78,6 +83,9 @@ def segments_schema(classes: Sequence[str]):
         ("position_y_m", pa.float64()),
         ("position_z_m", pa.float64()),
         ("object_id", pa.int32()),
+        ("track_role", pa.string()),
+        ("merged_object_ids", pa.list_(pa.int32())),
+        ("completeness", pa.float64()),
         ("descriptor", pa.list_(pa.float64())),
         ("label", pa.string()),
         ("confidence", pa.float64()),
@@ -92,6 +100,7 @@ def objects_schema(classes: Sequence[str]):
 
     fields = [
         ("object_id", pa.int32()),
+        ("status", pa.string()),
         ("n_frames", pa.int32()),
         ("first_frame", pa.int32()),
         ("last_frame", pa.int32()),
@@ -100,7 +109,8 @@ def objects_schema(classes: Sequence[str]):
         ("position_z_m", pa.float64()),
         ("position_frame", pa.string()),
         ("label", pa.string()),
-        ("votes", pa.int32()),
+        ("views", pa.int32()),
+        ("angle_swept_deg", pa.float64()),
         ("confidence", pa.float64()),
     ]
     fields += [(name, pa.float64()) for name in _prob_columns(classes)]
@@ -138,90 +148,30 @@ def empty_objects_table(classes: Sequence[str]):
 
 
 # --------------------------------------------------------------------------------------------
-# Fusing segments across frames into objects
+# Objects: the tracks of a recording
 
 
-def fuse_objects(
-    frame_index: np.ndarray,
-    positions: np.ndarray,
-    radius_m: float = DEFAULT_OBJECT_RADIUS_M,
-) -> np.ndarray:
-    """Assign classified segments of many frames to objects.
-
-    Parameters
-    ----------
-    frame_index : ndarray of int, shape (n,), frame of each segment, non-decreasing
-    positions : ndarray, shape (n, 3), segment positions in one common frame (metres)
-    radius_m : a segment joins the nearest object whose running mean position is closer than
-        this, unless that object already has a segment from the same frame.
-
-    Returns
-    -------
-    object_id : ndarray of int32, shape (n,), 0, 1, ... in order of first appearance.
-    """
-    n = len(frame_index)
-    if positions.shape != (n, 3):
-        raise ValueError("frame_index and positions must have the same length")
-    if radius_m <= 0 or not np.isfinite(radius_m):
-        raise BatchError(f"object radius must be a positive number of metres, not {radius_m}")
-    object_id = np.full(n, -1, dtype=np.int32)
-    # Running sums, counts and last frame of every object so far (at most n objects). The
-    # distances to all objects are computed at once: a run without world poses from a moving
-    # camera makes new objects every frame, and a loop over them would be quadratic in Python.
-    sums = np.zeros((n, 3), dtype=np.float64)
-    counts = np.zeros(n, dtype=np.int64)
-    last_frame = np.zeros(n, dtype=np.int64)
-    k_objects = 0
-    for i in range(n):
-        best = -1
-        if k_objects:
-            d = np.linalg.norm(sums[:k_objects] / counts[:k_objects, None] - positions[i], axis=1)
-            d[last_frame[:k_objects] == frame_index[i]] = np.inf
-            nearest = int(np.argmin(d))
-            if d[nearest] < radius_m:
-                best = nearest
-        if best < 0:
-            best = k_objects
-            k_objects += 1
-        sums[best] += positions[i]
-        counts[best] += 1
-        last_frame[best] = frame_index[i]
-        object_id[i] = best
-    return object_id
-
-
-def objects_rows(segment_rows: Sequence[Mapping[str, Any]], classes: Sequence[str], position_frame: str) -> list[dict[str, Any]]:
-    """One row per object from segment rows that carry ``object_id`` and probabilities."""
-    by_object: dict[int, list[Mapping[str, Any]]] = {}
-    for row in segment_rows:
-        if row.get("object_id") is not None:
-            by_object.setdefault(int(row["object_id"]), []).append(row)
+def objects_rows(objects: Sequence[Any], classes: Sequence[str], position_frame: str) -> list[dict[str, Any]]:
+    """One objects-table row per :class:`~occlusion_cli.track.fusion.ObjectSummary`."""
     rows = []
     prob_names = _prob_columns(classes)
-    for oid in sorted(by_object):
-        members = by_object[oid]
-        probs = np.array([[m[p] for p in prob_names] for m in members], dtype=np.float64).mean(axis=0)
-        pos = np.array([[m["position_x_m"], m["position_y_m"], m["position_z_m"]] for m in members]).mean(axis=0)
-        frames = [int(m["frame_index"]) for m in members]
-        votes = np.array([sum(1 for m in members if m.get("label") == c) for c in classes])
-        # Majority of the per-view labels; ties go to the higher mean probability. (Hard votes,
-        # not the arg-max of mean probabilities: Platt probabilities of a model trained on few
-        # samples can sit near 1/k while its decisions are right.)
-        best = max(range(len(classes)), key=lambda c: (votes[c], probs[c]))
-        row = {
-            "object_id": oid,
-            "n_frames": len(set(frames)),
-            "first_frame": min(frames),
-            "last_frame": max(frames),
-            "position_x_m": float(pos[0]),
-            "position_y_m": float(pos[1]),
-            "position_z_m": float(pos[2]),
+    for o in objects:
+        row: dict[str, Any] = {
+            "object_id": o.track_id,
+            "status": o.status,
+            "n_frames": o.frames,
+            "first_frame": o.first_frame,
+            "last_frame": o.last_frame,
+            "position_x_m": float(o.position[0]),
+            "position_y_m": float(o.position[1]),
+            "position_z_m": float(o.position[2]),
             "position_frame": position_frame,
-            "label": classes[best],
-            "votes": int(votes[best]),
-            "confidence": float(probs[best]),
+            "label": o.label,
+            "views": o.views,
+            "angle_swept_deg": float(o.angle_deg),
+            "confidence": None if not np.isfinite(o.confidence) else float(o.confidence),
         }
-        row.update({name: float(v) for name, v in zip(prob_names, probs, strict=True)})
+        row.update({name: (None if not np.isfinite(v) else float(v)) for name, v in zip(prob_names, o.posterior, strict=True)})
         rows.append(row)
     return rows
 
@@ -299,16 +249,18 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     (:func:`occlusion_cli.pipeline.classify_frame`), then fuse segments into objects.
 
     ``context.options`` keys: ``model_path`` and ``model_hash`` (required), ``segment`` (a dict of
-    :class:`~occlusion_cli.segment.params.SegmentParams` fields), ``object_radius_m``.
-    Returns :class:`~occlusion_cli.batch.tasks.RecordingTables`.
+    :class:`~occlusion_cli.segment.params.SegmentParams` fields), ``fusion_rule`` (``log`` or
+    ``vote``). Returns :class:`~occlusion_cli.batch.tasks.RecordingTables`.
     """
     from occlusion_cli.batch.tasks import RecordingTables
+    from occlusion_cli.errors import InputError
+    from occlusion_cli.track.recording import FusionSettings, RecordingTracker
 
     options = context.options
     model = _load_model(options["model_path"], options.get("model_hash") or "")
     params = segment_params(options)
-    radius_m = float(options.get("object_radius_m", DEFAULT_OBJECT_RADIUS_M))
     classes = [str(c) for c in model.classes]
+    fuser = RecordingTracker(classes, FusionSettings(rule=str(options.get("fusion_rule", DEFAULT_FUSION_RULE))))
     frame_rows: list[dict[str, Any]] = []
     segment_rows: list[dict[str, Any]] = []
     position_frames: set[str] = set()
@@ -317,6 +269,22 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
         for index, cloud in frames:
             found = classify_frame(cloud, model, params)
             rows = _segment_rows(index, cloud, found, model.descriptor.min_points)
+            try:
+                observed, assigned = fuser.add(index, cloud, found)
+            except InputError:  # frames with and without poses
+                raise BatchError(f"{context.recording.path}: frames are in different frames (some with world "
+                                 "poses, some without); cannot fuse objects") from None
+            complete = {o.segment_id: o.completeness for o in observed.observations}
+            for row in rows:
+                links = assigned.get(int(row["segment_id"]), [])
+                c = complete.get(int(row["segment_id"]))
+                row["completeness"] = None if c is None or not np.isfinite(c) else float(c)
+                if links:
+                    row["track_role"] = links[0][1]
+                    if links[0][1] == "merge":
+                        row["merged_object_ids"] = [t for t, _ in links]
+                    else:
+                        row["object_id"] = links[0][0]
             segment_rows += rows
             position_frames.add("world" if cloud.world_pose is not None else (cloud.frame_id or "sensor"))
             frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters)))
@@ -337,20 +305,18 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     if len(position_frames) > 1:
         # Mixed frames (some clouds with poses, some without) cannot be fused meaningfully.
         raise BatchError(f"{context.recording.path}: frames are in different frames ({', '.join(sorted(position_frames))}); cannot fuse objects")
-    classified = [r for r in segment_rows if r.get("label") is not None]
-    if classified:
-        object_id = fuse_objects(
-            np.array([r["frame_index"] for r in classified]),
-            np.array([[r["position_x_m"], r["position_y_m"], r["position_z_m"]] for r in classified]),
-            radius_m,
-        )
-        for r, oid in zip(classified, object_id, strict=True):
-            r["object_id"] = int(oid)
+    objects = fuser.objects(include_tentative=True)
+    kept = {o.track_id for o in objects}
+    for row in segment_rows:  # a segment of a track dropped as noise belongs to no object
+        if row.get("object_id") is not None and row["object_id"] not in kept:
+            row["object_id"] = None
+        if row.get("merged_object_ids"):
+            row["merged_object_ids"] = [t for t in row["merged_object_ids"] if t in kept]
     position_frame = next(iter(position_frames), "")
     return RecordingTables(
         frames=frames_table(frame_rows),
         segments=_table(segment_rows, segments_schema(classes)),
-        objects=_table(objects_rows(classified, classes, position_frame), objects_schema(classes)),
+        objects=_table(objects_rows(objects, classes, position_frame), objects_schema(classes)),
     )
 
 

@@ -54,7 +54,7 @@ from occlusion_cli.batch.catalog import (
     hash_recording,
     pcd_frames_in,
 )
-from occlusion_cli.batch.chain import DEFAULT_OBJECT_RADIUS_M
+from occlusion_cli.batch.chain import DEFAULT_FUSION_RULE
 from occlusion_cli.batch.tasks import (
     DEFAULT_PROCESSOR,
     OLD_MARK,
@@ -81,7 +81,8 @@ class BatchConfig:
     - ``model_path``: the classifier model file (needed by the default processor).
     - ``segment``: segmentation parameters (field name -> value of
       :class:`~occlusion_cli.segment.SegmentParams`); empty means its defaults.
-    - ``object_radius_m``: how close a segment must be to an object to join it (metres).
+    - ``fusion_rule``: how a track's views are fused into its class (``log`` or ``vote``,
+      :mod:`occlusion_cli.track.fusion`).
     - ``write_mcap``: also write an annotated MCAP per recording.
     - ``topic``: the cloud topic to read from recordings (None: the reader's choice).
     - ``rgbd``: how depth image topics become clouds (``color_topic``, ``pair_tolerance_ns``:
@@ -91,7 +92,7 @@ class BatchConfig:
 
     model_path: str | None = None
     segment: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    object_radius_m: float = DEFAULT_OBJECT_RADIUS_M
+    fusion_rule: str = DEFAULT_FUSION_RULE
     write_mcap: bool = False
     topic: str | None = None
     processor: str = DEFAULT_PROCESSOR
@@ -103,7 +104,7 @@ class BatchConfig:
             "model_path": None if self.model_path is None else os.path.abspath(self.model_path),
             "model_hash": model_hash,
             "segment": dict(sorted(self.segment.items())),
-            "object_radius_m": float(self.object_radius_m),
+            "fusion_rule": str(self.fusion_rule),
             "write_mcap": bool(self.write_mcap),
             "topic": self.topic,
             # only when set, so that the hash of a batch without depth images is unchanged

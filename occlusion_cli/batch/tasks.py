@@ -48,7 +48,7 @@ from occlusion_cli.errors import OccludeError
 from occlusion_cli.io.atomic import atomic_write, atomic_write_text
 
 # Bumped when the tables a recording produces change shape or meaning; part of the config hash.
-OUTPUT_FORMAT_VERSION = 1
+OUTPUT_FORMAT_VERSION = 2  # 2: objects are tracks (occlusion_cli.track), segments carry their track
 MANIFEST_NAME = "recording.json"
 DEFAULT_PROCESSOR = "occlusion_cli.batch.tasks:classify_chain"
 FRAME_SUMMARY_PROCESSOR = "occlusion_cli.batch.tasks:frame_summary"

@@ -17,7 +17,7 @@ from typing import IO, Any
 
 import click
 
-from occlusion_cli.cli.options import FiniteFloatRange, rgbd_options, segment_options
+from occlusion_cli.cli.options import rgbd_options, segment_options
 from occlusion_cli.segment.params import SegmentParams
 
 log = logging.getLogger(__name__)
@@ -163,9 +163,9 @@ def _sigterm_as_interrupt() -> Iterator[None]:
               help="Redo recordings whose results came from another input content, configuration "
               "or model (without it such a batch refuses to start).")
 @segment_options
-@click.option("--object-radius", type=FiniteFloatRange(min=0, min_open=True), default=None,
-              help="Fusion: a segment joins an object whose mean position is closer than this, "
-              "metres (default 0.10).")
+@click.option("--fusion-rule", type=click.Choice(["log", "vote"]), default="log", show_default=True,
+              help="How each object track's views are fused into its class: weighted sum of "
+              "log-probabilities, or weighted majority vote (docs/study.md).")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress on stderr.")
 def batch(
     inputs: tuple[str, ...],
@@ -179,7 +179,7 @@ def batch(
     rgbd: Any,
     overwrite: bool,
     segment_params: SegmentParams,
-    object_radius: float | None,
+    fusion_rule: str,
     progress: bool,
 ) -> None:
     """Process many recordings: INPUT is an .mcap file, a ROS 1 .bag, a rosbag2 folder or .db3, a
@@ -195,7 +195,6 @@ def batch(
     import os
 
     from occlusion_cli.batch.backends import DaskBackend, LocalPoolBackend
-    from occlusion_cli.batch.chain import DEFAULT_OBJECT_RADIUS_M
     from occlusion_cli.batch.runner import BatchConfig, run_batch
     from occlusion_cli.cli.output import echo_json
 
@@ -208,7 +207,7 @@ def batch(
     config = BatchConfig(
         model_path=model_path,
         segment=dataclasses.asdict(segment_params),
-        object_radius_m=DEFAULT_OBJECT_RADIUS_M if object_radius is None else object_radius,
+        fusion_rule=fusion_rule,
         write_mcap=write_mcap,
         topic=topic,
         rgbd={} if rgbd is None else {"color_topic": rgbd.color_topic, "pair_tolerance_ns": rgbd.pair_tolerance_ns},

@@ -22,11 +22,12 @@ log = logging.getLogger(__name__)
 @click.option("--overwrite", is_flag=True, help="Reuse a non-empty --out folder, replacing what is there.")
 def demo(out_dir: Path, seed: int, steps: int | None, recipes_dir: Path | None, as_json: bool,
          overwrite: bool) -> None:
-    """Simulate training views, train, circle an unseen cluster, classify every frame.
+    """Simulate training views, train, circle an unseen cluster steered by the robot's own
+    segmentation, classify and track every frame.
 
-    Prints per-frame accuracy and how many objects are named correctly from the first
-    viewpoint versus after fusing the views of the whole circle, and, as a control, after
-    fusing as many frames taken from the start pose; writes figures to OUT/figures.
+    Prints the occlusion study of the run: single-view accuracy, objects named by fusing the
+    tracks' views after half and one full circle, and, as a control, after as many frames
+    taken from the start pose; then each object's verdict. Writes figures to OUT/figures.
     """
     import dataclasses
     import shutil
@@ -45,26 +46,21 @@ def demo(out_dir: Path, seed: int, steps: int | None, recipes_dir: Path | None, 
     if as_json:
         echo_json(summary)
         return
-    rows = [[f["frame"], round(f["angle_deg"], 1), f["objects_visible"], f["segments"], f["segments_correct"],
-             "-" if f["segments"] == 0 else round(f["accuracy"], 3), f["objects_named"]]
-            for f in summary["per_frame"]]
-    click.echo(format_table(["frame", "angle_deg", "in_view", "segments", "correct", "accuracy", "named"], rows))
+    click.echo("The occlusion study of the run (no ground truth in the loop: the robot steers by its own "
+               "segmentation; objects are tracked and fused as `occlude classify --fuse` does; "
+               "ground truth only scores):")
+    click.echo()
+    click.echo(format_table(summary["table"]["columns"], summary["table"]["rows"][:1]))
     click.echo()
     obj_rows = [[o["instance_id"], o["class"], "yes" if o["named_from_first_view"] else "no",
-                 o["views_named_correctly"], o["views_segmented"], o["fused_class"] or "-",
-                 "yes" if o["fused_correct"] else "no"] for o in summary["objects"]]
-    click.echo(format_table(["object", "class", "first_view", "views_right", "views_seen", "fused", "fused_ok"],
-                            obj_rows))
+                 f"{o['views_named_correctly']}/{o['views_in_view']}", o["fused_class"] or "-", o["fused_views"],
+                 o["angle_swept_deg"], "yes" if o["fused_correct"] else "no", o["still_fused_class"] or "-"]
+                for o in summary["objects"]]
+    click.echo(format_table(["object", "class", "first view", "named/in view", "fused (circle)", "views",
+                             "angle deg", "fused ok", "still: fused"], obj_rows))
     click.echo()
-    n = summary["objects_total"]
-    acc = summary["segment_accuracy_over_run"]
-    click.echo(f"segment accuracy over the run: {'-' if acc is None else f'{acc:.3f}'} "
-               f"({summary['frames']} frames, {summary['angle_swept_deg']:.0f} deg swept)")
-    click.echo(f"objects named from the first viewpoint: {summary['objects_named_from_first_view']}/{n}; "
-               f"in a single view on average: {summary['objects_named_in_mean_single_view']:.2f}/{n}; "
-               f"after fusing the circle: {summary['objects_named_after_fusing_the_circle']}/{n}")
-    control = summary["static_control"]
-    click.echo(f"control, {control['frames']} frames from the start pose: "
-               f"{control['objects_named_in_mean_single_view']:.2f}/{n} in a single view on average, "
-               f"{control['objects_named_after_fusing_all_frames']}/{n} after fusing them all")
+    study = summary["study"]
+    events = ", ".join(f"{k} {v}" for k, v in sorted(study["tracking_events"].items()))
+    click.echo(f"tracks: {study['tracks']} confirmed ({events}); segments classified correctly: "
+               f"{study['segments'][0]}/{study['segments'][1]}")
     click.echo(f"figures: {', '.join(summary['figures'])}")

@@ -11,13 +11,15 @@ in ground_truth.csv; without one, the objects with labeled points in the frame):
   (a segment holding it also holds another object: at least ``MERGE_SHARE`` of that
   segment's points; the paper's Fig. 9), ``split`` (two or more segments each hold at least
   ``OBJECT_SHARE`` of its points), ``missed`` (no segment holds it: hidden, or too small);
-- ``named``: one of its segments (holding at least ``MIN_PURITY`` of the segment's points: the
-  segment is mostly this object) was classified as its class;
+- ``named``: one of its segments that is mostly this object (it holds at least ``MIN_PURITY``
+  of the segment's points and no other object holds ``MERGE_SHARE``) was classified as its
+  class: a merged segment names no object;
 - its visible fraction (:mod:`occlusion_cli.study.truth`) and the completeness the robot itself
   estimated for its main segment.
 
-**Per object, as the run goes on** (:class:`Snapshot`, after every frame): each confirmed track
-is owned by the object most of its views' points belong to (merge views left out); an
+**Per object, as the run goes on** (:class:`Snapshot`, after every frame): each track (the
+tentative ones too: a track is what the robot believes at that frame) is owned by the object
+most of its views' points belong to (merge views left out); an
 object's track is the one it owns with the most of its points; the object is *named by
 fusion* when that track's fused class is its class. An object without a track is not named.
 
@@ -156,11 +158,15 @@ def study_recording(
     fusion: FusionSettings | None = None,
     max_frames: int | None = None,
     progress: Callable[[str], None] | None = None,
+    frame_hook: Callable[..., None] | None = None,
 ) -> RecordingStudy:
     """Run ``recording`` through the chain and score it (see the module doc).
 
     ``model``: a :class:`~occlusion_cli.learn.modelfile.TrainedModel`; ``max_frames``: stop
-    after this many frames. A frame without the truth field is an :class:`InputError`.
+    after this many frames; ``frame_hook(k, cloud, found, rows)``, if given, sees every frame
+    with its :class:`~occlusion_cli.pipeline.FrameClassification` and its
+    :class:`ObjectFrame` rows (e.g. to draw a figure of it). A frame without the truth field
+    is an :class:`InputError`.
     """
     from occlusion_cli.io.frames import open_frames
     from occlusion_cli.pipeline import classify_frame
@@ -210,13 +216,15 @@ def study_recording(
             points_of = np.bincount(labels, minlength=n_labels)
             in_view = ([i for (f, i) in truth.visible if f == k] if truth.visible is not None
                        else [i for i in instances if points_of[i] > 0])
+            first_row = len(rows)
             for inst in sorted(set(in_view) & set(instances)):
                 n_obj = points_of[inst]
                 holders = [c for c in range(len(seg.clusters)) if n_obj and comp[c, inst] >= max(1, OBJECT_SHARE * n_obj)]
                 merged = any(comp[c].sum() and np.any(np.delete(comp[c], [0, inst]) >= MERGE_SHARE * comp[c].sum())
                              for c in holders)
                 status = "missed" if not holders else "merged" if merged else "split" if len(holders) > 1 else "alone"
-                own = [c for c in holders if comp[c, inst] >= MIN_PURITY * comp[c].sum() and c in label_of]
+                own = [c for c in holders if c in label_of and comp[c, inst] >= MIN_PURITY * comp[c].sum()
+                       and not np.any(np.delete(comp[c], [0, inst]) >= MERGE_SHARE * comp[c].sum())]
                 named = any(label_of[c] == instances[inst] for c in own)
                 main = max(own, key=lambda c: comp[c, inst]) if own else None
                 if truth.visible is not None:
@@ -229,8 +237,10 @@ def study_recording(
                 rows.append(ObjectFrame(k, inst, instances[inst], visible, status, bool(named),
                                         None if main is None else label_of[main],
                                         float("nan") if main is None else complete.get(main, float("nan"))))
+            if frame_hook is not None:
+                frame_hook(k, cloud, found, rows[first_row:])
             # the fused state after this frame
-            objects = tracker.tracker.objects()
+            objects = tracker.tracker.objects(include_tentative=True)  # the belief as it stands
             owners = _track_owners(objects, composition)
             primary = _primary_tracks(owners)
             by_id = {t.track_id: t for t in objects}

@@ -44,7 +44,12 @@ def parse_settings(text: str) -> list[dict[str, float | None]]:
                 setting[name] = None if value.strip().lower() == "none" else float(value)
             except ValueError:
                 raise ConfigError(f"what-if setting {pair!r}: {value!r} is not a number") from None
-        AimingParams(**setting)  # type: ignore[arg-type]  # fails now on a bad value
+        from occlusion_cli.errors import MotionError
+
+        try:
+            AimingParams(**setting)  # type: ignore[arg-type]  # fails now on a bad value
+        except MotionError as exc:
+            raise ConfigError(f"what-if setting {item!r}: {exc}") from None
         out.append(setting)
     return out
 

@@ -3,8 +3,9 @@
 :func:`observe_frame` takes a cloud and its segmentation (and, when classified, the class
 probabilities of the described segments) and returns a :class:`FrameObservations`:
 
-- every segment as an :class:`Observation` in the world frame (``cloud.world_pose``; a cloud
-  without one stays in its own frame, which is only right for a camera that does not move):
+- every segment as an :class:`Observation` in the world frame (``cloud.world_pose``, z up; a
+  cloud without one is turned so that its support plane is level, which is only right for a
+  camera that does not move: :func:`level_frame`):
   centroid, a subsample of its points, its footprint as ground-plane cells (the unit the
   tracker associates by), its class probabilities, and where the sensor was;
 - ``completeness`` of each view (organized clouds only): the share of the segment's outline in
@@ -163,14 +164,18 @@ def observe_frame(
     ids: Sequence[int] | np.ndarray | None = None,
     probabilities: np.ndarray | None = None,
     labels: Sequence[str] | np.ndarray | None = None,
+    to_world: np.ndarray | None = None,
 ) -> FrameObservations:
     """The :class:`FrameObservations` of ``cloud`` segmented as ``segmentation``.
 
     ``ids`` (n,), ``probabilities`` (n, k) and ``labels`` (n,): the classified segments (e.g.
     a :class:`~occlusion_cli.pipeline.FrameClassification`'s); segments not among ``ids`` are
     observed without a class. ``cell_m``: side of the ground-plane cells (metres).
+    ``to_world`` (4, 4): world <- cloud frame, default ``cloud.world_pose`` (z up: the ground
+    plane is world x, y), else the identity.
     """
-    to_world = cloud.world_pose if cloud.world_pose is not None else np.eye(4)
+    if to_world is None:
+        to_world = cloud.world_pose if cloud.world_pose is not None else np.eye(4)
     sensor_cloud = np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3]
     sensor = to_world[:3, :3] @ sensor_cloud + to_world[:3, 3]
     lab = np.asarray(segmentation.labels)
@@ -205,6 +210,38 @@ def observe_frame(
                                 {o.segment_id: o.centroid for o in observations})
         view = _fit_view(cloud, depth_image, to_world)
     return FrameObservations(int(frame), int(cloud.stamp_ns), sensor, observations, pairs, view)
+
+
+def level_frame(segmentation: Segmentation) -> np.ndarray | None:
+    """(4, 4) rotation of a cloud's frame that makes its support plane level (the plane's
+    normal, turned toward the sensor, becomes +z), for clouds without a world pose; None when
+    the segmentation found no plane."""
+    coefficients = segmentation.plane_coefficients
+    if coefficients is None:
+        return None
+    up = np.asarray(coefficients[:3], dtype=np.float64)
+    up = up / np.linalg.norm(up) * (1.0 if coefficients[3] >= 0 else -1.0)  # toward the sensor at the origin
+    return _rotation_onto(up, np.array([0.0, 0.0, 1.0]))
+
+
+def _rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(4, 4) rotation taking unit vector ``a`` onto unit vector ``b`` (Rodrigues)."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    out = np.eye(4)
+    if np.linalg.norm(v) < 1e-12:
+        if c < 0:  # opposite: half a turn about any axis perpendicular to a
+            axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+            axis /= np.linalg.norm(axis)
+            out[:3, :3] = 2 * np.outer(axis, axis) - np.eye(3)
+        return out
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    out[:3, :3] = np.eye(3) + k + k @ k / (1 + c)
+    return out
+
+
+OPTICAL_LEVEL = _rotation_onto(np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+"""Level rotation of a camera optical frame (y down) looking horizontally: the fallback."""
 
 
 def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> dict[int, float]:

@@ -199,6 +199,7 @@ class Tracker:
         self.events: list[Event] = []
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
+        self._trees: dict[int, object] = {}
         self._next_id = 0
 
     # ---- public -------------------------------------------------------------------------
@@ -208,6 +209,7 @@ class Tracker:
         every track it covers)."""
         frame = frame_obs.frame
         obs = frame_obs.observations
+        self._trees = {}  # the recent tracks' point trees, built once per frame
         links = [self._links(o, frame) for o in obs]
         links = self._divide_split_tracks(frame_obs, links)
         assigned: dict[int, list[tuple[int, str]]] = {o.segment_id: [] for o in obs}
@@ -276,9 +278,11 @@ class Tracker:
             self.update(frame_obs)
         return self
 
-    def objects(self) -> list[Track]:
-        """The confirmed tracks (active, hidden or ended), in order of their start."""
-        return [t for t in sorted(self.tracks.values(), key=lambda t: t.track_id) if t.confirmed]
+    def objects(self, include_tentative: bool = False) -> list[Track]:
+        """The confirmed tracks (active, hidden or ended; and the tentative ones not dropped,
+        with ``include_tentative``), in order of their start."""
+        return [t for t in sorted(self.tracks.values(), key=lambda t: t.track_id)
+                if t.confirmed or (include_tentative and t.status == "tentative")]
 
     # ---- association ----------------------------------------------------------------------
 
@@ -296,7 +300,10 @@ class Tracker:
             tree = cKDTree(o.points)
             for t in recent:
                 assert t.last_points is not None
-                near_t = cKDTree(t.last_points).query(o.points, distance_upper_bound=p.match_m)[0] < p.match_m
+                if t.track_id not in self._trees:
+                    self._trees[t.track_id] = cKDTree(t.last_points)
+                t_tree = self._trees[t.track_id]
+                near_t = t_tree.query(o.points, distance_upper_bound=p.match_m)[0] < p.match_m  # type: ignore[attr-defined]
                 share_of_o = float(np.mean(near_t))
                 share_of_t = float(np.mean(tree.query(t.last_points, distance_upper_bound=p.match_m)[0] < p.match_m))
                 if share_of_o >= p.link_share or share_of_t >= p.link_share:

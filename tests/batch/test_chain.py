@@ -9,54 +9,23 @@ import pyarrow.parquet as pq
 import pytest
 
 from occlusion_cli.batch.catalog import PCD_FOLDER, Recording
-from occlusion_cli.batch.chain import fuse_objects, objects_rows
+from occlusion_cli.batch.chain import objects_rows
 from occlusion_cli.batch.synthetic import synthetic_segment_params
 from occlusion_cli.batch.tasks import DEFAULT_PROCESSOR, RecordingJob, run_recording
 from occlusion_cli.errors import BatchError
 
 
-def test_fuse_objects_joins_nearby_segments_of_different_frames():
-    frames = np.array([0, 0, 1, 1, 2])
-    positions = np.array(
-        [[0, 0, 1.0], [0.5, 0, 1.0], [0.52, 0, 1.01], [0.03, 0, 1.0], [2.0, 0, 1.0]], dtype=float
-    )
-    ids = fuse_objects(frames, positions, radius_m=0.1)
-    assert ids.tolist() == [0, 1, 1, 0, 2]
+def test_objects_rows_report_the_fused_tracks():
+    from occlusion_cli.track.fusion import ObjectSummary
 
-
-def test_fuse_objects_never_puts_two_segments_of_one_frame_in_one_object():
-    frames = np.array([0, 0])
-    positions = np.array([[0, 0, 1.0], [0.01, 0, 1.0]])
-    assert fuse_objects(frames, positions, radius_m=0.5).tolist() == [0, 1]
-
-
-def test_fuse_objects_rejects_a_bad_radius():
-    with pytest.raises(BatchError, match="radius"):
-        fuse_objects(np.zeros(1, int), np.zeros((1, 3)), radius_m=0.0)
-
-
-def _members(labels_probs):
-    return [
-        {"object_id": 0, "frame_index": f, "position_x_m": 1.0, "position_y_m": 0.0, "position_z_m": 1.0 + 0.1 * f,
-         "label": label, "prob_box": pb, "prob_cylinder": 1 - pb}
-        for f, (label, pb) in enumerate(labels_probs)
-    ]
-
-
-def test_object_class_is_the_majority_of_its_views():
-    # Two views say cylinder, one says box with high probability: the majority wins.
-    (obj,) = objects_rows(_members([("box", 0.9), ("cylinder", 0.45), ("cylinder", 0.4)]), ["box", "cylinder"], "sensor")
-    assert obj["label"] == "cylinder"
-    assert obj["votes"] == 2
-    assert obj["confidence"] == pytest.approx((0.55 + 0.6 + 0.1) / 3)
-    assert obj["position_z_m"] == pytest.approx(1.1)
-    assert (obj["n_frames"], obj["first_frame"], obj["last_frame"]) == (3, 0, 2)
-
-
-def test_tied_votes_go_to_the_higher_mean_probability():
-    (obj,) = objects_rows(_members([("box", 0.9), ("cylinder", 0.4)]), ["box", "cylinder"], "sensor")
-    assert obj["label"] == "box"  # mean box 0.65 > cylinder 0.35
-    assert obj["votes"] == 1
+    summary = ObjectSummary(track_id=4, status="active", first_frame=1, last_frame=7, position=np.array([0.1, 0.2, 1.5]),
+                            label="box", confidence=0.8, posterior=np.array([0.8, 0.2]), views=5, frames=6,
+                            roles={"alone": 5, "merge": 1}, angle_deg=12.5)
+    (row,) = objects_rows([summary], ["box", "cylinder"], "world")
+    assert row["object_id"] == 4 and row["label"] == "box" and row["views"] == 5 and row["n_frames"] == 6
+    assert (row["prob_box"], row["prob_cylinder"]) == (0.8, 0.2)
+    assert (row["position_x_m"], row["position_z_m"], row["position_frame"]) == (0.1, 1.5, "world")
+    assert row["angle_swept_deg"] == 12.5 and row["status"] == "active"
 
 
 def test_chain_finds_every_object_with_its_class_and_position(tmp_path, make_recordings, synthetic_model):
@@ -80,6 +49,12 @@ def test_chain_finds_every_object_with_its_class_and_position(tmp_path, make_rec
         assert found["label"] == truth.kind
         assert found["n_frames"] == 3
         assert found["prob_box"] + found["prob_cylinder"] == pytest.approx(1.0)
+    # every segment belongs to the track of its object: one track per object, one segment per frame
+    rows = segments.to_pylist()
+    assert {r["track_role"] for r in rows} == {"alone"}
+    assert len({r["object_id"] for r in rows}) == len(scene)
+    for oid in {r["object_id"] for r in rows}:
+        assert sorted(r["frame_index"] for r in rows if r["object_id"] == oid) == [0, 1, 2]
 
 
 def _moving_camera_frames(scene, n_frames, step_m, with_poses):
@@ -116,7 +91,7 @@ def test_world_poses_fuse_a_moving_cameras_views_into_the_true_objects(tmp_path,
         dist = [np.hypot(o["position_x_m"] - truth.center_x_m, o["position_z_m"] - truth.center_z_m) for o in objects]
         nearest = objects[int(np.argmin(dist))]
         assert min(dist) < truth.size_m[0] / 2 and nearest["n_frames"] == 3 and nearest["label"] == truth.kind
-    # Without poses the same views do not line up (0.15 m steps > 0.10 m radius): more objects.
+    # Without poses the same views do not line up (each frame 0.15 m off the last): more objects.
     unposed = process_recording(_moving_camera_frames(scene, 3, 0.15, with_poses=False), _context(tmp_path, synthetic_model))
     assert unposed.objects.num_rows > 3
 

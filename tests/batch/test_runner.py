@@ -54,7 +54,7 @@ def test_changed_configuration_model_or_input_is_detected(tmp_path, make_recordi
     out = tmp_path / "out"
     run_batch(folders, out, _config(model_file), SerialBackend())
     with pytest.raises(BatchError, match="configuration or the model changed.*--overwrite"):
-        run_batch(folders, out, _config(model_file, object_radius_m=0.2), SerialBackend())
+        run_batch(folders, out, _config(model_file, fusion_rule="vote"), SerialBackend())
     model_file.write_bytes(b"model version 2")
     with pytest.raises(BatchError, match="2 recording"):
         run_batch(folders, out, _config(model_file), SerialBackend())

@@ -387,10 +387,8 @@ CASES: dict[str, Case] = {
     "batch-workers-zero": case("batch {frame} --model {model} --out {out} --workers 0", 2, ["--workers"]),
     "batch-tolerance-negative": case("batch {frame} --model {model} --out {out} --tolerance -1", 2,
                                      ["--tolerance"]),
-    "batch-object-radius-zero": case("batch {frame} --model {model} --out {out} --object-radius 0", 2,
-                                     ["--object-radius"]),
-    "batch-object-radius-nan": case("batch {frame} --model {model} --out {out} --object-radius nan "
-                                    "--no-progress --workers 1", 2, ["--object-radius"]),
+    "batch-fusion-rule-unknown": case("batch {frame} --model {model} --out {out} --fusion-rule mean", 2,
+                                      ["--fusion-rule"]),
 }
 
 
