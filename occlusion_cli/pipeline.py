@@ -113,3 +113,26 @@ def classify_frame(cloud: PointCloud, model: Any, segment_params: SegmentParams 
         calibrated=calibrated,
         seconds=time.perf_counter() - start,
     )
+
+
+def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Describe and classify the point sets ``labels`` (N,) (ids >= 0, -1 = none) of ``cloud``
+    as :func:`classify_frame` describes its segments (normals over ``normal_support``, the
+    segmented cloud; sets with too few valid points left out). Used for the parts of a segment
+    that covers several tracked objects (:mod:`occlusion_cli.track.recording`).
+
+    Returns ``ids`` (n,) and ``probabilities`` (n, k) in the model's class order (one-hot rows
+    for a model without probabilities).
+    """
+    from occlusion_cli.features.covariance import describe
+
+    estimator = model.estimator
+    classes = [str(c) for c in estimator.classes_.tolist()]
+    ids, vectors = describe(cloud, labels, model.descriptor, normal_support=normal_support, skip_small=True)
+    if len(ids) == 0:
+        return np.asarray(ids), np.zeros((0, len(classes)))
+    if hasattr(estimator, "prob_a_"):
+        return np.asarray(ids), np.asarray(estimator.predict_proba(vectors), dtype=np.float64)
+    predicted = [str(v) for v in estimator.predict(vectors)]
+    return np.asarray(ids), np.array([[float(p == c) for c in classes] for p in predicted])
+

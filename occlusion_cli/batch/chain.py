@@ -260,7 +260,7 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     model = _load_model(options["model_path"], options.get("model_hash") or "")
     params = segment_params(options)
     classes = [str(c) for c in model.classes]
-    fuser = RecordingTracker(classes, FusionSettings(rule=str(options.get("fusion_rule", DEFAULT_FUSION_RULE))))
+    fuser = RecordingTracker(classes, FusionSettings(rule=str(options.get("fusion_rule", DEFAULT_FUSION_RULE))), model=model)
     frame_rows: list[dict[str, Any]] = []
     segment_rows: list[dict[str, Any]] = []
     position_frames: set[str] = set()

@@ -176,7 +176,7 @@ def study_recording(
     start = time.perf_counter()
     path = Path(recording)
     classes = [str(c) for c in model.estimator.classes_.tolist()]
-    tracker = RecordingTracker(classes, fusion)
+    tracker = RecordingTracker(classes, fusion, model=model)
     cell_m, rule = tracker.settings.tracker.cell_m, tracker.settings.rule
     instances = dict(truth.instances)
     n_labels = max(instances) + 1

@@ -9,7 +9,9 @@ that nothing nearer hides and the image border does not cut, so an object seen w
 fully and a sliver behind another object counts little (the classifier was trained on whole
 objects: the paper's Fig. 10); ``share`` is 1 for a view of the track alone and the piece's
 share for one piece of a track split in the frame. A view covering several tracks (a merge,
-the paper's Fig. 9) carries none: its class describes no single object.
+the paper's Fig. 9) carries none: its class describes no single object; the track's part of
+it, classified on its own (a ``part`` view, :mod:`occlusion_cli.track.recording`), counts by
+its completeness, in which the cut between the parts counts as hidden outline.
 
 Rules (``rule``):
 

@@ -244,7 +244,18 @@ OPTICAL_LEVEL = _rotation_onto(np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1
 """Level rotation of a camera optical frame (y down) looking horizontally: the fallback."""
 
 
-def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> dict[int, float]:
+def view_completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
+                      cut_by_other_labels: bool = False) -> dict[int, float]:
+    """Per label of the (H, W) image ``labels`` (-1 = none): the share of its outline pixel
+    pairs that are neither next to a nearer non-floor surface nor on the image border (see the
+    module doc). With ``cut_by_other_labels``, an outline next to another label counts as cut
+    too (for the parts of a segment divided between tracks: the cut hides nothing, but it is
+    not the object's own outline either)."""
+    return _completeness(labels, depth, plane, cut_by_other_labels)
+
+
+def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
+                  cut_by_other_labels: bool = False) -> dict[int, float]:
     """Per segment id: the share of its outline pixel pairs that are neither next to a nearer
     non-floor surface nor on the image border (see the module doc)."""
     h, w = labels.shape
@@ -266,6 +277,8 @@ def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> d
         other_depth = padded_dep[shifted]
         nearer = np.isfinite(other_depth) & ~padded_plane[shifted] & (other_depth < depth - DEPTH_MARGIN_M)
         blocked = (other == -2) | nearer
+        if cut_by_other_labels:
+            blocked |= other >= 0
         seg = labels[edge]
         total += np.bincount(seg, minlength=len(total))
         free += np.bincount(seg, weights=(~blocked[edge]).astype(np.float64), minlength=len(total))

@@ -63,7 +63,7 @@ from occlusion_cli.track.observe import (
     neighbour_keys,
 )
 
-ROLES = ("alone", "split", "merge")
+ROLES = ("alone", "split", "merge", "part")
 STATUSES = ("tentative", "active", "hidden", "ended", "joined")
 
 
@@ -121,7 +121,8 @@ class TrackerParams:
 @dataclasses.dataclass(eq=False)
 class TrackView:
     """One observation as a view of a track: ``role`` ``"alone"``, ``"split"`` (one of several
-    pieces of the track in the frame) or ``"merge"`` (the observation covers several tracks);
+    pieces of the track in the frame), ``"merge"`` (the observation covers several tracks) or
+    ``"part"`` (this track's part of such an observation, classified on its own);
     ``share``: the piece's share of the track's cells in the frame (split), the track's share of
     the observation (merge), 1 (alone)."""
 
