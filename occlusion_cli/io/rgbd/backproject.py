@@ -36,12 +36,15 @@ def backproject(depth_m: np.ndarray, camera: CameraModel) -> np.ndarray:
         raise ValueError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, its camera's is "
                          f"{camera.width}x{camera.height}")
     rays = camera.rays
-    points = np.empty((camera.height, camera.width, 3), dtype=np.float64)
-    points[..., 0] = rays[..., 0] * depth
-    points[..., 1] = rays[..., 1] * depth
-    points[..., 2] = depth
-    points[~np.isfinite(points).all(axis=2)] = np.nan
-    return points.reshape(-1, 3).astype(np.float32)
+    points = np.empty((camera.height * camera.width, 3), dtype=np.float32)
+    np.multiply(rays[..., 0], depth, out=points[:, 0].reshape(depth.shape), casting="same_kind")
+    np.multiply(rays[..., 1], depth, out=points[:, 1].reshape(depth.shape), casting="same_kind")
+    points[:, 2] = depth.reshape(-1)
+    bad = ~np.isfinite(depth.reshape(-1))
+    if camera.distortion:
+        bad |= ~camera.ray_valid.reshape(-1)
+    points[bad] = np.nan
+    return points
 
 
 def register_colors(

@@ -113,6 +113,11 @@ class CameraModel:
         out.setflags(write=False)
         return out
 
+    @functools.cached_property
+    def ray_valid(self) -> np.ndarray:
+        """(height, width) bool: pixels whose ray is known (see :attr:`rays`)."""
+        return np.isfinite(self.rays[..., 0]) & np.isfinite(self.rays[..., 1])
+
     def project(self, points: np.ndarray) -> np.ndarray:
         """(N, 2) pixel coordinates (u, v) of points (N, 3) in this camera's optical frame
         (distortion applied); NaN for points at or behind the camera."""

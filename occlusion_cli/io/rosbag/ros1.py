@@ -136,6 +136,7 @@ class Ros1BagContainer:
             self._members[cid].append(conn.id)
         self._chunk_pos = -1
         self._chunk: bytes = b""
+        self._chunk_headers: dict[int, tuple[str, int, int, int]] = {}
 
     def close(self) -> None:
         reader, self._reader = self._reader, None
@@ -198,13 +199,20 @@ class Ros1BagContainer:
             if chunk_pos in bad_chunks:
                 continue  # reported once, at its first wanted message
             try:
-                chunk = self._load_chunk(chunk_pos)
+                compression, _claimed, packed, datapos = self._chunk_header(chunk_pos)
+                if compression == "none":  # read the one record, not the whole chunk
+                    self._reader.bio.seek(datapos + offset)
+                    source, size = self._reader.bio, packed - offset
+                else:
+                    chunk = self._load_chunk(chunk_pos)
+                    source, size = io.BytesIO(chunk), len(chunk) - offset
+                    source.seek(offset)
             except CHUNK_ERRORS as exc:
                 bad_chunks.add(chunk_pos)
                 on_bad(Problem(ch.topic, index, f"corrupt chunk at byte {chunk_pos}: {_reason(exc)}"))
                 continue
             try:
-                data = self._message_at(chunk, offset, time, cid)
+                data = self._message_at(source, size, time, cid)
             except CHUNK_ERRORS as exc:
                 on_bad(Problem(ch.topic, index, f"unreadable message in the chunk at byte {chunk_pos}: {_reason(exc)}"))
                 continue
@@ -212,9 +220,12 @@ class Ros1BagContainer:
 
     # ---- chunks and records -------------------------------------------------------------
 
-    def _load_chunk(self, pos: int) -> bytes:
-        if pos == self._chunk_pos:
-            return self._chunk
+    def _chunk_header(self, pos: int) -> tuple[str, int, int, int]:
+        """(compression, claimed uncompressed size, stored size, data position) of the chunk
+        record at ``pos``, checked against the file and the limits."""
+        known = self._chunk_headers.get(pos)
+        if known is not None:
+            return known
         from rosbags.rosbag1.reader import Header, RecordType
 
         bio = self._reader.bio
@@ -223,12 +234,24 @@ class Ros1BagContainer:
         compression = header.get_string("compression")
         claimed = header.get_uint32("size")
         (packed,) = struct.unpack("<I", bio.read(4))
-        if packed > self.size - bio.tell():
+        datapos = bio.tell()
+        if packed > self.size - datapos:
             raise ValueError(f"chunk claims {packed} bytes, past the end of the file")
         limit = min(self.max_chunk_bytes, self.max_chunk_ratio * packed + _RATIO_SLACK)
         if compression != "none" and claimed > limit:
             raise ValueError(f"chunk claims {claimed} uncompressed bytes from {packed}: beyond the reader's "
                              f"limit ({self.max_chunk_bytes} bytes, and {self.max_chunk_ratio}x the compressed size)")
+        if compression == "none" and claimed != packed:
+            raise ValueError(f"uncompressed chunk holds {packed} bytes, its header says {claimed}")
+        self._chunk_headers[pos] = (compression, claimed, packed, datapos)
+        return self._chunk_headers[pos]
+
+    def _load_chunk(self, pos: int) -> bytes:
+        if pos == self._chunk_pos:
+            return self._chunk
+        compression, claimed, packed, datapos = self._chunk_header(pos)
+        bio = self._reader.bio
+        bio.seek(datapos)
         data = bio.read(packed)
         if len(data) != packed:
             raise ValueError("file ends inside the chunk")
@@ -237,16 +260,17 @@ class Ros1BagContainer:
         self._chunk_pos = pos
         return self._chunk
 
-    def _message_at(self, chunk: bytes, offset: int, time: int, cid: int) -> bytes:
+    def _message_at(self, bio: Any, size: int, time: int, cid: int) -> bytes:
+        """The data of the message record at ``bio``'s position (``size`` bytes left in its
+        chunk), skipping connection records before it, checked against the index entry."""
         from rosbags.rosbag1.reader import Header
 
-        bio = io.BytesIO(chunk)
-        bio.seek(offset)
+        start = bio.tell()
         while True:
             header = Header.read(bio)
             op = header.get_uint8("op")
             (length,) = struct.unpack("<I", bio.read(4))
-            if length > len(chunk) - bio.tell():
+            if length > size - (bio.tell() - start):
                 raise ValueError(f"a record claims {length} bytes, past the end of its chunk")
             if op != _OP_CONNECTION:
                 break
@@ -257,7 +281,10 @@ class Ros1BagContainer:
             raise ValueError("the index and the message disagree on the connection")
         if header.get_time("time") != time:
             raise ValueError("the index and the message disagree on the time")
-        return bio.read(length)
+        data = bio.read(length)
+        if len(data) != length:
+            raise ValueError("file ends inside a message")
+        return data
 
 
 def _keyed(entries: list[Any], first: int, cid: int) -> Iterator[tuple[int, int, int, int, int]]:

@@ -235,6 +235,8 @@ class _McapFiles:
 def _problem_text(exc: BaseException) -> str:
     text = str(exc.args[0]) if exc.args and isinstance(exc.args[0], str) else str(exc)
     text = text or type(exc).__name__
+    if text.startswith("Cannot open database ") and ": " in text:  # rosbags repeats the path
+        text = text.split(": ", 1)[1]
     if "malformed" in text or "not a database" in text:
         return f"corrupt or truncated SQLite database ({text})"
     return text
