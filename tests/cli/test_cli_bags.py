@@ -147,6 +147,9 @@ def test_replay_and_batch_give_the_results_of_the_point_cloud_recording(runs, tm
                     continue
                 theirs = got[table][column]
                 if values and isinstance(values[0], float):
-                    np.testing.assert_allclose(theirs, values, atol=1e-6, err_msg=f"{form} {table}.{column}")
+                    # positions to float rounding; class probabilities within 0.02: a near-singular
+                    # descriptor turns rounding into up to 0.011 (60-frame run, bench_bags.py)
+                    tolerance = 0.02 if column.startswith("prob_") or column == "confidence" else 1e-6
+                    np.testing.assert_allclose(theirs, values, atol=tolerance, err_msg=f"{form} {table}.{column}")
                 else:
                     assert theirs == values, f"{form} {table}.{column}"
