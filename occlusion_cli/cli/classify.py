@@ -60,7 +60,7 @@ log = logging.getLogger(__name__)
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 @resume_option
 def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mcap_path: Path | None,
-             segment_params: SegmentParams, topic: str | None, overwrite: bool, resume: bool) -> None:
+             segment_params: SegmentParams, topic: str | None, rgbd: Any, overwrite: bool, resume: bool) -> None:
     """Segment each frame of the INPUTs (PCD files, folders of PCD frames, MCAP recordings)
     and label every segment with MODEL's classes and probabilities."""
     import contextlib
@@ -78,11 +78,12 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
         raise click.UsageError("--resume keeps the per-frame outputs of --out; give --out")
     if mcap_path is not None:
         check_writable(mcap_path, overwrite or resume)
-    kinds = check_frame_inputs(files, topic)
+    kinds = check_frame_inputs(files, topic, rgbd)
     outputs = None
     if out_dir is not None:
         outputs = FrameOutputs(out_dir, ".classified.pcd", {
             "command": "classify", "params": dataclasses.asdict(segment_params), "topic": topic,
+            **({"rgbd": dataclasses.asdict(rgbd)} if rgbd is not None else {}),
             "model_sha256": file_sha256(model_path),
         }, overwrite=overwrite, resume=resume)
         outputs.check(files, kinds)
@@ -96,7 +97,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
 
             # an exception leaves no file: the writer drops its temporary file on the way out
             results_mcap = stack.enter_context(ResultMCAPWriter(mcap_path, class_names=classes, overwrite=True))
-        for source, frame in iter_input_frames(files, topic):
+        for source, frame in iter_input_frames(files, topic, rgbd):
             cloud = frame.cloud
             target = None if outputs is None else outputs.name(source, frame)
             previous = None if outputs is None or target is None else outputs.previous(target, source, frame)

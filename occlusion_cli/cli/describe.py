@@ -47,7 +47,8 @@ def table_csv(table: Any) -> str:
 
 
 def _is_dataset(path: Path) -> bool:
-    return path.is_dir() or path.suffix.lower() == ".toml"
+    # a folder with metadata.yaml is a rosbag2 recording, read as frames
+    return (path.is_dir() and not (path / "metadata.yaml").is_file()) or path.suffix.lower() == ".toml"
 
 
 @click.command("describe")
@@ -61,7 +62,7 @@ def _is_dataset(path: Path) -> bool:
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descriptor: Any,
-             segment_params: SegmentParams, topic: str | None, overwrite: bool) -> None:
+             segment_params: SegmentParams, topic: str | None, rgbd: Any, overwrite: bool) -> None:
     """Describe every segment of a DATASET (folder or .toml manifest), or of FRAMEs (PCD
     files, MCAP recordings) segmented with the segmentation options (which apply to frames
     only), by its covariance descriptor (a CSV table)."""
@@ -84,8 +85,8 @@ def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descr
         table = load_dataset(datasets[0], descriptor)
         summary = {"dataset": str(datasets[0]), "class_counts": table.class_counts()}
     else:
-        check_frame_inputs(list(inputs), topic)
-        table, frames = load_frames(list(inputs), descriptor, segment_params, topic)
+        check_frame_inputs(list(inputs), topic, rgbd)
+        table, frames = load_frames(list(inputs), descriptor, segment_params, topic, rgbd)
         for frame in frames:
             for warning in frame["warnings"]:
                 log.warning("%s: %s", frame["file"], warning)

@@ -2,8 +2,9 @@
 
 **Inputs.** Every input goes through the one entry point
 (:func:`occlusion_cli.io.frames.open_frames`): a ``.pcd`` file (with its row of a
-``poses.csv`` beside it), a folder of ``.pcd`` frames (+ ``poses.csv``), or an MCAP
-recording (its one point-cloud topic, or ``--topic``). :func:`check_frame_inputs` checks all of
+``poses.csv`` beside it), a folder of ``.pcd`` frames (+ ``poses.csv``), or a recording — MCAP,
+ROS 1 bag, rosbag2 folder or ``.db3`` — (its one cloud topic, or ``--topic``; depth image
+topics with ``--color-topic`` and ``--pair-tolerance-ms``). :func:`check_frame_inputs` checks all of
 them before any output is written: every PCD header (a truncated later frame stops the command
 before the earlier outputs exist), and every recording's container and topic choice.
 
@@ -40,9 +41,13 @@ _MAX_RECORD_CHARS = 512 * 1024
 
 
 def frame_source_options(command: Any) -> Any:
-    """``--topic`` for recordings with several point-cloud topics."""
+    """``--topic`` for recordings with several cloud topics, and the options of recordings of
+    depth images (``--color-topic``, ``--pair-tolerance-ms``: the command gets ``rgbd``)."""
+    from occlusion_cli.cli.options import rgbd_options
+
     return click.option("--topic", default=None,
-                        help="Point-cloud topic of MCAP inputs (default: their only one).")(command)
+                        help="Cloud topic of recordings (MCAP, ROS bags): point clouds or depth images "
+                        "(default: their only one).")(rgbd_options(command))
 
 
 def input_kind(path: Path) -> str:
@@ -51,7 +56,7 @@ def input_kind(path: Path) -> str:
     return kind_of(path)
 
 
-def check_frame_inputs(files: Sequence[Path], topic: str | None = None) -> list[str]:
+def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: Any = None) -> list[str]:
     """Check every input before any work (see the module doc); their kinds, in order.
 
     Raises :class:`~occlusion_cli.errors.PCDError` / ``MCAPError`` / ``InputError`` naming
@@ -70,16 +75,18 @@ def check_frame_inputs(files: Sequence[Path], topic: str | None = None) -> list[
                 for member in source.files:
                     read_pcd_header(member)
         else:
-            open_frames(path, topic=topic).close()
+            open_frames(path, topic=topic, rgbd=rgbd).close()
     return kinds
 
 
-def iter_input_frames(files: Sequence[Path], topic: str | None = None) -> Iterator[tuple[Path, SourceFrame]]:
+def iter_input_frames(files: Sequence[Path], topic: str | None = None,
+                      rgbd: Any = None) -> Iterator[tuple[Path, SourceFrame]]:
     """(input, frame) for every frame of every input, in order, one frame in memory."""
-    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.io.frames import RECORDING_KINDS, open_frames
 
     for path in files:
-        with open_frames(path, topic=topic if input_kind(path) == "mcap" else None) as source:
+        recording = input_kind(path) in RECORDING_KINDS
+        with open_frames(path, topic=topic if recording else None, rgbd=rgbd if recording else None) as source:
             for frame in source.frames():
                 yield path, frame
 
@@ -105,9 +112,12 @@ def source_record(frame: SourceFrame) -> dict[str, Any]:
 
 def _file_sha256(path: Path) -> str:
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
+    # a rosbag2 folder: its files (metadata.yaml and storage) in name order
+    for member in sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]:
+        h.update(member.name.encode() + b"\0" if path.is_dir() else b"")
+        with open(member, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):  # noqa: B023 - used at once
+                h.update(block)
     return h.hexdigest()
 
 
@@ -145,11 +155,11 @@ class FrameOutputs:
         """Before any work: no two inputs may share an output, none may replace its own input,
         and none may replace an existing file unless ``--overwrite`` or ``--resume`` allows it
         (usage errors, exit 2). Recordings are checked by their output names' pattern."""
-        from occlusion_cli.io.frames import natural_key
+        from occlusion_cli.io.frames import RECORDING_KINDS, natural_key
 
         planned: dict[Path, Path] = {}
         for source, kind in zip(files, kinds, strict=True):
-            if kind == "mcap":
+            if kind in RECORDING_KINDS:
                 pattern = f"{glob.escape(source.stem)}_[0-9][0-9][0-9][0-9][0-9][0-9]{self.suffix}"
                 prefix = self.out_dir / f"{source.stem}_*{self.suffix}"
                 if prefix in planned:

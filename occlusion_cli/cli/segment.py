@@ -78,6 +78,7 @@ def segment(
     background: str,
     merge_parts: bool,
     topic: str | None,
+    rgbd: Any,
     overwrite: bool,
     resume: bool,
 ) -> None:
@@ -98,17 +99,18 @@ def segment(
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint="--background") from None
 
-    kinds = check_frame_inputs(files, topic)
+    kinds = check_frame_inputs(files, topic, rgbd)
     outputs = FrameOutputs(out_dir, ".clusters.pcd", {
         "command": "segment", "params": dataclasses.asdict(segment_params), "truth_field": truth_field,
         "background": background, "merge_parts": merge_parts, "topic": topic,
+        **({"rgbd": dataclasses.asdict(rgbd)} if rgbd is not None else {}),
     }, overwrite=overwrite, resume=resume)
     outputs.check(files, kinds)
 
     results: list[dict[str, Any]] = []
     reports = []
     t0 = time.perf_counter()
-    for source, frame in iter_input_frames(files, topic):
+    for source, frame in iter_input_frames(files, topic, rgbd):
         t_read = time.perf_counter() - t0
         cloud = frame.cloud
         where = frame.file or source

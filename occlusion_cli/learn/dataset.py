@@ -236,7 +236,8 @@ def load_scene_manifest(path: Path, config: DescriptorConfig) -> DescriptorTable
 
 
 def load_frames(
-    paths: list[Path], config: DescriptorConfig, segment_params: Any, topic: str | None = None
+    paths: list[Path], config: DescriptorConfig, segment_params: Any, topic: str | None = None,
+    rgbd: Any = None,
 ) -> tuple[DescriptorTable, list[dict[str, Any]]]:
     """Segment unlabelled frames with ``segment_params`` (a
     :class:`~occlusion_cli.segment.SegmentParams`) and describe every cluster. A path is a PCD
@@ -251,14 +252,14 @@ def load_frames(
     ``n_clusters``, ``described``, ``skipped_clusters`` (ids) and ``warnings`` (the
     segmentation's, e.g. a range crop that removed most points).
     """
-    from occlusion_cli.io.frames import input_kind, open_frames
+    from occlusion_cli.io.frames import RECORDING_KINDS, input_kind, open_frames
     from occlusion_cli.segment.pipeline import segment_cloud
 
     rows: list[tuple[np.ndarray, str, str, str, str]] = []
     frames: list[dict[str, Any]] = []
     for path in paths:
-        chosen = topic if input_kind(path) == "mcap" else None
-        with open_frames(path, topic=chosen) as source:
+        recording = input_kind(path) in RECORDING_KINDS
+        with open_frames(path, topic=topic if recording else None, rgbd=rgbd if recording else None) as source:
             for frame in source.frames():
                 cloud = frame.cloud
                 seg = segment_cloud(cloud, segment_params)

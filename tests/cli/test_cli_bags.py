@@ -1,6 +1,6 @@
 """A simulated run recorded as a robot logs it — a ROS 1 bag and a rosbag2 .db3 folder of depth +
-colour images with CameraInfo — goes through `info`, `ingest`, `replay-trajectory` and `batch`
-like its MCAP PointCloud2 form, with the same results (depth in 32FC1: to float precision;
+colour images with CameraInfo — goes through `info`, `ingest`, `segment`, `describe`,
+`classify`, `replay-trajectory` and `batch` like its MCAP PointCloud2 form, with the same results (depth in 32FC1: to float precision;
 16UC1 millimetres: within the quantisation)."""
 
 from __future__ import annotations
@@ -38,6 +38,15 @@ def runs(tmp_path_factory) -> dict[str, Path]:
                  "--record", "rosbag2", "--depth-encoding", encoding, "--overwrite"])
         out[encoding] = folder
     return out
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    from occlusion_cli.batch import synthetic
+
+    path = tmp_path_factory.mktemp("model") / "model.npz"
+    synthetic.train_synthetic_model(path, seed=0, n_scenes=6)
+    return path
 
 
 def test_simulated_images_read_back_as_the_point_clouds_within_depth_quantisation(runs) -> None:
@@ -111,10 +120,26 @@ def _numbers(tree, path=""):
         yield path, float(tree)
 
 
-@pytest.mark.slow
-def test_replay_and_batch_give_the_results_of_the_point_cloud_recording(runs, tmp_path) -> None:
-    from occlusion_cli.batch import synthetic
+def test_segment_describe_and_classify_take_the_bags(runs, model, tmp_path) -> None:
+    folder = runs["32FC1"]
+    per_form = {}
+    for form in FORMS:
+        name = form.replace(".", "_")
+        seg = _invoke(["segment", str(folder / form), "--out", str(tmp_path / f"seg_{name}")])
+        desc = _invoke(["describe", str(folder / form), "--out", str(tmp_path / f"{name}.csv")])
+        cls = _invoke(["classify", str(model), str(folder / form), "--out", str(tmp_path / f"cls_{name}")])
+        per_form[form] = (
+            [len(f["clusters"]) for f in seg["files"]],
+            desc["segments"] if "segments" in desc else (tmp_path / f"{name}.csv").read_text().count("\n"),
+            [[s["class"] for s in f["segments"]] for f in cls["frames"]],
+        )
+        assert len(seg["files"]) == 8
+    assert per_form["run.bag"] == per_form["run"] == per_form["run.mcap"]
+    assert sum(per_form["run.mcap"][0]) > 10
 
+
+@pytest.mark.slow
+def test_replay_and_batch_give_the_results_of_the_point_cloud_recording(runs, model, tmp_path) -> None:
     # replay-trajectory: the law recomputed on every frame, compared with the logged commands
     for encoding, folder in runs.items():
         reference = dict(_numbers(_invoke(["replay-trajectory", str(folder / "run.mcap")])))
@@ -126,8 +151,6 @@ def test_replay_and_batch_give_the_results_of_the_point_cloud_recording(runs, tm
             assert worst < (1e-6 if encoding == "32FC1" else 1e-2), (encoding, form, worst)
             assert got["/commands/compared_frames"] == reference["/commands/compared_frames"] == 8
     # batch: segments, classes and fused objects per recording
-    model = tmp_path / "model.npz"
-    synthetic.train_synthetic_model(model, seed=0, n_scenes=6)
     folder = runs["32FC1"]
     out = tmp_path / "batch"
     summary = _invoke(["batch", *(str(folder / f) for f in FORMS), "--model", str(model), "--out", str(out),

@@ -244,3 +244,23 @@ def test_damaged_bags_give_bag_errors_only(tmp_path: Path, rosrec, kind: str) ->
         with source:
             list(source)
     assert outcomes["error"] >= 5 and outcomes["ok"] >= 5, outcomes
+
+
+def test_real_rosbag2_folder_reads_as_its_mcap(rosbag2_mcap) -> None:
+    """The rosbag2 recording written by rosbag2 itself (tests/conftest.py unpacks it): opened as
+    its folder, through metadata.yaml, it gives the clouds of its .mcap, and info checks the
+    counts metadata.yaml lists."""
+    from occlusion_cli.io.rosbag.summary import summarize_bag
+
+    folder = rosbag2_mcap.parent
+    assert input_kind(folder) == "rosbag2"
+    with open_frames(folder) as by_folder, open_frames(rosbag2_mcap) as by_file:
+        pairs = list(zip(by_folder.frames(), by_file.frames(), strict=True))
+    assert len(pairs) == 263
+    for a, b in (pairs[0], pairs[131], pairs[-1]):
+        assert (a.name, a.cloud.stamp_ns, a.cloud.log_time_ns) == (b.name, b.cloud.stamp_ns, b.cloud.log_time_ns)
+        np.testing.assert_array_equal(a.cloud.points, b.cloud.points)
+    record = summarize_bag(folder, "rosbag2")
+    assert record["storage"] == "mcap" and "problems" not in record
+    assert record["point_cloud_topics"] == [pairs[0][1].topic]
+    assert sum(t["messages"] for t in record["topics"]) == record["messages"]
