@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -104,9 +105,17 @@ def ws(tmp_path_factory) -> dict[str, Path]:
     repo = Path(__file__).resolve().parents[2]
     p["recipe"] = repo / "datasets" / "paper6.toml"
     r = CliRunner().invoke(cli, ["simulate", "--recipe", str(p["recipe"]), "--steps", "3", "--width", "64",
-                                 "--height", "48", "--mcap", "--out", str(p["run"])])
+                                 "--height", "48", "--mcap", "--record", "bag", "--record", "rosbag2",
+                                 "--out", str(p["run"])])
     assert r.exit_code == 0, r.output
     p["mcap"] = p["run"] / "run.mcap"
+    p["cut_bag"] = root / "cut.bag"  # a ROS 1 bag cut short: its index is gone
+    whole = (p["run"] / "run.bag").read_bytes()
+    p["cut_bag"].write_bytes(whole[: len(whole) // 2])
+    p["bad_db3"] = root / "bad_db3"  # a rosbag2 folder whose database is cut to a third
+    shutil.copytree(p["run"] / "run", p["bad_db3"])
+    db3 = p["bad_db3"] / "run.db3"
+    db3.write_bytes(db3.read_bytes()[: db3.stat().st_size // 3])
     p["truncated_mcap"] = root / "cut.mcap"  # (a name without the word "truncated")
     p["truncated_mcap"].write_bytes(p["mcap"].read_bytes()[:3000])
     p["missing"] = root / "missing.pcd"
@@ -315,6 +324,12 @@ CASES: dict[str, Case] = {
     "ingest-pcd-as-recording": case("ingest {frame} --out {out}", 1, ["{frame}", "MCAP"]),
     "ingest-text-mcap": case("ingest {text_mcap} --out {out}", 1, ["{text_mcap}", "MCAP"]),
     "ingest-truncated": case("ingest {truncated_mcap} --out {out}", 1, ["{truncated_mcap}", "truncated"]),
+    "ingest-cut-bag": case("ingest {cut_bag} --out {out}", 1, ["{cut_bag}", "truncated", "rosbag reindex"]),
+    "ingest-bad-db3": case("ingest {bad_db3} --out {out}", 1, ["{bad_db3}", "SQLite"]),
+    "info-cut-bag": case("info {cut_bag}", 1, ["{cut_bag}", "truncated"], ()),
+    "info-bad-db3": case("info {bad_db3}", 1, ["{bad_db3}", "SQLite"], ()),
+    "segment-cut-bag": case("segment {cut_bag} --out {out}", 1, ["{cut_bag}", "truncated"]),
+    "replay-cut-bag": case("replay-trajectory {cut_bag}", 1, ["{cut_bag}", "truncated"], ()),
     "ingest-out-is-file": case("ingest {mcap} --out {file}", 2, ["{file}"], ()),
     "ingest-out-under-file": case("ingest {mcap} --out {under_file}", 1, ["{under_file}"], ()),
     "ingest-unknown-topic": case("ingest {mcap} --out {out} --topic /camera/points", 1,
