@@ -4,6 +4,12 @@ Each segment is described by the covariance of per-point features
 ``f = [x, y, z, R, G, B, n_x, n_y, n_z]`` (any subset, in that order), then by the
 ``d (d + 1) / 2`` numbers of its matrix logarithm (:mod:`occlusion_cli.features.spd`).
 
+A descriptor may also be the concatenation of several such vectors, one per *block* (a
+feature subset): ``blocks = (("nx", "ny", "nz"), ("x", "y", "z", "nx", "ny", "nz"))`` gives
+the 6 numbers of the normals' own covariance followed by the 21 of the geometric one. An
+RBF on the concatenation with a weight per block (chosen by the classifier's grid search)
+is a product of the paper's kernels, one per block.
+
 Normalisations (``DescriptorConfig.normalisation``):
 
 - ``"raw"`` — the paper as written: x, y, z in metres, R, G, B in 0-255, unit normals.
@@ -14,15 +20,33 @@ Every descriptor is SPD, finite and well defined:
 
 - Points whose used features are not all finite (NaN position, NaN normal) are dropped, and
   a segment with fewer than ``min_points`` valid points raises :class:`SegmentTooSmallError`.
-- The covariance is regularised by a *resolution floor*: each feature is a measurement known
-  only to a resolution q (positions ``position_resolution_m``, colours one 8-bit step, normals
-  ``normal_resolution``). Rounding to a grid of step q adds independent error of variance
-  q^2 / 12, so the covariance of the measured features is ``C + diag(q^2 / 12)`` (expressed in
-  the chosen normalisation's units). The diagonal is strictly positive, so the result is SPD
-  for any segment — collinear, one colour, planar, three points or one point repeated — and
-  the change is small for real objects (on CORE's milk clusters it moves the descriptors by at
-  most 0.005 log-Euclidean units, against 3.4 or more between the objects). Unlike ``eps * trace / d * I``, the floor is
-  per feature, so it does not let the large colour variance (0-255 units) swamp positions.
+- The covariance is regularised against a *resolution floor*: each feature is a measurement
+  known only to a resolution q (positions ``position_resolution_m``, colours one 8-bit step,
+  normals ``normal_resolution``); rounding to a grid of step q adds independent error of
+  variance q^2 / 12 (expressed in the chosen normalisation's units). Two regularisers
+  (``DescriptorConfig.regulariser``):
+
+  - ``"clip"`` (default): in the frame where the floor is the identity,
+    ``M = D^-1/2 C D^-1/2`` with ``D = diag(q^2 / 12)``, eigenvalues below 1 are raised to 1.
+    Only directions in which the segment varies less than the sensor can resolve are
+    touched; a covariance that already exceeds the floor in every direction (``C >= D``) is
+    returned unchanged, so real objects get exactly the authors' (unregularised) descriptor,
+    however close two of their channels are.
+  - ``"additive"`` (the first version, kept so old model files describe as they were
+    trained): ``C + D``. It moves every descriptor, and dominates a real object's smallest
+    eigenvalue when two channels are almost equal (a mug whose red and green channels
+    correlate at 0.99986: 0.26 log-Euclidean units from CORE's descriptor).
+
+  Both give SPD matrices (smallest eigenvalue at least ``min(q^2 / 12)``) for any segment —
+  collinear, one colour, planar, three points or one point repeated — and, being per feature,
+  do not let the large colour variance (0-255 units) swamp positions.
+
+The work is split in two so that one pass over a segment serves every descriptor setting:
+:func:`segment_moments` reduces each segment to raw-unit moments (point counts, the 9 x 9
+covariance of all features, the largest coordinate), the expensive part being the normals;
+:func:`descriptors_from_moments` turns moments into any configuration's vectors (feature
+subset, normalisation, regulariser, blocks). The descriptor cache
+(:mod:`occlusion_cli.learn.cache`) stores moments.
 """
 
 from __future__ import annotations
@@ -52,11 +76,19 @@ FEATURE_GROUPS = {
     "normals": ("nx", "ny", "nz"),
 }
 NORMALISATIONS = ("raw", "core")
+REGULARISERS = ("clip", "additive")
+# What a model file written before a setting existed was computed with.
+LEGACY_SETTINGS = {"regulariser": "additive", "blocks": None}
+# Block separator in feature specs: "normals+xyz,normals" is two blocks.
+BLOCK_SEPARATOR = "+"
 
 
 def parse_features(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Feature names from ``"xyz,rgb,normals"``-style text or a list; groups expand; result in
-    the canonical order of :data:`FEATURE_NAMES`. Unknown names raise :class:`ConfigError`."""
+    the canonical order of :data:`FEATURE_NAMES`. Unknown names raise :class:`ConfigError`.
+    A spec of several blocks (``"normals+xyz,normals"``) gives the union of its blocks."""
+    if isinstance(spec, str) and BLOCK_SEPARATOR in spec:
+        return _union(parse_blocks(spec))
     items = spec.split(",") if isinstance(spec, str) else list(spec)
     chosen: set[str] = set()
     for raw in items:
@@ -75,12 +107,47 @@ def parse_features(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     return tuple(n for n in FEATURE_NAMES if n in chosen)
 
 
+def parse_blocks(spec: str | list[Any] | tuple[Any, ...]) -> tuple[tuple[str, ...], ...]:
+    """Blocks from ``"normals+xyz,normals"`` (blocks separated by ``+``) or a list of feature
+    lists; each block in canonical order, repeated blocks refused."""
+    parts: list[Any] = spec.split(BLOCK_SEPARATOR) if isinstance(spec, str) else list(spec)
+    if not parts:
+        raise ConfigError("the descriptor needs at least one block of features")
+    blocks = tuple(parse_features(p) for p in parts)
+    if len(set(blocks)) != len(blocks):
+        raise ConfigError(f"a block appears twice in {spec!r}")
+    return blocks
+
+
+def _union(blocks: tuple[tuple[str, ...], ...]) -> tuple[str, ...]:
+    used = {name for block in blocks for name in block}
+    return tuple(n for n in FEATURE_NAMES if n in used)
+
+
+def format_blocks(blocks: tuple[tuple[str, ...], ...]) -> str:
+    """Inverse of :func:`parse_blocks`, with groups written by name (``normals+xyz,normals``)."""
+    def one(block: tuple[str, ...]) -> str:
+        words: list[str] = []
+        rest = list(block)
+        for group, members in FEATURE_GROUPS.items():
+            if all(m in rest for m in members):
+                words.append(group)
+                rest = [r for r in rest if r not in members]
+        return ",".join(words + rest)
+
+    return BLOCK_SEPARATOR.join(one(b) for b in blocks)
+
+
 @dataclasses.dataclass(frozen=True)
 class DescriptorConfig:
     """Everything that defines a descriptor; stored in model files and compared on load.
 
-    - ``features``: subset of :data:`FEATURE_NAMES`, canonical order.
+    - ``features``: subset of :data:`FEATURE_NAMES`, canonical order (the union of the blocks).
+      Text with ``+`` (``"normals+xyz,normals"``) sets ``blocks`` too.
+    - ``blocks``: the feature subsets whose descriptors are concatenated, or None for one
+      block of ``features`` (the paper's descriptor).
     - ``normalisation``: ``"raw"`` (paper) or ``"core"`` (authors' engine); see module doc.
+    - ``regulariser``: ``"clip"`` or ``"additive"`` (module doc).
     - ``normals``: how normals are estimated (:class:`NormalParams`).
     - ``position_resolution_m``, ``normal_resolution``, ``colour_resolution`` (0-255 steps):
       the resolution floor that keeps every covariance SPD (module doc).
@@ -94,12 +161,36 @@ class DescriptorConfig:
     normal_resolution: float = 0.001
     colour_resolution: float = 1.0
     min_points: int = 3
+    regulariser: str = "clip"
+    blocks: tuple[tuple[str, ...], ...] | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "features", parse_features(self.features))
+        spec: Any = self.features
+        blocks = self.blocks
+        if isinstance(spec, str) and BLOCK_SEPARATOR in spec:
+            if blocks is not None:
+                raise ConfigError("give the blocks either in features ('a+b') or as blocks, not both")
+            blocks = parse_blocks(spec)
+        if blocks is not None:
+            blocks = parse_blocks(list(blocks))
+            union = _union(blocks)
+            if spec is not None and not (isinstance(spec, str) and BLOCK_SEPARATOR in spec):
+                if parse_features(spec) != union and tuple(spec) != FEATURE_NAMES:
+                    raise ConfigError(
+                        f"features {','.join(parse_features(spec))} are not the union of the blocks "
+                        f"{format_blocks(blocks)}")
+            object.__setattr__(self, "features", union)
+            # one block is the plain descriptor: store it as such, so that equal settings compare equal
+            object.__setattr__(self, "blocks", blocks if len(blocks) > 1 else None)
+        else:
+            object.__setattr__(self, "features", parse_features(spec))
         if self.normalisation not in NORMALISATIONS:
             raise ConfigError(
                 f"normalisation must be one of {', '.join(NORMALISATIONS)}, not {self.normalisation!r}"
+            )
+        if self.regulariser not in REGULARISERS:
+            raise ConfigError(
+                f"regulariser must be one of {', '.join(REGULARISERS)}, not {self.regulariser!r}"
             )
         for name in ("position_resolution_m", "normal_resolution", "colour_resolution"):
             value = getattr(self, name)
@@ -109,14 +200,29 @@ class DescriptorConfig:
             raise ConfigError(f"min_points must be at least 2, not {self.min_points}")
 
     @property
+    def block_features(self) -> tuple[tuple[str, ...], ...]:
+        """The blocks, always as a tuple (one block of ``features`` for the plain descriptor)."""
+        return self.blocks if self.blocks is not None else (self.features,)
+
+    @property
+    def block_lengths(self) -> tuple[int, ...]:
+        """Numbers per block, d_b (d_b + 1) / 2, in vector order."""
+        return tuple(len(b) * (len(b) + 1) // 2 for b in self.block_features)
+
+    @property
+    def feature_spec(self) -> str:
+        """The features as ``--features`` text (``xyz,rgb,normals``, ``normals+xyz,normals``)."""
+        return format_blocks(self.block_features)
+
+    @property
     def dimension(self) -> int:
-        """Matrix size d (9 for all features)."""
+        """Matrix size d of the (union of the) features (9 for all features)."""
         return len(self.features)
 
     @property
     def vector_length(self) -> int:
-        """Descriptor length d (d + 1) / 2 (45 for all features)."""
-        return self.dimension * (self.dimension + 1) // 2
+        """Descriptor length: sum of d_b (d_b + 1) / 2 over blocks (45 for all features)."""
+        return sum(self.block_lengths)
 
     @property
     def uses_colour(self) -> bool:
@@ -130,7 +236,9 @@ class DescriptorConfig:
         """JSON-ready form (lists, numbers, strings)."""
         return {
             "features": list(self.features),
+            "blocks": None if self.blocks is None else [list(b) for b in self.blocks],
             "normalisation": self.normalisation,
+            "regulariser": self.regulariser,
             "normals": self.normals.to_dict(),
             "position_resolution_m": float(self.position_resolution_m),
             "normal_resolution": float(self.normal_resolution),
@@ -140,14 +248,18 @@ class DescriptorConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DescriptorConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`. A setting the
+        dict does not name takes its :data:`LEGACY_SETTINGS` value (what files written before
+        it existed were computed with), else the default."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"unknown descriptor settings: {', '.join(sorted(unknown))}")
-        values = dict(data)
+        values = {**LEGACY_SETTINGS, **data}
         if "normals" in values and isinstance(values["normals"], dict):
             values["normals"] = NormalParams.from_dict(values["normals"])
+        if values.get("blocks") is not None:
+            values["blocks"] = parse_blocks(list(values["blocks"]))
         if "features" in values:
             values["features"] = parse_features(values["features"])
         return cls(**values)
@@ -179,6 +291,276 @@ def feature_matrix(
     return np.stack(columns, axis=1) if columns else np.zeros((len(points), 0))
 
 
+# -- moments ------------------------------------------------------------------------------
+# Validity sets: index 0 = points with finite features other than normals, 1 = also a normal.
+WITHOUT_NORMALS, WITH_NORMALS = 0, 1
+
+
+@dataclasses.dataclass
+class SegmentMoments:
+    """Raw-unit moments of k segments: all a descriptor needs, whatever its settings.
+
+    - ``ids``: (k,) int64 segment ids.
+    - ``counts``: (k, 2) int64 valid points, without (column 0) and with (column 1) the
+      requirement of a finite normal.
+    - ``covs``: (k, 2, 9, 9) float64 unbiased covariance of all 9 features in raw units
+      (metres, 0-255, unit normals) over each validity set; NaN in the rows and columns of
+      features that were not available (no colours, normals not computed) or with < 2 points.
+    - ``max_abs``: (k, 2, 3) float64 the largest |x|, |y|, |z| of each validity set (CORE's
+      scale); 0 for an empty set.
+    - ``normals``: the normal settings the moments were computed with, or None (no normals).
+    - ``has_colour``: (k,) bool, whether each segment's cloud had colours.
+    """
+
+    ids: np.ndarray
+    counts: np.ndarray
+    covs: np.ndarray
+    max_abs: np.ndarray
+    normals: NormalParams | None
+    has_colour: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def select(self, rows: np.ndarray) -> SegmentMoments:
+        """The moments of ``rows`` (indices or a boolean mask) only."""
+        return SegmentMoments(self.ids[rows], self.counts[rows], self.covs[rows], self.max_abs[rows],
+                              self.normals, self.has_colour[rows])
+
+    @staticmethod
+    def concatenate(parts: list[SegmentMoments]) -> SegmentMoments:
+        if not parts:
+            raise ValueError("nothing to concatenate")
+        return SegmentMoments(
+            np.concatenate([p.ids for p in parts]), np.concatenate([p.counts for p in parts]),
+            np.concatenate([p.covs for p in parts]), np.concatenate([p.max_abs for p in parts]),
+            parts[0].normals, np.concatenate([p.has_colour for p in parts]))
+
+
+def _compact_labels(seg_labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct ids (L,) int64, index 0..L-1 of each entry) for labels >= 0; a lookup
+    table when the ids are small (segment numbers), a sort otherwise."""
+    top = int(seg_labels.max())
+    if top < 4 * len(seg_labels) + 1024:
+        present = np.flatnonzero(np.bincount(seg_labels, minlength=top + 1))
+        lookup = np.full(top + 1, -1, dtype=np.int64)
+        lookup[present] = np.arange(len(present))
+        return present.astype(np.int64), lookup[seg_labels]
+    ids, inverse = np.unique(seg_labels, return_inverse=True)
+    return ids.astype(np.int64), inverse.ravel().astype(np.int64)
+
+
+def _check_labels(cloud: PointCloud, labels: np.ndarray) -> np.ndarray:
+    labels = np.asarray(labels)
+    if labels.shape != (len(cloud),):
+        raise ValueError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
+    if labels.dtype.kind not in "iu":
+        raise ValueError(f"labels must be integers, got {labels.dtype}")
+    return labels.astype(np.int64, copy=False)
+
+
+def _scatter_moments(
+    feats: np.ndarray, columns: list[int], compact: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per label, over the rows whose ``columns`` of ``feats`` (m, 9) are all finite: the
+    count (L,), the 9 x 9 covariance with NaN outside ``columns`` (L, 9, 9) and the largest
+    |x|, |y|, |z| (L, 3). One compiled pass (:func:`occlusion_cli._kernels.label_scatter`)."""
+    from occlusion_cli import _kernels
+
+    sub = feats[:, columns]
+    count, _, scatter = _kernels.label_scatter(sub, compact, n_labels)
+    covs = np.full((n_labels, 9, 9), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        block = scatter / np.where(count > 1, count - 1, np.nan)[:, None, None]
+    block = 0.5 * (block + np.swapaxes(block, 1, 2))
+    cols = np.asarray(columns, dtype=np.int64)
+    covs[np.ix_(np.arange(n_labels), cols, cols)] = block
+    valid = np.all(np.isfinite(sub), axis=1)
+    max_abs = np.zeros((n_labels, 3))
+    np.maximum.at(max_abs, compact[valid], np.abs(feats[valid, :3]))
+    return count, covs, max_abs
+
+
+def segment_moments(
+    cloud: PointCloud,
+    labels: np.ndarray,
+    normal_params: NormalParams | None,
+    *,
+    normals: np.ndarray | None = None,
+    normal_support: np.ndarray | None = None,
+) -> SegmentMoments:
+    """Moments of every labelled segment of one frame (see :class:`SegmentMoments`).
+
+    Parameters
+    ----------
+    cloud : PointCloud with N points
+    labels : ndarray of int, shape (N,)
+        Segment id per point; negative ids (e.g. -1) mean "no segment".
+    normal_params : NormalParams or None
+        How normals are estimated: once for the frame, over ``normal_support`` (default every
+        finite point), and only where segments are (the grid methods never touch the rest);
+        None: no normals (their moments stay NaN).
+    normals : ndarray, shape (N, 3), optional
+        Precomputed normals (made with ``normal_params``) instead of estimating them.
+    normal_support : ndarray of bool, shape (N,), optional
+    """
+    labels = _check_labels(cloud, labels)
+    if normals is not None and np.shape(normals) != (len(cloud), 3):
+        raise ValueError(f"normals must have shape ({len(cloud)}, 3), got {np.shape(normals)}")
+    in_segment = np.flatnonzero(labels >= 0)
+    has_colour = cloud.colors is not None
+    if len(in_segment) == 0:
+        return SegmentMoments(np.zeros(0, np.int64), np.zeros((0, 2), np.int64), np.zeros((0, 2, 9, 9)),
+                              np.zeros((0, 2, 3)), normal_params, np.zeros(0, bool))
+    seg_ids, compact = _compact_labels(labels[in_segment])
+    n_labels = len(seg_ids)
+    feats = np.full((len(in_segment), 9), np.nan)
+    feats[:, :3] = cloud.points[in_segment]
+    if cloud.colors is not None:
+        feats[:, 3:6] = cloud.colors[in_segment]
+    base = [0, 1, 2] + ([3, 4, 5] if has_colour else [])
+    counts = np.zeros((n_labels, 2), dtype=np.int64)
+    covs = np.full((n_labels, 2, 9, 9), np.nan)
+    max_abs = np.zeros((n_labels, 2, 3))
+    counts[:, 0], covs[:, 0], max_abs[:, 0] = _scatter_moments(feats, base, compact, n_labels)
+    if normal_params is not None:
+        if normals is not None:
+            feats[:, 6:] = np.asarray(normals)[in_segment]
+        else:
+            support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
+            feats[:, 6:] = cloud_normals_at(cloud, normal_params, support, in_segment, labels)
+        counts[:, 1], covs[:, 1], max_abs[:, 1] = _scatter_moments(feats, base + [6, 7, 8], compact, n_labels)
+    return SegmentMoments(seg_ids, counts, covs, max_abs, normal_params, np.full(n_labels, has_colour))
+
+
+# -- from moments to descriptors ------------------------------------------------------------
+def _floor_and_scale(config: DescriptorConfig, max_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment and feature of ``config.features``: the multiplier that takes raw units to
+    the normalisation's (k, d) and the resolution q in those units (k, d)."""
+    k = len(max_abs)
+    d = config.dimension
+    scale = np.ones((k, d))
+    q = np.empty((k, d))
+    position_scale = np.ones(k)
+    if config.normalisation == "core":
+        used = [i for i, name in enumerate("xyz") if name in config.features]
+        if used:
+            largest = np.max(max_abs[:, used], axis=1)
+            position_scale = np.where(largest > 0, largest, 1.0)
+    for i, name in enumerate(config.features):
+        if name in FEATURE_GROUPS["xyz"]:
+            scale[:, i] = 1.0 / position_scale
+            q[:, i] = config.position_resolution_m / position_scale
+        elif name in FEATURE_GROUPS["rgb"]:
+            if config.normalisation == "core":
+                scale[:, i] = 1.0 / 255.0
+                q[:, i] = config.colour_resolution / 255.0
+            else:
+                q[:, i] = config.colour_resolution
+        else:
+            q[:, i] = config.normal_resolution
+    return scale, q
+
+
+def regularise(covs: np.ndarray, floor: np.ndarray, regulariser: str) -> np.ndarray:
+    """Raise covariances (k, d, d) to the resolution floor ``diag(floor)`` (k, d) (module doc).
+
+    ``"additive"``: ``C + D``. ``"clip"``: eigenvalues of ``D^-1/2 C D^-1/2`` below 1 raised to 1;
+    a matrix with none below 1 is returned exactly as it was.
+    """
+    covs = np.asarray(covs, dtype=np.float64)
+    if regulariser == "additive":
+        return covs + floor[:, :, None] * np.eye(covs.shape[1])[None]
+    if regulariser != "clip":
+        raise ConfigError(f"regulariser must be one of {', '.join(REGULARISERS)}, not {regulariser!r}")
+    root = np.sqrt(floor)
+    whitened = covs / (root[:, :, None] * root[:, None, :])
+    eigvals, eigvecs = np.linalg.eigh(0.5 * (whitened + np.swapaxes(whitened, 1, 2)))
+    below = np.any(eigvals < 1.0, axis=1)
+    out = covs.copy()
+    if np.any(below):
+        raised = np.maximum(eigvals[below], 1.0)
+        rebuilt = np.einsum("nij,nj,nkj->nik", eigvecs[below], raised, eigvecs[below])
+        r = root[below]
+        rebuilt = rebuilt * (r[:, :, None] * r[:, None, :])
+        out[below] = 0.5 * (rebuilt + np.swapaxes(rebuilt, 1, 2))
+    return out
+
+
+def block_covariances(
+    moments: SegmentMoments, config: DescriptorConfig, block: tuple[str, ...] | None = None
+) -> np.ndarray:
+    """The regularised covariances (k, d_b, d_b) of one block (default: all of
+    ``config.features``) of every segment in ``moments``, in the normalisation's units.
+
+    Segments must have at least ``config.min_points`` valid points (see :func:`usable`).
+    """
+    names = config.features if block is None else block
+    v = WITH_NORMALS if config.uses_normals else WITHOUT_NORMALS
+    raw_idx = [FEATURE_NAMES.index(n) for n in names]
+    covs = moments.covs[:, v][:, raw_idx][:, :, raw_idx]
+    return _normalise_and_regularise(covs, moments.max_abs[:, v], names, config)
+
+
+def _normalise_and_regularise(
+    covs: np.ndarray, max_abs: np.ndarray, names: tuple[str, ...], config: DescriptorConfig
+) -> np.ndarray:
+    """Raw-unit covariances (k, d_b, d_b) of the features ``names`` (a subset of
+    ``config.features``) in the normalisation's units, regularised. ``max_abs`` (k, 3)."""
+    scale, q = _floor_and_scale(config, max_abs)
+    pos = [config.features.index(n) for n in names]
+    s = scale[:, pos]
+    covs = covs * (s[:, :, None] * s[:, None, :])
+    out = regularise(covs, q[:, pos] ** 2 / 12.0, config.regulariser)
+    if not np.all(np.isfinite(out)):
+        raise DescriptorError("a covariance is not finite (feature values too large, or a feature was not computed)")
+    return out
+
+
+def usable(moments: SegmentMoments, config: DescriptorConfig) -> np.ndarray:
+    """(k,) bool: segments with at least ``config.min_points`` points valid for ``config``."""
+    v = WITH_NORMALS if config.uses_normals else WITHOUT_NORMALS
+    return moments.counts[:, v] >= int(config.min_points)
+
+
+def check_moments(moments: SegmentMoments, config: DescriptorConfig) -> None:
+    """Refuse moments that cannot give ``config``'s descriptor (no colours, other normals)."""
+    if config.uses_colour and not np.all(moments.has_colour):
+        raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
+    if config.uses_normals and moments.normals != config.normals:
+        raise ConfigError(f"moments were computed with normals {moments.normals}, the descriptor needs {config.normals}")
+
+
+def descriptors_from_moments(
+    moments: SegmentMoments, config: DescriptorConfig, *, skip_small: bool = False, what: str = "segment"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Descriptor vectors of the segments in ``moments``: for each block its log-Euclidean
+    vector, concatenated. Returns ``ids`` (n,) and ``vectors`` (n, config.vector_length).
+
+    A segment with fewer than ``config.min_points`` valid points raises
+    :class:`SegmentTooSmallError` (naming ``what`` and its id), or is left out with
+    ``skip_small``.
+    """
+    check_moments(moments, config)
+    ok = usable(moments, config)
+    if not np.all(ok) and not skip_small:
+        bad = int(np.flatnonzero(~ok)[0])
+        v = WITH_NORMALS if config.uses_normals else WITHOUT_NORMALS
+        raise SegmentTooSmallError(
+            f"{what} {int(moments.ids[bad])}: {int(moments.counts[bad, v])} valid points "
+            f"(of {int(moments.counts[bad, WITHOUT_NORMALS])}), at least {config.min_points} needed"
+        )
+    kept = moments.select(ok)
+    if len(kept) == 0:
+        return kept.ids, np.zeros((0, config.vector_length))
+    vectors = np.concatenate(
+        [log_euclidean_vectors(block_covariances(kept, config, block)) for block in config.block_features], axis=1)
+    if not np.all(np.isfinite(vectors)):  # cannot happen for an SPD input; checked, not assumed
+        raise DescriptorError("a descriptor came out non-finite")
+    return kept.ids, vectors
+
+
+# -- the entry points -----------------------------------------------------------------------
 def covariance_of_features(features: np.ndarray, config: DescriptorConfig, segment: str = "segment") -> np.ndarray:
     """The regularised covariance (eq. 15 plus the resolution floor) of one segment.
 
@@ -209,32 +591,13 @@ def covariance_of_features(features: np.ndarray, config: DescriptorConfig, segme
         raise SegmentTooSmallError(
             f"{segment}: {n} valid points (of {len(valid)}), at least {config.min_points} needed"
         )
-    floor = np.empty(config.dimension)
-    position_scale = 1.0
-    if config.normalisation == "core":
-        xyz = [i for i, name in enumerate(config.features) if name in FEATURE_GROUPS["xyz"]]
-        if xyz:
-            largest = float(np.max(np.abs(feats[:, xyz])))
-            position_scale = largest if largest > 0 else 1.0
-    scaled = feats.copy()
+    centred = feats - feats.mean(axis=0)
+    cov = centred.T @ centred / (n - 1)
+    max_abs = np.zeros((1, 3))
     for i, name in enumerate(config.features):
         if name in FEATURE_GROUPS["xyz"]:
-            scaled[:, i] /= position_scale
-            floor[i] = config.position_resolution_m / position_scale
-        elif name in FEATURE_GROUPS["rgb"]:
-            if config.normalisation == "core":
-                scaled[:, i] /= 255.0
-                floor[i] = config.colour_resolution / 255.0
-            else:
-                floor[i] = config.colour_resolution
-        else:
-            floor[i] = config.normal_resolution
-    centred = scaled - scaled.mean(axis=0)
-    cov = centred.T @ centred / (n - 1)
-    cov = 0.5 * (cov + cov.T) + np.diag(floor**2 / 12.0)
-    if not np.all(np.isfinite(cov)):
-        raise DescriptorError(f"{segment}: covariance is not finite (feature values too large)")
-    return cov
+            max_abs[0, "xyz".index(name)] = np.max(np.abs(feats[:, i]))
+    return _normalise_and_regularise(0.5 * (cov + cov.T)[None], max_abs, config.features, config)[0]
 
 
 def segment_covariances(
@@ -246,7 +609,8 @@ def segment_covariances(
     normal_support: np.ndarray | None = None,
     skip_small: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Covariance matrices of every labelled segment of one frame.
+    """Covariance matrices of every labelled segment of one frame (over all of
+    ``config.features``, whatever the blocks).
 
     Parameters
     ----------
@@ -267,125 +631,52 @@ def segment_covariances(
     covariances : ndarray, shape (n, d, d), SPD
     """
     config = config or DescriptorConfig()
-    labels = np.asarray(labels)
-    if labels.shape != (len(cloud),):
-        raise ValueError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
-    if labels.dtype.kind not in "iu":
-        raise ValueError(f"labels must be integers, got {labels.dtype}")
-    labels = labels.astype(np.int64, copy=False)
+    moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support)
+    ok = usable(moments, config)
+    if not np.all(ok) and not skip_small:
+        descriptors_from_moments(moments, config)  # raises the SegmentTooSmallError
+    kept = moments.select(ok)
+    d = config.dimension
+    if len(kept) == 0:
+        return kept.ids, np.zeros((0, d, d))
+    return kept.ids, block_covariances(kept, config)
+
+
+def describe_moments(
+    cloud: PointCloud,
+    labels: np.ndarray,
+    config: DescriptorConfig,
+    *,
+    normals: np.ndarray | None = None,
+    normal_support: np.ndarray | None = None,
+) -> SegmentMoments:
+    """:func:`segment_moments` with what ``config`` needs: normals only when it uses them,
+    colours checked first (no normals are computed for a descriptor that cannot be made)."""
+    _check_labels(cloud, labels)
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
-    if normals is not None and np.shape(normals) != (len(cloud), 3):
-        raise ValueError(f"normals must have shape ({len(cloud)}, 3), got {np.shape(normals)}")
-    d = config.dimension
-    in_segment = np.flatnonzero(labels >= 0)
-    if len(in_segment) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, d, d))
-    seg_ids, compact = _compact_labels(labels[in_segment])
-    seg_normals = None
-    if config.uses_normals:
-        if normals is not None:
-            seg_normals = np.asarray(normals)[in_segment]
-        else:
-            # estimated once for the frame, over the support, and only where segments are
-            support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
-            seg_normals = cloud_normals_at(cloud, config.normals, support, in_segment, labels)
-    feats = feature_matrix(
-        cloud.points[in_segment],
-        None if cloud.colors is None else cloud.colors[in_segment],
-        seg_normals,
-        config,
-    )
-    covs, valid = _covariances_by_label(feats, compact, len(seg_ids), config)
-    small = valid < config.min_points
-    if small.any() and not skip_small:
-        k = int(np.flatnonzero(small)[0])
-        total = int(np.count_nonzero(compact == k))
-        raise SegmentTooSmallError(
-            f"segment {int(seg_ids[k])}: {int(valid[k])} valid points (of {total}), at least "
-            f"{config.min_points} needed"
-        )
-    keep = ~small
-    covs = covs[keep]
-    if not np.all(np.isfinite(covs)):
-        bad = int(seg_ids[keep][np.flatnonzero(~np.isfinite(covs).all(axis=(1, 2)))[0]])
-        raise DescriptorError(f"segment {bad}: covariance is not finite (feature values too large)")
-    return seg_ids[keep], covs
-
-
-def _compact_labels(seg_labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sorted distinct ids (L,) int64, index 0..L-1 of each entry) for labels >= 0; a lookup
-    table when the ids are small (segment numbers), a sort otherwise."""
-    top = int(seg_labels.max())
-    if top < 4 * len(seg_labels) + 1024:
-        present = np.flatnonzero(np.bincount(seg_labels, minlength=top + 1))
-        lookup = np.full(top + 1, -1, dtype=np.int64)
-        lookup[present] = np.arange(len(present))
-        return present.astype(np.int64), lookup[seg_labels]
-    ids, inverse = np.unique(seg_labels, return_inverse=True)
-    return ids.astype(np.int64), inverse.ravel().astype(np.int64)
-
-
-def _covariances_by_label(
-    feats: np.ndarray, compact: np.ndarray, n_labels: int, config: DescriptorConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`covariance_of_features` of every label at once: the per-label scatter of the
-    finite rows in one compiled pass, then the normalisation and the resolution floor.
-    Returns (covariances (L, d, d), valid rows per label (L,)); labels with fewer than two
-    valid rows get a meaningless matrix (the caller drops them by the count)."""
-    from occlusion_cli import _kernels
-
-    count, _, scatter = _kernels.label_scatter(feats, compact, n_labels)
-    xyz = np.array([name in FEATURE_GROUPS["xyz"] for name in config.features])
-    rgb = np.array([name in FEATURE_GROUPS["rgb"] for name in config.features])
-    factor = np.ones((n_labels, config.dimension))
-    floor = np.where(xyz, config.position_resolution_m, np.where(rgb, config.colour_resolution,
-                                                                 config.normal_resolution))
-    floor = np.broadcast_to(floor, (n_labels, config.dimension)).copy()
-    if config.normalisation == "core":
-        if xyz.any():
-            scale = _largest_abs_position(feats, compact, n_labels, xyz)
-            factor[:, xyz] = scale[:, None]
-            floor[:, xyz] /= scale[:, None]
-        factor[:, rgb] = 255.0
-        floor[:, rgb] /= 255.0
-    cov = scatter / np.maximum(count - 1, 1)[:, None, None]
-    cov /= factor[:, :, None] * factor[:, None, :]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    idx = np.arange(config.dimension)
-    cov[:, idx, idx] += floor**2 / 12.0
-    return cov, count
-
-
-def _largest_abs_position(feats: np.ndarray, compact: np.ndarray, n_labels: int, xyz: np.ndarray) -> np.ndarray:
-    """(L,) CORE's position scale: the largest |x|, |y| or |z| over each label's finite rows
-    (1 where that is 0)."""
-    valid = np.all(np.isfinite(feats), axis=1)
-    largest = np.zeros(n_labels)
-    np.maximum.at(largest, compact[valid], np.max(np.abs(feats[valid][:, xyz]), axis=1))
-    return np.where(largest > 0, largest, 1.0)
+    return segment_moments(cloud, labels, config.normals if config.uses_normals else None,
+                           normals=normals, normal_support=normal_support)
 
 
 def describe(
     cloud: PointCloud,
     labels: np.ndarray,
     config: DescriptorConfig | None = None,
-    **kwargs: Any,
+    *,
+    normals: np.ndarray | None = None,
+    normal_support: np.ndarray | None = None,
+    skip_small: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Log-Euclidean descriptor vectors of every segment: :func:`segment_covariances` then
-    :func:`~occlusion_cli.features.spd.log_euclidean_vectors`.
+    """Descriptor vectors of every segment: :func:`segment_moments` then
+    :func:`descriptors_from_moments`.
 
-    Returns ``ids`` (n,) and ``vectors`` (n, d (d + 1) / 2) — 45 numbers for all 9 features,
-    always finite. Keyword arguments are passed to :func:`segment_covariances`.
+    Returns ``ids`` (n,) and ``vectors`` (n, ``config.vector_length``) — 45 numbers for all 9
+    features, always finite. See :func:`segment_covariances` for the arguments.
     """
-    ids, covs = segment_covariances(cloud, labels, config, **kwargs)
     config = config or DescriptorConfig()
-    if len(ids) == 0:
-        return ids, np.zeros((0, config.vector_length))
-    vectors = log_euclidean_vectors(covs)
-    if not np.all(np.isfinite(vectors)):  # cannot happen for an SPD input; checked, not assumed
-        raise DescriptorError("a descriptor came out non-finite")
-    return ids, vectors
+    moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support)
+    return descriptors_from_moments(moments, config, skip_small=skip_small)
 
 
 def describe_segmentation(
@@ -397,6 +688,6 @@ def describe_segmentation(
     clusters with fewer than ``config.min_points`` valid points left out (their ids are missing
     from the returned ``ids``).
 
-    Returns ``ids`` (n,) int64 cluster ids and ``vectors`` (n, d (d + 1) / 2).
+    Returns ``ids`` (n,) int64 cluster ids and ``vectors`` (n, ``config.vector_length``).
     """
     return describe(cloud, segmentation.labels, config, normal_support=segmentation.kept, skip_small=True)

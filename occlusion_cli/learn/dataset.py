@@ -24,6 +24,8 @@ Two layouts (docs/classification.md):
        [[scene]]
        file = "mixed.pcd"
        objects = { "1" = "box", "2" = "cylinder" }   # ...or one class per object id
+       physical = { "1" = "red_box", "2" = "tin" }   # optional: which physical object each
+                                                     # is (names shared across scenes)
 
    With ``"mosd"``, the disjoint parts of one object (10*k + j) are one object: the object is
    what the dataset's author segmented as one thing, which is also what a classifier is asked
@@ -31,6 +33,15 @@ Two layouts (docs/classification.md):
    invalid points removed), as CORE estimates them over the plane-removed cloud. The group of
    a sample is its scene (for leave-one-scene-out): the same physical objects reappear across
    scenes, so splitting one scene's objects across folds would overstate accuracy.
+
+``physical`` names let the unseen-object protocol (``cross_validate(..., "object")``) keep
+every view of one physical object on one side of each split: mOSD's learn scenes show the
+same few boxes and cylinders again and again, so leave-one-scene-out measures recognition of
+objects already seen. For segment folders the physical object is the instance folder.
+
+Each file is reduced once to its segments' moments (:func:`load_moments`, cached by
+:class:`~occlusion_cli.learn.cache.DescriptorCache` when one is given), from which any
+descriptor setting is derived (:meth:`MomentTable.describe`).
 
 Unlabelled PCD frames (:func:`load_frames`) give the same kind of table: each frame is
 segmented (:func:`~occlusion_cli.segment.segment_cloud`) and every cluster described, with an
@@ -44,7 +55,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,9 +64,21 @@ from occlusion_cli.errors import (
     InputError,
     MissingFieldError,
     OccludeError,
-    SegmentTooSmallError,
 )
-from occlusion_cli.features.covariance import DescriptorConfig, describe, describe_segmentation
+from occlusion_cli.features.covariance import (
+    WITH_NORMALS,
+    WITHOUT_NORMALS,
+    DescriptorConfig,
+    SegmentMoments,
+    describe_segmentation,
+    descriptors_from_moments,
+    segment_moments,
+    usable,
+)
+from occlusion_cli.features.normals import NormalParams
+
+if TYPE_CHECKING:
+    from occlusion_cli.learn.cache import DescriptorCache
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -71,9 +94,10 @@ OBJECT_LABEL_SCHEMES = ("mosd", "exact")
 class DescriptorTable:
     """Descriptors of many labelled segments.
 
-    ``vectors`` (n, m) float64; ``classes``, ``groups``, ``instances``, ``sources`` (n,) str:
-    class name, group for grouped cross-validation (instance or scene), a unique segment name
-    and the file it came from.
+    ``vectors`` (n, m) float64; ``classes``, ``groups``, ``instances``, ``sources``,
+    ``physical`` (n,) str: class name, group for grouped cross-validation (instance or scene),
+    a unique segment name, the file it came from, and the physical object the segment shows
+    ("" when the dataset does not say).
     """
 
     vectors: np.ndarray
@@ -81,6 +105,11 @@ class DescriptorTable:
     groups: np.ndarray
     instances: np.ndarray
     sources: np.ndarray
+    physical: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.physical is None:
+            self.physical = np.full(len(self.vectors), "", dtype=str)
 
     def __len__(self) -> int:
         return len(self.vectors)
@@ -112,55 +141,139 @@ def _read(path: Path) -> Any:
     return read_pcd(path)
 
 
-def load_dataset(path: str | os.PathLike[str], config: DescriptorConfig) -> DescriptorTable:
+@dataclasses.dataclass
+class MomentTable:
+    """The segments of a dataset reduced to moments, with their labels: everything a
+    :class:`DescriptorTable` of any descriptor setting is made from (:meth:`describe`).
+
+    ``moments`` holds k segments; ``classes``, ``groups``, ``instances``, ``sources``,
+    ``physical`` (k,) str as in :class:`DescriptorTable`. ``strict``: a segment that cannot be
+    described is an error naming its file (segment folders) instead of being left out (scenes).
+    """
+
+    moments: SegmentMoments
+    classes: np.ndarray
+    groups: np.ndarray
+    instances: np.ndarray
+    sources: np.ndarray
+    physical: np.ndarray
+    strict: bool
+    where: Path
+
+    def __len__(self) -> int:
+        return len(self.classes)
+
+    def describe(self, config: DescriptorConfig) -> DescriptorTable:
+        """The descriptor table of ``config`` (its normals must be the ones the moments were
+        computed with). Segments with too few valid points are left out (logged), or, when
+        ``strict``, raise :class:`DatasetError` naming the file."""
+        if config.uses_colour and not np.all(self.moments.has_colour):
+            first = int(np.flatnonzero(~self.moments.has_colour)[0])
+            raise DatasetError(self.sources[first], "the descriptor uses colour (r, g, b) but the cloud has no colours")
+        ok = usable(self.moments, config)
+        if not np.all(ok):
+            v = WITH_NORMALS if config.uses_normals else WITHOUT_NORMALS
+            bad = np.flatnonzero(~ok)
+            if self.strict:
+                i = int(bad[0])
+                n = int(self.moments.counts[i, v])
+                problem = "no finite points" if self.moments.counts[i, WITHOUT_NORMALS] == 0 else (
+                    f"{n} valid points (of {int(self.moments.counts[i, WITHOUT_NORMALS])}), "
+                    f"at least {config.min_points} needed")
+                raise DatasetError(self.sources[i], problem)
+            log.info("leaving out %d segments with fewer than %d valid points: %s", len(bad), config.min_points,
+                     ", ".join(self.instances[bad].tolist()))
+        _, vectors = descriptors_from_moments(self.moments.select(ok), config)
+        if len(vectors) == 0:
+            raise DatasetError(self.where, "the dataset holds no usable segments")
+        return DescriptorTable(
+            vectors=vectors,
+            classes=self.classes[ok],
+            groups=self.groups[ok],
+            instances=self.instances[ok],
+            sources=self.sources[ok],
+            physical=self.physical[ok],
+        )
+
+
+def load_dataset(
+    path: str | os.PathLike[str], config: DescriptorConfig, cache: DescriptorCache | None = None
+) -> DescriptorTable:
     """Describe every segment of a dataset (a folder, or a ``.toml`` scene manifest)."""
+    return load_moments(path, config.normals if config.uses_normals else None, cache).describe(config)
+
+
+def load_moments(
+    path: str | os.PathLike[str], normals: NormalParams | None, cache: DescriptorCache | None = None
+) -> MomentTable:
+    """The moments of every segment of a dataset, with normals made with ``normals`` (None:
+    no normals, for descriptors that do not use them), read from ``cache`` when it has them."""
     p = Path(path)
     if p.is_file() and p.suffix.lower() == ".toml":
-        return load_scene_manifest(p, config)
+        return load_scene_manifest(p, normals, cache)
     if p.is_dir():
-        return load_segment_folders(p, config)
+        return load_segment_folders(p, normals, cache)
     raise DatasetError(p, "not a dataset: give a DATASET/<class>/<instance>/*.pcd folder or a .toml scene manifest")
 
 
-def _table(rows: list[tuple[np.ndarray, str, str, str, str]], config: DescriptorConfig,
-           where: Path | None) -> DescriptorTable:
-    """The rows (vector, class, group, instance, source) as a table; no rows is an error
-    naming ``where``, or an empty table when ``where`` is None."""
-    if not rows and where is not None:
+def _moments_of(
+    file: Path, cut: dict[str, Any], normals: NormalParams | None, cache: DescriptorCache | None,
+    compute: Any,
+) -> SegmentMoments:
+    if cache is None:
+        return compute()
+    return cache.moments(file, cut, normals, compute)
+
+
+def _table(rows: list[tuple[SegmentMoments, str, str, str, str, str]], strict: bool, where: Path) -> MomentTable:
+    """Rows (moments of one segment, class, group, instance, source, physical) as a table."""
+    if not rows:
         raise DatasetError(where, "the dataset holds no usable segments")
-    m = config.vector_length
-    return DescriptorTable(
-        vectors=np.stack([r[0] for r in rows]).reshape(len(rows), m) if rows else np.zeros((0, m)),
+    return MomentTable(
+        moments=SegmentMoments.concatenate([r[0] for r in rows]),
         classes=np.array([r[1] for r in rows], dtype=str),
         groups=np.array([r[2] for r in rows], dtype=str),
         instances=np.array([r[3] for r in rows], dtype=str),
         sources=np.array([r[4] for r in rows], dtype=str),
+        physical=np.array([r[5] for r in rows], dtype=str),
+        strict=strict,
+        where=where,
     )
 
 
-def load_segment_folders(root: Path, config: DescriptorConfig) -> DescriptorTable:
-    """Layout 1: ``root/<class>/<instance>/*.pcd``, one segment per file."""
-    rows: list[tuple[np.ndarray, str, str, str, str]] = []
+def load_segment_folders(
+    root: Path, normals: NormalParams | DescriptorConfig | None, cache: DescriptorCache | None = None
+) -> Any:
+    """Layout 1: ``root/<class>/<instance>/*.pcd``, one segment per file; the physical object
+    of each is its instance folder. Normals over each file's own points.
+
+    Given a :class:`DescriptorConfig` instead of normal settings, returns its
+    :class:`DescriptorTable` (the first version's signature); else a :class:`MomentTable`.
+    """
+    if isinstance(normals, DescriptorConfig):
+        config = normals
+        return load_segment_folders(root, config.normals if config.uses_normals else None, cache).describe(config)
+    rows: list[tuple[SegmentMoments, str, str, str, str, str]] = []
     class_dirs = sorted(d for d in root.iterdir() if d.is_dir() and not d.name.startswith("."))
     if not class_dirs:
         raise DatasetError(root, "no class folders (expected DATASET/<class>/<instance>/*.pcd)")
     for class_dir in class_dirs:
         for inst_dir in sorted(d for d in class_dir.iterdir() if d.is_dir() and not d.name.startswith(".")):
             for pcd in sorted(inst_dir.glob("*.pcd")):
-                cloud = _read(pcd)
-                labels = np.where(cloud.finite_mask(), 0, -1)
-                try:
-                    _, vec = describe(cloud, labels, config)
-                except (SegmentTooSmallError, MissingFieldError) as exc:
-                    raise DatasetError(pcd, str(exc)) from None
-                if len(vec) == 0:
-                    raise DatasetError(pcd, "no finite points")
+                def compute(pcd: Path = pcd) -> SegmentMoments:
+                    cloud = _read(pcd)
+                    labels = np.where(cloud.finite_mask(), 0, -1)
+                    moments = segment_moments(cloud, labels, normals)
+                    if len(moments) == 0:
+                        raise DatasetError(pcd, "no finite points")
+                    return moments
+                moments = _moments_of(pcd, {"kind": "segment"}, normals, cache, compute)
                 group = f"{class_dir.name}/{inst_dir.name}"
-                rows.append((vec[0], class_dir.name, group, f"{group}/{pcd.stem}", str(pcd)))
+                rows.append((moments, class_dir.name, group, f"{group}/{pcd.stem}", str(pcd), group))
         stray = sorted(class_dir.glob("*.pcd"))
         if stray:
             raise DatasetError(stray[0], "segment files must sit in an instance folder: DATASET/<class>/<instance>/*.pcd")
-    return _table(rows, config, root)
+    return _table(rows, True, root)
 
 
 def _parse_manifest(path: Path) -> dict[str, Any]:
@@ -183,56 +296,78 @@ def _parse_manifest(path: Path) -> dict[str, Any]:
             raise DatasetError(path, f"scene {i + 1} has no 'file'")
         if ("class" in scene) == ("objects" in scene):
             raise DatasetError(path, f"scene {scene['file']!r} needs exactly one of 'class' or 'objects'")
-        extra = set(scene) - {"file", "class", "objects"}
+        extra = set(scene) - {"file", "class", "objects", "physical"}
         if extra:
             raise DatasetError(path, f"scene {scene['file']!r} has unknown keys {', '.join(sorted(extra))}")
+        if "physical" in scene and not isinstance(scene["physical"], dict):
+            raise DatasetError(path, f"scene {scene['file']!r}: physical must be a table of object id = name")
     return data
 
 
-def load_scene_manifest(path: Path, config: DescriptorConfig) -> DescriptorTable:
-    """Layout 2: a TOML manifest of labelled scenes (see the module doc)."""
+def _object_table(path: Path, scene: dict[str, Any], key: str) -> dict[int, str]:
+    table: dict[int, str] = {}
+    for k, value in dict(scene[key]).items():
+        try:
+            table[int(k)] = str(value)
+        except ValueError:
+            raise DatasetError(path, f"object id {k!r} in {key} of {scene['file']!r} is not an integer") from None
+    return table
+
+
+def load_scene_manifest(
+    path: Path, normals: NormalParams | DescriptorConfig | None, cache: DescriptorCache | None = None
+) -> Any:
+    """Layout 2: a TOML manifest of labelled scenes (see the module doc). Returns a
+    :class:`MomentTable`, or the :class:`DescriptorTable` of a given :class:`DescriptorConfig`."""
+    if isinstance(normals, DescriptorConfig):
+        config = normals
+        return load_scene_manifest(path, config.normals if config.uses_normals else None, cache).describe(config)
     data = _parse_manifest(path)
     scheme = str(data.get("object_labels", "mosd"))
     min_points = int(data.get("min_points", 50))
-    rows: list[tuple[np.ndarray, str, str, str, str]] = []
+    if scheme not in OBJECT_LABEL_SCHEMES:
+        raise DatasetError(path, f"object_labels must be one of {', '.join(OBJECT_LABEL_SCHEMES)}, not {scheme!r}")
+    rows: list[tuple[SegmentMoments, str, str, str, str, str]] = []
     for scene in data["scene"]:
         file = (path.parent / scene["file"]).resolve()
-        cloud = _read(file)
-        try:
-            ids = object_ids(cloud.field("label"), scheme)
-        except MissingFieldError as exc:
-            raise DatasetError(file, str(exc)) from None
-        except DatasetError as exc:
-            raise DatasetError(path, exc.problem) from None
-        ids = np.where(cloud.finite_mask(), ids, -1)
-        present, counts = np.unique(ids[ids >= 0], return_counts=True)
-        small = present[counts < min_points]
-        if len(small):
-            log.info("%s: leaving out objects %s (fewer than %d points)", file.name, small.tolist(), min_points)
-            ids = np.where(np.isin(ids, small), -1, ids)
-        if "class" in scene:
-            wanted = {int(o): str(scene["class"]) for o in present if o not in small}
-        else:
-            wanted = {}
-            for key, cls in dict(scene["objects"]).items():
-                try:
-                    wanted[int(key)] = str(cls)
-                except ValueError:
-                    raise DatasetError(path, f"object id {key!r} in {scene['file']!r} is not an integer") from None
-            missing = sorted(set(wanted) - set(present.tolist()))
-            if missing:
-                raise DatasetError(path, f"{scene['file']!r} has no objects {missing}")
-            ids = np.where(np.isin(ids, list(wanted)), ids, -1)
-        support = ids >= 0  # normals over the object points: table and invalid points removed
-        try:
-            seg_ids, vecs = describe(cloud, ids, config, normal_support=support, skip_small=True)
-        except OccludeError as exc:
-            raise DatasetError(file, str(exc)) from None
+        per_object = _object_table(path, scene, "objects") if "objects" in scene else None
+        physical = _object_table(path, scene, "physical") if "physical" in scene else {}
+        cut = {"kind": "scene", "object_labels": scheme, "min_points": min_points,
+               "objects": "all" if per_object is None else sorted(per_object)}
+
+        def compute(file: Path = file, per_object: dict[int, str] | None = per_object,
+                    name: str = str(scene["file"])) -> SegmentMoments:
+            cloud = _read(file)
+            try:
+                ids = object_ids(cloud.field("label"), scheme)
+            except MissingFieldError as exc:
+                raise DatasetError(file, str(exc)) from None
+            ids = np.where(cloud.finite_mask(), ids, -1)
+            present, counts = np.unique(ids[ids >= 0], return_counts=True)
+            small = present[counts < min_points]
+            if len(small):
+                log.info("%s: leaving out objects %s (fewer than %d points)", file.name, small.tolist(), min_points)
+                ids = np.where(np.isin(ids, small), -1, ids)
+            if per_object is not None:
+                missing = sorted(set(per_object) - set(present.tolist()))
+                if missing:
+                    raise DatasetError(path, f"{name!r} has no objects {missing}")
+                ids = np.where(np.isin(ids, list(per_object)), ids, -1)
+            support = ids >= 0  # normals over the object points: table and invalid points removed
+            return segment_moments(cloud, ids, normals, normal_support=support)
+
+        moments = _moments_of(file, cut, normals, cache, compute)
         group = file.stem
-        for seg, vec in zip(seg_ids.tolist(), vecs, strict=True):
-            if seg in wanted:
-                rows.append((vec, wanted[seg], group, f"{group}:{seg}", str(file)))
-    return _table(rows, config, path)
+        stray = sorted(set(physical) - set(moments.ids.tolist()))
+        if stray:  # e.g. an object left out for having fewer than min_points points
+            log.info("%s: physical names objects %s that are not described", scene["file"], stray)
+        for row, seg in enumerate(moments.ids.tolist()):
+            cls = str(scene["class"]) if per_object is None else per_object.get(seg)
+            if cls is None:
+                continue
+            rows.append((moments.select(np.array([row])), cls, group, f"{group}:{seg}", str(file),
+                         physical.get(seg, "")))
+    return _table(rows, False, path)
 
 
 def load_frames(
@@ -256,6 +391,7 @@ def load_frames(
 
     rows: list[tuple[np.ndarray, str, str, str, str]] = []
     frames: list[dict[str, Any]] = []
+    m = config.vector_length
     for path in paths:
         chosen = topic if input_kind(path) == "mcap" else None
         with open_frames(path, topic=chosen) as source:
@@ -276,4 +412,11 @@ def load_frames(
                     "skipped_clusters": sorted(set(range(len(seg.clusters))) - set(ids.tolist())),
                     "warnings": list(seg.warnings),
                 })
-    return _table(rows, config, None), frames
+    table = DescriptorTable(
+        vectors=np.stack([r[0] for r in rows]).reshape(len(rows), m) if rows else np.zeros((0, m)),
+        classes=np.array([r[1] for r in rows], dtype=str),
+        groups=np.array([r[2] for r in rows], dtype=str),
+        instances=np.array([r[3] for r in rows], dtype=str),
+        sources=np.array([r[4] for r in rows], dtype=str),
+    )
+    return table, frames

@@ -41,6 +41,19 @@ def scale_gamma(X: np.ndarray) -> float:
     return 1.0 / (X.shape[1] * var) if var > 0 else 1.0
 
 
+def block_column_weights(block_sizes: tuple[int, ...] | list[int], block_weight: float, n_features: int) -> np.ndarray:
+    """sqrt of the weight of every column: 1 for the first block's, ``sqrt(block_weight)`` for
+    the others'; shape (n_features,). Raises ValueError when the sizes do not add up."""
+    sizes = [int(b) for b in block_sizes]
+    if not sizes or min(sizes) < 1 or sum(sizes) != n_features:
+        raise ValueError(f"block_sizes {list(block_sizes)} do not add up to the {n_features} features")
+    if not (isinstance(block_weight, numbers.Real) and np.isfinite(block_weight) and block_weight >= 0):
+        raise ValueError(f"block_weight must be a number >= 0, not {block_weight!r}")
+    weights = np.full(n_features, np.sqrt(float(block_weight)))
+    weights[: sizes[0]] = 1.0
+    return weights
+
+
 def class_pairs(n_classes: int) -> list[tuple[int, int]]:
     """libsvm's one-vs-one pair order: (0, 1), (0, 2), ..., (1, 2), ..."""
     return [(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)]
@@ -164,6 +177,14 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         libsvm stopping tolerance.
     random_state : int or None, default 0
         Seeds the folds of the probability cross-validation.
+    block_sizes : tuple of int or None, default None
+        Columns per descriptor block (``DescriptorConfig.block_lengths``), when the vectors are
+        several descriptors concatenated; None is one block.
+    block_weight : float, default 1.0
+        Weight of every block after the first in the squared distance, so the kernel is
+        ``exp(-gamma (d_1^2 + w (d_2^2 + ...)))``: a product of the paper's kernels, one per
+        block. 0 ignores the later blocks. The vectors are scaled by ``sqrt(w)`` before libsvm
+        sees them (the support vectors are kept scaled).
 
     Attributes (after fit)
     ----------------------
@@ -198,6 +219,8 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         probability_cv: int = 5,
         tol: float = 1e-3,
         random_state: int | None = 0,
+        block_sizes: tuple[int, ...] | None = None,
+        block_weight: float = 1.0,
     ) -> None:
         self.C = C
         self.gamma = gamma
@@ -206,8 +229,20 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         self.probability_cv = probability_cv
         self.tol = tol
         self.random_state = random_state
+        self.block_sizes = block_sizes
+        self.block_weight = block_weight
 
     # -- fitting ---------------------------------------------------------------------------
+    def _column_weights(self, n_features: int) -> np.ndarray | None:
+        """sqrt of each column's weight, shape (n_features,), or None for unweighted vectors."""
+        if self.block_sizes is None:
+            return None
+        return block_column_weights(self.block_sizes, self.block_weight, n_features)
+
+    def _weighted(self, X: np.ndarray) -> np.ndarray:
+        weights = self._column_weights(X.shape[1])
+        return X if weights is None else X * weights
+
     def _resolve_gamma(self, X: np.ndarray) -> float:
         if isinstance(self.gamma, str):
             if self.gamma != "scale":
@@ -243,9 +278,15 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
             "intercept": intercept,
         }
 
-    def fit(self, X: Any, y: Any) -> LogEuclideanSVC:
-        """Fit on vectors ``X`` (n, n_features) and labels ``y`` (n,). Returns self."""
+    def fit(self, X: Any, y: Any, groups: Any = None) -> LogEuclideanSVC:
+        """Fit on vectors ``X`` (n, n_features) and labels ``y`` (n,). Returns self.
+
+        ``groups`` (n,), optional: the physical object (or scene) of each sample. With groups,
+        the probability cross-validation keeps each group on one side of every split, so the
+        Platt sigmoids are fitted on decision values of objects the fold's model has not seen
+        (otherwise near-duplicate views make them overconfident on new objects)."""
         X, y = validate_data(self, X, y, dtype=np.float64)
+        X = self._weighted(X)
         check_classification_targets(y)
         self.classes_, y_enc = np.unique(y, return_inverse=True)
         n_classes = len(self.classes_)
@@ -261,22 +302,39 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         self.dual_coef_ = arrays["dual_coef"]
         self.intercept_ = arrays["intercept"]
         if self.probability:
-            self.prob_a_, self.prob_b_ = self._fit_sigmoids(X, y_enc, n_classes)
+            self.prob_a_, self.prob_b_ = self._fit_sigmoids(X, y_enc, n_classes, groups)
         return self
 
-    def _fit_sigmoids(self, X: np.ndarray, y_enc: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
-        from sklearn.model_selection import StratifiedKFold
+    def _probability_folds(self, X: np.ndarray, y_enc: np.ndarray, n_classes: int, groups: Any) -> list[Any]:
+        """Splits for the sigmoids' cross-validation: grouped and stratified when ``groups``
+        allow at least 2 folds with every class in every training part, else stratified."""
+        from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
         counts = np.bincount(y_enc, minlength=n_classes)
+        if groups is not None:
+            groups = np.asarray(groups)
+            if groups.shape != (len(X),):
+                raise ValueError(f"groups must have shape ({len(X)},), got {groups.shape}")
+            per_class = [len(np.unique(groups[y_enc == c])) for c in range(n_classes)]
+            n_splits = int(min(self.probability_cv, min(per_class)))
+            if n_splits >= 2:
+                folds = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
+                splits = list(folds.split(X, y_enc, groups))
+                if all(len(np.unique(y_enc[train])) == n_classes for train, _ in splits):
+                    return splits
         n_splits = int(min(self.probability_cv, counts.min()))
         if n_splits < 2:
             raise ValueError(
                 "probability calibration needs at least 2 samples of every class "
                 f"(smallest class has {counts.min()}); use probability=False"
             )
-        folds = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
+        return list(StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state).split(X, y_enc))
+
+    def _fit_sigmoids(
+        self, X: np.ndarray, y_enc: np.ndarray, n_classes: int, groups: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         decision = np.zeros((len(X), len(class_pairs(n_classes))))
-        for train, test in folds.split(X, y_enc):
+        for train, test in self._probability_folds(X, y_enc, n_classes, groups):
             svc = self._svc(self.gamma_, n_classes).fit(X[train], y_enc[train])
             arrays = self._arrays_from_svc(svc, n_classes)
             decision[test] = _ovo_decision(
@@ -294,7 +352,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
     def decision_ovo(self, X: Any) -> np.ndarray:
         """Pairwise decision values, shape (n, n_pairs); > 0 favours the first class of the pair."""
         check_is_fitted(self, "support_vectors_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
+        X = self._weighted(validate_data(self, X, dtype=np.float64, reset=False))
         return _ovo_decision(X, self.support_vectors_, self.n_support_, self.dual_coef_, self.intercept_, self.gamma_)
 
     def decision_function(self, X: Any) -> np.ndarray:
@@ -363,6 +421,9 @@ def _ovo_decision(
     return out
 
 
+DEFAULT_BLOCK_WEIGHTS = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0)
+
+
 def grid_search(
     X: np.ndarray,
     y: np.ndarray,
@@ -375,38 +436,61 @@ def grid_search(
     class_weight: dict | str | None = None,
     probability: bool = True,
     random_state: int | None = 0,
+    block_sizes: tuple[int, ...] | None = None,
+    block_weight_grid: tuple[float, ...] | list[float] | None = None,
+    probability_groups: np.ndarray | None = None,
 ) -> tuple[LogEuclideanSVC, dict[str, Any]]:
-    """Choose C and gamma by cross-validated grid search, then refit on all data.
+    """Choose C and gamma (and the block weight) by cross-validated grid search, then refit
+    on all data.
 
     Parameters
     ----------
     X : ndarray, shape (n, n_features); y : ndarray, shape (n,)
     groups : ndarray, shape (n,), optional
-        Instance or scene of each sample. With groups, folds never split a group
-        (``GroupKFold``, or ``LeaveOneGroupOut`` when ``cv="logo"``); without, stratified
-        k-fold. Groups matter: the same physical object seen twice is not independent data.
+        Physical object, instance or scene of each sample. With groups, folds never split a
+        group (``GroupKFold``, or ``LeaveOneGroupOut`` when ``cv="logo"``); without,
+        stratified k-fold. Groups matter: the same physical object seen twice is not
+        independent data.
     C_grid, gamma_grid : sequences of positive floats
-        Default C in 0.1..1000 and gamma = the data's scale gamma times 1/16..16.
+        Default C in 0.1..1000 and gamma = the data's scale gamma times 1/16..16 (the scale of
+        the weighted vectors, for each block weight).
     cv : int or "logo"
     scoring : a scikit-learn scorer name ("accuracy", "balanced_accuracy", "f1_macro", ...)
+    block_sizes : columns per descriptor block (several blocks: the block weight is searched
+        too, over ``block_weight_grid``, default :data:`DEFAULT_BLOCK_WEIGHTS`)
+    probability_groups : ndarray, shape (n,), optional
+        Groups for the final model's probability cross-validation (default ``groups``).
 
     Returns
     -------
-    (fitted LogEuclideanSVC with the chosen C and gamma, report dict with the search space,
+    (fitted LogEuclideanSVC with the chosen values, report dict with the search space,
     the protocol, every mean/std score, and the chosen values)
     """
     from sklearn.model_selection import GridSearchCV, GroupKFold, LeaveOneGroupOut, StratifiedKFold
 
     X = np.asarray(X, dtype=np.float64)
     y = np.asarray(y)
-    base_gamma = scale_gamma(X)
+    blocks = None if block_sizes is None or len(block_sizes) < 2 else tuple(int(b) for b in block_sizes)
+    weights = [1.0] if blocks is None else [float(w) for w in (
+        block_weight_grid if block_weight_grid is not None else DEFAULT_BLOCK_WEIGHTS)]
+    if not weights or min(weights) < 0:
+        raise ValueError("block weights must be a non-empty list of numbers >= 0")
     c_values = [float(c) for c in (C_grid if C_grid is not None else DEFAULT_C_GRID)]
-    gamma_values = (
-        [float(g) for g in gamma_grid]
-        if gamma_grid is not None
-        else [base_gamma * f for f in DEFAULT_GAMMA_FACTORS]
-    )
-    if not c_values or not gamma_values or min(c_values) <= 0 or min(gamma_values) <= 0:
+    grids: list[dict[str, Any]] = []
+    gamma_by_weight: dict[float, list[float]] = {}
+    scales: dict[float, float] = {}
+    for w in weights:
+        Xw = X if blocks is None else X * block_column_weights(blocks, w, X.shape[1])
+        scales[w] = scale_gamma(Xw)
+        gamma_by_weight[w] = (
+            [float(g) for g in gamma_grid] if gamma_grid is not None
+            else [scales[w] * f for f in DEFAULT_GAMMA_FACTORS])
+        grid: dict[str, Any] = {"C": c_values, "gamma": gamma_by_weight[w]}
+        if blocks is not None:
+            grid["block_weight"] = [w]
+        grids.append(grid)
+    all_gammas = [g for gs in gamma_by_weight.values() for g in gs]
+    if not c_values or not all_gammas or min(c_values) <= 0 or min(all_gammas) <= 0:
         raise ValueError("C and gamma grids must be non-empty lists of positive numbers")
     _, counts = np.unique(y, return_counts=True)
     if groups is not None:
@@ -430,8 +514,8 @@ def grid_search(
         splitter = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=random_state)
         protocol = {"kind": "stratified-k-fold", "n_splits": n_splits}
     search = GridSearchCV(
-        LogEuclideanSVC(class_weight=class_weight, probability=False),
-        {"C": c_values, "gamma": gamma_values},
+        LogEuclideanSVC(class_weight=class_weight, probability=False, block_sizes=blocks),
+        grids,
         scoring=scoring,
         cv=splitter,
         refit=False,
@@ -439,34 +523,49 @@ def grid_search(
     )
     search.fit(X, y, groups=groups)
     res = search.cv_results_
-    results = [
-        {
+    results = []
+    for i, params in enumerate(res["params"]):
+        row = {
             "C": float(params["C"]),
             "gamma": float(params["gamma"]),
             "mean_score": float(res["mean_test_score"][i]),
             "std_score": float(res["std_test_score"][i]),
         }
-        for i, params in enumerate(res["params"])
-    ]
-    best = search.best_params_
+        if blocks is not None:
+            row["block_weight"] = float(params["block_weight"])
+        results.append(row)
+    best = dict(search.best_params_)
+    chosen_w = float(best.get("block_weight", 1.0))
     model = LogEuclideanSVC(
         C=float(best["C"]),
         gamma=float(best["gamma"]),
         class_weight=class_weight,
         probability=probability,
         random_state=random_state,
-    ).fit(X, y)
+        block_sizes=blocks,
+        block_weight=chosen_w,
+    ).fit(X, y, groups=probability_groups if probability_groups is not None else groups)
+    best_params: dict[str, float] = {"C": float(best["C"]), "gamma": float(best["gamma"])}
+    space: dict[str, Any] = {"C": c_values}
+    if blocks is None:
+        space.update({"gamma": gamma_by_weight[1.0], "gamma_scale": scales[1.0]})
+    else:
+        best_params["block_weight"] = chosen_w
+        space.update({"block_sizes": list(blocks), "block_weight": weights,
+                      "gamma": {str(w): g for w, g in gamma_by_weight.items()},
+                      "gamma_scale": {str(w): v for w, v in scales.items()}})
+    gammas = gamma_by_weight[chosen_w]
     report = {
-        "search_space": {"C": c_values, "gamma": gamma_values, "gamma_scale": base_gamma},
+        "search_space": space,
         "protocol": protocol,
         "scoring": scoring,
         "results": results,
-        "best_params": {"C": float(best["C"]), "gamma": float(best["gamma"])},
+        "best_params": best_params,
         "best_score": float(search.best_score_),
         # A choice on the edge of the grid suggests the best value may lie outside it.
         "at_grid_edge": {
             "C": len(c_values) > 1 and float(best["C"]) in (min(c_values), max(c_values)),
-            "gamma": len(gamma_values) > 1 and float(best["gamma"]) in (min(gamma_values), max(gamma_values)),
+            "gamma": len(gammas) > 1 and float(best["gamma"]) in (min(gammas), max(gammas)),
         },
         "n_samples": int(len(y)),
     }

@@ -1,14 +1,17 @@
 """Model files that are safe to share: a JSON manifest plus numeric arrays, never pickle.
 
-Format (``format = "occlude-covariance-svm"``, ``format_version = 1``): a NumPy ``.npz``
+Format (``format = "occlude-covariance-svm"``, ``format_version = 2``; version 1 files, from
+before the descriptor's regulariser and blocks existed, still load and predict as they did): a NumPy ``.npz``
 archive (a ZIP of ``.npy`` files) read with ``np.load(..., allow_pickle=False)``, so loading a
 file can never run code. Entries:
 
 - ``manifest``: uint8 array holding UTF-8 JSON:
   ``format``, ``format_version``, ``created_utc``, ``classes`` (list of str or int),
-  ``estimator`` (``type`` and the parameters C, gamma, class_weight, probability, ...),
-  ``descriptor`` (:meth:`DescriptorConfig.to_dict`: features, normalisation, normal settings,
-  resolution floor, min_points), ``versions`` (occlude, numpy, scipy, scikit-learn, python),
+  ``estimator`` (``type`` and the parameters C, gamma, class_weight, probability, block_sizes,
+  block_weight, ...), ``descriptor`` (:meth:`DescriptorConfig.to_dict`: features, blocks,
+  normalisation, regulariser, normal settings, resolution floor, min_points; a setting a
+  version 1 file does not name takes the value it was trained with,
+  :data:`~occlusion_cli.features.covariance.LEGACY_SETTINGS`), ``versions`` (occlude, numpy, scipy, scikit-learn, python),
   ``training_set`` (``sha256``, ``n_samples``, ``class_counts``), ``arrays`` (name -> shape and
   dtype, checked on load) and ``extra`` (free JSON, e.g. the cross-validation report).
 - ``support_vectors`` float64 (n_sv, m); ``n_support`` int64 (n_classes,);
@@ -42,7 +45,8 @@ from occlusion_cli.io.atomic import atomic_write_bytes
 from occlusion_cli.learn.estimator import LogEuclideanSVC, class_pairs
 
 FORMAT_NAME = "occlude-covariance-svm"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 # Cap on the manifest so a hostile file cannot make us parse gigabytes of JSON.
 MAX_MANIFEST_BYTES = 16 * 1024 * 1024
 
@@ -147,6 +151,8 @@ def save_model(
             "tol": float(estimator.tol),
             "random_state": estimator.random_state,
             "n_features_in": int(estimator.n_features_in_),
+            "block_sizes": None if estimator.block_sizes is None else [int(b) for b in estimator.block_sizes],
+            "block_weight": float(estimator.block_weight),
         },
         "descriptor": descriptor.to_dict(),
         "versions": package_versions(),
@@ -233,9 +239,10 @@ def load_model(
             if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
                 raise _fail(name, f"not an occlude model file (format is not {FORMAT_NAME!r})")
             version = manifest.get("format_version")
-            if version != FORMAT_VERSION:
+            if version not in READABLE_VERSIONS:
                 raise _fail(
-                    name, f"model format version {version!r}; this occlude reads version {FORMAT_VERSION}"
+                    name, f"model format version {version!r}; this occlude reads versions "
+                    f"{', '.join(map(str, READABLE_VERSIONS))}"
                 )
             declared = manifest.get("arrays")
             if not isinstance(declared, dict):
@@ -307,6 +314,15 @@ def _rebuild_estimator(
         gamma = float(params["gamma"])
         if not (np.isfinite(gamma) and gamma > 0):
             problems.append(f"gamma must be positive, got {gamma}")
+        block_sizes = params.get("block_sizes")
+        block_weight = float(params.get("block_weight", 1.0))
+        if block_sizes is not None:
+            block_sizes = tuple(int(b) for b in block_sizes)
+            if block_sizes != descriptor.block_lengths:
+                problems.append(f"block sizes {list(block_sizes)} do not match the descriptor's "
+                                f"{list(descriptor.block_lengths)}")
+        if not (np.isfinite(block_weight) and block_weight >= 0):
+            problems.append(f"block_weight must be >= 0, got {block_weight}")
         if problems:
             raise _fail(name, "inconsistent model: " + "; ".join(problems))
         class_weight = params.get("class_weight")
@@ -320,6 +336,8 @@ def _rebuild_estimator(
             probability_cv=int(params.get("probability_cv", 5)),
             tol=float(params.get("tol", 1e-3)),
             random_state=params.get("random_state"),
+            block_sizes=block_sizes,
+            block_weight=block_weight,
         )
     except ModelFileError:
         raise

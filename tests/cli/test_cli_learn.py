@@ -158,15 +158,15 @@ def test_describe_frames_segments_them_like_segment(tmp_path):
     assert [row["instance"] for row in rows] == ["frame:0", "frame:1"]
     assert all(row["class"] == "" and row["group"] == "frame" and row["source"] == str(frame) for row in rows)
     # The row of cluster k is the descriptor of the points `segment` labels k: its position and
-    # colour blocks are numpy's covariance of those points plus the documented resolution floor
-    # (1 mm positions, one 8-bit colour step: q^2 / 12).
+    # colour blocks are numpy's covariance of those points (the clip regulariser leaves a
+    # segment that varies more than 1 mm / one 8-bit step in every direction as it is).
     for k, row in enumerate(rows):
         cov = expm_sym(unvectorize(np.array([float(row[f"v{i}"]) for i in range(45)])))
         members = cluster == k
         xyz = labelled.points[members].astype(np.float64)
         rgb = labelled.colors[members].astype(np.float64)
-        np.testing.assert_allclose(cov[:3, :3], np.cov(xyz, rowvar=False) + np.eye(3) * 1e-6 / 12, rtol=1e-6)
-        np.testing.assert_allclose(cov[3:6, 3:6], np.cov(rgb, rowvar=False) + np.eye(3) / 12, rtol=1e-6)
+        np.testing.assert_allclose(cov[:3, :3], np.cov(xyz, rowvar=False), rtol=1e-6)
+        np.testing.assert_allclose(cov[3:6, 3:6], np.cov(rgb, rowvar=False), rtol=1e-6)
 
     # the segmentation options act: no cluster this large, an empty table with its header
     r = run(["describe", str(frame), "--out", str(table), "--overwrite", *NORMALS, *seg_flags, "--min-size", "100000",

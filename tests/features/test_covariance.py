@@ -45,28 +45,39 @@ def floor_diag(config: DescriptorConfig, position_scale: float = 1.0) -> np.ndar
     return np.diag(np.asarray(q) ** 2 / 12.0)
 
 
-def test_raw_covariance_is_numpy_cov_plus_the_resolution_floor():
+@pytest.mark.parametrize("regulariser", ["additive", "clip"])
+def test_raw_covariance_is_numpy_cov_with_the_resolution_floor(regulariser):
+    """additive: numpy's covariance plus the floor; clip: a segment that varies more than the
+    floor in every direction keeps numpy's covariance exactly."""
+    cfg = DescriptorConfig(regulariser=regulariser)
     pts, cols, nrm = random_segment(200, 0)
-    feats = feature_matrix(pts, cols, nrm, ALL)
-    expected = np.cov(np.c_[pts, cols.astype(float), nrm], rowvar=False) + floor_diag(ALL)
-    assert np.allclose(covariance_of_features(feats, ALL), expected, rtol=1e-12, atol=1e-15)
+    feats = feature_matrix(pts, cols, nrm, cfg)
+    expected = np.cov(np.c_[pts, cols.astype(float), nrm], rowvar=False)
+    if regulariser == "additive":
+        expected = expected + floor_diag(cfg)
+    assert np.allclose(covariance_of_features(feats, cfg), expected, rtol=1e-12, atol=1e-15)
 
 
-def test_core_normalisation_divides_positions_by_largest_raw_coordinate_and_colour_by_255():
-    cfg = DescriptorConfig(normalisation="core")
+@pytest.mark.parametrize("regulariser", ["additive", "clip"])
+def test_core_normalisation_divides_positions_by_largest_raw_coordinate_and_colour_by_255(regulariser):
+    cfg = DescriptorConfig(normalisation="core", regulariser=regulariser)
     pts, cols, nrm = random_segment(200, 1)
     scale = np.abs(pts).max()
-    expected = np.cov(np.c_[pts / scale, cols / 255.0, nrm], rowvar=False) + floor_diag(cfg, scale)
+    expected = np.cov(np.c_[pts / scale, cols / 255.0, nrm], rowvar=False)
+    if regulariser == "additive":
+        expected = expected + floor_diag(cfg, scale)
     got = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
     assert np.allclose(got, expected, rtol=1e-12, atol=1e-15)
 
 
-def test_one_repeated_point_gives_exactly_the_floor():
+@pytest.mark.parametrize("regulariser", ["additive", "clip"])
+def test_one_repeated_point_gives_exactly_the_floor(regulariser):
+    cfg = DescriptorConfig(regulariser=regulariser)
     pts = np.tile([[0.3, 0.1, 0.9]], (5, 1))
     cols = np.tile([[10, 20, 30]], (5, 1)).astype(np.uint8)
     nrm = np.tile([[0.0, 0.0, -1.0]], (5, 1))
-    cov = covariance_of_features(feature_matrix(pts, cols, nrm, ALL), ALL)
-    assert np.allclose(cov, floor_diag(ALL), rtol=1e-12, atol=0)
+    cov = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
+    assert np.allclose(cov, floor_diag(cfg), rtol=1e-12, atol=0)
     # hand value: log of a 1 mm floor is log(1e-6 / 12)
     assert log_euclidean_vectors(cov[None])[0, 0] == pytest.approx(np.log(1e-6 / 12))
 
@@ -108,12 +119,17 @@ def degenerate_segments(draw):
 
 @settings(max_examples=60, deadline=None)
 @given(segment=degenerate_segments(), normalisation=st.sampled_from(["raw", "core"]),
-       features=st.sampled_from(["xyz,rgb,normals", "xyz,normals", "xyz", "rgb"]))
-def test_degenerate_segments_give_finite_spd_descriptors(segment, normalisation, features):
+       features=st.sampled_from(["xyz,rgb,normals", "xyz,normals", "xyz", "rgb", "normals"]),
+       regulariser=st.sampled_from(["additive", "clip"]))
+def test_degenerate_segments_give_finite_spd_descriptors(segment, normalisation, features, regulariser):
     pts, cols, nrm = segment
-    cfg = DescriptorConfig(features=features, normalisation=normalisation)
+    cfg = DescriptorConfig(features=features, normalisation=normalisation, regulariser=regulariser)
     cov = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+    # never below the floor: C_reg - D is positive semi-definite (to rounding)
+    floor = floor_diag(cfg, np.abs(pts).max() if normalisation == "core" else 1.0)
+    gap = np.linalg.eigvalsh(cov - floor)
+    assert gap.min() >= -1e-9 * max(1.0, np.abs(cov).max())
     vec = log_euclidean_vectors(cov[None])
     assert vec.shape == (1, cfg.vector_length)
     assert np.all(np.isfinite(vec))
@@ -199,3 +215,107 @@ def test_core_milk_descriptors_agree_with_the_authors_engine(shared_data, shared
     from occlusion_cli.features.spd import unvectorize
 
     assert np.linalg.norm(unvectorize(ours[0]) - logc0) == pytest.approx(ours_vs_core[0], rel=1e-6)
+
+
+def nearly_equal_red_and_green(n: int = 5000, seed: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A constructed segment like the real mug of issue 13: green is red plus or minus one
+    8-bit step on 56 % of the points, so the two channels correlate at about 0.9997 and the
+    smallest covariance eigenvalue (core units) is about 4.3e-6, three times the colour floor
+    (1/255)^2 / 12 = 1.3e-6."""
+    rng = np.random.default_rng(seed)
+    pts = rng.normal([0.05, -0.1, 0.8], [0.03, 0.05, 0.02], size=(n, 3))
+    red = np.clip(rng.normal(150, 30, n), 2, 253).round()
+    step = rng.choice([-1.0, 0.0, 1.0], p=[0.28, 0.44, 0.28], size=n)
+    blue = np.clip(rng.normal(90, 20, n), 0, 255).round()
+    cols = np.c_[red, red + step, blue].astype(np.uint8)
+    nrm = rng.normal([0.0, 0.0, -1.0], 0.2, size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return pts, cols, nrm
+
+
+def test_clip_regulariser_leaves_two_almost_identical_colour_channels_as_the_authors_engine():
+    """The `core` descriptor of a segment whose red and green channels nearly coincide: with
+    the clip regulariser it is the unregularised log(C) (what CORE computes), computed here
+    independently with scipy; the additive floor moves it by a large fraction of a unit."""
+    from scipy.linalg import logm
+
+    pts, cols, nrm = nearly_equal_red_and_green()
+    scale = np.abs(pts).max()
+    bare = np.cov(np.c_[pts / scale, cols / 255.0, nrm], rowvar=False)  # SPD: nothing is exactly equal
+    assert np.corrcoef(cols[:, 0], cols[:, 1])[0, 1] > 0.999
+    smallest = np.linalg.eigvalsh(bare)[0]
+    colour_floor = (1 / 255) ** 2 / 12
+    assert 2 * colour_floor < smallest < 5 * colour_floor  # low variance, but above the floor
+    reference = logm(bare).real
+    rows, cols_i = np.triu_indices(9)
+    reference_vec = reference[rows, cols_i] * np.where(rows == cols_i, 1.0, np.sqrt(2.0))
+
+    def descriptor(regulariser: str) -> np.ndarray:
+        cfg = DescriptorConfig(normalisation="core", regulariser=regulariser)
+        cov = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
+        return log_euclidean_vectors(cov[None])[0]
+
+    clipped = np.linalg.norm(descriptor("clip") - reference_vec)
+    added = np.linalg.norm(descriptor("additive") - reference_vec)
+    print(f"\nsmallest eigenvalue {smallest:.3g}; distance to the unregularised descriptor: "
+          f"clip {clipped:.2g}, additive {added:.3g}")
+    assert clipped < 1e-6
+    assert added > 0.1  # the first version's floor dominates this eigenvalue
+
+
+def test_clip_only_raises_directions_below_the_floor():
+    """A segment with exactly equal red and green channels: along (r - g) the variance is 0,
+    so clip raises that direction to the colour floor and nothing else (the other
+    eigenvalues of the floor-whitened matrix stay as they were)."""
+    pts, cols, nrm = nearly_equal_red_and_green()
+    cols[:, 1] = cols[:, 0]
+    cfg = DescriptorConfig(regulariser="clip")
+    cov = covariance_of_features(feature_matrix(pts, cols, nrm, cfg), cfg)
+    raw = np.cov(np.c_[pts, cols.astype(float), nrm], rowvar=False)
+    d = np.sqrt(np.diag(floor_diag(cfg)))
+    before = np.linalg.eigvalsh(raw / np.outer(d, d))
+    after = np.linalg.eigvalsh(cov / np.outer(d, d))
+    assert before[0] == pytest.approx(0.0, abs=1e-6)
+    assert after[0] == pytest.approx(1.0, rel=1e-9)
+    assert np.allclose(after[1:], before[1:], rtol=1e-9)
+    # the raised direction is (r - g) / sqrt(2)
+    w, v = np.linalg.eigh(cov / np.outer(d, d))
+    direction = np.zeros(9)
+    direction[3], direction[4] = 1 / np.sqrt(2), -1 / np.sqrt(2)
+    assert abs(v[:, 0] @ direction) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_blocks_concatenate_the_descriptors_of_their_features():
+    rng = np.random.default_rng(11)
+    g = np.mgrid[0:30, 0:30].reshape(2, -1).T * 0.004
+    bumps = 0.02 * np.sin(g[:, :1] * 40)
+    pts = np.r_[np.c_[g, 1.0 + bumps[:, 0]], np.c_[g + 0.4, 1.1 + 0.5 * g[:, 0] ** 2]]
+    cloud = PointCloud(pts, colors=rng.integers(0, 256, (len(pts), 3)).astype(np.uint8))
+    labels = np.r_[np.zeros(900, int), np.ones(900, int)]
+    params = NormalParams(radius_m=0.015)
+    normals = cloud_normals(cloud, params)
+    two = DescriptorConfig(features="normals+xyz,normals", normals=params)
+    assert two.blocks == (("nx", "ny", "nz"), ("x", "y", "z", "nx", "ny", "nz"))
+    assert two.features == ("x", "y", "z", "nx", "ny", "nz")
+    assert two.vector_length == 6 + 21 and two.feature_spec == "normals+xyz,normals"
+    ids, vecs = describe(cloud, labels, two, normals=normals)
+    _, first = describe(cloud, labels, DescriptorConfig(features="normals", normals=params), normals=normals)
+    _, second = describe(cloud, labels, DescriptorConfig(features="xyz,normals", normals=params), normals=normals)
+    assert ids.tolist() == [0, 1]
+    assert np.allclose(vecs, np.c_[first, second], rtol=0, atol=1e-12)
+    assert DescriptorConfig.from_dict(two.to_dict()) == two
+    # one block is the plain descriptor
+    assert DescriptorConfig(features="xyz,normals", blocks=(("x", "y", "z", "nx", "ny", "nz"),)) == \
+        DescriptorConfig(features="xyz,normals")
+    with pytest.raises(ConfigError, match="twice"):
+        DescriptorConfig(features="normals+normals")
+
+
+def test_settings_missing_from_an_old_dict_take_their_legacy_values():
+    """A model file written before the regulariser and blocks existed was computed with the
+    additive floor and one block; its dict must describe exactly that."""
+    old = DescriptorConfig(regulariser="additive").to_dict()
+    del old["regulariser"], old["blocks"]
+    config = DescriptorConfig.from_dict(old)
+    assert config.regulariser == "additive" and config.blocks is None
+    assert DescriptorConfig().regulariser == "clip"  # what new descriptors use
