@@ -59,3 +59,10 @@ def rosbag2_mcap(tmp_path_factory) -> Path:
     with tarfile.open(archive) as tar:
         tar.extractall(folder, filter="data")
     return next(folder.rglob("*.mcap"))
+
+
+@pytest.fixture(autouse=True)
+def _descriptor_cache_in_tmp(tmp_path_factory, monkeypatch):
+    """Commands cache described dataset files under $OCCLUDE_CACHE_DIR: one fresh folder per
+    test, so no test writes to the home folder or sees another test's entries."""
+    monkeypatch.setenv("OCCLUDE_CACHE_DIR", str(tmp_path_factory.mktemp("occlude-cache")))

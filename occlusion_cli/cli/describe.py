@@ -6,8 +6,10 @@ recordings, read through the one entry point), which are segmented with the opti
 `occlude segment` (normals over the filtered cloud, as `classify` does). The
 table has one row per segment: ``id`` (row number), ``class`` (empty for frames), ``group``,
 ``instance`` (for frames ``<stem>:<cluster id>``, ``<stem>_<message index>:<cluster id>``
-for a recorded message), ``source`` and the d (d + 1) / 2 numbers
-``v0 ...`` of its log-Euclidean vector (45 for all nine features). A JSON summary goes to
+for a recorded message), ``source``, ``physical`` (the physical object, when the dataset
+names it) and the numbers ``v0 ...`` of its descriptor (d (d + 1) / 2 per block: 45 for the
+paper's nine features, 6 + 21 for ``normals+xyz,normals``). Described dataset files are
+cached (``--cache-dir``, ``--no-cache``). A JSON summary goes to
 stdout.
 """
 
@@ -24,6 +26,7 @@ import click
 
 from occlusion_cli.cli.frame_inputs import check_frame_inputs, frame_source_options
 from occlusion_cli.cli.options import (
+    cache_options,
     check_writable,
     descriptor_options,
     segment_options,
@@ -39,10 +42,10 @@ def table_csv(table: Any) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     m = table.vectors.shape[1]
-    writer.writerow(["id", "class", "group", "instance", "source"] + [f"v{i}" for i in range(m)])
+    writer.writerow(["id", "class", "group", "instance", "source", "physical"] + [f"v{i}" for i in range(m)])
     for k in range(len(table)):
-        writer.writerow([k, table.classes[k], table.groups[k], table.instances[k], table.sources[k]]
-                        + [repr(float(v)) for v in table.vectors[k]])
+        writer.writerow([k, table.classes[k], table.groups[k], table.instances[k], table.sources[k],
+                         table.physical[k]] + [repr(float(v)) for v in table.vectors[k]])
     return buffer.getvalue()
 
 
@@ -58,10 +61,11 @@ def _is_dataset(path: Path) -> bool:
 @descriptor_options
 @segment_options
 @frame_source_options
+@cache_options
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descriptor: Any,
-             segment_params: SegmentParams, topic: str | None, overwrite: bool) -> None:
+             segment_params: SegmentParams, topic: str | None, cache: Any, overwrite: bool) -> None:
     """Describe every segment of a DATASET (folder or .toml manifest), or of FRAMEs (PCD
     files, MCAP recordings) segmented with the segmentation options (which apply to frames
     only), by its covariance descriptor (a CSV table)."""
@@ -81,7 +85,7 @@ def describe(ctx: click.Context, inputs: tuple[Path, ...], out_path: Path, descr
     start = time.perf_counter()
     summary: dict[str, Any]
     if datasets:
-        table = load_dataset(datasets[0], descriptor)
+        table = load_dataset(datasets[0], descriptor, cache)
         summary = {"dataset": str(datasets[0]), "class_counts": table.class_counts()}
     else:
         check_frame_inputs(list(inputs), topic)

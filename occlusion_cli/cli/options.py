@@ -134,9 +134,11 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
         from occlusion_cli.features.normals import NormalParams
 
         try:
+            features = kwargs.pop("features")
             kwargs["descriptor"] = DescriptorConfig(
-                features=parse_features(kwargs.pop("features")),
+                features=features if "+" in features else parse_features(features),
                 normalisation=kwargs.pop("normalisation"),
+                regulariser=kwargs.pop("regulariser"),
                 normals=NormalParams(method=kwargs.pop("normal_method"), radius_m=kwargs.pop("normal_radius"),
                                      k=kwargs.pop("normal_k")),
             )
@@ -145,11 +147,17 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
         return command(*args, **kwargs)
 
     options = [
-        click.option("--features", default="xyz,rgb,normals", show_default=True,
-                     help="Per-point features: any of xyz, rgb, normals (or x, y, z, r, g, b, nx, ny, nz)."),
+        click.option("--features", default=DEFAULT_FEATURES, show_default=True,
+                     help="Per-point features: any of xyz, rgb, normals (or x, y, z, r, g, b, nx, ny, nz); "
+                     "'+' joins blocks, each its own covariance descriptor (normals+xyz,normals: the "
+                     "normals' covariance and the geometric one; the paper's is xyz,rgb,normals)."),
         click.option("--normalisation", type=click.Choice(["raw", "core"]), default="raw", show_default=True,
                      help="raw: metres, 0-255 colour (the paper); core: positions / largest |coordinate|, "
                      "colour / 255 (the authors' engine)."),
+        click.option("--regulariser", type=click.Choice(["clip", "additive"]), default="clip",
+                     show_default=True, help="Resolution floor: clip raises only directions that vary "
+                     "less than the sensor resolves (real objects as the authors' engine describes them); "
+                     "additive adds the floor to every covariance (the first version)."),
         click.option("--normal-method", type=click.Choice(list(NORMAL_METHODS)), default=DEFAULT_NORMAL_METHOD,
                      show_default=True, help="Normal neighbourhood: all within radius, k nearest, at most k "
                      "within radius; grid: a box of the radius at each pixel's depth on the image of an "
@@ -199,6 +207,32 @@ def rgbd_options(command: Callable[..., Any]) -> Callable[..., Any]:
     ]
     for option in reversed(options):
         wrapper = option(wrapper)
+    return wrapper
+
+
+# The default descriptor of describe and train: the normals' own covariance beside the
+# geometric one (x, y, z + normals), weighted by the grid search. Chosen under the unseen-object
+# protocol on the mOSD learn scenes and the simulator's unseen instances (docs/classification.md).
+DEFAULT_FEATURES = "normals+xyz,normals"
+
+
+def cache_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Add ``--cache-dir`` / ``--no-cache`` and hand the command one ``cache`` argument (a
+    :class:`~occlusion_cli.learn.cache.DescriptorCache`, or None)."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from occlusion_cli.learn.cache import DescriptorCache, default_cache_dir
+
+        root, off = kwargs.pop("cache_dir"), kwargs.pop("no_cache")
+        kwargs["cache"] = None if off else DescriptorCache(root or default_cache_dir())
+        return command(*args, **kwargs)
+
+    wrapper = click.option("--no-cache", is_flag=True,
+                           help="Describe every file again instead of reusing cached descriptors.")(wrapper)
+    wrapper = click.option("--cache-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                           help="Where described dataset files are kept for reuse (default "
+                           "$OCCLUDE_CACHE_DIR, else $XDG_CACHE_HOME/occlude, else ~/.cache/occlude).")(wrapper)
     return wrapper
 
 

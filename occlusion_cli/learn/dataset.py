@@ -105,10 +105,10 @@ class DescriptorTable:
     groups: np.ndarray
     instances: np.ndarray
     sources: np.ndarray
-    physical: np.ndarray | None = None
+    physical: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=str))
 
     def __post_init__(self) -> None:
-        if self.physical is None:
+        if len(self.physical) != len(self.vectors):  # not given: unknown for every segment
             self.physical = np.full(len(self.vectors), "", dtype=str)
 
     def __len__(self) -> int:

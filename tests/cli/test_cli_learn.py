@@ -12,7 +12,8 @@ from occlusion_cli.cli.main import cli
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.io.pcd import read_pcd, write_pcd
 
-NORMALS = ["--normal-method", "knn", "--normal-k", "10"]
+# the paper's descriptor (45 numbers), with cheap normals
+NORMALS = ["--features", "xyz,rgb,normals", "--normal-method", "knn", "--normal-k", "10"]
 
 
 def ball(rng, centre, radius, n=400):
@@ -66,8 +67,8 @@ def test_describe_train_evaluate_classify(tmp_path):
     summary = json.loads(r.stdout)
     assert summary["n_segments"] == 18 and summary["class_counts"] == {"ball": 9, "slab": 9}
     rows = list(csv.reader(table.open()))
-    assert rows[0][:5] == ["id", "class", "group", "instance", "source"] and len(rows[0]) == 5 + 45
-    assert len(rows) == 19 and all(np.isfinite(float(v)) for v in rows[1][5:])
+    assert rows[0][:6] == ["id", "class", "group", "instance", "source", "physical"] and len(rows[0]) == 6 + 45
+    assert len(rows) == 19 and all(np.isfinite(float(v)) for v in rows[1][6:])
     # nothing is overwritten without --overwrite
     r = run(["describe", str(data), "--out", str(table), *NORMALS])
     assert r.exit_code == 2 and "--overwrite" in r.output
@@ -173,7 +174,7 @@ def test_describe_frames_segments_them_like_segment(tmp_path):
              "--max-size", "0"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["n_segments"] == 0
-    assert table.read_text().splitlines()[0].startswith("id,class,group,instance,source,v0,")
+    assert table.read_text().splitlines()[0].startswith("id,class,group,instance,source,physical,v0,")
     assert len(table.read_text().splitlines()) == 1
 
 
@@ -188,8 +189,9 @@ def test_describe_refuses_what_it_cannot_do(tmp_path):
     r = run(["describe", str(data), str(frame), "--out", out])
     assert r.exit_code == 2 and "not both" in r.output
     grey = tmp_path / "grey.pcd"
-    write_pcd(grey, PointCloud(read_pcd(frame).points))  # no colours, default features use them
-    r = CliRunner().invoke(cli, ["describe", str(grey), "--out", out, "--min-range", "0"])
+    write_pcd(grey, PointCloud(read_pcd(frame).points))  # no colours, the paper's features use them
+    r = CliRunner().invoke(cli, ["describe", str(grey), "--out", out, "--min-range", "0",
+                                 "--features", "xyz,rgb,normals"])
     assert r.exit_code == 1 and "grey.pcd" in r.output and "colour" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "t.csv").exists()
 

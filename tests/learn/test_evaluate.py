@@ -107,3 +107,59 @@ def test_mosd_boxes_against_cylinders_leave_one_scene_out(tmp_path, shared_data)
         assert report["n_folds"] == 7
         assert report["accuracy"] > report["majority_baseline"] + 0.1
         assert report["balanced_accuracy"] > 0.75  # chance is 0.5
+
+
+def repeated_objects_table(seed: int = 0) -> DescriptorTable:
+    """Six physical objects (random centres, class by parity), each seen in four of eight
+    scenes: leave-one-scene-out still sees every object in training, leaving one object out
+    does not (and then there is no signal: the classes do not differ between objects)."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(0, 1, (6, 6))
+    vecs, classes, scenes, physical = [], [], [], []
+    for s in range(8):
+        for obj in rng.choice(6, size=3, replace=False):
+            vecs.append(centres[obj] + rng.normal(0, 0.02, 6))
+            classes.append("even" if obj % 2 == 0 else "odd")
+            scenes.append(f"scene{s}")
+            physical.append(f"object{obj}")
+    n = len(vecs)
+    return DescriptorTable(np.asarray(vecs), np.asarray(classes), np.asarray(scenes),
+                           np.array([f"seg{i}" for i in range(n)]), np.array(["mem"] * n), np.asarray(physical))
+
+
+def test_object_protocol_exposes_what_leave_one_scene_out_hides():
+    table = repeated_objects_table()
+    scenes = cross_validate(table, "group", C=100.0, gamma=1.0)
+    objects = cross_validate(table, "object", C=100.0, gamma=1.0)
+    assert scenes["accuracy"] > 0.95  # every test object was seen in another scene
+    assert objects["accuracy"] < 0.75
+    assert objects["protocol"] == "leave-one-object-out" and objects["n_folds"] == 6
+    assert all(len(f["test_units"]) == 1 for f in objects["folds"])
+    # each physical object is held out once, with every one of its segments
+    held_out = [f["test_units"][0] for f in objects["folds"]]
+    assert sorted(held_out) == sorted(set(table.physical.tolist()))
+    for fold in objects["folds"]:
+        assert fold["test_size"] == int(np.sum(table.physical == fold["test_units"][0]))
+    # intervals over units and calibration of the held-out probabilities are reported
+    iv = objects["intervals"]
+    assert iv["n_units"] == 6 and iv["accuracy_wilson_95"][0] <= objects["accuracy"] <= iv["accuracy_wilson_95"][1]
+    assert objects["calibration"]["n"] == len(table)
+    assert all("probabilities" in p for p in objects["predictions"])
+    # an unnamed object cannot be split by object
+    unnamed = DescriptorTable(table.vectors, table.classes, table.groups, table.instances, table.sources)
+    with pytest.raises(ValueError, match="physical"):
+        cross_validate(unnamed, "object")
+
+
+def test_manifest_physical_names_reach_the_table(tmp_path):
+    from occlusion_cli.cloud import PointCloud
+    from occlusion_cli.io.pcd import write_pcd
+
+    rng = np.random.default_rng(0)
+    pts = np.r_[rng.normal([0, 0, 1], 0.02, (100, 3)), rng.normal([0.3, 0, 1], 0.02, (100, 3))]
+    labels = np.r_[np.full(100, 10), np.full(100, 20)].astype(np.uint32)
+    write_pcd(tmp_path / "s.pcd", PointCloud(pts.astype(np.float32), colors=np.zeros((200, 3), np.uint8),
+                                             fields={"label": labels}))
+    (tmp_path / "m.toml").write_text('[[scene]]\nfile = "s.pcd"\nclass = "box"\nphysical = { "2" = "red box" }\n')
+    table = load_dataset(tmp_path / "m.toml", DescriptorConfig(features="xyz"))
+    assert table.physical.tolist() == ["", "red box"]
