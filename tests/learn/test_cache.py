@@ -37,13 +37,13 @@ def manifest(tmp_path):
 def normal_calls(monkeypatch):
     """Counts normal estimations (the expensive part the cache exists to avoid)."""
     calls = []
-    original = covariance.cloud_normals
+    original = covariance.cloud_normals_at
 
     def counting(*args, **kwargs):
         calls.append(1)
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(covariance, "cloud_normals", counting)
+    monkeypatch.setattr(covariance, "cloud_normals_at", counting)
     return calls
 
 
