@@ -208,12 +208,38 @@ def pinning_check() -> dict[str, Any]:
             "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "(unset)"), "open3d": o3d.__version__}
 
 
-def memory_child(side: str, data: Path, frames: list[str]) -> None:
-    """Child mode: one run of every frame by one side; prints its peak RSS (MB)."""
+def save_models(models: dict[str, Any], folder: Path) -> None:
+    """The trained models as files for the memory children (which must not train: training
+    with radius normals would set their peak)."""
+    import pickle
+
+    from occlusion_cli.learn.modelfile import save_model
+
+    for name, model in models.items():
+        if name.startswith("open3d"):  # a benchmark's own scikit-learn object, not a user file
+            (folder / f"{name}.pkl").write_bytes(pickle.dumps(model))
+        else:
+            save_model(folder / f"{name}.npz", model.estimator, model.descriptor, "benchmark")
+
+
+def load_models(folder: Path) -> dict[str, Any]:
+    import pickle
+
+    from occlusion_cli.learn.modelfile import load_model
+
+    models: dict[str, Any] = {p.stem: load_model(p) for p in folder.glob("*.npz")}
+    models.update({p.stem: pickle.loads(p.read_bytes()) for p in folder.glob("*.pkl")})
+    return models
+
+
+def memory_child(side: str, data: Path, frames: list[str], model_dir: Path) -> None:
+    """Child mode: one run of every frame by one side; prints its peak RSS (MB) and what it
+    had before the first frame (imports, models, frames)."""
     with tempfile.TemporaryDirectory() as tmp:
-        models = train_models(data, Path(tmp))
+        models = load_models(model_dir)
         clouds = [(rel, load_frame(rel, data, Path(tmp))) for rel in frames]
         import open3d  # noqa: F401  (both sides pay the same imports)
+        import sklearn.svm  # noqa: F401
 
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         for rel, cloud in clouds:
@@ -235,12 +261,14 @@ def main() -> int:
     parser.add_argument("--cpu", type=int, default=0, help="the one CPU to pin to")
     parser.add_argument("--data", type=Path, default=HERE.parent.parent / "shared" / "data")
     parser.add_argument("--frames", default=",".join(FRAMES))
+    parser.add_argument("--memory-only", action="store_true", help="only the peak-memory line")
     parser.add_argument("--memory-child", choices=["occlude", "open3d"], help=argparse.SUPPRESS)
+    parser.add_argument("--model-dir", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.cpu})
     frames = [f for f in args.frames.split(",") if f.startswith("sim:") or (args.data / f).exists()]
     if args.memory_child:
-        memory_child(args.memory_child, args.data, frames)
+        memory_child(args.memory_child, args.data, frames, args.model_dir)
         return 0
 
     from occlusion_cli.cli.output import format_table
@@ -251,6 +279,21 @@ def main() -> int:
     rows, stage_rows, method_rows = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         models = train_models(args.data, Path(tmp))
+        model_dir = Path(tmp) / "models"
+        model_dir.mkdir()
+        save_models(models, model_dir)
+        memory = {}
+        for side in ("occlude", "open3d"):
+            child = subprocess.run([sys.executable, __file__, "--memory-child", side, "--cpu", str(args.cpu),
+                                    "--data", str(args.data), "--frames", ",".join(frames),
+                                    "--model-dir", str(model_dir)], capture_output=True, text=True, check=True)
+            memory[side] = json.loads(child.stdout.strip().splitlines()[-1])
+        memory_line = ("Peak resident memory of a process classifying every frame once (MB): " + "; ".join(
+            f"{k}: {v['peak_mb']:.0f} ({v['peak_mb'] - v['before_mb']:.0f} above its imports, models and frames)"
+            for k, v in memory.items()))
+        if args.memory_only:
+            print(memory_line)
+            return 0
         check = pinning_check()
         for rel in frames:
             cloud = load_frame(rel, args.data, Path(tmp))
@@ -311,13 +354,6 @@ def main() -> int:
                 method_rows.append([name, method, round(1000 * statistics.median(times), 1)])
             print(f"done {rel}: {rows[-1]} {stage_rows[-1]} {method_rows[-2:]}", file=sys.stderr, flush=True)
 
-    memory = {}
-    for side in ("occlude", "open3d"):
-        child = subprocess.run([sys.executable, __file__, "--memory-child", side, "--cpu", str(args.cpu),
-                                "--data", str(args.data), "--frames", ",".join(frames)],
-                               capture_output=True, text=True, check=True)
-        memory[side] = json.loads(child.stdout.strip().splitlines()[-1])
-
     print(f"pinned to CPU {args.cpu}; {json.dumps(check)}; median of {args.runs} interleaved runs "
           f"(exact path: {args.exact_runs}); ms")
     print("\nEnd to end, frame in memory -> class + probability per segment (ratio = Open3D / occlude)")
@@ -329,9 +365,7 @@ def main() -> int:
                         "o3d plane", "o3d cluster", "o3d describe", "o3d predict"], stage_rows))
     print("\nEnd to end (CPU ms) with each registered segmentation method")
     print(format_table(["frame", "method", "cpu"], method_rows))
-    print("\nPeak resident memory of a process classifying every frame once (MB): "
-          + "; ".join(f"{k}: {v['peak_mb']:.0f} (after imports, models and frames: {v['before_mb']:.0f})"
-                      for k, v in memory.items()))
+    print("\n" + memory_line)
     return 0
 
 
