@@ -32,6 +32,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -111,6 +112,7 @@ def run_mosd(data: Path, scenes: list[int]) -> None:
     reports: dict[str, dict[int, ScoreReport]] = {name: {} for name in SETTINGS}
     times: dict[str, list[tuple[float, float]]] = {name: [] for name in SETTINGS}
     methods_ran: dict[str, set[str]] = {name: set() for name in SETTINGS}
+    stage_times: dict[str, list[tuple[float, float]]] = {}
     background = parse_label_set("0-9")
     for scene in scenes:
         cloud = read_pcd(data / "mosd" / f"learn{scene}.pcd")
@@ -122,12 +124,38 @@ def run_mosd(data: Path, scenes: list[int]) -> None:
             times[name].append((time.process_time() - cpu, time.perf_counter() - wall))
             methods_ran[name].add(seg.method)
             reports[name][scene] = score_segmentation(seg.labels, truth, background, valid=valid)
+        method_times(cloud, stage_times)
         print(f"learn{scene} done", file=sys.stderr, flush=True)
     print(f"mOSD learn scenes {scenes[0]}-{scenes[-1]} ({len(scenes)}), IoU thresholds 0.5 / 0.8; "
           "time = one segment_cloud call per VGA scene on one pinned CPU, median")
     print(score_table(reports, times))
     for name, ran in methods_ran.items():
         print(f"  {name}: method run {', '.join(sorted(ran))}")
+    print("\nthe segmentation step alone (after crop and support plane, same kept points), one "
+          "pinned CPU, median over the scenes:")
+    print(format_table(["method", "cpu ms", "wall ms"], [
+        [name, f"{statistics.median(t[0] for t in ts) * 1000:.1f}",
+         f"{statistics.median(t[1] for t in ts) * 1000:.1f}"] for name, ts in stage_times.items()]))
+
+
+STAGE_METHODS = ("euclidean", "euclidean-grid", "crease")
+
+
+def method_times(cloud: Any, out: dict[str, list[tuple[float, float]]]) -> None:
+    """Time each of :data:`STAGE_METHODS` alone on the kept points of ``cloud`` (support plane,
+    mOSD settings), in turn, appending (cpu s, wall s) to ``out[name]``."""
+    from occlusion_cli.segment.methods import MethodInput, get_method
+
+    seg = segment_cloud(cloud, SegmentParams(**MOSD, plane_selection="support"))
+    for name in STAGE_METHODS:
+        params = SegmentParams(**MOSD, method=name, plane_selection="support")
+        inp = MethodInput(points=cloud.points.astype(np.float64), kept=seg.kept, shape=cloud.shape,
+                          params=params, colors=cloud.colors, plane=seg.plane_coefficients)
+        function = get_method(name).load()
+        function(inp)  # first call: imports and caches outside the timing
+        cpu, wall = time.process_time(), time.perf_counter()
+        function(inp)
+        out.setdefault(name, []).append((time.process_time() - cpu, time.perf_counter() - wall))
 
 
 # --------------------------------------------------------------------- cross-validation

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import numpy as np
@@ -81,26 +81,45 @@ MethodFunction = Callable[[MethodInput], "np.ndarray"]
 class MethodSpec:
     """One registered method: ``name``, ``target`` (``"package.module:function"``, imported on
     first use, or the function itself), ``organized_only`` (needs ``MethodInput.shape``: an
-    organized cloud without a voxel grid) and a one-line ``summary`` for ``--help`` and docs."""
+    organized cloud without a voxel grid), a one-line ``summary`` for ``--help`` and docs, and
+    optionally ``accepts`` (same forms: ``MethodInput -> bool``), whether the method can run
+    on a given input (e.g. a pinhole camera's image); ``auto`` falls back to
+    :data:`AUTO_UNORGANIZED` where it cannot."""
 
     name: str
     target: str | MethodFunction
     organized_only: bool
     summary: str
+    accepts: str | Callable[[MethodInput], bool] | None = None
 
     def load(self) -> MethodFunction:
-        if callable(self.target):
-            return self.target
-        module, _, function = self.target.partition(":")
-        loaded: MethodFunction = getattr(importlib.import_module(module), function)
+        loaded: MethodFunction = _load(self.target)
         return loaded
+
+    def can_run(self, inp: MethodInput) -> bool:
+        """Whether the method accepts ``inp`` (True when it declares no ``accepts`` test)."""
+        if self.organized_only and inp.shape is None:
+            return False
+        return True if self.accepts is None else bool(_load(self.accepts)(inp))
+
+
+def _load(target: Any) -> Any:
+    if callable(target):
+        return target
+    module, _, function = str(target).partition(":")
+    return getattr(importlib.import_module(module), function)
 
 
 _REGISTRY: dict[str, MethodSpec] = {}
 
 
 def register_method(
-    name: str, target: str | MethodFunction, *, organized_only: bool, summary: str
+    name: str,
+    target: str | MethodFunction,
+    *,
+    organized_only: bool,
+    summary: str,
+    accepts: str | Callable[[MethodInput], bool] | None = None,
 ) -> MethodSpec:
     """Add a method under ``name`` (lower case, no spaces; not ``auto``). Registering a name
     twice is an error, so two modules cannot silently replace each other's method."""
@@ -108,7 +127,7 @@ def register_method(
         raise ValueError(f"bad segmentation method name {name!r}")
     if name in _REGISTRY:
         raise ValueError(f"segmentation method {name!r} is already registered")
-    spec = MethodSpec(name, target, organized_only, summary)
+    spec = MethodSpec(name, target, organized_only, summary, accepts)
     _REGISTRY[name] = spec
     return spec
 
@@ -162,6 +181,7 @@ register_method(
     "crease",
     "occlusion_cli.segment.crease:segment_crease",
     organized_only=True,
+    accepts="occlusion_cli.segment.crease:accepts",
     summary="connected surfaces of a depth image, split at concave creases and depth steps "
     "(thresholds from the sensor's depth noise); separates touching objects; organized "
     "clouds only",

@@ -25,7 +25,13 @@ from occlusion_cli.segment.filters import (
     range_mask,
     voxel_downsample,
 )
-from occlusion_cli.segment.methods import MethodInput, resolve_method
+from occlusion_cli.segment.methods import (
+    AUTO,
+    AUTO_UNORGANIZED,
+    MethodInput,
+    get_method,
+    resolve_method,
+)
 from occlusion_cli.segment.params import SegmentParams
 from occlusion_cli.segment.support import select_support_plane
 
@@ -236,6 +242,8 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         normals=normals,
         plane=plane_coefficients,
     )
+    if params.method == AUTO and not spec.can_run(method_input):
+        spec = get_method(AUTO_UNORGANIZED)  # e.g. an organized lidar scan: not a camera image
     work_comp = np.asarray(spec.load()(method_input), dtype=np.int64)
     if work_comp.shape != (len(work),):
         raise SegmentationError(

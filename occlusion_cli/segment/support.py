@@ -55,6 +55,7 @@ MAX_BENEATH_FRACTION = 0.05
 NOISE_SIGMAS = 4.0
 # Least-squares refits of the chosen plane to the points within that margin (converges in 2-4).
 REFIT_ROUNDS = 10
+SAMPLE = 30_000
 
 Fitter = Callable[[np.ndarray, float, int, int], "PlaneFit | None"]
 
@@ -108,9 +109,13 @@ def select_support_plane(
     dominant = _oriented(first.coefficients)
     if selection == "dominant":
         return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
+    # shares and refits on a fixed subsample (30,000 points estimate a share to +-0.3 %, and
+    # fit a table as well as 300,000); the removal at the end is decided for every point
+    rng = np.random.default_rng(seed)
+    sample = pts[rng.choice(len(pts), SAMPLE, replace=False)] if len(pts) > SAMPLE else pts
 
     chosen, rule, n_fits = None, "support", 1
-    if beneath_fraction(pts, dominant, distance_m) <= MAX_BENEATH_FRACTION:
+    if beneath_fraction(sample, dominant, distance_m) <= MAX_BENEATH_FRACTION:
         chosen = dominant
     else:
         left = np.flatnonzero(~first.inliers)
@@ -124,22 +129,27 @@ def select_support_plane(
                 break
             coefficients = _oriented(candidate.coefficients)
             # its support among all points (earlier planes took some of the table with them)
-            count = int(np.count_nonzero(np.abs(pts @ coefficients[:3] + coefficients[3]) < near))
+            count = int(np.count_nonzero(np.abs(sample @ coefficients[:3] + coefficients[3]) < near))
             if (
                 count > best_count
-                and count >= MIN_CANDIDATE_FRACTION * len(pts)
-                and beneath_fraction(pts, coefficients, distance_m) <= MAX_BENEATH_FRACTION
+                and count >= MIN_CANDIDATE_FRACTION * len(sample)
+                and beneath_fraction(sample, coefficients, distance_m) <= MAX_BENEATH_FRACTION
             ):
                 chosen, best_count = coefficients, count
             left = left[~candidate.inliers]
         if chosen is None:  # fall back to the dominant rule, its inliers and nothing else
             return SupportPlane(dominant, first.inliers.copy(),
                                 "dominant (no plane with nothing beneath)", n_fits)
-    # depth along the optical axis, as the sensor model has it (camera-frame points)
-    margin = np.minimum(distance_m, NOISE_SIGMAS * xtion.depth_sigma_m(np.maximum(pts[:, 2], 0.0)))
-    chosen = _refit_within_noise(pts, chosen, margin)
+    chosen = _refit_within_noise(sample, chosen, _margin(sample, distance_m))
     height = pts @ chosen[:3] + chosen[3]
-    return SupportPlane(chosen, height < margin, rule, n_fits)
+    return SupportPlane(chosen, height < _margin(pts, distance_m), rule, n_fits)
+
+
+def _margin(pts: np.ndarray, distance_m: float) -> np.ndarray:
+    """Per point, how far above the support it still goes with it: NOISE_SIGMAS sigma_z of its
+    depth along the optical axis (camera-frame points, as the sensor model has it), at most
+    ``distance_m``."""
+    return np.minimum(distance_m, NOISE_SIGMAS * xtion.depth_sigma_m(np.maximum(pts[:, 2], 0.0)))
 
 
 def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) -> np.ndarray:

@@ -142,8 +142,13 @@ def test_crease_needs_an_organized_pinhole_image():
     scrambled = cloud.replace(points=np.random.default_rng(0).permutation(cloud.points))
     with pytest.raises(SegmentationError, match="pinhole"):
         segment_cloud(scrambled, SegmentParams(method="crease", **PARAMS))
-    # auto falls back to Euclidean clustering where the crease method cannot run
-    assert segment_cloud(cloud.replace(shape=None), SegmentParams(method="auto", **PARAMS)).method == "euclidean"
+    # auto runs a method the cloud allows: Euclidean clustering where crease cannot run
+    from occlusion_cli.segment.methods import AUTO_ORGANIZED, AUTO_UNORGANIZED
+
+    auto = SegmentParams(method="auto", **PARAMS)
+    assert segment_cloud(cloud, auto).method == AUTO_ORGANIZED
+    assert segment_cloud(cloud.replace(shape=None), auto).method == AUTO_UNORGANIZED
+    assert segment_cloud(scrambled, auto).method == AUTO_UNORGANIZED
 
 
 def test_chord_follows_the_depth_in_pixels():
