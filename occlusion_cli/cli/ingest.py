@@ -15,7 +15,10 @@ has Twist commands), plus ``log_time_ns`` (the source message's log time), ``clo
 from __future__ import annotations
 
 import logging
+import os
 import re
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +80,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     import numpy as np
 
     from occlusion_cli.errors import InputError
-    from occlusion_cli.io.atomic import make_output_dir
+    from occlusion_cli.io.atomic import output_error
     from occlusion_cli.io.cloud_reader import SeveralCloudTopicsError
     from occlusion_cli.io.frames import RECORDING_KINDS, input_kind
     from occlusion_cli.io.pcd import write_pcd
@@ -113,12 +116,15 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
             chosen = reader.use_single_cloud_topic()
         except SeveralCloudTopicsError as exc:
             raise click.UsageError(f"{exc}: choose one with --topic") from None
-        for p in stale:
-            p.unlink()
-        # The folders this run creates (deepest first): removed again when it fails before
-        # writing a frame, so that a failed ingest leaves no empty --out behind.
+        # Frames and poses.csv are written into a temporary folder beside --out and moved
+        # into place only when the whole recording has been read: a failed or interrupted
+        # ingest leaves --out as it was (no frames without their poses.csv to block a rerun).
         created = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
-        make_output_dir(out_dir)
+        try:
+            out_dir.parent.mkdir(parents=True, exist_ok=True)
+            work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.ingest-", dir=out_dir.parent))
+        except OSError as exc:
+            raise output_error(out_dir, exc) from None
         rows: list[dict[str, Any]] = []
         written = 0
         unordered = 0
@@ -126,7 +132,7 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
             for msg in reader.messages():
                 cloud = msg.cloud
                 name = f"{written:06d}.pcd"
-                write_pcd(out_dir / name, cloud, encoding)
+                write_pcd(work / name, cloud, encoding)
                 written += 1
                 if cloud.world_pose is None:
                     continue
@@ -144,22 +150,27 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
                     "pose": planar_from_pose(planar), "log_time_ns": msg.log_time_ns,
                     "command": command, "full": cloud.world_pose, "cloud_frame": cloud.frame_id,
                 })
-        except BaseException:
             if not written:
-                _remove_empty(created)
+                skipped = len(reader.skipped)
+                raise InputError(recording, f"no point cloud could be read{f' ({skipped} skipped as bad)' if skipped else ''}"
+                                 f"{'' if start is None and end is None else ' in the --start/--end window'}; nothing written")
+            if rows:
+                table = PosesTable(
+                    frames=[r["frame"] for r in rows],
+                    stamps_ns=np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
+                    poses=np.array([r["pose"] for r in rows]),
+                    v=np.array([r["command"][0] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
+                    omega=np.array([r["command"][1] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
+                    full_poses=np.stack([r["full"] for r in rows]),
+                    cloud_frames=[r["cloud_frame"] for r in rows],
+                    log_times_ns=np.array([r["log_time_ns"] for r in rows], dtype=np.int64),
+                )
+                write_poses(work / "poses.csv", table)
+            _move_into_place(work, out_dir, stale)
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)
+            _remove_empty(created)
             raise
-        if rows:
-            table = PosesTable(
-                frames=[r["frame"] for r in rows],
-                stamps_ns=np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
-                poses=np.array([r["pose"] for r in rows]),
-                v=np.array([r["command"][0] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
-                omega=np.array([r["command"][1] if r["command"] else np.nan for r in rows]) if len(reader.commands) else None,
-                full_poses=np.stack([r["full"] for r in rows]),
-                cloud_frames=[r["cloud_frame"] for r in rows],
-                log_times_ns=np.array([r["log_time_ns"] for r in rows], dtype=np.int64),
-            )
-            write_poses(out_dir / "poses.csv", table)
     from occlusion_cli.cli.output import echo_json
 
     if unordered:
@@ -177,10 +188,25 @@ def ingest(recording: Path, out_dir: Path, topic: str | None, msg_type: str | No
     })
 
 
+def _move_into_place(work: Path, out_dir: Path, stale: list[Path]) -> None:
+    """Put the finished frames of ``work`` into ``out_dir`` (a rename when it does not exist
+    yet; else the earlier run's frames and poses.csv, ``stale``, are replaced)."""
+    if not out_dir.exists():
+        os.replace(work, out_dir)
+        return
+    for p in stale:
+        p.unlink(missing_ok=True)
+    for p in sorted(work.iterdir()):
+        os.replace(p, out_dir / p.name)
+    work.rmdir()
+
+
 def _remove_empty(folders: list[Path]) -> None:
     """Remove ``folders`` (deepest first) while they are empty; stop at the first that is not."""
     for folder in folders:
         try:
             folder.rmdir()
+        except FileNotFoundError:
+            continue
         except OSError:
             return

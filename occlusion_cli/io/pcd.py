@@ -468,9 +468,25 @@ def _read_compressed(
     return columns
 
 
+# Bytes that can occur in ascii PCD data: digits, signs, the decimal point and exponent, white
+# space, and the letters of nan / inf / infinity. Anything else (1_0, 0x10, a stray comma) is
+# refused with the row that holds it; Python's own int() and float() would accept 1_0 as 10.
+_ASCII_DATA_BYTES = b"0123456789+-.eE \t\n\r\v\fnNaAiIfFtTyY"
+_ASCII_STRAY = re.compile(rb"[^0-9+\-.eE \t\n\r\v\fnNaAiIfFtTyY]")
+_INF_WORDS = frozenset({"inf", "infinity"})
+# ascii data is parsed in blocks of about this many bytes, into arrays sized by the header:
+# memory is the file's bytes, the output arrays and one block.
+_ASCII_BLOCK_BYTES = 1 << 20
+
+
 def _read_ascii(
     path: Path, header: PCDHeader, handle: BinaryIO, available: int
 ) -> dict[str, np.ndarray]:
+    """The columns of ascii data. Values are parsed by numpy's C parser, in blocks: floats and
+    integers of up to 4 bytes through float64 (exact for them), 8-byte integers as integers
+    (exact); a finite-looking value that overflows (1e400, or 3.5e38 in an F4 field), a
+    non-integer in an integer field, a wrong number of values or any stray character is a
+    PCDError naming the point."""
     n = header.points
     per_row = sum(header.counts)
     # Each value needs at least one character and one separator: check before reading.
@@ -480,118 +496,184 @@ def _read_ascii(
             f"truncated data: {n} ascii rows of {per_row} values cannot fit in the "
             f"{available} bytes after the header",
         )
-    raw = handle.read()
-    try:
-        text = raw.decode("ascii")
-    except UnicodeDecodeError as exc:
-        raise PCDError(
-            path,
-            f"ascii data contains a non-ASCII byte at offset {header.header_length + exc.start}",
-        ) from None
-    fast = _read_ascii_fast(path, header, text)
-    if fast is not None:
-        return fast
-    # The exact path: slower, and names the first bad row or value.
-    rows = [line.split() for line in text.splitlines()]
-    rows = [r for r in rows if r]  # PCL skips empty lines
-    if len(rows) < n:
-        raise PCDError(path, f"truncated data: {len(rows)} ascii rows, header says {n} points")
-    rows = rows[:n]  # PCL ignores anything past POINTS rows
-    lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=n)
-    bad = np.flatnonzero(lengths != per_row)
-    if bad.size:
-        i = int(bad[0])
-        raise PCDError(path, f"ascii point {i + 1} has {lengths[i]} values, expected {per_row}")
-    table = np.array(rows, dtype=str).reshape(n, per_row)
-    columns: dict[str, np.ndarray] = {}
-    col = 0
-    for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True):
-        tokens = table[:, col : col + c]
-        col += c
-        if name == _PAD:
+    raw = handle.read(available)
+    while (stray := _ASCII_STRAY.search(raw)) is not None:
+        row, token = _ascii_token_at(raw, stray.start())
+        if row > n:  # past the last point: PCL ignores what follows, and so do we
+            raw = raw[: raw.rfind(b"\n", 0, stray.start()) + 1]
             continue
-        values = _parse_tokens(path, name, tokens, dt)
-        columns[name] = values if c > 1 else values[:, 0]
+        byte = raw[stray.start()]
+        what = f"non-ASCII byte 0x{byte:02x}" if byte >= 0x80 else f"character {chr(byte)!r}"
+        raise PCDError(path, f"ascii point {row}: {token[:40]!r} is not a number ({what})")
+    # One parse column per value; the kind each is parsed as, and the field it belongs to.
+    parse: list[tuple[str, str]] = []
+    fields: list[tuple[str, np.dtype, int, int]] = []  # name, dtype, count, first column
+    for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True):
+        kind = "<f8" if dt.kind == "f" or dt.itemsize <= 4 else ("<i8" if dt.kind == "i" else "<u8")
+        fields.append((name, dt, c, len(parse)))
+        parse += [(f"c{len(parse) + k}", kind) for k in range(c)]
+    record = np.dtype(parse)
+    columns = {
+        name: np.empty((n, c) if c > 1 else n, dtype=dt) for name, dt, c, _ in fields if name != _PAD
+    }
+    filled = 0
+    for block in _ascii_blocks(raw):
+        if filled >= n:
+            break  # PCL ignores anything past POINTS rows
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # an empty block warns; that is fine
+                rows = np.loadtxt(io.StringIO(block), dtype=record, comments=None, ndmin=1,
+                                  max_rows=n - filled)
+        except ValueError:
+            _raise_ascii_error(path, header, block, filled)
+            raise  # _raise_ascii_error always raises; this keeps the type checker sure of it
+        take = min(len(rows), n - filled)
+        for name, dt, c, first in fields:
+            if name == _PAD:
+                continue
+            values = np.stack([rows[f"c{first + k}"][:take] for k in range(c)], axis=1)
+            converted = _convert_ascii(path, name, values, dt, block, filled, first)
+            columns[name][filled : filled + take] = converted if c > 1 else converted[:, 0]
+        filled += take
+        del rows, block
+    if filled < n:
+        raise PCDError(path, f"truncated data: {filled} ascii rows, header says {n} points")
     return columns
 
 
-def _read_ascii_fast(path: Path, header: PCDHeader, text: str) -> dict[str, np.ndarray] | None:
-    """numpy's C parser for the common case; None when the exact path must decide.
+def _ascii_blocks(raw: bytes) -> Iterator[str]:
+    """Successive blocks of whole lines of ``raw`` (ASCII checked), as text."""
+    pos = 0
+    while pos < len(raw):
+        end = raw.find(b"\n", min(pos + _ASCII_BLOCK_BYTES, len(raw)))
+        end = len(raw) if end < 0 else end + 1
+        yield raw[pos:end].decode("ascii")
+        pos = end
 
-    Every value goes through float64, which is exact for floats and for integers of up to
-    4 bytes; 8-byte integer fields and any irregular row or value take the exact path.
-    """
-    n = header.points
+
+def _ascii_rows(block: str) -> Iterator[list[str]]:
+    """The non-blank rows of a block of ascii data, split into tokens, one at a time."""
+    for line in io.StringIO(block):
+        tokens = line.split()
+        if tokens:
+            yield tokens
+
+
+def _row_tokens(block: str, k: int) -> list[str]:
+    """The tokens of the k-th (0-based) non-blank row of a block."""
+    for j, tokens in enumerate(_ascii_rows(block)):
+        if j == k:
+            return tokens
+    raise IndexError(k)
+
+
+def _ascii_token_at(raw: bytes, pos: int) -> tuple[int, str]:
+    """(1-based point number, token) of the byte at ``pos`` of the ascii data."""
+    line_start = raw.rfind(b"\n", 0, pos) + 1
+    row = 1
+    scan = 0
+    while scan < line_start:  # count the non-blank lines before this one, without splitting all
+        nl = raw.find(b"\n", scan, line_start)
+        if nl < 0:
+            break
+        row += bool(raw[scan:nl].strip())
+        scan = nl + 1
+    start = pos
+    while start > line_start and not chr(raw[start - 1]).isspace():
+        start -= 1
+    end = pos
+    while end < len(raw) and not chr(raw[end]).isspace():
+        end += 1
+    return row, raw[start:end].decode("ascii", "replace")
+
+
+def _raise_ascii_error(path: Path, header: PCDHeader, block: str, before: int) -> None:
+    """Name the first row of ``block`` (after ``before`` earlier rows) that numpy refused."""
     per_row = sum(header.counts)
-    if n == 0 or any(dt.kind != "f" and dt.itemsize > 4 for dt in header.dtypes):
-        return None
+    kinds = [dt for dt, c in zip(header.dtypes, header.counts, strict=True) for _ in range(c)]
+    names = [name for name, c in zip(header.fields, header.counts, strict=True) for _ in range(c)]
+    for k, tokens in enumerate(_ascii_rows(block)):
+        if before + k >= header.points:
+            break
+        row = before + k + 1
+        if len(tokens) != per_row:
+            raise PCDError(path, f"ascii point {row} has {len(tokens)} values, expected {per_row}")
+        for token, dt, name in zip(tokens, kinds, names, strict=True):
+            if not _ascii_value_ok(token, dt):
+                raise PCDError(path, f"ascii point {row}: field {name!r} value {token[:40]!r} is "
+                               f"not a valid {dt.name}")
+    raise PCDError(path, "ascii data could not be parsed")
+
+
+def _ascii_value_ok(token: str, dt: np.dtype) -> bool:
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # blank lines and empty input warn; both are fine
-            table = np.loadtxt(
-                io.StringIO(text), dtype=np.float64, max_rows=n, ndmin=2, comments=None
-            )
+        if dt.kind == "f" or dt.itemsize <= 4:
+            float(token)
+            return True
+        info = np.iinfo(dt)
+        return int(info.min) <= int(token) <= int(info.max)
     except ValueError:
-        return None
-    if table.shape != (n, per_row):
-        return None
-    columns: dict[str, np.ndarray] = {}
-    col = 0
-    for name, dt, c in zip(header.fields, header.dtypes, header.counts, strict=True):
-        values = table[:, col : col + c]
-        col += c
-        if name == _PAD:
-            continue
+        return False
+
+
+def _convert_ascii(path: Path, name: str, values: np.ndarray, dt: np.dtype, block: str, before: int,
+                   first: int) -> np.ndarray:
+    """Parsed values (rows, count; the field's values start at column ``first``) -> ``dt``,
+    refusing silent overflow, non-integers in integer fields and values outside the type's
+    range."""
+    if values.dtype.kind == "f":
+        inf_rows = np.flatnonzero(np.isinf(values).any(axis=1))
+        if len(inf_rows):
+            _check_inf_tokens(path, name, inf_rows, block, before, slice(first, first + values.shape[1]))
         if dt.kind == "f":
-            converted = _narrow_float(path, name, values, dt)
-        else:
-            info = np.iinfo(dt)
-            with np.errstate(invalid="ignore"):
-                integral = np.all(values == np.floor(values))
-            if not integral or values.min() < info.min or values.max() > info.max:
-                return None
-            converted = values.astype(dt)
-        columns[name] = np.ascontiguousarray(converted if c > 1 else converted[:, 0])
-    return columns
+            return _narrow_float(path, name, values, dt, before)
+        with np.errstate(invalid="ignore"):
+            not_int = ~np.isfinite(values) | (values != np.floor(values))
+        info = np.iinfo(dt)
+        outside = ~not_int & ((values < info.min) | (values > info.max))
+        for bad, problem in ((not_int, f"is not a valid {dt.name}"), (outside, f"is outside {dt.name}'s range")):
+            if bad.any():
+                row, col = (int(v) for v in np.argwhere(bad)[0])
+                token = _row_tokens(block, row)[first + col]
+                raise PCDError(path, f"ascii point {before + row + 1}: field {name!r} value {token[:40]!r} {problem}")
+        return values.astype(dt)
+    return values.astype(dt)  # 8-byte integers, parsed exactly in their own type
 
 
-def _narrow_float(path: Path, name: str, values: np.ndarray, dt: np.dtype) -> np.ndarray:
+def _check_inf_tokens(path: Path, name: str, rows: np.ndarray, block: str, before: int, cols: slice) -> None:
+    """An infinity must be spelled ``inf`` / ``infinity``: 1e400 overflows, it is no infinity."""
+    wanted = set(rows.tolist())
+    for k, tokens in enumerate(_ascii_rows(block)):
+        if k > rows[-1]:
+            return
+        if k not in wanted:
+            continue
+        for token in tokens[cols]:
+            if _is_overflow(token):
+                raise PCDError(path, f"ascii point {before + k + 1}: field {name!r} value {token[:40]!r} "
+                               "overflows float64")
+
+
+def _is_overflow(token: str) -> bool:
+    """A number that is not spelled as an infinity but reads as one."""
+    if token.lstrip("+-").lower() in _INF_WORDS:
+        return False
+    try:
+        return math.isinf(float(token))
+    except ValueError:
+        return False
+
+
+def _narrow_float(path: Path, name: str, values: np.ndarray, dt: np.dtype, before: int = 0) -> np.ndarray:
     """float64 -> ``dt``, refusing finite values that overflow to infinity (no silent inf)."""
     with np.errstate(over="ignore"):
         out = values.astype(dt)
     overflow = np.isinf(out) & np.isfinite(values)
     if overflow.any():
         row = int(np.argwhere(overflow)[0][0])
-        raise PCDError(path, f"ascii point {row + 1}: field {name!r} value overflows {dt.name}")
+        raise PCDError(path, f"ascii point {before + row + 1}: field {name!r} value overflows {dt.name}")
     return out
-
-
-def _parse_tokens(path: Path, name: str, tokens: np.ndarray, dt: np.dtype) -> np.ndarray:
-    """Convert a (n, count) array of strings to dtype ``dt``, naming the first bad value."""
-    try:
-        if dt.kind == "f":
-            # Parse as float64 first: numpy parses to double anyway, and the writer emits
-            # float64-exact text so that float32 values round-trip bit for bit.
-            return _narrow_float(path, name, tokens.astype(np.float64), dt)
-        wide = tokens.astype(np.uint64 if dt.kind == "u" else np.int64)
-    except (ValueError, OverflowError):
-        for row, token in zip(*np.nonzero(np.ones(tokens.shape, bool)), strict=True):
-            value = tokens[row, token]
-            try:
-                float(value) if dt.kind == "f" else int(value)
-            except ValueError:
-                raise PCDError(
-                    path,
-                    f"ascii point {row + 1}: field {name!r} value {str(value)!r} is "
-                    f"not a valid {dt.name}",
-                ) from None
-        raise PCDError(
-            path, f"ascii field {name!r} has a value out of range for {dt.name}"
-        ) from None
-    info = np.iinfo(dt)
-    if wide.size and (wide.min() < info.min or wide.max() > info.max):
-        raise PCDError(path, f"ascii field {name!r} has a value outside {dt.name}'s range")
-    return wide.astype(dt)
 
 
 def viewpoint_to_pose(viewpoint: tuple[float, ...]) -> np.ndarray:

@@ -29,9 +29,12 @@ import datetime
 import hashlib
 import io
 import json
+import math
 import os
 import platform
+import struct
 import zipfile
+import zlib
 from typing import Any
 
 import numpy as np
@@ -206,54 +209,19 @@ def load_model(
     """Read a model file written by :func:`save_model`, checking everything it claims.
 
     ``expect_descriptor``: when given, the file's descriptor configuration must equal it.
-    Raises :class:`ModelFileError` (naming ``path``) for an unreadable file, another format or
-    format version, missing or inconsistent arrays, or a descriptor mismatch.
+    Raises :class:`ModelFileError` (naming ``path``, one line) for anything else: an
+    unreadable or corrupt archive, a manifest that is too large (checked before it is
+    decompressed), not JSON, nested too deeply or of the wrong shape (every value's type is
+    checked), another format or format version, arrays that are not plain little-endian
+    float64 / int64 numbers of the shapes the manifest lists, or a descriptor mismatch.
     """
     name = os.fspath(path)
     _check_magic(name)
-    try:
-        archive = np.load(name, allow_pickle=False)
-    except FileNotFoundError:
-        raise _fail(name, "no such model file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise _fail(name, f"not an occlude model file ({exc})") from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise _fail(name, "not an occlude model file (a bare .npy array, not an archive)")
-    with archive:
-        try:
-            if "manifest" not in archive.files:
-                raise _fail(name, "not an occlude model file (no manifest)")
-            raw = archive["manifest"]
-            if raw.dtype != np.uint8 or raw.ndim != 1 or raw.size > MAX_MANIFEST_BYTES:
-                raise _fail(name, "the manifest is not a UTF-8 JSON byte array")
-            try:
-                manifest = json.loads(raw.tobytes().decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise _fail(name, f"the manifest is not valid JSON ({exc})") from None
-            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-                raise _fail(name, f"not an occlude model file (format is not {FORMAT_NAME!r})")
-            version = manifest.get("format_version")
-            if version != FORMAT_VERSION:
-                raise _fail(
-                    name, f"model format version {version!r}; this occlude reads version {FORMAT_VERSION}"
-                )
-            declared = manifest.get("arrays")
-            if not isinstance(declared, dict):
-                raise _fail(name, "the manifest does not list its arrays")
-            arrays: dict[str, np.ndarray] = {}
-            for key, spec in declared.items():
-                if key not in archive.files:
-                    raise _fail(name, f"array {key!r} is listed but missing")
-                arr = archive[key]
-                if list(arr.shape) != spec.get("shape") or str(arr.dtype) != spec.get("dtype"):
-                    raise _fail(name, f"array {key!r} has shape {arr.shape} {arr.dtype}, manifest says "
-                                f"{spec.get('shape')} {spec.get('dtype')}")
-                arrays[key] = arr
-        except ValueError as exc:  # e.g. an object array inside: refused by allow_pickle=False
-            raise _fail(name, f"unreadable array ({exc})") from None
+    manifest, arrays = _read_archive(name)
+    _check_manifest(name, manifest)
     try:
         descriptor = DescriptorConfig.from_dict(manifest["descriptor"])
-    except (KeyError, TypeError, ConfigError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, ConfigError) as exc:
         raise _fail(name, f"bad descriptor configuration ({exc})") from None
     if expect_descriptor is not None and descriptor != expect_descriptor:
         mine, theirs = expect_descriptor.to_dict(), descriptor.to_dict()
@@ -272,6 +240,170 @@ def load_model(
         created_utc=str(manifest.get("created_utc", "")),
         extra=dict(manifest.get("extra") or {}),
     )
+
+
+# Arrays a model file may hold, and their dtypes (numpy's names, as the manifest lists them).
+_ARRAY_DTYPES = {
+    "support_vectors": "float64", "n_support": "int64", "dual_coef": "float64",
+    "intercept": "float64", "prob_a": "float64", "prob_b": "float64",
+}
+# No array of a model is larger than this (a million 45-number support vectors is 360 MB).
+MAX_ARRAY_BYTES = 512 * 2**20
+_NPY_HEADER_LIMIT = 10_000  # numpy's own default limit for .npy headers
+
+
+def _read_archive(name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The manifest (parsed JSON) and the arrays of a model archive, every size checked
+    before anything is decompressed or allocated; ModelFileError for anything wrong."""
+    try:
+        with zipfile.ZipFile(name) as archive:
+            members = {info.filename: info for info in archive.infolist()}
+            if "manifest.npy" not in members:
+                raise _fail(name, "not an occlude model file (no manifest)")
+            raw = _npy_member(name, archive, members["manifest.npy"], "manifest", MAX_MANIFEST_BYTES,
+                              expect_dtype="uint8")
+            if raw.ndim != 1:
+                raise _fail(name, "the manifest is not a UTF-8 JSON byte array")
+            try:
+                manifest = json.loads(raw.tobytes().decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise _fail(name, f"the manifest is not valid JSON ({exc})") from None
+            except RecursionError:
+                raise _fail(name, "the manifest is not a model manifest (JSON nested too deeply)") from None
+            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+                raise _fail(name, f"not an occlude model file (format is not {FORMAT_NAME!r})")
+            version = manifest.get("format_version")
+            if type(version) is not int or version != FORMAT_VERSION:
+                raise _fail(name, f"model format version {version!r}; this occlude reads version {FORMAT_VERSION}")
+            declared = manifest.get("arrays")
+            if not isinstance(declared, dict):
+                raise _fail(name, "the manifest does not list its arrays")
+            arrays: dict[str, np.ndarray] = {}
+            for key, spec in declared.items():
+                if key not in _ARRAY_DTYPES:
+                    raise _fail(name, f"the manifest lists an unknown array {str(key)[:40]!r}")
+                shape, dtype = _array_spec(name, key, spec)
+                info = members.get(f"{key}.npy")
+                if info is None:
+                    raise _fail(name, f"array {key!r} is listed but missing")
+                arr = _npy_member(name, archive, info, f"array {key!r}", MAX_ARRAY_BYTES, expect_dtype=dtype)
+                if list(arr.shape) != shape:
+                    raise _fail(name, f"array {key!r} has shape {arr.shape} {arr.dtype}, manifest says {shape} {dtype}")
+                arrays[key] = arr
+    except ModelFileError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError, RuntimeError,
+            struct.error, OverflowError) as exc:
+        # corrupt deflate data, a bad CRC, a truncated archive, an unsupported compression, a
+        # flag bit that says "encrypted" (zipfile's RuntimeError)
+        raise _fail(name, f"corrupt model file ({type(exc).__name__}: {str(exc)[:120]})") from None
+    return manifest, arrays
+
+
+def _array_spec(name: str, key: str, spec: Any) -> tuple[list[int], str]:
+    """The (shape, dtype) the manifest lists for array ``key``, type-checked."""
+    shape = spec.get("shape") if isinstance(spec, dict) else None
+    dtype = spec.get("dtype") if isinstance(spec, dict) else None
+    if (not isinstance(shape, list) or len(shape) > 2
+            or not all(type(v) is int and 0 <= v < 2**40 for v in shape) or dtype != _ARRAY_DTYPES[key]):
+        raise _fail(name, f"the manifest's entry for array {key!r} is not a shape and dtype "
+                    f"{_ARRAY_DTYPES[key]} ({str(spec)[:80]})")
+    return shape, dtype
+
+
+def _npy_member(name: str, archive: zipfile.ZipFile, info: zipfile.ZipInfo, what: str, limit: int,
+                *, expect_dtype: str) -> np.ndarray:
+    """One ``.npy`` member as an array, refusing before decompression a member that claims
+    more than ``limit`` bytes, and before allocation a header whose shape and dtype do not
+    match the bytes (a "1 TiB" header), an unexpected dtype (complex, strings, objects) or
+    Fortran order."""
+    if info.file_size > limit + _NPY_HEADER_LIMIT + 128:
+        raise _fail(name, f"{what} claims {info.file_size} bytes uncompressed, more than the "
+                    f"{limit // 2**20} MiB a model file holds")
+    with archive.open(info) as member:
+        data = member.read(info.file_size + 1)
+    buffer = io.BytesIO(data)
+    try:
+        major, _minor = np.lib.format.read_magic(buffer)
+        if major == 1:
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(buffer, max_header_size=_NPY_HEADER_LIMIT)
+        elif major in (2, 3):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(buffer, max_header_size=_NPY_HEADER_LIMIT)
+        else:
+            raise ValueError(f"unknown .npy format version {major}")
+    except (ValueError, SyntaxError, TypeError) as exc:
+        raise _fail(name, f"{what} is not a plain numpy array ({str(exc)[:100]})") from None
+    if dtype != np.dtype(expect_dtype).newbyteorder("<") or fortran:
+        raise _fail(name, f"{what} is {dtype} {'(Fortran order) ' if fortran else ''}where the format "
+                    f"stores little-endian {expect_dtype}")
+    count = int(np.prod(shape, dtype=object)) if shape else 1
+    offset = buffer.tell()
+    if count * dtype.itemsize != len(data) - offset:
+        raise _fail(name, f"{what} header says {shape} {dtype} ({count * dtype.itemsize} bytes), "
+                    f"the member holds {len(data) - offset}")
+    return np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape).astype(expect_dtype)
+
+
+def _check_manifest(name: str, m: dict[str, Any]) -> None:
+    """Type-check every manifest value the loader uses (so that a list where a table
+    belongs or a string where a number belongs is a clear error, not a TypeError)."""
+
+    def number(v: Any) -> bool:
+        return type(v) in (int, float) and math.isfinite(v)
+
+    def label(v: Any) -> bool:
+        return type(v) in (str, int)
+
+    problems = []
+    classes = m.get("classes")
+    if not isinstance(classes, list) or not all(label(c) for c in classes):
+        problems.append("classes must be a list of strings or integers")
+    est = m.get("estimator")
+    if not isinstance(est, dict):
+        problems.append("estimator must be a table")
+    else:
+        if not isinstance(est.get("type"), str):
+            problems.append("estimator.type must be a string")
+        for key in ("C", "gamma"):
+            if not number(est.get(key)):
+                problems.append(f"estimator.{key} must be a finite number")
+        if "tol" in est and not number(est["tol"]):
+            problems.append("estimator.tol must be a finite number")
+        if "probability" in est and type(est["probability"]) is not bool:
+            problems.append("estimator.probability must be true or false")
+        if "probability_cv" in est and type(est["probability_cv"]) is not int:
+            problems.append("estimator.probability_cv must be an integer")
+        if est.get("random_state") is not None and type(est.get("random_state")) is not int:
+            problems.append("estimator.random_state must be an integer or null")
+        weight = est.get("class_weight")
+        if not (weight is None or weight == "balanced" or (
+                isinstance(weight, list)
+                and all(isinstance(w, list) and len(w) == 2 and label(w[0]) and number(w[1]) for w in weight))):
+            problems.append("estimator.class_weight must be null, \"balanced\" or [label, weight] pairs")
+    desc = m.get("descriptor")
+    if not isinstance(desc, dict):
+        problems.append("descriptor must be a table")
+    else:
+        features = desc.get("features", "")
+        if not (isinstance(features, str) or (isinstance(features, list) and all(isinstance(f, str) for f in features))):
+            problems.append("descriptor.features must be a string or a list of strings")
+        if "normals" in desc and not (isinstance(desc["normals"], dict) and all(
+                v is None or type(v) in (str, int, float, bool) for v in desc["normals"].values())):
+            problems.append("descriptor.normals must be a table of settings")
+        for key in ("position_resolution_m", "normal_resolution", "colour_resolution"):
+            if key in desc and not number(desc[key]):
+                problems.append(f"descriptor.{key} must be a finite number")
+        if "min_points" in desc and type(desc["min_points"]) is not int:
+            problems.append("descriptor.min_points must be an integer")
+        if "normalisation" in desc and not isinstance(desc["normalisation"], str):
+            problems.append("descriptor.normalisation must be a string")
+    for key in ("training_set", "versions", "extra"):
+        if m.get(key) is not None and not isinstance(m.get(key), dict):
+            problems.append(f"{key} must be a table")
+    if "created_utc" in m and not isinstance(m["created_utc"], str):
+        problems.append("created_utc must be a string")
+    if problems:
+        raise _fail(name, "bad manifest: " + "; ".join(problems))
 
 
 def _rebuild_estimator(

@@ -229,3 +229,31 @@ def test_empty_window_and_absent_type_are_refused_before_any_work(tmp_path: Path
     assert code == 1 and "no topic of type sensor_msgs/msg/PointCloud" in stderr
     assert "sensor_msgs/PointCloud2" in stderr  # the types the file has
     assert not out.exists()
+
+
+def test_a_failed_ingest_leaves_no_half_folder_and_the_rerun_needs_no_overwrite(tmp_path: Path) -> None:
+    """Damage after some frames used to leave frames without poses.csv in --out, which the
+    rerun (after the recording was fixed) refused without --overwrite."""
+    bad, good = tmp_path / "bad.mcap", tmp_path / "good.mcap"
+    _recording(bad, clouds=5, bad=3)  # frames 0-2 decode, frame 3 does not
+    _recording(good, clouds=5)
+    out = tmp_path / "out"
+    code, _, stderr = _run("ingest", str(bad), "--out", str(out))
+    assert code == 1 and "/points message #3" in stderr
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if ".ingest-" in p.name]
+    code, stdout, _ = _run("ingest", str(good), "--out", str(out))
+    assert code == 0 and json.loads(stdout)["frames"] == 5
+    assert sorted(p.name for p in out.iterdir()) == [f"{k:06d}.pcd" for k in range(5)] + ["poses.csv"]
+    # a failed run over an existing folder (with --overwrite) leaves the earlier frames as they were
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, _, _ = _run("ingest", str(bad), "--out", str(out), "--overwrite")
+    assert code == 1 and {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_skip_bad_that_reads_no_cloud_is_an_error(tmp_path: Path) -> None:
+    rec = tmp_path / "one_bad.mcap"
+    _recording(rec, clouds=1, bad=0)  # its only cloud is undecodable
+    code, stdout, stderr = _run("ingest", str(rec), "--out", str(tmp_path / "out"), "--skip-bad")
+    assert code == 1 and stdout == ""
+    assert "no point cloud could be read (1 skipped as bad)" in stderr and str(rec) in stderr
+    assert not (tmp_path / "out").exists()

@@ -156,3 +156,27 @@ def test_pcd_frames_with_poses_keep_their_stamps_and_frame(tmp_path, geometry_mo
     _run(["classify", str(geometry_model), str(frames), "--mcap", str(out2), "--min-range", "0"])
     got = _results(out2)["/occlude/segments"]
     assert [(lt, ts) for lt, ts, _ in got] == [(s, s) for s in stamps]
+
+
+def test_segment_and_describe_take_a_recording(tmp_path, shared_data):
+    """`ingest --help` promised that every command works on the .mcap directly; `segment` and
+    `describe` used to refuse it ("not a PCD file?")."""
+    recording = shared_data("mcap/ouster_os1_64_ros2_derived.mcap")
+    source = _source_clouds(recording)
+    flags = ["--min-range", "0", "--max-range", "3"]
+    report = _run(["segment", str(recording), "--out", str(tmp_path / "seg"), *flags])
+    names = sorted(p.name for p in (tmp_path / "seg").iterdir())
+    assert names == ["ouster_os1_64_ros2_derived_000000.clusters.pcd", "ouster_os1_64_ros2_derived_000001.clusters.pcd"]
+    assert [(f["source"]["topic"], f["source"]["index"]) for f in report["files"]] == [
+        ("/os1_cloud_node/points", 0), ("/os1_cloud_node/points", 1)]
+    assert [(f["source"]["log_time_ns"], f["source"]["stamp_ns"], f["source"]["frame_id"])
+            for f in report["files"]] == source
+    from occlusion_cli.io.pcd import read_pcd
+
+    labeled = read_pcd(tmp_path / "seg" / names[0])
+    assert labeled.shape == (64, 2048) and "cluster" in labeled.fields and "ring" in labeled.fields
+    table = tmp_path / "d.csv"
+    described = _run(["describe", str(recording), "--out", str(table), "--features", "xyz,normals", *flags])
+    assert [f["frame"] for f in described["frames"]] == ["/os1_cloud_node/points#0", "/os1_cloud_node/points#1"]
+    groups = {line.split(",")[2] for line in table.read_text().splitlines()[1:]}
+    assert groups <= {"ouster_os1_64_ros2_derived_000000", "ouster_os1_64_ros2_derived_000001"}

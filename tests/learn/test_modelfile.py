@@ -74,9 +74,16 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
         calls.append(kwargs.get("allow_pickle"))
         return original(*args, **kwargs)
 
+    import pickle
+
+    def no_pickle(*args, **kwargs):
+        raise AssertionError("load_model unpickled something")
+
     monkeypatch.setattr(np, "load", spy)
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "loads", no_pickle)
     load_model(path)
-    assert calls == [False]
+    assert True not in calls  # numpy never asked to unpickle (the loader parses .npy itself)
     # an archive holding an object array (which would need pickle) is refused cleanly
     bad = tmp_path / "pickled.npz"
     buf = io.BytesIO()
