@@ -57,12 +57,21 @@ log = logging.getLogger(__name__)
               "by segment and by class, a box and label per segment, on the source's timeline (docs/mcap.md).")
 @segment_options
 @frame_source_options
+@click.option("--fuse", is_flag=True,
+              help="Track the segments across the frames of each INPUT (a folder with poses.csv, or a "
+              "recording with tf) and fuse their classes per object; the JSON lists the objects with "
+              "their fused class, confidence, views and angle swept, and --mcap shows the tracks and "
+              "the aiming circle (docs/study.md).")
+@click.option("--rule", type=click.Choice(["log", "vote"]), default="log", show_default=True,
+              help="With --fuse: weighted sum of log-probabilities, or weighted majority vote.")
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 @resume_option
 def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mcap_path: Path | None,
-             segment_params: SegmentParams, topic: str | None, overwrite: bool, resume: bool) -> None:
+             segment_params: SegmentParams, topic: str | None, fuse: bool, rule: str, overwrite: bool,
+             resume: bool) -> None:
     """Segment each frame of the INPUTs (PCD files, folders of PCD frames, MCAP recordings)
-    and label every segment with MODEL's classes and probabilities."""
+    and label every segment with MODEL's classes and probabilities; with --fuse, track the
+    objects across each INPUT's frames and fuse their classes."""
     import contextlib
 
     import numpy as np
@@ -76,6 +85,8 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
         raise click.UsageError("give --out DIR, --mcap FILE, or both")
     if resume and out_dir is None:
         raise click.UsageError("--resume keeps the per-frame outputs of --out; give --out")
+    if resume and fuse:
+        raise click.UsageError("--fuse tracks every frame in order; it cannot --resume")
     if mcap_path is not None:
         check_writable(mcap_path, overwrite or resume)
     kinds = check_frame_inputs(files, topic)
@@ -89,6 +100,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
     trained = load_model(model_path)
     classes = [str(c) for c in trained.estimator.classes_.tolist()]
     frames = []
+    fusion = _Fusion(classes, trained, rule) if fuse else None
     with contextlib.ExitStack() as stack:
         results_mcap = None
         if mcap_path is not None:
@@ -116,6 +128,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
             if record["unclassified_clusters"]:
                 log.warning("%s: clusters %s have too few valid points to describe", frame.name,
                             record["unclassified_clusters"])
+            tracked = None if fusion is None else fusion.add(source, cloud, found, record, results_mcap is not None)
             entry = {"file": str(source), "frame": frame.name, "source": source_record(frame),
                      **({"out": str(target)} if target is not None else {}), **record}
             if outputs is not None and target is not None:
@@ -127,10 +140,89 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
                     cloud, labels,
                     segment_classes={s["id"]: s["class"] for s in record["segments"]},
                     segment_scores={s["id"]: s["probability"] for s in record["segments"] if "probability" in s},
+                    **(tracked or {}),
                 )
             frames.append(entry)
     echo_json({"model": str(model_path), "classes": classes, "frames": frames,
+               **({"recordings": fusion.results()} if fusion is not None else {}),
                **({"mcap": str(mcap_path)} if mcap_path else {})})
+
+
+class _Fusion:
+    """--fuse: one recording tracker per INPUT, and what the results MCAP shows of it."""
+
+    def __init__(self, classes: list[str], model: Any, rule: str) -> None:
+        from occlusion_cli.track.recording import FusionSettings
+
+        self.classes, self.model, self.settings = classes, model, FusionSettings(rule=rule)
+        self.fusers: dict[Path, Any] = {}
+        self.aimers: dict[Path, Any] = {}
+        self.counts: dict[Path, int] = {}
+
+    def _aimer(self, source: Path) -> Any:
+        """The law with the recording's own settings (run.json, MCAP metadata), else defaults."""
+        from occlusion_cli.errors import OccludeError
+        from occlusion_cli.motion.recording import load_run_settings, mcap_run_settings
+        from occlusion_cli.motion.replay import CameraFrameAimer
+
+        try:
+            found = load_run_settings(source) if source.is_dir() else mcap_run_settings(source)
+        except OccludeError as exc:
+            log.warning("%s: law settings not used (%s); the aiming circle uses the defaults", source, exc)
+            found = {}
+        return CameraFrameAimer(found.get("params"), found.get("mount"), str(found.get("on_lost") or "memory"))  # type: ignore[arg-type]
+
+    def add(self, source: Path, cloud: Any, found: Any, record: dict[str, Any], overlays: bool) -> dict[str, Any] | None:
+        """Track one frame; mark its segment records with their tracks; the MCAP overlays."""
+        import numpy as np
+
+        from occlusion_cli.track.overlay import aiming_overlay, track_overlays
+        from occlusion_cli.track.recording import RecordingTracker
+
+        if source not in self.fusers:
+            self.fusers[source] = RecordingTracker(self.classes, self.settings, model=self.model)
+            self.counts[source] = 0
+        fuser = self.fusers[source]
+        from occlusion_cli.errors import InputError
+
+        try:
+            _observed, assigned = fuser.add(self.counts[source], cloud, found)
+        except InputError as exc:  # frames with and without poses: name the input
+            raise InputError(source, exc.problem) from None
+        self.counts[source] += 1
+        for seg in record["segments"]:
+            links = assigned.get(int(seg["id"]), [])
+            if links:
+                seg["track_role"] = links[0][1]
+                if links[0][1] == "merge":
+                    seg["merged_tracks"] = [t for t, _ in links]
+                else:
+                    seg["track"] = links[0][0]
+        if not overlays:
+            return None
+        out: dict[str, Any] = {}
+        world = fuser.frame_to_world(cloud)
+        out["tracks"] = track_overlays(fuser, cloud, world)
+        out["segment_tracks"] = {seg: ",".join(str(t) for t, _ in links) for seg, links in assigned.items() if links}
+        if cloud.world_pose is not None:
+            if source not in self.aimers:
+                self.aimers[source] = self._aimer(source)
+            objects = cloud.points[(found.segmentation.labels >= 0) & cloud.finite_mask()]
+            _pose, decision = self.aimers[source].step(np.asarray(objects, dtype=np.float64), cloud.world_pose)
+            out["aiming"] = aiming_overlay(decision, cloud, world)
+        return out
+
+    def results(self) -> list[dict[str, Any]]:
+        """Per INPUT: its objects (tracks with their fused classes) and the tracker's events."""
+        out = []
+        for source, fuser in self.fusers.items():
+            events: dict[str, int] = {}
+            for e in fuser.tracker.events:
+                events[e.kind] = events.get(e.kind, 0) + 1
+            out.append({"input": str(source), "frames": self.counts[source], "fusion_rule": self.settings.rule,
+                        "objects": [o.to_dict(self.classes) for o in fuser.objects(include_tentative=True)],
+                        "tracking_events": events})
+        return out
 
 
 def _write_previous(writer: Any, output: Path, record: dict[str, Any]) -> None:

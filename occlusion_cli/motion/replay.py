@@ -194,6 +194,32 @@ def replay_frames(
         )
 
 
+class CameraFrameAimer:
+    """The law on frames that carry the camera's world pose rather than the robot's: the robot
+    pose is the camera pose with the mount taken off (``world <- robot = world <- camera @
+    (robot <- camera)^-1``), the object points are moved into the robot frame with the mount,
+    and the decision goes through the same :class:`AimingController` as the closed loop. For
+    drawing the aiming circle of any recording with world poses (``occlude classify --fuse``)."""
+
+    def __init__(self, params: AimingParams | None = None, mount: CameraMount | None = None,
+                 on_lost: str = "memory") -> None:
+        self.mount = mount or CameraMount()
+        self.controller = AimingController(params, on_lost)
+
+    def step(self, object_points_camera: np.ndarray, camera_world: np.ndarray) -> tuple[np.ndarray, object]:
+        """``object_points_camera`` (M, 3) in the cloud (camera) frame, ``camera_world`` (4, 4)
+        world <- camera; returns the robot pose (3,) and the
+        :class:`~occlusion_cli.motion.simulate.Decision`."""
+        from occlusion_cli.io.transforms import planar_from_pose
+        from occlusion_cli.motion.frames import invert_transform
+
+        robot_cam = camera_pose_in_robot(self.mount)
+        pose = np.array(planar_from_pose(np.asarray(camera_world, dtype=np.float64) @ invert_transform(robot_cam)))
+        pts = transform_points(robot_cam, np.asarray(object_points_camera, dtype=np.float64).reshape(-1, 3))
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        return pose, self.controller.decide(pts, pose)
+
+
 def accumulate_objects(steps: Iterable[ReplayStep], voxel_m: float = 0.02) -> np.ndarray:
     """Object points of all steps, world frame, one point per ``voxel_m`` cube: (N, 3)."""
     chunks = [s.object_points_world for s in steps if len(s.object_points_world)]

@@ -156,6 +156,13 @@ class RecordingTracker:
                               completeness=complete.get(part, float("nan")))
             self.tracker.tracks[owner[part]].views.append(TrackView(obs, "part"))
 
+    def frame_to_world(self, cloud: PointCloud) -> np.ndarray:
+        """(4, 4) world <- cloud as the tracker uses it: the cloud's world pose, or for frames
+        without one the level frame of the recording."""
+        if cloud.world_pose is not None:
+            return cloud.world_pose
+        return self._level if self._level is not None else OPTICAL_LEVEL
+
     def objects(self, up_to_frame: int | None = None, include_tentative: bool = False) -> list[ObjectSummary]:
         """One summary per confirmed track (and tentative ones, with ``include_tentative``:
         e.g. every object of a single frame), fused from its views up to ``up_to_frame`` (all

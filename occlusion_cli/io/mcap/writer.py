@@ -12,8 +12,10 @@ both are opened together (one result per source cloud, on the source's timeline)
   colours a cloud by its ``rgb`` field by default, so each topic needs its own colours);
 - ``<prefix>/scene`` — ``foxglove.SceneUpdate``: a deletion of everything earlier, then per
   segment one entity ``segment/<label>`` with an axis-aligned box around its points and a text
-  label (``<label>: <class> <score>``), and, when known, the entity ``aiming`` with the aiming
-  circle (line loop), its centre and the aiming point (spheres).
+  label (``<label>: <class> <score>``; metadata ``track``: the object track it was associated
+  with), one entity ``track/<id>`` per object track (a box around its footprint, its fused
+  class, confidence and views), and, when known, the entity ``aiming`` with the aiming circle
+  (line loop), its centre and the aiming point (spheres).
 
 All messages are protobuf with the official Foxglove schemas (``foxglove-schemas-protobuf``);
 the class names are stored in a metadata record ``occlude`` (key ``class_names``, JSON list).
@@ -78,6 +80,23 @@ class AimingOverlay:
         v = np.cross(nrm, u)
         ang = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
         return c + self.radius_m * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackOverlay:
+    """One object track as the tracker sees it at a frame, in ``frame_id`` (default: the
+    cloud's): a box (``center`` (3,) m, ``size`` (3,) m, ``orientation`` quaternion x, y, z, w)
+    around its footprint and height, its ``label`` (fused class, None if none yet),
+    ``confidence`` and the number of ``views`` fused."""
+
+    track_id: int
+    center: Sequence[float]
+    size: Sequence[float]
+    label: str | None = None
+    confidence: float | None = None
+    views: int = 0
+    orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0)
+    frame_id: str | None = None
 
 
 def _palette(ids: np.ndarray, background: np.ndarray) -> np.ndarray:
@@ -160,13 +179,18 @@ class ResultMCAPWriter:
         segment_classes: Mapping[int, str] | None = None,
         segment_scores: Mapping[int, float] | None = None,
         aiming: AimingOverlay | None = None,
+        tracks: Sequence[TrackOverlay] = (),
+        segment_tracks: Mapping[int, str] | None = None,
         log_time_ns: int | None = None,
     ) -> None:
         """Write one frame: both coloured clouds and the scene update.
 
         ``labels`` (N,) int: segment id per point (default ``cloud.fields["label"]``);
         ``segment_classes``: segment id -> predicted class name; ``segment_scores``: segment id
-        -> confidence (shown in the text label); ``log_time_ns``: the messages' log time
+        -> confidence (shown in the text label); ``aiming``: the law's circle, centroid and
+        aiming point; ``tracks``: one entity ``track/<id>`` per object track with its fused
+        class; ``segment_tracks``: segment id -> the track(s) it was associated with (its
+        entity's ``track`` metadata); ``log_time_ns``: the messages' log time
         (default: ``cloud.log_time_ns``, else its stamp). Non-finite points are dropped from the
         clouds (Foxglove cannot place them); boxes use the finite points of each segment.
         """
@@ -216,8 +240,12 @@ class ResultMCAPWriter:
             score = segment_scores.get(seg)
             text = f"{seg}" + (f": {name}" if name else "") + (f" {score:.2f}" if score is not None else "")
             color = [float(v) / 255.0 for v in PALETTE[seg % len(PALETTE)]]
-            _add_box_entity(update, f"segment/{seg}", cloud.frame_id, stamp, seg_pts, text, color,
-                            {"label": str(seg), "class": name or "", "points": str(len(seg_pts))})
+            meta = {"label": str(seg), "class": name or "", "points": str(len(seg_pts))}
+            if segment_tracks and seg in segment_tracks:
+                meta["track"] = segment_tracks[seg]
+            _add_box_entity(update, f"segment/{seg}", cloud.frame_id, stamp, seg_pts, text, color, meta)
+        for track in tracks:
+            _add_track_entity(update, track, track.frame_id or cloud.frame_id, stamp)
         if aiming is not None:
             _add_aiming_entity(update, aiming, aiming.frame_id or cloud.frame_id, stamp)
         self._writer.write_message(f"{self.prefix}/scene", update, log_time=log_time, publish_time=log_time)
@@ -278,6 +306,30 @@ def _add_box_entity(update: Any, entity_id: str, frame_id: str, stamp: int, pts:
     label.font_size = 14.0
     _rgba(label.color, (1.0, 1.0, 1.0), 1.0)
     label.text = text
+
+
+def _add_track_entity(update: Any, track: TrackOverlay, frame_id: str, stamp: int) -> None:
+    entity = _entity(update, f"track/{track.track_id}", frame_id, stamp)
+    for key, value in (("track", str(track.track_id)), ("class", track.label or ""), ("views", str(track.views)),
+                       ("confidence", "" if track.confidence is None else f"{track.confidence:.3f}")):
+        kv = entity.metadata.add()
+        kv.key, kv.value = key, value
+    cube = entity.cubes.add()
+    cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = (float(v) for v in track.center)
+    (cube.pose.orientation.x, cube.pose.orientation.y, cube.pose.orientation.z,
+     cube.pose.orientation.w) = (float(v) for v in track.orientation)
+    cube.size.x, cube.size.y, cube.size.z = (max(float(v), 1e-3) for v in track.size)
+    color = [float(v) / 255.0 for v in PALETTE[track.track_id % len(PALETTE)]]
+    _rgba(cube.color, color, 0.2)
+    label = entity.texts.add()
+    label.pose.position.x, label.pose.position.y, label.pose.position.z = (float(v) for v in track.center)
+    label.pose.orientation.w = 1.0
+    label.billboard = True
+    label.scale_invariant = True
+    label.font_size = 16.0
+    _rgba(label.color, (1.0, 1.0, 0.6), 1.0)
+    conf = "" if track.confidence is None else f" {track.confidence:.2f}"
+    label.text = f"track {track.track_id}: {track.label or '?'}{conf} ({track.views} views)"
 
 
 def _add_aiming_entity(update: Any, aiming: AimingOverlay, frame_id: str, stamp: int) -> None:
