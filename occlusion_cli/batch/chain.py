@@ -265,6 +265,7 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     segment_rows: list[dict[str, Any]] = []
     position_frames: set[str] = set()
     annotated = _annotated_writer(context, classes) if options.get("write_mcap") else None
+    aimer = None
     try:
         for index, cloud in frames:
             found = classify_frame(cloud, model, params)
@@ -289,12 +290,17 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
             position_frames.add("world" if cloud.world_pose is not None else (cloud.frame_id or "sensor"))
             frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters)))
             if annotated is not None:
+                from occlusion_cli.track.overlay import frame_overlays, recording_aimer
+
+                if aimer is None:
+                    aimer = recording_aimer(context.recording.path)
                 named = [r for r in rows if r.get("label") is not None]
                 annotated.write_frame(
                     cloud,
                     found.segmentation.labels,
                     segment_classes={int(r["segment_id"]): r["label"] for r in named},
                     segment_scores={int(r["segment_id"]): r["confidence"] for r in named},
+                    **frame_overlays(fuser, aimer, cloud, found, assigned),
                 )
     except BaseException as exc:
         if annotated is not None:

@@ -159,24 +159,9 @@ class _Fusion:
         self.aimers: dict[Path, Any] = {}
         self.counts: dict[Path, int] = {}
 
-    def _aimer(self, source: Path) -> Any:
-        """The law with the recording's own settings (run.json, MCAP metadata), else defaults."""
-        from occlusion_cli.errors import OccludeError
-        from occlusion_cli.motion.recording import load_run_settings, mcap_run_settings
-        from occlusion_cli.motion.replay import CameraFrameAimer
-
-        try:
-            found = load_run_settings(source) if source.is_dir() else mcap_run_settings(source)
-        except OccludeError as exc:
-            log.warning("%s: law settings not used (%s); the aiming circle uses the defaults", source, exc)
-            found = {}
-        return CameraFrameAimer(found.get("params"), found.get("mount"), str(found.get("on_lost") or "memory"))  # type: ignore[arg-type]
-
     def add(self, source: Path, cloud: Any, found: Any, record: dict[str, Any], overlays: bool) -> dict[str, Any] | None:
         """Track one frame; mark its segment records with their tracks; the MCAP overlays."""
-        import numpy as np
-
-        from occlusion_cli.track.overlay import aiming_overlay, track_overlays
+        from occlusion_cli.track.overlay import frame_overlays, recording_aimer
         from occlusion_cli.track.recording import RecordingTracker
 
         if source not in self.fusers:
@@ -200,17 +185,9 @@ class _Fusion:
                     seg["track"] = links[0][0]
         if not overlays:
             return None
-        out: dict[str, Any] = {}
-        world = fuser.frame_to_world(cloud)
-        out["tracks"] = track_overlays(fuser, cloud, world)
-        out["segment_tracks"] = {seg: ",".join(str(t) for t, _ in links) for seg, links in assigned.items() if links}
-        if cloud.world_pose is not None:
-            if source not in self.aimers:
-                self.aimers[source] = self._aimer(source)
-            objects = cloud.points[(found.segmentation.labels >= 0) & cloud.finite_mask()]
-            _pose, decision = self.aimers[source].step(np.asarray(objects, dtype=np.float64), cloud.world_pose)
-            out["aiming"] = aiming_overlay(decision, cloud, world)
-        return out
+        if source not in self.aimers:
+            self.aimers[source] = recording_aimer(source)
+        return frame_overlays(fuser, self.aimers[source], cloud, found, assigned)
 
     def results(self) -> list[dict[str, Any]]:
         """Per INPUT: its objects (tracks with their fused classes) and the tracker's events."""

@@ -73,3 +73,39 @@ def aiming_overlay(decision: Any, cloud: PointCloud, world_frame: np.ndarray) ->
 
     return AimingOverlay(center=place(decision.centroid_world), radius_m=float(decision.law.r),
                          aiming_point=place(decision.aim_world), normal=tuple(to_cloud[:3, :3] @ [0.0, 0.0, 1.0]))
+
+
+def recording_aimer(recording: Any) -> Any:
+    """A :class:`~occlusion_cli.motion.replay.CameraFrameAimer` with the recording's own law,
+    mount and on-lost rule (run.json beside the frames, the MCAP's metadata), else the
+    defaults (a recording whose settings cannot be read falls back to them too: the circle is
+    a view, not a measurement)."""
+    from pathlib import Path
+
+    from occlusion_cli.errors import OccludeError
+    from occlusion_cli.motion.recording import load_run_settings, mcap_run_settings
+    from occlusion_cli.motion.replay import CameraFrameAimer
+
+    path = Path(recording)
+    try:
+        found = load_run_settings(path) if path.is_dir() else mcap_run_settings(path)
+    except OccludeError:
+        found = {}
+    return CameraFrameAimer(found.get("params"), found.get("mount"), str(found.get("on_lost") or "memory"))  # type: ignore[arg-type]
+
+
+def frame_overlays(fuser: RecordingTracker, aimer: Any, cloud: PointCloud, found: Any,
+                   assigned: dict[int, list[tuple[int, str]]]) -> dict[str, Any]:
+    """The keyword arguments of :meth:`~occlusion_cli.io.mcap.writer.ResultMCAPWriter.write_frame`
+    for one tracked frame: ``tracks``, ``segment_tracks`` and (frames with a world pose) ``aiming``."""
+    world = fuser.frame_to_world(cloud)
+    out: dict[str, Any] = {
+        "tracks": track_overlays(fuser, cloud, world),
+        "segment_tracks": {seg: ",".join(str(t) for t, _ in links) for seg, links in assigned.items() if links},
+    }
+    if cloud.world_pose is not None and aimer is not None:
+        objects = cloud.points[(found.segmentation.labels >= 0) & cloud.finite_mask()]
+        _pose, decision = aimer.step(np.asarray(objects, dtype=np.float64), cloud.world_pose)
+        out["aiming"] = aiming_overlay(decision, cloud, world)
+    return out
+
