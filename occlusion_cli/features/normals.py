@@ -226,9 +226,21 @@ def _intrinsics(cloud: PointCloud) -> Any:
     return None if cloud.shape is None else estimate_intrinsics(cloud.points, cloud.shape)
 
 
+_warned_fallback = False
+
+
 def _spatial(params: NormalParams) -> NormalParams:
-    """The spatial-index method that stands in for a grid method on clouds without a grid."""
+    """The spatial-index method that stands in for a grid method on clouds without a grid.
+    Warns once per process: descriptors made this way differ from the grid descriptors of
+    organized frames (a model trained on such clouds and used on camera frames sees both)."""
+    global _warned_fallback
     if params.uses_grid:
-        log.info("normals: the cloud is not an organized pinhole image; %s falls back to radius", params.method)
+        if not _warned_fallback:
+            log.warning(
+                "normals: a cloud is not an organized camera image, so %s normals fall back to radius "
+                "normals (descriptors then differ from those of organized frames; see docs/performance.md)",
+                params.method,
+            )
+            _warned_fallback = True
         return dataclasses.replace(params, method="radius")
     return params
