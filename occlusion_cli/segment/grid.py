@@ -49,6 +49,14 @@ def grid_components(
     return comp.reshape(-1)
 
 
+def accepts(inp: MethodInput) -> bool:
+    """Whether ``inp`` is an organized image from a pinhole camera (so ``auto`` clusters an
+    organized lidar scan with ``euclidean`` instead)."""
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+
+    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
+
+
 def segment_euclidean_grid(inp: MethodInput) -> np.ndarray:
     """The ``euclidean-grid`` method: :func:`grid_components` at ``params.tolerance_m``.
     A cloud that is an image but not a pinhole camera's (an organized lidar scan) is clustered

@@ -190,6 +190,7 @@ register_method(
     "euclidean-grid",
     "occlusion_cli.segment.grid:segment_euclidean_grid",
     organized_only=True,
+    accepts="occlusion_cli.segment.grid:accepts",
     summary="Euclidean clustering (--tolerance) with neighbours looked up on the image grid of "
     "an organized camera cloud: 10-50x faster, the same partition as euclidean on every real "
     "frame measured (docs/performance.md)",

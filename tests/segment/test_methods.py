@@ -105,7 +105,12 @@ def test_organized_only_methods_refuse_unorganized_clouds_and_voxel_grids(probe)
 def test_auto_runs_a_method_the_cloud_allows():
     cloud, _ = make_scene()
     params = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50)
-    assert segment_cloud(cloud, params).method == registry.AUTO_ORGANIZED
+    # an image of points that no pinhole camera made (a grid cut into rows): the organized
+    # methods decline it (tests/test_fast_path.py has a camera image, where auto runs them)
+    assert not registry.get_method(registry.AUTO_ORGANIZED).can_run(
+        registry.MethodInput(points=cloud.points.astype(float), kept=cloud.finite_mask(), shape=cloud.shape,
+                             params=params))
+    assert segment_cloud(cloud, params).method == registry.AUTO_UNORGANIZED
     assert segment_cloud(cloud.replace(shape=None), params).method == registry.AUTO_UNORGANIZED
     voxel = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50, voxel_m=0.01)
     assert segment_cloud(cloud, voxel).method == registry.AUTO_UNORGANIZED
