@@ -58,11 +58,14 @@ CATEGORIES = {
 # mOSD: 0.58-1.30 m away, so no 0.8 m near limit; 1 cm tolerance separates more than 2 cm.
 MOSD = dict(min_range_m=0.0, tolerance_m=0.01)
 SETTINGS: dict[str, SegmentParams] = {
-    "euclidean 1 cm, dominant plane": SegmentParams(**MOSD, method="euclidean"),
-    "euclidean 2 cm, dominant plane": SegmentParams(min_range_m=0.0, tolerance_m=0.02),
-    "euclidean 1 cm, support plane": SegmentParams(**MOSD, plane_selection="support"),
+    "euclidean 1 cm, dominant plane": SegmentParams(**MOSD, method="euclidean", plane_selection="dominant"),
+    "euclidean 2 cm, dominant plane": SegmentParams(min_range_m=0.0, tolerance_m=0.02, method="euclidean",
+                                                    plane_selection="dominant"),
+    "euclidean-grid 1 cm, dominant": SegmentParams(**MOSD, method="euclidean-grid", plane_selection="dominant"),
+    "euclidean 1 cm, support plane": SegmentParams(**MOSD, method="euclidean", plane_selection="support"),
+    "crease, dominant plane": SegmentParams(**MOSD, method="crease", plane_selection="dominant"),
     "crease, support plane": SegmentParams(**MOSD, method="crease", plane_selection="support"),
-    "auto (defaults but range)": SegmentParams(min_range_m=0.0, method="auto"),
+    "defaults (min-range 0)": SegmentParams(min_range_m=0.0),
 }
 
 # --cross-validate: the grid (chord metres, seed sigmas, merge sigmas, support margin sigmas)
@@ -258,10 +261,11 @@ def run_cross_validation(data: Path, scenes: list[int], cache: Path | None) -> N
 def run_sim(dirs: list[Path], every: int, min_size: int) -> None:
     pin_one_cpu()
     settings = {
-        "euclidean (defaults)": SegmentParams(),
-        "euclidean, support plane": SegmentParams(plane_selection="support"),
+        "euclidean 2 cm, dominant plane": SegmentParams(method="euclidean", plane_selection="dominant"),
+        "euclidean-grid 2 cm, dominant": SegmentParams(method="euclidean-grid", plane_selection="dominant"),
+        "euclidean 2 cm, support plane": SegmentParams(method="euclidean", plane_selection="support"),
         "crease, support plane": SegmentParams(method="crease", plane_selection="support"),
-        "auto (defaults)": SegmentParams(method="auto"),
+        "defaults": SegmentParams(),
     }
     reports: dict[str, list[ScoreReport]] = {name: [] for name in settings}
     visible: dict[str, list[ScoreReport]] = {name: [] for name in settings}

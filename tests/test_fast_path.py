@@ -26,7 +26,11 @@ from occlusion_cli.pipeline import classify_frame
 from occlusion_cli.segment import SegmentParams, segment_cloud
 
 F, H, W = 300.0, 120, 160
-PARAMS = SegmentParams(min_range_m=0.3, max_range_m=3.0, min_cluster_size=50)
+# euclidean-grid and CORE's dominant plane: the fast path of the paper's segmentation, which
+# these tests compare with the exact one (the default method, crease, is tested in
+# tests/segment/test_crease.py; it splits these frames' box tops, seen at 82 degrees incidence)
+PARAMS = SegmentParams(min_range_m=0.3, max_range_m=3.0, min_cluster_size=50, method="euclidean-grid",
+                       plane_selection="dominant")
 
 
 def render(seed: int, kinds: tuple[str, ...] = ("box", "ball")) -> PointCloud:
@@ -76,9 +80,11 @@ def test_defaults_are_the_fast_path_and_it_segments_as_the_exact_one():
     assert SegmentParams().method == "auto" and SegmentParams().plane_method == "lean"
     assert DescriptorConfig().normals.method in ("grid", "grid-segment")
     cloud = render(0)
+    assert segment_cloud(cloud, SegmentParams(min_range_m=0.3)).method == "crease"  # auto, organized
     fast = segment_cloud(cloud, PARAMS)
     exact = segment_cloud(cloud, SegmentParams(min_range_m=0.3, max_range_m=3.0, min_cluster_size=50,
-                                               method="euclidean", plane_method="ransac"))
+                                               method="euclidean", plane_method="ransac",
+                                               plane_selection="dominant"))
     assert fast.method == "euclidean-grid" and exact.method == "euclidean"
     assert np.array_equal(fast.plane_mask, exact.plane_mask)
     assert np.array_equal(fast.labels, exact.labels)

@@ -39,9 +39,10 @@ __all__ = [
 
 # The name that picks the best method the cloud allows (see resolve_method), and what it picks.
 AUTO = "auto"
-# euclidean-grid gives exact clustering's partition on every real frame measured, 10-50x faster
-# (docs/performance.md); unorganized clouds and voxel grids keep the spatial index.
-AUTO_ORGANIZED = "euclidean-grid"
+# crease separates touching objects (mOSD learn scenes F1 0.958 against 0.883 for Euclidean
+# clustering, better in every category; docs/segmentation.md); it needs a pinhole camera's
+# image, so unorganized clouds, voxel grids and organized lidar scans get Euclidean clustering.
+AUTO_ORGANIZED = "crease"
 AUTO_UNORGANIZED = "euclidean"
 
 

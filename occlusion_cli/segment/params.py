@@ -70,10 +70,10 @@ class SegmentParams:
     min_cluster_size: int = 100
     max_cluster_size: int | None = 75_000
     method: str = "auto"
-    plane_selection: str = "dominant"
+    plane_selection: str = "support"
     crease_chord_m: float = 0.01
     crease_seed_sigmas: float = 2.0
-    crease_merge_sigmas: float = 3.0
+    crease_merge_sigmas: float = 2.0
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:

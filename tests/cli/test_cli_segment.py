@@ -138,6 +138,7 @@ def test_milk_scene_matches_core_via_cli(tmp_path, shared_data, shared_reference
         "segment", str(src), "--out", str(tmp_path),
         "--min-range", "0", "--max-range", "1.5", "--plane-distance", "0.015",
         "--tolerance", "0.05", "--min-size", "500", "--max-size", "75000",
+        "--method", "euclidean", "--plane-selection", "dominant",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     assert len(json.loads(result.stdout)["files"][0]["clusters"]) == 3
@@ -163,9 +164,10 @@ def test_segment_method_flag_and_config_and_json(tmp_path):
     summary = json.loads(result.stdout)
     assert summary["params"]["method"] == "auto"
     (entry,) = summary["files"]
-    from occlusion_cli.segment.methods import AUTO_ORGANIZED
+    from occlusion_cli.segment.methods import AUTO_UNORGANIZED
 
-    assert entry["method"] == AUTO_ORGANIZED  # the scene file is organized
+    # the scene file is organized but no camera's image: auto runs what it allows
+    assert entry["method"] == AUTO_UNORGANIZED
     config = tmp_path / "c.toml"
     config.write_text('[segment]\nmethod = "euclidean"\nmin-size = 50\n')
     result = _run("--config", str(config), "segment", str(src), "--out", str(tmp_path / "b"))

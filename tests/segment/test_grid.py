@@ -89,7 +89,7 @@ def test_grid_clusters_equal_exact_euclidean_clusters_on_real_frames(shared_data
     from occlusion_cli.io.pcd import read_pcd
 
     cloud = read_pcd(shared_data(name))
-    exact = segment_cloud(cloud, SegmentParams(min_range_m=0.0, min_cluster_size=1))
+    exact = segment_cloud(cloud, SegmentParams(min_range_m=0.0, min_cluster_size=1, method="euclidean"))
     grid = segment_cloud(cloud, SegmentParams(min_range_m=0.0, min_cluster_size=1, method="euclidean-grid"))
     assert grid.method == "euclidean-grid"
     assert np.array_equal(grid.kept, exact.kept)
@@ -109,5 +109,6 @@ def test_euclidean_grid_needs_an_organized_cloud_and_falls_back_on_non_pinhole_i
     organized = PointCloud(pts, shape=(H, W))
     params = SegmentParams(method="euclidean-grid", remove_plane=False, min_cluster_size=1, tolerance_m=0.2)
     got = segment_cloud(organized, params)
-    want = segment_cloud(organized, SegmentParams(remove_plane=False, min_cluster_size=1, tolerance_m=0.2))
+    want = segment_cloud(organized, SegmentParams(remove_plane=False, min_cluster_size=1, tolerance_m=0.2,
+                                                  method="euclidean"))
     assert np.array_equal(got.labels, want.labels)

@@ -103,9 +103,10 @@ def test_organized_only_methods_refuse_unorganized_clouds_and_voxel_grids(probe)
 
 
 def test_auto_runs_a_method_the_cloud_allows():
-    cloud, _ = make_scene()
+    cloud, _ = make_scene()  # organized, but not a camera's image (a lattice of points)
     params = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50)
-    assert segment_cloud(cloud, params).method == registry.AUTO_ORGANIZED
+    assert registry.AUTO_ORGANIZED == "crease" and registry.AUTO_UNORGANIZED == "euclidean"
+    assert segment_cloud(cloud, params).method == registry.AUTO_UNORGANIZED  # crease cannot run
     assert segment_cloud(cloud.replace(shape=None), params).method == registry.AUTO_UNORGANIZED
     voxel = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50, voxel_m=0.01)
     assert segment_cloud(cloud, voxel).method == registry.AUTO_UNORGANIZED

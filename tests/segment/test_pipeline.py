@@ -105,7 +105,9 @@ def test_params_are_validated():
         SegmentParams(voxel_m=float("nan"))
 
 
-CORE_MILK = dict(
+CORE_MILK = dict(  # CORE's pipeline: Euclidean clustering after the dominant plane
+    method="euclidean",
+    plane_selection="dominant",
     min_range_m=0.0,
     max_range_m=1.5,
     plane_distance_m=0.015,

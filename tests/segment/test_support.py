@@ -80,7 +80,9 @@ def test_pipeline_reports_the_rule():
     seg = segment_cloud(cloud, SegmentParams(plane_selection="support", min_range_m=0.0))
     assert seg.plane_rule == "support" and seg.summary()["plane_rule"] == "support"
     assert seg.plane_mask[which == 0].all() and not seg.plane_mask[which == 1].any()
-    assert segment_cloud(cloud, SegmentParams(min_range_m=0.0)).plane_rule == "dominant"
+    assert SegmentParams().plane_selection == "support"  # the default
+    dominant = SegmentParams(min_range_m=0.0, plane_selection="dominant")
+    assert segment_cloud(cloud, dominant).plane_rule == "dominant"
 
 
 # mOSD scenes whose crop around the objects makes RANSAC's dominant plane a box face (found
