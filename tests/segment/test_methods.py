@@ -103,13 +103,15 @@ def test_organized_only_methods_refuse_unorganized_clouds_and_voxel_grids(probe)
 
 
 def test_auto_runs_a_method_the_cloud_allows():
-    cloud, _ = make_scene()
+    cloud, _ = make_scene()  # organized, but not a camera's image (a lattice of points)
     params = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50)
+    assert registry.AUTO_ORGANIZED == "crease" and registry.AUTO_UNORGANIZED == "euclidean"
     # an image of points that no pinhole camera made (a grid cut into rows): the organized
     # methods decline it (tests/test_fast_path.py has a camera image, where auto runs them)
-    assert not registry.get_method(registry.AUTO_ORGANIZED).can_run(
-        registry.MethodInput(points=cloud.points.astype(float), kept=cloud.finite_mask(), shape=cloud.shape,
-                             params=params))
+    for name in (registry.AUTO_ORGANIZED, "euclidean-grid"):
+        assert not registry.get_method(name).can_run(
+            registry.MethodInput(points=cloud.points.astype(float), kept=cloud.finite_mask(), shape=cloud.shape,
+                                 params=params))
     assert segment_cloud(cloud, params).method == registry.AUTO_UNORGANIZED
     assert segment_cloud(cloud.replace(shape=None), params).method == registry.AUTO_UNORGANIZED
     voxel = SegmentParams(method="auto", tolerance_m=0.02, min_cluster_size=50, voxel_m=0.01)
