@@ -36,13 +36,13 @@ def _require(path: Path) -> Path:
     return path
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_data():
     """``shared_data("pcl/office1.pcd")`` -> Path, failing under CI / skipping elsewhere."""
     return lambda rel: _require(shared_root() / rel)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_reference():
     """``shared_reference("core_milk/milk_default_c0.cov17")`` -> Path, like ``shared_data``."""
     return lambda rel: _require(reference_root() / rel)

@@ -102,6 +102,9 @@ class Problem(Exception):
         self.reason = reason
 
     def describe(self) -> str:
+        """``<topic> message #<index>: <reason>`` (the parts that are known)."""
+        if not self.topic and self.index is None:
+            return self.reason
         where = self.topic or "<unknown topic>"
         if self.index is not None:
             where += f" message #{self.index}"

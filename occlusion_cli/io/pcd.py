@@ -723,8 +723,9 @@ def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> 
         raise PCDError(path, "x, y and z must have COUNT 1")
     dtype = np.float32 if all(a.dtype == np.float32 for a in xyz) else np.float64
     points = np.empty((header.points, 3), dtype=dtype)
-    for i, a in enumerate(xyz):
-        points[:, i] = a
+    with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
+        for i, a in enumerate(xyz):
+            points[:, i] = a
 
     colors = None
     fields: dict[str, np.ndarray] = {}
@@ -749,7 +750,8 @@ def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> 
         if any(a.ndim != 1 for a in parts):
             raise PCDError(path, "normal_x, normal_y and normal_z must have COUNT 1")
         ndtype = np.float32 if all(a.dtype == np.float32 for a in parts) else np.float64
-        normals = np.stack(parts, axis=1).astype(ndtype, copy=False)
+        with np.errstate(invalid="ignore"):
+            normals = np.stack(parts, axis=1).astype(ndtype, copy=False)
 
     fields.update(columns)
     try:

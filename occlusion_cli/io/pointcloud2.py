@@ -206,8 +206,9 @@ def decode_points(
     coord_dtypes = {layout[c][0].base.newbyteorder("=") for c in "xyz"}
     pdt = np.float32 if coord_dtypes == {np.dtype(np.float32)} else np.float64
     points = np.empty((n, 3), dtype=pdt)
-    for i, c in enumerate("xyz"):
-        points[:, i] = records[c]
+    with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
+        for i, c in enumerate("xyz"):
+            points[:, i] = records[c]
 
     colors = None
     extra: dict[str, np.ndarray] = {}
@@ -231,8 +232,9 @@ def decode_points(
     if {"normal_x", "normal_y", "normal_z"} <= names:
         common = np.result_type(*(layout[f"normal_{a}"][0].base for a in "xyz"))
         normals = np.empty((n, 3), dtype=np.float32 if common == np.float32 else np.float64)
-        for i, a in enumerate("xyz"):
-            normals[:, i] = records[f"normal_{a}"]
+        with np.errstate(invalid="ignore"):
+            for i, a in enumerate("xyz"):
+                normals[:, i] = records[f"normal_{a}"]
     handled = {"x", "y", "z", "rgb", "rgba"}
     if normals is not None:
         handled |= {"normal_x", "normal_y", "normal_z"}

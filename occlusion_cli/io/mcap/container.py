@@ -608,7 +608,8 @@ class McapContainer:
         channels = known.channels
         first = {cid: known.counters[cid] for cid in ids}
         counted = self._count_from_indexes(ref, ids, known.counters)
-        where = ", ".join(f"{channels[c].topic} from message #{first[c]}" for c in ids if c in channels) or "unknown topics"
+        where = ", ".join(f"{channels[c].topic} from message #{first[c]}" for c in ids if c in channels) or (
+            "topics unknown: no message index")
         return Problem(
             ", ".join(sorted({channels[c].topic for c in ids if c in channels})),
             first[ids[0]] if len(ids) == 1 else None,
