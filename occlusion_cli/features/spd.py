@@ -157,3 +157,55 @@ def log_euclidean_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray | float:
     diff = np.asarray(la) - np.asarray(lb)
     dist = np.sqrt(np.sum(diff * diff, axis=(-2, -1)))
     return float(dist) if np.ndim(dist) == 0 else dist
+
+
+# -- other Riemannian treatments (compared in benchmarks/mosd_classification.py) -------------
+def sqrtm_spd(matrices: np.ndarray, power: float = 0.5) -> np.ndarray:
+    """``C^power`` of SPD matrices by eigendecomposition (power 0.5: square root, -0.5: inverse
+    square root); shape (n, d, d) or (d, d)."""
+    stack, single = _as_stack(matrices, "matrices")
+    eigvals, eigvecs = np.linalg.eigh(0.5 * (stack + np.swapaxes(stack, 1, 2)))
+    if np.any(eigvals <= 0.0):
+        raise DescriptorError("a matrix is not positive definite")
+    out = np.einsum("nij,nj,nkj->nik", eigvecs, eigvals**power, eigvecs)
+    return out[0] if single else out
+
+
+def affine_invariant_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Affine-invariant (Riemannian) distances ``||log(A^-1/2 B A^-1/2)||_F`` between every
+    matrix of ``a`` (n, d, d) and every matrix of ``b`` (m, d, d): shape (n, m). Invariant to
+    any congruence ``C -> W C W^T`` (so to every per-feature scaling: units do not matter)."""
+    sa, _ = _as_stack(a, "a")
+    sb, _ = _as_stack(b, "b")
+    out = np.empty((len(sa), len(sb)))
+    inv_roots = sqrtm_spd(sa, -0.5)
+    for i, r in enumerate(inv_roots):
+        whitened = np.einsum("ij,njk,kl->nil", r, sb, r)
+        w = np.linalg.eigvalsh(0.5 * (whitened + np.swapaxes(whitened, 1, 2)))
+        out[i] = np.sqrt(np.sum(np.log(w) ** 2, axis=1))
+    return out
+
+
+def riemannian_mean(matrices: np.ndarray, *, tol: float = 1e-10, max_iter: int = 100) -> np.ndarray:
+    """The affine-invariant (Karcher) mean of SPD matrices (n, d, d): the fixed point of
+    ``M <- M^1/2 expm(mean_i log(M^-1/2 C_i M^-1/2)) M^1/2``, started at the log-Euclidean mean."""
+    stack, _ = _as_stack(matrices, "matrices")
+    mean = expm_sym(np.mean(logm_spd(stack), axis=0))
+    for _ in range(max_iter):
+        root, inv_root = sqrtm_spd(mean, 0.5), sqrtm_spd(mean, -0.5)
+        step = np.mean(logm_spd(np.einsum("ij,njk,kl->nil", inv_root, stack, inv_root)), axis=0)
+        mean = root @ expm_sym(step) @ root
+        mean = 0.5 * (mean + mean.T)
+        if np.linalg.norm(step) < tol:
+            break
+    return mean
+
+
+def tangent_vectors(matrices: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Tangent-space vectors at ``reference`` (d, d): ``vectorize_log(R^-1/2 C R^-1/2)``,
+    shape (n, d (d + 1) / 2). At the Riemannian mean of a set, Euclidean distances between
+    these approximate affine-invariant distances and are congruence-invariant (pyRiemann's
+    ``tangent_space``)."""
+    stack, _ = _as_stack(matrices, "matrices")
+    inv_root = sqrtm_spd(reference, -0.5)
+    return vectorize_log(logm_spd(np.einsum("ij,njk,kl->nil", inv_root, stack, inv_root)))

@@ -96,9 +96,15 @@ def cross_validate(
     class_weight: dict | str | None = None,
     probability: bool = True,
     random_state: int = 0,
+    extra_training: DescriptorTable | None = None,
 ) -> dict[str, Any]:
     """Cross-validated metrics of the SVM on ``table`` under ``protocol`` ("kfold" | "group" |
     "object").
+
+    ``extra_training``: more training data (augmented copies of ``table``'s segments, simulated
+    views) added to every fold's training part, except the rows whose unit (physical object,
+    group, or for k-fold the source segment, ``instance`` before a ``~``) is tested in that
+    fold; it is never tested itself.
 
     With ``C`` and ``gamma`` (and, for several ``block_sizes``, ``block_weight``) given they are
     used in every fold; otherwise each fold runs its own grid search on its training part,
@@ -129,19 +135,29 @@ def cross_validate(
             raise ValueError("k-fold needs at least 2 samples of every class")
         splits = list(StratifiedKFold(n_splits, shuffle=True, random_state=random_state).split(X, y))
         name = f"stratified-{n_splits}-fold"
+    if extra_training is not None and len(extra_training):
+        X_extra = extra_training.vectors
+        y_extra = extra_training.classes.astype(str)
+        units_extra = (np.array([i.split("~")[0] for i in extra_training.instances.astype(str)])
+                       if protocol == "kfold" else evaluation_units(extra_training, protocol))
+    else:
+        X_extra, y_extra, units_extra = np.zeros((0, X.shape[1])), np.zeros(0, dtype=str), np.zeros(0, dtype=str)
     blocks = None if block_sizes is None or len(block_sizes) < 2 else tuple(block_sizes)
     fixed = C is not None and gamma is not None and (blocks is None or block_weight is not None)
     predicted = np.empty(len(y), dtype=object)
     proba = np.full((len(y), len(classes)), np.nan)
     folds = []
     for train, test in splits:
-        if len(np.unique(y[train])) < 2:
+        added = ~np.isin(units_extra, units[test])
+        X_train, y_train = np.vstack([X[train], X_extra[added]]), np.r_[y[train], y_extra[added]]
+        units_train = np.r_[units[train], units_extra[added]]
+        if len(np.unique(y_train)) < 2:
             # a fold whose training part lacks a class cannot be trained; count it as wrong
             predicted[test] = "<untrainable>"
             folds.append({"test_size": int(len(test)), "accuracy": 0.0, "note": "training part has one class"})
             continue
-        inner = units[train] if protocol in ("group", "object") and len(np.unique(units[train])) >= 2 else None
-        model, chosen = _fold_model(X[train], y[train], inner, fixed=fixed, C=C, gamma=gamma, blocks=blocks,
+        inner = units_train if protocol in ("group", "object") and len(np.unique(units_train)) >= 2 else None
+        model, chosen = _fold_model(X_train, y_train, inner, fixed=fixed, C=C, gamma=gamma, blocks=blocks,
                                     block_weight=block_weight, block_weight_grid=block_weight_grid,
                                     class_weight=class_weight, probability=probability,
                                     random_state=random_state)
@@ -154,6 +170,7 @@ def cross_validate(
         folds.append({
             "test_units": sorted(set(units[test].tolist())) if protocol != "kfold" else None,
             "test_size": int(len(test)),
+            "extra_training_rows": int(added.sum()),
             "accuracy": float(np.mean(predicted[test] == y[test])),
             "params": chosen,
         })

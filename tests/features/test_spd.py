@@ -70,3 +70,40 @@ def test_not_spd_is_a_typed_error():
         logm_spd(np.full((3, 3), np.nan))
     with pytest.raises(ValueError):
         logm_spd(np.zeros((2, 3, 4)))
+
+
+def test_affine_invariant_distance_mean_and_tangent_space_match_pyriemann():
+    from pyriemann.geometry.distance import distance_riemann
+    from pyriemann.geometry.mean import mean_riemann
+    from pyriemann.geometry.tangentspace import tangent_space
+
+    from occlusion_cli.features.spd import (
+        affine_invariant_distance,
+        riemannian_mean,
+        tangent_vectors,
+    )
+
+    covs = random_spd(12, 4, 0)
+    d = affine_invariant_distance(covs[:3], covs)
+    for i in range(3):
+        for j in range(12):
+            assert d[i, j] == pytest.approx(distance_riemann(covs[i], covs[j]), rel=1e-8, abs=1e-10)
+    mean = riemannian_mean(covs)
+    assert np.allclose(mean, mean_riemann(covs), rtol=1e-7, atol=1e-9)
+    ours = tangent_vectors(covs, mean)
+    theirs = tangent_space(covs, mean)  # pyRiemann: upper triangle, off-diagonals x sqrt(2)
+    assert np.allclose(np.linalg.norm(ours[:, None] - ours[None], axis=-1),
+                       np.linalg.norm(theirs[:, None] - theirs[None], axis=-1), rtol=1e-7)
+
+
+def test_affine_invariance_makes_feature_units_irrelevant():
+    """Rescaling features (metres to millimetres, 0-255 to 0-1) is a congruence W C W^T: the
+    affine-invariant distance does not change, the log-Euclidean one does."""
+    from occlusion_cli.features.spd import affine_invariant_distance, log_euclidean_distance
+
+    covs = random_spd(2, 5, 1)
+    w = np.diag([1000.0, 1000.0, 1.0, 1 / 255, 1.0])
+    scaled = w @ covs @ w.T
+    assert affine_invariant_distance(covs[:1], covs[1:])[0, 0] == pytest.approx(
+        affine_invariant_distance(scaled[:1], scaled[1:])[0, 0], rel=1e-9)
+    assert abs(log_euclidean_distance(covs[0], covs[1]) - log_euclidean_distance(scaled[0], scaled[1])) > 0.1

@@ -163,3 +163,20 @@ def test_manifest_physical_names_reach_the_table(tmp_path):
     (tmp_path / "m.toml").write_text('[[scene]]\nfile = "s.pcd"\nclass = "box"\nphysical = { "2" = "red box" }\n')
     table = load_dataset(tmp_path / "m.toml", DescriptorConfig(features="xyz"))
     assert table.physical.tolist() == ["", "red box"]
+
+
+def test_extra_training_never_brings_a_tested_object_back():
+    """Exact copies of every segment as extra training data: under the object protocol a
+    fold must drop the copies of the object it tests (else it would score ~1 by memory)."""
+    table = repeated_objects_table()
+    copies = DescriptorTable(table.vectors.copy(), table.classes, table.groups,
+                             np.array([f"{i}~0" for i in table.instances]), table.sources, table.physical)
+    plain = cross_validate(table, "object", C=100.0, gamma=1.0, probability=False)
+    extra = cross_validate(table, "object", C=100.0, gamma=1.0, probability=False, extra_training=copies)
+    assert extra["accuracy"] == pytest.approx(plain["accuracy"])  # duplicates of training rows change nothing
+    for fold in extra["folds"]:
+        tested = fold["test_units"][0]
+        assert fold["extra_training_rows"] == int(np.sum(copies.physical != tested))
+    # k-fold: a copy follows its source segment (instance before '~')
+    kfold = cross_validate(table, "kfold", C=100.0, gamma=1.0, probability=False, extra_training=copies)
+    assert all(f["extra_training_rows"] == len(table) - f["test_size"] for f in kfold["folds"])
