@@ -32,11 +32,13 @@ NATIVE_FX_PX = (WIDTH_PX / 2) / math.tan(math.radians(H_FOV_DEG / 2))  # 577.3 p
 def depth_sigma_m(z_m: Any) -> Any:
     """Standard deviation (metres) of one depth reading at depth ``z_m`` (metres; scalar or
     array): the axial noise and the quantisation step's uniform error (step / sqrt(12))
-    added in quadrature: 1.4 mm at 0.7 m, 2.1 mm at 1 m, 6.9 mm at 2 m. Returns float64
-    of ``z_m``'s shape."""
+    added in quadrature: 1.4 mm at 0.7 m, 2.1 mm at 1 m, 6.9 mm at 2 m. Returns an array of
+    ``z_m``'s shape, float32 for float32 depths (ample for a noise level), else float64."""
     import numpy as np
 
-    z = np.asarray(z_m, dtype=np.float64)
+    z = np.asarray(z_m)
+    if z.dtype != np.float32:
+        z = z.astype(np.float64)
     axial = NOISE_A_M + NOISE_B_PER_M * (z - NOISE_Z0_M) ** 2
     step = z**2 * DISPARITY_STEP_PX / (NATIVE_FX_PX * BASELINE_M)
     return np.sqrt(axial**2 + step**2 / 12.0)

@@ -87,8 +87,8 @@ def _box_mean(values: np.ndarray, window: int) -> np.ndarray:
     if window <= 1:
         return values
     ok = np.isfinite(values)
-    total = ndimage.uniform_filter(np.where(ok, values, 0.0), window, mode="constant")
-    count = ndimage.uniform_filter(ok.astype(np.float64), window, mode="constant")
+    total = ndimage.uniform_filter(np.where(ok, values, values.dtype.type(0)), window, mode="constant")
+    count = ndimage.uniform_filter(ok.astype(values.dtype), window, mode="constant")
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(ok, total / count, np.nan)
 
@@ -107,14 +107,16 @@ def concavity_maps(
     near an occluding edge the far surface would otherwise look concave. ``z`` (h, w) depths
     (NaN invalid), ``chord_px`` (h, w) int (the diagonals step chord / sqrt(2) pixels per
     axis), ``finite`` (h, w) bool, ``sigma`` (h, w) depth noise, ``f_px`` focal length.
-    Returns four (h, w) float64 arrays, NaN where a point or a chord end is missing or across
+    Returns four (h, w) float32 arrays, NaN where a point or a chord end is missing or across
     a step.
     """
     h, w = finite.shape
-    maps = [np.full((h, w), np.nan) for _ in _DIRECTIONS]
-    inverse = np.where(finite, 1.0 / np.where(finite, z, 1.0), np.nan)
-    slant = math.tan(math.radians(MAX_SLANT_DEG)) * z / f_px  # per pixel of a chord
-    noise = STEP_SIGMAS * math.sqrt(2.0) * sigma
+    maps = [np.full((h, w), np.nan, dtype=np.float32) for _ in _DIRECTIONS]
+    # float32: a micrometre at these depths, far below the noise; half the memory traffic
+    z = np.asarray(z, dtype=np.float32)
+    inverse = np.where(finite, np.float32(1.0) / np.where(finite, z, np.float32(1.0)), np.float32(np.nan))
+    slant = np.float32(math.tan(math.radians(MAX_SLANT_DEG)) / f_px) * z  # per pixel of a chord
+    noise = np.float32(STEP_SIGMAS * math.sqrt(2.0)) * np.asarray(sigma, dtype=np.float32)
     for k in np.unique(chord_px[finite]):
         at_k = finite & (chord_px == k)
         window = 2 * ((int(k) + 1) // 2) - 1  # odd, about the chord: 1, 1, 3, 3, 5, 5 ...
@@ -130,17 +132,24 @@ def concavity_maps(
             ahead = _shifted(sub_inverse, dy * step, dx * step, np.nan)
             behind = _shifted(sub_inverse, -dy * step, -dx * step, np.nan)
             with np.errstate(invalid="ignore", divide="ignore"):
-                across = (np.abs(1.0 / ahead - sub_z) > limit) | (np.abs(1.0 / behind - sub_z) > limit)
-                depth_behind = np.where(across, np.nan, sub_z - 2.0 / (ahead + behind))
+                across = (np.abs(np.float32(1.0) / ahead - sub_z) > limit) | (
+                    np.abs(np.float32(1.0) / behind - sub_z) > limit)
+                depth_behind = sub_z - np.float32(2.0) / (ahead + behind)
+                depth_behind[across] = np.nan
             smoothed = _box_mean(depth_behind, window)
             maps[d][box][sub_at] = smoothed[sub_at]
     return maps
 
 
-def chord_pixels(depth: np.ndarray, f_px: float, chord_m: float) -> np.ndarray:
+def chord_pixels(
+    depth: np.ndarray, f_px: float, chord_m: float, sigma: np.ndarray | None = None
+) -> np.ndarray:
     """The chord in whole pixels at each depth (array): ``chord_m``, or :data:`CHORD_SIGMAS`
-    depth-noise sigmas where that is longer, rounded and clipped to the pixel limits."""
-    length = np.maximum(chord_m, CHORD_SIGMAS * xtion.depth_sigma_m(depth))
+    depth-noise sigmas (``sigma``, computed from ``depth`` if not given) where that is longer,
+    rounded and clipped to the pixel limits."""
+    if sigma is None:
+        sigma = xtion.depth_sigma_m(depth)
+    length = np.maximum(chord_m, CHORD_SIGMAS * sigma)
     return np.clip(np.rint(length * f_px / depth), MIN_CHORD_PX, MAX_CHORD_PX).astype(np.int64)
 
 
@@ -200,7 +209,9 @@ def crease_regions(
     rows = np.flatnonzero(keep_full.any(axis=1))
     cols = np.flatnonzero(keep_full.any(axis=0))
     finite_kept = z_full[keep_full]
-    k_max = int(chord_pixels(finite_kept, f_px, chord_m).max())
+    # the longest chord is at the nearest or the farthest depth (chord_m f / z falls with z,
+    # 5 sigma f / z grows)
+    k_max = int(chord_pixels(np.array([finite_kept.min(), finite_kept.max()]), f_px, chord_m).max())
     pad = 2 * k_max + 1
     box = (slice(max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h)),
            slice(max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)))
@@ -218,9 +229,9 @@ def _regions(
     no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     w = z.shape[1]
     finite = np.isfinite(z) & (z > 0)
-    depth = np.where(finite, z, 1.0)
+    depth = np.where(finite, z, 1.0).astype(np.float32)
     sigma = xtion.depth_sigma_m(depth)
-    chord_px = chord_pixels(depth, f_px, chord_m)
+    chord_px = chord_pixels(depth, f_px, chord_m, sigma)
 
     # 1. continuity of right / lower neighbours, among kept pixels
     cont_r, cont_d = continuity(np.where(finite, z, np.nan), sigma, f_px)

@@ -202,13 +202,22 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     plane_rule = None
     fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
     if params.remove_plane and params.plane_selection != "dominant":
-        # which plane is the support (segment/support.py); needs the points as an array
-        fit_on = work if params.voxel_m is not None else (
-            cloud.points[range_idx].astype(np.float64) if lean_in_place else pts)
+        # which plane is the support (segment/support.py); the dominant plane first, in place
+        # when the fitter can read the frame so
+        if lean_in_place:
+            fit_on = cloud.points[range_idx]
+            first = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations,
+                                   params.seed, mask=in_range)
+            if first is not None:
+                first = dataclasses.replace(first, inliers=first.inliers[range_idx])
+            fitted = first is not None
+        else:
+            fit_on = work if params.voxel_m is not None else pts
+            first, fitted = None, True
         support = select_support_plane(
             fit_on, params.plane_selection, params.plane_distance_m, params.plane_iterations,
-            params.seed, fit=fit_plane,
-        )
+            params.seed, fit=fit_plane, first=first,
+        ) if fitted else None
         if support is not None:
             plane_coefficients, plane_in_range, plane_rule = (
                 support.coefficients, support.removed, support.rule)
@@ -285,9 +294,11 @@ def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: Segment
     """A message when the range crop removed most (> 50 %) of the finite points, naming the
     parameter (and its flag) that changes it; "" otherwise. ``points`` (N, 3), ``in_range``
     bool (N,)."""
+    kept = int(np.count_nonzero(in_range))
+    if kept >= (1.0 - CROP_WARNING_FRACTION) * len(points):  # no need to count the finite ones
+        return ""
     finite = np.all(np.isfinite(points), axis=1)
     n_finite = int(np.count_nonzero(finite))
-    kept = int(np.count_nonzero(in_range))
     if n_finite == 0 or kept >= (1.0 - CROP_WARNING_FRACTION) * n_finite:
         return ""
     depth = points[finite, 2]

@@ -53,8 +53,10 @@ MAX_BENEATH_FRACTION = 0.05
 # standard deviation, close to the sensor model's 1.4-4.2 mm there); 4 sigma keeps object
 # parts 6-9 mm above the table.
 NOISE_SIGMAS = 4.0
-# Least-squares refits of the chosen plane to the points within that margin (converges in 2-4).
+# Least-squares refits of the chosen plane to the points within that margin, until the plane
+# moves less than REFIT_TOLERANCE (normal components and offset in metres: 0.1 mm; 2-4 rounds).
 REFIT_ROUNDS = 10
+REFIT_TOLERANCE = 1e-4
 SAMPLE = 30_000
 
 Fitter = Callable[[np.ndarray, float, int, int], "PlaneFit | None"]
@@ -97,13 +99,20 @@ def select_support_plane(
     iterations: int,
     seed: int,
     fit: Fitter = fit_plane_ransac,
+    *,
+    first: PlaneFit | None = None,
 ) -> SupportPlane | None:
-    """The support plane of ``points`` ((M, 3) finite metres, sensor at the origin) by the
-    rule ``selection`` (module doc), or None when no plane can be fitted."""
+    """The support plane of ``points`` ((M, 3) finite metres, float32 or float64, sensor at the
+    origin) by the rule ``selection`` (module doc), or None when no plane can be fitted.
+
+    ``first``: the dominant plane of ``points`` if already fitted (inliers over the M points),
+    e.g. by a fitter that reads the frame in place; the points are then only copied when
+    another candidate must be fitted.
+    """
     if selection not in SELECTIONS:
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
-    pts = np.asarray(points, dtype=np.float64)
-    first = fit(pts, distance_m, iterations, seed)
+    if first is None:
+        first = fit(np.asarray(points, dtype=np.float64), distance_m, iterations, seed)
     if first is None:
         return None
     dominant = _oriented(first.coefficients)
@@ -111,17 +120,19 @@ def select_support_plane(
         return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
     # shares and refits on a fixed subsample (30,000 points estimate a share to +-0.3 %, and
     # fit a table as well as 300,000); the removal at the end is decided for every point
+    m = len(points)
     rng = np.random.default_rng(seed)
-    sample = pts[rng.choice(len(pts), SAMPLE, replace=False)] if len(pts) > SAMPLE else pts
+    sample = np.asarray(points[rng.integers(0, m, SAMPLE)] if m > SAMPLE else points, dtype=np.float64)
 
     chosen, rule, n_fits = None, "support", 1
     if beneath_fraction(sample, dominant, distance_m) <= MAX_BENEATH_FRACTION:
         chosen = dominant
     else:
+        pts = np.asarray(points, dtype=np.float64)
         left = np.flatnonzero(~first.inliers)
         best_count = -1
         # candidates are real planes: their points lie within the depth noise of them
-        near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(pts[:, 2], 0.0)))))
+        near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(sample[:, 2], 0.0)))))
         while n_fits < MAX_CANDIDATES and len(left) >= 3:
             candidate = fit(pts[left], near, iterations, seed + n_fits)
             n_fits += 1
@@ -141,8 +152,13 @@ def select_support_plane(
             return SupportPlane(dominant, first.inliers.copy(),
                                 "dominant (no plane with nothing beneath)", n_fits)
     chosen = _refit_within_noise(sample, chosen, _margin(sample, distance_m))
-    height = pts @ chosen[:3] + chosen[3]
-    return SupportPlane(chosen, height < _margin(pts, distance_m), rule, n_fits)
+    # removed: everything beneath the plane and, within distance_m above it, what lies within
+    # the noise margin (computed only there: the margin never exceeds distance_m)
+    height = np.asarray(points, dtype=np.float32) @ chosen[:3].astype(np.float32) + np.float32(chosen[3])
+    removed = height < 0
+    near_above = np.flatnonzero((height >= 0) & (height < distance_m))
+    removed[near_above] = height[near_above] < _margin(np.asarray(points[near_above]), distance_m)
+    return SupportPlane(chosen, removed, rule, n_fits)
 
 
 def _margin(pts: np.ndarray, distance_m: float) -> np.ndarray:
@@ -157,8 +173,8 @@ def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) 
     they stop changing (at most :data:`REFIT_ROUNDS`): RANSAC's inliers within
     ``plane_distance_m`` include the low parts of objects standing on a small visible piece of
     table, which tilt its fit; the points within the depth noise are the table's own."""
-    inliers = np.abs(pts @ plane[:3] + plane[3]) < margin
     for _ in range(REFIT_ROUNDS):
+        inliers = np.abs(pts @ plane[:3] + plane[3]) < margin
         if np.count_nonzero(inliers) < 3:
             break
         chosen = pts[inliers]
@@ -166,9 +182,8 @@ def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) 
         _, vectors = np.linalg.eigh((chosen - centroid).T @ (chosen - centroid))
         normal = vectors[:, 0]
         refit = _oriented(np.r_[normal, -normal @ centroid])
-        refit_inliers = np.abs(pts @ refit[:3] + refit[3]) < margin
-        plane, done = refit, np.array_equal(refit_inliers, inliers)
-        inliers = refit_inliers
-        if done:
+        moved = np.abs(refit - plane).max()
+        plane = refit
+        if moved < REFIT_TOLERANCE:
             break
     return plane

@@ -128,11 +128,11 @@ def test_concavity_is_zero_on_a_plane_and_positive_in_a_crease():
         maps = concavity_maps(z, np.full(z.shape, 4), finite, xtion.depth_sigma_m(z), F)
         horizontal = maps[0]
         far = np.abs(u - 39.5) > 8
-        assert np.nanmax(np.abs(horizontal[far & np.isfinite(horizontal)])) < 1e-9  # planes
+        assert np.nanmax(np.abs(horizontal[far & np.isfinite(horizontal)])) < 1e-6  # planes (float32)
         at_crease = horizontal[:, 38:42]
         assert np.all(sign * at_crease > 1e-4)  # behind the chord in the V, in front on a ridge
     vertical = maps[1][np.isfinite(maps[1])]
-    assert np.nanmax(np.abs(vertical)) < 1e-9  # along the crease: straight
+    assert np.nanmax(np.abs(vertical)) < 1e-6  # along the crease: straight
 
 
 def test_crease_needs_an_organized_pinhole_image():

@@ -79,19 +79,25 @@ def test_parse_label_set():
 
 MOSD_SCENES = [0, 5, 10, 17, 20, 23, 25, 28, 31, 33, 38, 40, 44]
 # Documented settings for mOSD (docs/segmentation.md): the scenes are 0.6-1.3 m away, so no
-# 0.8 m near limit, and 1 cm tolerance (2 cm merges more touching objects).
-MOSD_PARAMS = SegmentParams(min_range_m=0.0, tolerance_m=0.01)
+# 0.8 m near limit, and 1 cm tolerance (2 cm merges more touching objects); the paper's
+# Euclidean clustering after CORE's dominant plane, and the default (crease, support plane).
+MOSD_PARAMS = SegmentParams(min_range_m=0.0, tolerance_m=0.01, method="euclidean", plane_selection="dominant")
+MOSD_DEFAULT = SegmentParams(min_range_m=0.0)
 
 
+@pytest.mark.slow
 def test_mosd_scores(shared_data):
     from occlusion_cli.io.pcd import read_pcd
 
-    reports = {}
+    reports, default = {}, {}
     for k in MOSD_SCENES:
         cloud = read_pcd(shared_data(f"mosd/learn{k}.pcd"))
         truth = cloud.field("label")
         seg = segment_cloud(cloud, MOSD_PARAMS)
         reports[k] = score_segmentation(seg.labels, truth, background=range(10))
+        seg = segment_cloud(cloud, MOSD_DEFAULT)
+        assert seg.method == "crease" and seg.plane_rule == "support"
+        default[k] = score_segmentation(seg.labels, truth, background=range(10), valid=cloud.finite_mask())
     print("\nscene  segments clusters R@0.5 P@0.5 R@0.8 merges splits")
     for k, r in reports.items():
         print(
@@ -100,9 +106,21 @@ def test_mosd_scores(shared_data):
         )
     overall = combine_reports(list(reports.values()))
     print(f"overall recall@0.5 {overall.recall(0.5):.3f} F1@0.5 {overall.f1(0.5):.3f}")
+    mine = combine_reports(list(default.values()))
+    print(f"default (crease): recall@0.5 {mine.recall(0.5):.3f} F1@0.5 {mine.f1(0.5):.3f}")
     for k in (0, 5, 10):  # box scenes: every object found
         assert reports[k].recall(0.5) == 1.0, k
     # Regression guard a little below the measured 0.756 (FINDINGS: ~0.80 on all 45 scenes,
     # whose mix has fewer of the hard stacked / occluded scenes than these 13).
     assert overall.recall(0.5) >= 0.72
     assert overall.precision(0.5) >= 0.9
+    # The default separates the touching objects: better F1 than Euclidean clustering in each
+    # category of these scenes, no merge of stacked boxes (docs/segmentation.md has all 45).
+    categories = {"boxes": (0, 5, 10), "stacked": (17, 20, 23), "occluded": (25, 28, 31), "cylindric": (33, 38, 40, 44)}
+    for name, scenes in categories.items():
+        mine = combine_reports([default[k] for k in scenes])
+        theirs = combine_reports([reports[k] for k in scenes])
+        assert mine.f1(0.5) >= theirs.f1(0.5), name
+        assert mine.f1(0.5) > theirs.f1(0.5) or mine.f1(0.5) == 1.0, name
+    assert combine_reports([default[k] for k in categories["stacked"]]).merges == 0
+    assert combine_reports(list(default.values())).f1(0.5) >= 0.93
