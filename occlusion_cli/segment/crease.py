@@ -332,14 +332,6 @@ def merge_regions(
     return np.where(label >= 0, component[np.maximum(label, 0)], -1).astype(np.int64)
 
 
-def accepts(inp: MethodInput) -> bool:
-    """Whether the crease method can run on ``inp``: an organized image from a pinhole camera
-    (not, e.g., an organized lidar scan)."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
-
-    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
-
-
 def segment_crease(inp: MethodInput) -> np.ndarray:
     """The ``crease`` method (module doc) with the ``crease_*`` fields of ``inp.params``.
     Raises :class:`SegmentationError` when the cloud is not a pinhole camera's image."""

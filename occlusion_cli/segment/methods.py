@@ -84,14 +84,17 @@ class MethodSpec:
     first use, or the function itself), ``organized_only`` (needs ``MethodInput.shape``: an
     organized cloud without a voxel grid), a one-line ``summary`` for ``--help`` and docs, and
     optionally ``accepts`` (same forms: ``MethodInput -> bool``), whether the method can run
-    on a given input (e.g. a pinhole camera's image); ``auto`` falls back to
-    :data:`AUTO_UNORGANIZED` where it cannot."""
+    on a given input (e.g. a pinhole camera's image), and ``fallback``, the method that runs
+    instead where it cannot (None: the method raises its own error). ``auto`` falls back to
+    :data:`AUTO_UNORGANIZED` where its method cannot run. Either way
+    ``Segmentation.method`` names the method that ran."""
 
     name: str
     target: str | MethodFunction
     organized_only: bool
     summary: str
     accepts: str | Callable[[MethodInput], bool] | None = None
+    fallback: str | None = None
 
     def load(self) -> MethodFunction:
         loaded: MethodFunction = _load(self.target)
@@ -121,6 +124,7 @@ def register_method(
     organized_only: bool,
     summary: str,
     accepts: str | Callable[[MethodInput], bool] | None = None,
+    fallback: str | None = None,
 ) -> MethodSpec:
     """Add a method under ``name`` (lower case, no spaces; not ``auto``). Registering a name
     twice is an error, so two modules cannot silently replace each other's method."""
@@ -128,7 +132,7 @@ def register_method(
         raise ValueError(f"bad segmentation method name {name!r}")
     if name in _REGISTRY:
         raise ValueError(f"segmentation method {name!r} is already registered")
-    spec = MethodSpec(name, target, organized_only, summary, accepts)
+    spec = MethodSpec(name, target, organized_only, summary, accepts, fallback)
     _REGISTRY[name] = spec
     return spec
 
@@ -146,6 +150,25 @@ def get_method(name: str) -> MethodSpec:
         raise KeyError(
             f"unknown segmentation method {name!r} (choices: {', '.join(method_names())})"
         ) from None
+
+
+def pinhole_image(inp: MethodInput) -> bool:
+    """Whether ``inp`` is an organized image from a pinhole camera (a depth camera's frame;
+    not an organized lidar scan): the ``accepts`` test of the image-grid methods."""
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+
+    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
+
+
+def runnable(spec: MethodSpec, inp: MethodInput, auto: bool) -> MethodSpec:
+    """The method that actually runs for ``spec`` on ``inp``: ``spec`` itself where it can
+    run, else its ``fallback``, or for ``auto`` :data:`AUTO_UNORGANIZED`; a method without a
+    fallback that cannot run is returned as is (it raises its own error)."""
+    if spec.can_run(inp):
+        return spec
+    if auto:
+        return get_method(AUTO_UNORGANIZED)
+    return get_method(spec.fallback) if spec.fallback else spec
 
 
 def resolve_method(name: str, organized: bool) -> MethodSpec:
@@ -182,7 +205,7 @@ register_method(
     "crease",
     "occlusion_cli.segment.crease:segment_crease",
     organized_only=True,
-    accepts="occlusion_cli.segment.crease:accepts",
+    accepts="occlusion_cli.segment.methods:pinhole_image",
     summary="connected surfaces of a depth image, split at concave creases and depth steps "
     "(thresholds from the sensor's depth noise); separates touching objects; organized "
     "clouds only",
@@ -195,4 +218,6 @@ register_method(
     summary="Euclidean clustering (--tolerance) with neighbours looked up on the image grid of "
     "an organized camera cloud: 10-50x faster, the same partition as euclidean on every real "
     "frame measured (docs/performance.md)",
+    accepts="occlusion_cli.segment.methods:pinhole_image",
+    fallback="euclidean",  # an organized lidar scan: the same clustering, exactly
 )

@@ -25,13 +25,7 @@ from occlusion_cli.segment.filters import (
     range_mask,
     voxel_downsample,
 )
-from occlusion_cli.segment.methods import (
-    AUTO,
-    AUTO_UNORGANIZED,
-    MethodInput,
-    get_method,
-    resolve_method,
-)
+from occlusion_cli.segment.methods import AUTO, MethodInput, resolve_method, runnable
 from occlusion_cli.segment.params import SegmentParams
 from occlusion_cli.segment.support import select_support_plane
 
@@ -251,8 +245,9 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         normals=normals,
         plane=plane_coefficients,
     )
-    if params.method == AUTO and not spec.can_run(method_input):
-        spec = get_method(AUTO_UNORGANIZED)  # e.g. an organized lidar scan: not a camera image
+    # e.g. an organized lidar scan is no camera image: auto (or a method's own fallback) runs
+    # what can, and Segmentation.method says which ran
+    spec = runnable(spec, method_input, auto=params.method == AUTO)
     work_comp = np.asarray(spec.load()(method_input), dtype=np.int64)
     if work_comp.shape != (len(work),):
         raise SegmentationError(

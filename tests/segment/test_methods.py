@@ -137,3 +137,15 @@ def test_a_method_returning_the_wrong_shape_is_an_error():
             segment_cloud(cloud, SegmentParams(method="broken"))
     finally:
         del registry._REGISTRY["broken"]
+
+
+def test_a_method_that_cannot_run_reports_what_ran_instead():
+    # an organized cloud that no pinhole camera made (e.g. a lidar scan): euclidean-grid falls
+    # back to exact Euclidean clustering, auto too, and both say so
+    cloud, _ = make_scene()
+    for method in ("euclidean-grid", "auto"):
+        seg = segment_cloud(cloud, SegmentParams(method=method, tolerance_m=0.02, min_cluster_size=50))
+        assert seg.method == "euclidean", method
+    exact = segment_cloud(cloud, SegmentParams(method="euclidean", tolerance_m=0.02, min_cluster_size=50))
+    grid = segment_cloud(cloud, SegmentParams(method="euclidean-grid", tolerance_m=0.02, min_cluster_size=50))
+    np.testing.assert_array_equal(grid.labels, exact.labels)
