@@ -176,11 +176,13 @@ def crease_segments(
     chord_m: float,
     seed_sigmas: float,
     merge_sigmas: float,
+    min_size: int = 1,
 ) -> np.ndarray:
     """Segment ids per pixel by the method of the module doc: int64 (h * w,), -1 outside
     ``kept``. ``points`` (h * w, 3) metres (NaN where invalid), ``kept`` bool (h * w,),
-    ``f_px`` the focal length in pixels, ``chord_m`` metres, thresholds in sigma."""
-    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas)
+    ``f_px`` the focal length in pixels, ``chord_m`` metres, thresholds in sigma;
+    ``min_size``: see :func:`crease_regions`."""
+    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)
     return merge_regions(label, pairs, medians, merge_sigmas)
 
 
@@ -191,17 +193,30 @@ def crease_regions(
     f_px: float,
     chord_m: float,
     seed_sigmas: float,
+    min_size: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-4 of the module doc and the border statistics of step 5.
+
+    Every segment lies inside one 4-connected component of the kept pixels, so components of
+    fewer than ``min_size`` pixels (the smallest segment the caller keeps) are left out first:
+    the same result, and stray returns above the table do not widen the image box the method
+    works on.
 
     Returns ``label`` int64 (h * w,) region per pixel (-1 outside ``kept``), ``pairs`` int64
     (P, 2) adjacent region pairs (a < b) and ``medians`` float64 (P,): the median concavity
     (sigma; inf for a depth step) over each pair's border.
     """
+    from scipy import ndimage
+
     h, w = shape
     keep_full = np.asarray(kept, dtype=bool).reshape(h, w)
     no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     label_full = np.full((h, w), -1, dtype=np.int64)
+    if min_size > 1 and keep_full.any():
+        parts, _ = ndimage.label(keep_full)
+        sizes = np.bincount(parts.reshape(-1))
+        sizes[0] = 0
+        keep_full = (sizes >= min_size)[parts]
     if not keep_full.any():
         return label_full.reshape(-1), *no_pairs
     # Work on the kept pixels' bounding box, widened by the longest chord and its window.
@@ -354,4 +369,5 @@ def segment_crease(inp: MethodInput) -> np.ndarray:
         p.crease_chord_m,
         p.crease_seed_sigmas,
         p.crease_merge_sigmas,
+        p.min_cluster_size,
     )

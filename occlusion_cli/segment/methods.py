@@ -218,6 +218,5 @@ register_method(
     summary="Euclidean clustering (--tolerance) with neighbours looked up on the image grid of "
     "an organized camera cloud: 10-50x faster, the same partition as euclidean on every real "
     "frame measured (docs/performance.md)",
-    accepts="occlusion_cli.segment.methods:pinhole_image",
     fallback="euclidean",  # an organized lidar scan: the same clustering, exactly
 )
