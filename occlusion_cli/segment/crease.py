@@ -87,8 +87,8 @@ def _box_mean(values: np.ndarray, window: int) -> np.ndarray:
     if window <= 1:
         return values
     ok = np.isfinite(values)
-    total = ndimage.uniform_filter(np.where(ok, values, 0.0), window, mode="constant")
-    count = ndimage.uniform_filter(ok.astype(np.float64), window, mode="constant")
+    total = ndimage.uniform_filter(np.where(ok, values, values.dtype.type(0)), window, mode="constant")
+    count = ndimage.uniform_filter(ok.astype(values.dtype), window, mode="constant")
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(ok, total / count, np.nan)
 
@@ -107,14 +107,16 @@ def concavity_maps(
     near an occluding edge the far surface would otherwise look concave. ``z`` (h, w) depths
     (NaN invalid), ``chord_px`` (h, w) int (the diagonals step chord / sqrt(2) pixels per
     axis), ``finite`` (h, w) bool, ``sigma`` (h, w) depth noise, ``f_px`` focal length.
-    Returns four (h, w) float64 arrays, NaN where a point or a chord end is missing or across
+    Returns four (h, w) float32 arrays, NaN where a point or a chord end is missing or across
     a step.
     """
     h, w = finite.shape
-    maps = [np.full((h, w), np.nan) for _ in _DIRECTIONS]
-    inverse = np.where(finite, 1.0 / np.where(finite, z, 1.0), np.nan)
-    slant = math.tan(math.radians(MAX_SLANT_DEG)) * z / f_px  # per pixel of a chord
-    noise = STEP_SIGMAS * math.sqrt(2.0) * sigma
+    maps = [np.full((h, w), np.nan, dtype=np.float32) for _ in _DIRECTIONS]
+    # float32: a micrometre at these depths, far below the noise; half the memory traffic
+    z = np.asarray(z, dtype=np.float32)
+    inverse = np.where(finite, np.float32(1.0) / np.where(finite, z, np.float32(1.0)), np.float32(np.nan))
+    slant = np.float32(math.tan(math.radians(MAX_SLANT_DEG)) / f_px) * z  # per pixel of a chord
+    noise = np.float32(STEP_SIGMAS * math.sqrt(2.0)) * np.asarray(sigma, dtype=np.float32)
     for k in np.unique(chord_px[finite]):
         at_k = finite & (chord_px == k)
         window = 2 * ((int(k) + 1) // 2) - 1  # odd, about the chord: 1, 1, 3, 3, 5, 5 ...
@@ -130,17 +132,24 @@ def concavity_maps(
             ahead = _shifted(sub_inverse, dy * step, dx * step, np.nan)
             behind = _shifted(sub_inverse, -dy * step, -dx * step, np.nan)
             with np.errstate(invalid="ignore", divide="ignore"):
-                across = (np.abs(1.0 / ahead - sub_z) > limit) | (np.abs(1.0 / behind - sub_z) > limit)
-                depth_behind = np.where(across, np.nan, sub_z - 2.0 / (ahead + behind))
+                across = (np.abs(np.float32(1.0) / ahead - sub_z) > limit) | (
+                    np.abs(np.float32(1.0) / behind - sub_z) > limit)
+                depth_behind = sub_z - np.float32(2.0) / (ahead + behind)
+                depth_behind[across] = np.nan
             smoothed = _box_mean(depth_behind, window)
             maps[d][box][sub_at] = smoothed[sub_at]
     return maps
 
 
-def chord_pixels(depth: np.ndarray, f_px: float, chord_m: float) -> np.ndarray:
+def chord_pixels(
+    depth: np.ndarray, f_px: float, chord_m: float, sigma: np.ndarray | None = None
+) -> np.ndarray:
     """The chord in whole pixels at each depth (array): ``chord_m``, or :data:`CHORD_SIGMAS`
-    depth-noise sigmas where that is longer, rounded and clipped to the pixel limits."""
-    length = np.maximum(chord_m, CHORD_SIGMAS * xtion.depth_sigma_m(depth))
+    depth-noise sigmas (``sigma``, computed from ``depth`` if not given) where that is longer,
+    rounded and clipped to the pixel limits."""
+    if sigma is None:
+        sigma = xtion.depth_sigma_m(depth)
+    length = np.maximum(chord_m, CHORD_SIGMAS * sigma)
     return np.clip(np.rint(length * f_px / depth), MIN_CHORD_PX, MAX_CHORD_PX).astype(np.int64)
 
 
@@ -167,11 +176,13 @@ def crease_segments(
     chord_m: float,
     seed_sigmas: float,
     merge_sigmas: float,
+    min_size: int = 1,
 ) -> np.ndarray:
     """Segment ids per pixel by the method of the module doc: int64 (h * w,), -1 outside
     ``kept``. ``points`` (h * w, 3) metres (NaN where invalid), ``kept`` bool (h * w,),
-    ``f_px`` the focal length in pixels, ``chord_m`` metres, thresholds in sigma."""
-    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas)
+    ``f_px`` the focal length in pixels, ``chord_m`` metres, thresholds in sigma;
+    ``min_size``: see :func:`crease_regions`."""
+    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)
     return merge_regions(label, pairs, medians, merge_sigmas)
 
 
@@ -182,17 +193,30 @@ def crease_regions(
     f_px: float,
     chord_m: float,
     seed_sigmas: float,
+    min_size: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-4 of the module doc and the border statistics of step 5.
+
+    Every segment lies inside one 4-connected component of the kept pixels, so components of
+    fewer than ``min_size`` pixels (the smallest segment the caller keeps) are left out first:
+    the same result, and stray returns above the table do not widen the image box the method
+    works on.
 
     Returns ``label`` int64 (h * w,) region per pixel (-1 outside ``kept``), ``pairs`` int64
     (P, 2) adjacent region pairs (a < b) and ``medians`` float64 (P,): the median concavity
     (sigma; inf for a depth step) over each pair's border.
     """
+    from scipy import ndimage
+
     h, w = shape
     keep_full = np.asarray(kept, dtype=bool).reshape(h, w)
     no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     label_full = np.full((h, w), -1, dtype=np.int64)
+    if min_size > 1 and keep_full.any():
+        parts, _ = ndimage.label(keep_full)
+        sizes = np.bincount(parts.reshape(-1))
+        sizes[0] = 0
+        keep_full = (sizes >= min_size)[parts]
     if not keep_full.any():
         return label_full.reshape(-1), *no_pairs
     # Work on the kept pixels' bounding box, widened by the longest chord and its window.
@@ -200,7 +224,9 @@ def crease_regions(
     rows = np.flatnonzero(keep_full.any(axis=1))
     cols = np.flatnonzero(keep_full.any(axis=0))
     finite_kept = z_full[keep_full]
-    k_max = int(chord_pixels(finite_kept, f_px, chord_m).max())
+    # the longest chord is at the nearest or the farthest depth (chord_m f / z falls with z,
+    # 5 sigma f / z grows)
+    k_max = int(chord_pixels(np.array([finite_kept.min(), finite_kept.max()]), f_px, chord_m).max())
     pad = 2 * k_max + 1
     box = (slice(max(rows[0] - pad, 0), min(rows[-1] + pad + 1, h)),
            slice(max(cols[0] - pad, 0), min(cols[-1] + pad + 1, w)))
@@ -218,9 +244,9 @@ def _regions(
     no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     w = z.shape[1]
     finite = np.isfinite(z) & (z > 0)
-    depth = np.where(finite, z, 1.0)
+    depth = np.where(finite, z, 1.0).astype(np.float32)
     sigma = xtion.depth_sigma_m(depth)
-    chord_px = chord_pixels(depth, f_px, chord_m)
+    chord_px = chord_pixels(depth, f_px, chord_m, sigma)
 
     # 1. continuity of right / lower neighbours, among kept pixels
     cont_r, cont_d = continuity(np.where(finite, z, np.nan), sigma, f_px)
@@ -321,14 +347,6 @@ def merge_regions(
     return np.where(label >= 0, component[np.maximum(label, 0)], -1).astype(np.int64)
 
 
-def accepts(inp: MethodInput) -> bool:
-    """Whether the crease method can run on ``inp``: an organized image from a pinhole camera
-    (not, e.g., an organized lidar scan)."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
-
-    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
-
-
 def segment_crease(inp: MethodInput) -> np.ndarray:
     """The ``crease`` method (module doc) with the ``crease_*`` fields of ``inp.params``.
     Raises :class:`SegmentationError` when the cloud is not a pinhole camera's image."""
@@ -351,4 +369,5 @@ def segment_crease(inp: MethodInput) -> np.ndarray:
         p.crease_chord_m,
         p.crease_seed_sigmas,
         p.crease_merge_sigmas,
+        p.min_cluster_size,
     )
