@@ -296,7 +296,8 @@ def _read_archive(name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             struct.error, OverflowError) as exc:
         # corrupt deflate data, a bad CRC, a truncated archive, an unsupported compression, a
         # flag bit that says "encrypted" (zipfile's RuntimeError)
-        raise _fail(name, f"corrupt model file ({type(exc).__name__}: {str(exc)[:120]})") from None
+        kind = "zlib.error" if isinstance(exc, zlib.error) else type(exc).__name__
+        raise _fail(name, f"corrupt model file ({kind}: {str(exc)[:120]})") from None
     return manifest, arrays
 
 
@@ -320,8 +321,17 @@ def _npy_member(name: str, archive: zipfile.ZipFile, info: zipfile.ZipInfo, what
     if info.file_size > limit + _NPY_HEADER_LIMIT + 128:
         raise _fail(name, f"{what} claims {info.file_size} bytes uncompressed, more than the "
                     f"{limit // 2**20} MiB a model file holds")
-    with archive.open(info) as member:
-        data = member.read(info.file_size + 1)
+    pieces, total = [], 0
+    with archive.open(info) as member:  # in pieces: a read of the claimed size would allocate it
+        while total <= info.file_size:
+            piece = member.read(min(1 << 20, info.file_size + 1 - total))
+            if not piece:
+                break
+            pieces.append(piece)
+            total += len(piece)
+    data = b"".join(pieces)
+    if len(data) != info.file_size:  # (zipfile checks the CRC only when the sizes agree)
+        raise _fail(name, f"{what} holds {len(data)} bytes, the archive says {info.file_size}: corrupt model file")
     buffer = io.BytesIO(data)
     try:
         major, _minor = np.lib.format.read_magic(buffer)

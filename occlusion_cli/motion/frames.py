@@ -85,8 +85,10 @@ def _homogeneous(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 
 def robot_pose_matrix(robot_pose: tuple[float, float, float] | np.ndarray) -> np.ndarray:
     """``T_world_robot``, shape (4, 4), for a planar pose ``(x_m, y_m, yaw_rad)``."""
+    from occlusion_cli.io.transforms import planar_pose
+
     x, y, yaw = (float(v) for v in np.asarray(robot_pose, dtype=np.float64).reshape(3))
-    return _homogeneous(rotation_z(yaw), np.array([x, y, 0.0]))
+    return planar_pose(x, y, yaw)
 
 
 def camera_pose_in_robot(mount: CameraMount) -> np.ndarray:
