@@ -58,7 +58,8 @@ def main() -> int:
                     train = load_segment_folders(folders[TRAIN_SEED], config)
                     tests = [load_segment_folders(folders[s], config) for s in TEST_SEEDS]
                     described = time.perf_counter() - start
-                    model, report = grid_search(train.vectors, train.classes, train.groups, probability=False)
+                    model, report = grid_search(train.vectors, train.classes, train.groups, probability=False,
+                                                block_sizes=config.block_lengths)
                     correct = sum(int((model.predict(t.vectors) == t.classes).sum()) for t in tests)
                     n_test = sum(len(t) for t in tests)
                     n_inst = sum(len(set(t.groups.tolist())) for t in tests)

@@ -196,6 +196,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
     intercept_ : ndarray, shape (n_pairs,), libsvm's sign: pair (i, j) decides i when
         ``sum coef K + intercept > 0``
     prob_a_, prob_b_ : ndarray, shape (n_pairs,), Platt sigmoids (absent without probability)
+    probability_grouped_ : bool, whether the sigmoids' cross-validation kept groups together
     n_features_in_ : int
     """
 
@@ -208,6 +209,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
     intercept_: np.ndarray
     prob_a_: np.ndarray
     prob_b_: np.ndarray
+    probability_grouped_: bool
     n_features_in_: int
 
     def __init__(
@@ -321,6 +323,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
                 folds = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
                 splits = list(folds.split(X, y_enc, groups))
                 if all(len(np.unique(y_enc[train])) == n_classes for train, _ in splits):
+                    self.probability_grouped_ = True
                     return splits
         n_splits = int(min(self.probability_cv, counts.min()))
         if n_splits < 2:
@@ -328,6 +331,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
                 "probability calibration needs at least 2 samples of every class "
                 f"(smallest class has {counts.min()}); use probability=False"
             )
+        self.probability_grouped_ = False
         return list(StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state).split(X, y_enc))
 
     def _fit_sigmoids(
@@ -466,7 +470,12 @@ def grid_search(
     (fitted LogEuclideanSVC with the chosen values, report dict with the search space,
     the protocol, every mean/std score, and the chosen values)
     """
-    from sklearn.model_selection import GridSearchCV, GroupKFold, LeaveOneGroupOut, StratifiedKFold
+    from sklearn.model_selection import (
+        GridSearchCV,
+        LeaveOneGroupOut,
+        StratifiedGroupKFold,
+        StratifiedKFold,
+    )
 
     X = np.asarray(X, dtype=np.float64)
     y = np.asarray(y)
@@ -503,7 +512,7 @@ def grid_search(
             protocol = {"kind": "leave-one-group-out", "n_splits": n_groups}
         else:
             n_splits = min(int(cv), n_groups)
-            splitter = GroupKFold(n_splits=n_splits)
+            splitter = StratifiedGroupKFold(n_splits=n_splits)
             protocol = {"kind": "group-k-fold", "n_splits": n_splits}
     else:
         if cv == "logo":
@@ -513,15 +522,21 @@ def grid_search(
             raise ValueError("cross-validation needs at least 2 samples of every class")
         splitter = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=random_state)
         protocol = {"kind": "stratified-k-fold", "n_splits": n_splits}
+    # a split whose training part lacks a class cannot be fitted (few groups of a class)
+    splits = [(a, b) for a, b in splitter.split(X, y, groups) if len(np.unique(y[a])) >= 2]
+    if not splits:
+        raise ValueError("no cross-validation split leaves every class in its training part "
+                         "(too few groups or samples of a class)")
+    protocol["n_splits"] = len(splits)
     search = GridSearchCV(
         LogEuclideanSVC(class_weight=class_weight, probability=False, block_sizes=blocks),
         grids,
         scoring=scoring,
-        cv=splitter,
+        cv=splits,
         refit=False,
         error_score="raise",
     )
-    search.fit(X, y, groups=groups)
+    search.fit(X, y)
     res = search.cv_results_
     results = []
     for i, params in enumerate(res["params"]):

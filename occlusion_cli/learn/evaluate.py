@@ -97,6 +97,7 @@ def cross_validate(
     probability: bool = True,
     random_state: int = 0,
     extra_training: DescriptorTable | None = None,
+    inner_folds: int | None = None,
 ) -> dict[str, Any]:
     """Cross-validated metrics of the SVM on ``table`` under ``protocol`` ("kfold" | "group" |
     "object").
@@ -104,7 +105,8 @@ def cross_validate(
     ``extra_training``: more training data (augmented copies of ``table``'s segments, simulated
     views) added to every fold's training part, except the rows whose unit (physical object,
     group, or for k-fold the source segment, ``instance`` before a ``~``) is tested in that
-    fold; it is never tested itself.
+    fold; it is never tested itself. ``inner_folds``: the nested search's folds (grouped like
+    the protocol); None leaves one unit out at a time.
 
     With ``C`` and ``gamma`` (and, for several ``block_sizes``, ``block_weight``) given they are
     used in every fold; otherwise each fold runs its own grid search on its training part,
@@ -160,7 +162,7 @@ def cross_validate(
         model, chosen = _fold_model(X_train, y_train, inner, fixed=fixed, C=C, gamma=gamma, blocks=blocks,
                                     block_weight=block_weight, block_weight_grid=block_weight_grid,
                                     class_weight=class_weight, probability=probability,
-                                    random_state=random_state)
+                                    random_state=random_state, inner_folds=inner_folds)
         predicted[test] = model.predict(X[test])
         if hasattr(model, "prob_a_"):
             p = model.predict_proba(X[test])
@@ -194,6 +196,7 @@ def _fold_model(
     X: np.ndarray, y: np.ndarray, groups: np.ndarray | None, *, fixed: bool, C: float | None,
     gamma: float | None, blocks: tuple[int, ...] | None, block_weight: float | None,
     block_weight_grid: Any, class_weight: Any, probability: bool, random_state: int,
+    inner_folds: int | None = None,
 ) -> tuple[LogEuclideanSVC, dict[str, Any]]:
     """One fold's model: fixed parameters or a grid search grouped by ``groups``; with
     probabilities when the training part allows them (at least 2 samples of every class)."""
@@ -213,7 +216,8 @@ def _fold_model(
         model = LogEuclideanSVC(class_weight=class_weight, probability=False, block_sizes=blocks).fit(X, y)
         return model, {"C": model.C, "gamma": model.gamma_}
     model, rep = grid_search(
-        X, y, groups, cv="logo" if groups is not None else 5, class_weight=class_weight,
+        X, y, groups, cv=("logo" if inner_folds is None else inner_folds) if groups is not None else 5,
+        class_weight=class_weight,
         probability=with_proba, random_state=random_state, block_sizes=blocks,
         block_weight_grid=block_weight_grid,
     )

@@ -148,6 +148,7 @@ def save_model(
             "class_weight": class_weight,
             "probability": bool(hasattr(estimator, "prob_a_")),
             "probability_cv": int(estimator.probability_cv),
+            "probability_cv_grouped": bool(getattr(estimator, "probability_grouped_", False)),
             "tol": float(estimator.tol),
             "random_state": estimator.random_state,
             "n_features_in": int(estimator.n_features_in_),
@@ -353,4 +354,5 @@ def _rebuild_estimator(
     if has_prob:
         est.prob_a_ = arrays["prob_a"]
         est.prob_b_ = arrays["prob_b"]
+        est.probability_grouped_ = bool(params.get("probability_cv_grouped", False))
     return est

@@ -205,3 +205,54 @@ def test_classify_refuses_two_frames_with_one_output(tmp_path):
              "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and "would both be written" in r.output
     assert not (tmp_path / "out").exists()
+
+
+def test_default_descriptor_trained_and_evaluated_by_physical_object(tmp_path):
+    """Scenes that repeat four physical objects (two balls, two slabs), named in the manifest:
+    train's default search keeps each object on one side (grouped_by physical objects), the
+    model file records the new settings, and evaluate --protocol object reports intervals,
+    calibration and a reliability diagram."""
+    rng = np.random.default_rng(3)
+    objects = [("ball", "ball_a", 0.03), ("ball", "ball_b", 0.05), ("slab", "slab_a", 0.06), ("slab", "slab_b", 0.09)]
+    text = 'object_labels = "mosd"\n'
+    for s in range(4):
+        pts, cols, labels, names = [], [], [], {}
+        for k, (kind, name, size) in enumerate(objects):
+            if (s + k) % 4 == 3:  # each scene shows three of the four objects
+                continue
+            centre = [-0.3 + 0.2 * k, 0.0, 1.0]
+            p = ball(rng, centre, size) if kind == "ball" else slab(rng, centre, [size, size, 0.01])
+            pts.append(p)
+            cols.append(np.full((len(p), 3), 120, np.uint8))
+            labels.append(np.full(len(p), 10 * (k + 1), np.uint32))
+            names[str(k + 1)] = name
+        write_pcd(tmp_path / f"s{s}.pcd", PointCloud(np.vstack(pts).astype(np.float32), colors=np.vstack(cols),
+                                                     fields={"label": np.concatenate(labels)}))
+        physical = ", ".join(f'"{k}" = "{v}"' for k, v in names.items())
+        classes = ", ".join(f'"{k}" = "{objects[int(k) - 1][0]}"' for k in names)
+        text += f'[[scene]]\nfile = "s{s}.pcd"\nobjects = {{ {classes} }}\nphysical = {{ {physical} }}\n'
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(text)
+    model = tmp_path / "m.npz"
+    r = run(["train", str(manifest), "--model", str(model), "--normal-method", "knn", "--normal-k", "10",
+             "--C", "1,100", "--gamma", "0.01,1", "--block-weights", "0,1"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.stdout)
+    assert report["grouped_by"] == "physical objects" and report["n_physical_objects"] == 4
+    assert report["protocol"] == {"kind": "leave-one-group-out", "n_splits": 4}
+    assert set(report["best_params"]) == {"C", "gamma", "block_weight"}
+    with np.load(model, allow_pickle=False) as archive:
+        manifest_json = json.loads(archive["manifest"].tobytes().decode())
+    assert manifest_json["format_version"] == 2
+    assert manifest_json["descriptor"]["regulariser"] == "clip"
+    assert manifest_json["descriptor"]["blocks"] == [["nx", "ny", "nz"], ["x", "y", "z", "nx", "ny", "nz"]]
+    assert manifest_json["estimator"]["block_sizes"] == [6, 21]
+    assert manifest_json["estimator"]["block_weight"] == report["best_params"]["block_weight"]
+    assert manifest_json["estimator"]["probability_cv_grouped"] is True
+    out = tmp_path / "eval"
+    r = run(["evaluate", str(model), str(manifest), "--out", str(out), "--protocol", "object"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["protocol"] == "leave-one-object-out" and summary["intervals"]["n_units"] == 4
+    assert 0.0 <= summary["calibration"]["brier"] <= 2.0
+    assert (out / "reliability.png").read_bytes()[:4] == b"\x89PNG"
