@@ -87,8 +87,9 @@ _SEGMENT_OPTIONS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         type=click.Choice([*method_names(), AUTO]), default=_D.method,
         help="Segmentation method after crop and plane removal: "
         + "; ".join(f"{m}: {get_method(m).summary}" for m in method_names())
-        + f"; {AUTO}: {AUTO_ORGANIZED} on organized clouds, {AUTO_UNORGANIZED} on others. "
-        "The JSON output says which method ran.")),
+        + f". {AUTO} (the default): {AUTO_ORGANIZED} on organized depth-camera images, "
+        f"{AUTO_UNORGANIZED} on everything else (unorganized clouds, voxel grids, lidar scans), "
+        "where the image methods cannot run. The JSON output says which method ran.")),
     (("--crease-chord",), "crease_chord_m", dict(
         type=FiniteFloatRange(min=0, min_open=True), default=_D.crease_chord_m,
         help="crease method: distance, metres, from a point to the two points on either side "

@@ -207,8 +207,8 @@ register_method(
     organized_only=True,
     accepts="occlusion_cli.segment.methods:pinhole_image",
     summary="connected surfaces of a depth image, split at concave creases and depth steps "
-    "(thresholds from the sensor's depth noise); separates touching objects; organized "
-    "clouds only",
+    "(thresholds from the sensor's depth noise); separates touching objects, splits an "
+    "object at its own concave folds (handles); depth-camera images only",
 )
 register_method(
     "euclidean-grid",
