@@ -83,10 +83,17 @@ def _oriented(coefficients: np.ndarray) -> np.ndarray:
     return -coefficients if coefficients[3] < 0 else coefficients
 
 
+def heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """Signed distance of each of ``points`` (M, 3) to ``plane`` (4,), in the points' dtype;
+    written out rather than a matrix product, which BLAS threads make slow on a pinned CPU."""
+    p = np.asarray(plane, dtype=points.dtype)
+    return points[:, 0] * p[0] + points[:, 1] * p[1] + points[:, 2] * p[2] + p[3]
+
+
 def beneath_fraction(points: np.ndarray, coefficients: np.ndarray, distance_m: float) -> float:
     """Share of the points not within ``distance_m`` of the plane that lie farther than
     ``distance_m`` beyond it, seen from the sensor at the origin (``points`` (M, 3))."""
-    height = points @ coefficients[:3] + coefficients[3]
+    height = heights(points, coefficients)
     off = np.abs(height) >= distance_m
     n_off = int(np.count_nonzero(off))
     return float(np.count_nonzero(height <= -distance_m)) / n_off if n_off else 0.0
@@ -140,7 +147,7 @@ def select_support_plane(
                 break
             coefficients = _oriented(candidate.coefficients)
             # its support among all points (earlier planes took some of the table with them)
-            count = int(np.count_nonzero(np.abs(sample @ coefficients[:3] + coefficients[3]) < near))
+            count = int(np.count_nonzero(np.abs(heights(sample, coefficients)) < near))
             if (
                 count > best_count
                 and count >= MIN_CANDIDATE_FRACTION * len(sample)
@@ -154,7 +161,7 @@ def select_support_plane(
     chosen = _refit_within_noise(sample, chosen, _margin(sample, distance_m))
     # removed: everything beneath the plane and, within distance_m above it, what lies within
     # the noise margin (computed only there: the margin never exceeds distance_m)
-    height = np.asarray(points, dtype=np.float32) @ chosen[:3].astype(np.float32) + np.float32(chosen[3])
+    height = heights(np.asarray(points, dtype=np.float32), chosen)
     removed = height < 0
     near_above = np.flatnonzero((height >= 0) & (height < distance_m))
     removed[near_above] = height[near_above] < _margin(np.asarray(points[near_above]), distance_m)
@@ -174,12 +181,13 @@ def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) 
     ``plane_distance_m`` include the low parts of objects standing on a small visible piece of
     table, which tilt its fit; the points within the depth noise are the table's own."""
     for _ in range(REFIT_ROUNDS):
-        inliers = np.abs(pts @ plane[:3] + plane[3]) < margin
+        inliers = np.abs(heights(pts, plane)) < margin
         if np.count_nonzero(inliers) < 3:
             break
         chosen = pts[inliers]
         centroid = chosen.mean(axis=0)
-        _, vectors = np.linalg.eigh((chosen - centroid).T @ (chosen - centroid))
+        centred = chosen - centroid
+        _, vectors = np.linalg.eigh(np.einsum("ij,ik->jk", centred, centred))
         normal = vectors[:, 0]
         refit = _oriented(np.r_[normal, -normal @ centroid])
         moved = np.abs(refit - plane).max()
