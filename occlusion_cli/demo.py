@@ -34,6 +34,14 @@ DEFAULT_RECIPES = Path(__file__).resolve().parent.parent / "datasets"
 # Geometry only: every simulated instance draws its own colours, so colour does not carry
 # over to unseen instances (docs/simulator.md; FINDINGS.md saw the same on real mOSD objects).
 DEMO_FEATURES = ("x", "y", "z", "nx", "ny", "nz")
+# Normals from the image grid, never across a segment's border: in clutter the plain grid
+# method reaches into the touching neighbour, and on the study's development runs (clutter_high
+# seeds 0-4) it named 39 of 60 objects by fusion against 52 for grid-segment and 53 for radius
+# (docs/study.md); grid-segment is the fast one of the two.
+DEMO_NORMALS = "grid-segment"
+# C = 10 with gamma "scale": on the same runs C = 100, or gamma 4x scale with C = 1 or 10 (what
+# cross-validation on the training views prefers), named 37-40 of 60 (docs/study.md).
+DEMO_C = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,8 +53,9 @@ class DemoSettings:
     train_recipe: str = "paper6_train"
     run_recipe: str = "paper6"
     steps: int | None = None  # None: the recipe's number of frames
-    svm_c: float = 10.0
+    svm_c: float = DEMO_C
     features: tuple[str, ...] = DEMO_FEATURES
+    normals: str = DEMO_NORMALS
 
 
 def _recipe(settings: DemoSettings, name: str) -> Path:
@@ -80,6 +89,28 @@ class _Views:
         self.views["best"] = view
 
 
+def train_model(views: Path, model_path: Path, settings: DemoSettings | None = None) -> int:
+    """Train the covariance SVM of the demo and the occlusion study on simulated training
+    views (``settings``: features, normals, C; everything else the library's defaults) and save
+    it to ``model_path``; returns the number of training segments."""
+    from occlusion_cli.features.covariance import DescriptorConfig
+    from occlusion_cli.features.normals import NormalParams
+    from occlusion_cli.learn.dataset import load_segment_folders
+    from occlusion_cli.learn.estimator import LogEuclideanSVC
+    from occlusion_cli.learn.modelfile import save_model, training_set_sha256
+
+    settings = settings or DemoSettings()
+    config = DescriptorConfig(features=settings.features, normals=NormalParams(method=settings.normals))
+    table = load_segment_folders(views, config)
+    try:
+        model = LogEuclideanSVC(C=settings.svm_c, probability=True).fit(table.vectors, table.classes)
+    except ValueError as exc:  # e.g. too few views of a class for the probability calibration
+        raise DatasetError(views, f"cannot train on the simulated views: {exc}") from None
+    save_model(model_path, model, config, training_set_sha256(table.vectors, table.classes),
+               class_counts=table.class_counts())
+    return len(table)
+
+
 def run_demo(
     out_dir: str | Path,
     settings: DemoSettings | None = None,
@@ -91,10 +122,7 @@ def run_demo(
     ``static/`` (the control), ``per_frame.csv``, ``object_frames.csv``, ``summary.json`` and
     ``figures/*.png``.
     """
-    from occlusion_cli.features.covariance import DescriptorConfig
-    from occlusion_cli.learn.dataset import load_segment_folders
-    from occlusion_cli.learn.estimator import LogEuclideanSVC
-    from occlusion_cli.learn.modelfile import load_model, save_model, training_set_sha256
+    from occlusion_cli.learn.modelfile import load_model
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
     from occlusion_cli.study.recording import study_recording
     from occlusion_cli.study.report import (
@@ -123,14 +151,7 @@ def run_demo(
 
     t0 = time.perf_counter()
     say("training the covariance SVM")
-    config = DescriptorConfig(features=settings.features)
-    table = load_segment_folders(out / "train", config)
-    try:
-        model = LogEuclideanSVC(C=settings.svm_c, probability=True).fit(table.vectors, table.classes)
-    except ValueError as exc:  # e.g. too few views of a class for the probability calibration
-        raise DatasetError(out / "train", f"cannot train on the simulated views: {exc}") from None
-    save_model(out / "model.npz", model, config, training_set_sha256(table.vectors, table.classes),
-               class_counts=table.class_counts())
+    n_segments = train_model(out / "train", out / "model.npz", settings)
     trained = load_model(out / "model.npz")  # classify through the model file, as a user would
     classes = [str(c) for c in trained.estimator.classes_]
     timings["train_s"] = time.perf_counter() - t0
@@ -183,7 +204,7 @@ def run_demo(
     summary = {
         "seed": settings.seed,
         "classes": classes,
-        "training_segments": len(table),
+        "training_segments": n_segments,
         "study": numbers,
         "table": {"columns": columns, "rows": rows},
         "objects": objects,

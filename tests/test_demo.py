@@ -5,12 +5,14 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
 from click.testing import CliRunner
 
 from occlusion_cli.cli.main import cli
 from occlusion_cli.demo import DemoSettings, run_demo
 
 
+@pytest.mark.slow
 def test_short_demo_runs_end_to_end_and_recognises_objects(tmp_path):
     out = tmp_path / "demo"
     summary = run_demo(out, DemoSettings(seed=1, steps=8))
@@ -64,8 +66,6 @@ def test_demo_refuses_a_non_empty_folder_without_overwrite(tmp_path):
 
 def test_a_missing_recipe_fails_before_anything_is_written(tmp_path):
     import shutil
-
-    import pytest
 
     from occlusion_cli.errors import InputError
 
