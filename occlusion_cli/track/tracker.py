@@ -12,9 +12,11 @@ Per frame (:meth:`Tracker.update`), for every observation (segment) o:
 
 1. **Link** o to tracks, each with the share of o it accounts for: to a track seen in the last
    ``recent_frames`` frames when ``link_share`` of o's points lie within ``match_m`` of the
-   track's latest points (or as much of the track's latest points lie near o's); else to a
-   track owning ``link_share`` of o's cells; else (no cell of o owned) to a track whose cells
-   touch most of o's: the same object, shifted by noise.
+   track's latest points (or as much of the track's latest points lie near o's), and, when
+   those recent tracks account for less than ``alone_share`` of o, also to confirmed tracks
+   owning ``link_share`` of o's cells (a known object seen again, now touching them); with no
+   recent track, to the tracks owning ``link_share`` of o's cells; else (no cell of o owned)
+   to a track whose cells touch most of o's: the same object, shifted by noise.
 2. **Split** (one track, several segments): two or more observations lying mostly (half or
    more) in one track, each at least ``piece_share`` of what the track shows in the frame, are
    either one object split by something in front of it (an occluder lies between them in the
@@ -27,7 +29,8 @@ Per frame (:meth:`Tracker.update`), for every observation (segment) o:
    covered more than once are ``split`` views of it; a piece on new ground starts a track of
    its own (so that a neighbour, glimpsed once as part of the track, does not stay in it).
 3. **Merge** (one segment, several tracks): an observation linked to several tracks, none
-   accounting for ``alone_share`` of it, covers several objects (the paper's Fig. 9). It counts
+   accounting for ``alone_share`` of it or holding most of another recent track's latest view
+   besides the best one's, covers several objects (the paper's Fig. 9). It counts
    as seen for each (no track is missed) but adds no cells and, in fusion, no class evidence.
    Two tracks that were never seen apart (in separate segments without an occluder between
    them) are one object first seen in pieces, and are **joined**. An observation belonging to
@@ -201,6 +204,7 @@ class Tracker:
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
         self._trees: dict[int, object] = {}
+        self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
 
     # ---- public -------------------------------------------------------------------------
@@ -211,6 +215,7 @@ class Tracker:
         frame = frame_obs.frame
         obs = frame_obs.observations
         self._trees = {}  # the recent tracks' point trees, built once per frame
+        self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
         links = self._divide_split_tracks(frame_obs, links)
         assigned: dict[int, list[tuple[int, str]]] = {o.segment_id: [] for o in obs}
@@ -224,10 +229,10 @@ class Tracker:
                 seen.add(track.track_id)
                 continue
             best = max(linked, key=lambda t: linked[t])
-            if len(linked) > 1 and linked[best] < self.params.alone_share:
+            if self._is_merge(o, linked, best):
                 linked = self._join_never_apart(linked, frame)
                 best = max(linked, key=lambda t: linked[t])
-            if len(linked) > 1 and linked[best] < self.params.alone_share:
+            if self._is_merge(o, linked, best):
                 for t, share in linked.items():
                     self.tracks[t].views.append(TrackView(o, "merge", float(share)))
                     assigned[o.segment_id].append((t, "merge"))
@@ -309,10 +314,27 @@ class Tracker:
                 share_of_t = float(np.mean(tree.query(t.last_points, distance_upper_bound=p.match_m)[0] < p.match_m))
                 if share_of_o >= p.link_share or share_of_t >= p.link_share:
                     linked[t.track_id] = share_of_o
+                    self._covers.setdefault(id(o), {})[t.track_id] = share_of_t
+        owned = {t: s for t, s in self._shares(o).items() if s >= p.link_share}
         if linked:
+            # what the recent tracks do not account for may be a known track seen again (hidden
+            # a while, or from its other side) now touching them: add the owners of its cells
+            if sum(linked.values()) < p.alone_share:
+                for t, share in owned.items():
+                    if t not in linked and self.tracks[t].status in ("active", "hidden"):
+                        linked[t] = share
             return linked
-        linked = {t: s for t, s in self._shares(o).items() if s >= p.link_share}
-        return linked or self._fringe(o)
+        return owned or self._fringe(o)
+
+    def _is_merge(self, o: Observation, linked: dict[int, float], best: int) -> bool:
+        """``o`` covers several tracks: none accounts for ``alone_share`` of it, or besides the
+        best one it holds most (half) of another recent track's latest view."""
+        if len(linked) < 2:
+            return False
+        if linked[best] < self.params.alone_share:
+            return True
+        covers = self._covers.get(id(o), {})
+        return any(covers.get(t, 0.0) >= 0.5 for t in linked if t != best)
 
     def _own_part(self, o: Observation, others: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """The cells and points of ``o`` that are not the other tracks' it touches (so that a
