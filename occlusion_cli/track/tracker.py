@@ -320,9 +320,9 @@ class Tracker:
             # what the recent tracks do not account for may be a known track seen again (hidden
             # a while, or from its other side) now touching them: add the owners of its cells
             if sum(linked.values()) < p.alone_share:
-                for t, share in owned.items():
-                    if t not in linked and self.tracks[t].status in ("active", "hidden"):
-                        linked[t] = share
+                for owner, share in owned.items():
+                    if owner not in linked and self.tracks[owner].status in ("active", "hidden"):
+                        linked[owner] = share
             return linked
         return owned or self._fringe(o)
 
