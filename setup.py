@@ -6,8 +6,9 @@ setup(
     ext_modules=[
         Extension(
             "occlusion_cli._kernels._native",
-            sources=["occlusion_cli/_kernels/native.c"],
-            extra_compile_args=["-O3", "-std=c99", "-fno-math-errno"],
+            sources=["occlusion_cli/_kernels/native.c", "occlusion_cli/_kernels/crease.c"],
+            # -ffp-contract=off: no fused multiply-adds, so float arithmetic matches numpy's
+            extra_compile_args=["-O3", "-std=c99", "-fno-math-errno", "-ffp-contract=off"],
         )
     ]
 )

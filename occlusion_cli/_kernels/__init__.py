@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import importlib.util
+import threading
 
 import numpy as np
 
@@ -39,6 +40,9 @@ _SIGNATURES = {
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
+    "occ_crease_workspace_bytes": (_I, [_I]),
+    "occ_crease_regions": (_I, [_P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
+    "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
 }
 
 
@@ -246,3 +250,75 @@ def label_scatter(
     scatter = np.empty((n_labels, d, d))
     _library().occ_label_scatter(_ptr(feats), n, d, _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter))
     return count, mean, scatter
+
+
+# Layout of the configuration array of the crease kernels (crease.c's CF_* enum).
+CREASE_CONFIG = (
+    "f_px", "chord_m", "seed_sigmas", "tan_slant", "step_noise", "chord_sigmas", "min_chord_px",
+    "max_chord_px", "max_grow_rounds", "min_size", "noise_a_m", "noise_b_per_m", "noise_z0_m",
+    "disparity_step_px", "native_fx_baseline",
+)
+
+
+_workspaces = threading.local()
+
+
+def _workspace(n_bytes: int) -> np.ndarray:
+    """This thread's zero-initialised scratch buffer of at least ``n_bytes`` for the crease
+    kernel (kept between calls: allocating fresh pages for every frame cost more than the
+    kernel's work)."""
+    buf: np.ndarray | None = getattr(_workspaces, "crease", None)
+    if buf is None or len(buf) < n_bytes:
+        buf = np.zeros(n_bytes, dtype=np.uint8)
+        _workspaces.crease = buf
+    return buf
+
+
+def crease_regions(
+    points: np.ndarray, kept: np.ndarray, shape: tuple[int, int], config: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-4 of the crease method and its border statistics (crease.c; the numpy
+    reference is :func:`occlusion_cli.segment.crease.crease_regions`).
+
+    ``points`` (h * w, 3) float64 metres, ``kept`` (h * w,) bool, ``config`` every name of
+    :data:`CREASE_CONFIG`. Returns ``label`` int64 (h * w,) (-1 outside the kept pixels),
+    ``pairs`` int64 (P, 2) (a < b, ascending) and ``medians`` float32 (P,).
+    """
+    h, w = shape
+    if points.dtype != np.float64 or not points.flags.c_contiguous or points.shape != (h * w, 3):
+        raise ValueError(f"points must be a C-contiguous float64 ({h * w}, 3) array")
+    keep = _arr(kept, np.uint8, (h * w,), "kept")
+    cfg = np.array([float(config[name]) for name in CREASE_CONFIG])
+    if not 1 <= config["min_chord_px"] <= config["max_chord_px"] <= 64:
+        raise ValueError("chord lengths must lie within 1..64 pixels")
+    label = np.empty(h * w, dtype=np.int64)
+    cap = 2 * int(np.count_nonzero(keep)) + 1
+    pairs = np.empty((cap, 2), dtype=np.int64)
+    medians = np.empty(cap, dtype=np.float32)
+    n_pairs = ctypes.c_int64(0)
+    lib = _library()
+    ws = _workspace(lib.occ_crease_workspace_bytes(h * w))
+    n_regions = lib.occ_crease_regions(
+        _ptr(points), h, w, _ptr(keep), _ptr(cfg), _ptr(ws), len(ws), _ptr(label), _ptr(pairs),
+        _ptr(medians), cap, ctypes.addressof(n_pairs),
+    )
+    if n_regions < 0:
+        raise MemoryError("crease regions: out of memory")
+    k = n_pairs.value
+    return label, pairs[:k].copy(), medians[:k].copy()
+
+
+def crease_merge(label: np.ndarray, pairs: np.ndarray, medians: np.ndarray, merge_sigmas: float) -> np.ndarray:
+    """Join the regions of every pair whose border median is below ``merge_sigmas`` (the numpy
+    reference is :func:`occlusion_cli.segment.crease.merge_regions`). ``label`` int64 (N,) (-1 =
+    none), ``pairs`` (P, 2), ``medians`` (P,). Returns int64 (N,) segment ids numbered by their
+    smallest region, -1 kept."""
+    lab = np.ascontiguousarray(label, dtype=np.int64)
+    pr = _arr(pairs, np.int64, (len(pairs), 2), "pairs")
+    md = _arr(medians, np.float32, (len(pr),), "medians")
+    n_regions = int(lab.max()) + 1 if len(lab) and lab.max() >= 0 else 0
+    out = np.empty(len(lab), dtype=np.int64)
+    if _library().occ_crease_merge(_ptr(lab), len(lab), n_regions, _ptr(pr), _ptr(md), len(pr),
+                                   float(merge_sigmas), _ptr(out)) < 0:
+        raise MemoryError("crease merge: out of memory")
+    return out

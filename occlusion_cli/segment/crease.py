@@ -177,13 +177,36 @@ def crease_segments(
     seed_sigmas: float,
     merge_sigmas: float,
     min_size: int = 1,
+    *,
+    compiled: bool | None = None,
 ) -> np.ndarray:
     """Segment ids per pixel by the method of the module doc: int64 (h * w,), -1 outside
     ``kept``. ``points`` (h * w, 3) metres (NaN where invalid), ``kept`` bool (h * w,),
     ``f_px`` the focal length in pixels, ``chord_m`` metres, thresholds in sigma;
-    ``min_size``: see :func:`crease_regions`."""
-    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)
-    return merge_regions(label, pairs, medians, merge_sigmas)
+    ``min_size``: see :func:`crease_regions`; ``compiled``: see :func:`crease_regions`."""
+    label, pairs, medians = crease_regions(points, kept, shape, f_px, chord_m, seed_sigmas, min_size,
+                                           compiled=compiled)
+    return merge_regions(label, pairs, medians, merge_sigmas, compiled=compiled)
+
+
+def _use_compiled(compiled: bool | None) -> bool:
+    from occlusion_cli import _kernels
+
+    return _kernels.available() if compiled is None else compiled
+
+
+def kernel_config(f_px: float, chord_m: float, seed_sigmas: float, min_size: int) -> dict[str, float]:
+    """The constants of this module and of the sensor model, for the compiled kernels
+    (:data:`occlusion_cli._kernels.CREASE_CONFIG`): one source for both implementations."""
+    return {
+        "f_px": f_px, "chord_m": chord_m, "seed_sigmas": seed_sigmas,
+        "tan_slant": math.tan(math.radians(MAX_SLANT_DEG)), "step_noise": STEP_SIGMAS * math.sqrt(2.0),
+        "chord_sigmas": CHORD_SIGMAS, "min_chord_px": MIN_CHORD_PX, "max_chord_px": MAX_CHORD_PX,
+        "max_grow_rounds": MAX_GROW_ROUNDS, "min_size": min_size,
+        "noise_a_m": xtion.NOISE_A_M, "noise_b_per_m": xtion.NOISE_B_PER_M, "noise_z0_m": xtion.NOISE_Z0_M,
+        "disparity_step_px": xtion.DISPARITY_STEP_PX,
+        "native_fx_baseline": xtion.NATIVE_FX_PX * xtion.BASELINE_M,
+    }
 
 
 def crease_regions(
@@ -194,6 +217,8 @@ def crease_regions(
     chord_m: float,
     seed_sigmas: float,
     min_size: int = 1,
+    *,
+    compiled: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-4 of the module doc and the border statistics of step 5.
 
@@ -202,15 +227,40 @@ def crease_regions(
     the same result, and stray returns above the table do not widen the image box the method
     works on.
 
+    ``compiled``: True runs the compiled kernels (``occlusion_cli/_kernels/crease.c``, the same
+    arithmetic, identical results, 10-20x faster), False this module's numpy implementation
+    (the reference the method was developed and cross-validated with); None (default) the
+    compiled one when it is built.
+
     Returns ``label`` int64 (h * w,) region per pixel (-1 outside ``kept``), ``pairs`` int64
-    (P, 2) adjacent region pairs (a < b) and ``medians`` float64 (P,): the median concavity
+    (P, 2) adjacent region pairs (a < b) and ``medians`` float32 (P,): the median concavity
     (sigma; inf for a depth step) over each pair's border.
     """
+    if _use_compiled(compiled):
+        from occlusion_cli import _kernels
+
+        h, w = shape
+        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(h * w, 3))
+        return _kernels.crease_regions(pts, np.asarray(kept, dtype=bool).reshape(-1), shape,
+                                       kernel_config(f_px, chord_m, seed_sigmas, min_size))
+    return _crease_regions_numpy(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)
+
+
+def _crease_regions_numpy(
+    points: np.ndarray,
+    kept: np.ndarray,
+    shape: tuple[int, int],
+    f_px: float,
+    chord_m: float,
+    seed_sigmas: float,
+    min_size: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`crease_regions` in numpy (the reference)."""
     from scipy import ndimage
 
     h, w = shape
     keep_full = np.asarray(kept, dtype=bool).reshape(h, w)
-    no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+    no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.float32)
     label_full = np.full((h, w), -1, dtype=np.int64)
     if min_size > 1 and keep_full.any():
         parts, _ = ndimage.label(keep_full)
@@ -241,7 +291,7 @@ def _regions(
     """:func:`crease_regions` on an (h, w) depth image ``z`` (NaN invalid) and mask ``keep``."""
     from scipy import ndimage
 
-    no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+    no_pairs = np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.float32)
     w = z.shape[1]
     finite = np.isfinite(z) & (z > 0)
     depth = np.where(finite, z, 1.0).astype(np.float32)
@@ -328,10 +378,16 @@ def _regions(
 
 
 def merge_regions(
-    label: np.ndarray, pairs: np.ndarray, medians: np.ndarray, merge_sigmas: float
+    label: np.ndarray, pairs: np.ndarray, medians: np.ndarray, merge_sigmas: float, *,
+    compiled: bool | None = None,
 ) -> np.ndarray:
     """Step 5: join the regions of every pair whose border median is below ``merge_sigmas``.
-    ``label`` int64 (N,) (-1 = none); returns int64 (N,) segment ids, -1 kept."""
+    ``label`` int64 (N,) (-1 = none); returns int64 (N,) segment ids, -1 kept, numbered by
+    their smallest region. ``compiled``: as :func:`crease_regions`."""
+    if _use_compiled(compiled):
+        from occlusion_cli import _kernels
+
+        return _kernels.crease_merge(label, pairs, medians, merge_sigmas)
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

@@ -1,0 +1,569 @@
+/* The image passes of the `crease` segmentation method (occlusion_cli/segment/crease.py), compiled.
+ *
+ * crease.py documents the method (depth steps, chord concavity, seeds, growth, border
+ * medians, merging) and keeps the numpy implementation it was developed and cross-validated
+ * with; this file computes the same thing, step by step with the same arithmetic, so that the
+ * labels are identical (tests/segment/test_crease_compiled.py checks it on real and simulated
+ * frames):
+ *
+ *  - every quantity numpy computes in float32 (depths, their noise, chords, concavities, the
+ *    border ratios) is computed here in float, those it computes in float64 (the continuity
+ *    limits) in double, with the operations in the same order (no fused multiply-adds: the
+ *    file is compiled with -ffp-contract=off);
+ *  - scipy's uniform_filter (the window mean of the concavity, two 1-D passes, rows then
+ *    columns, each a double sum divided by the window and stored as float) is evaluated only at
+ *    the kept pixels, from window sums that are exact in double (the concavities are
+ *    differences of nearby float depths, multiples of 2^-25 m below 8 m), so each pass gives
+ *    the same float as scipy's running sum;
+ *  - components are numbered in raster order of their first pixel (as scipy.ndimage.label),
+ *    merged regions by their smallest region (as scipy's connected_components);
+ *  - growth visits pixels in the order numpy's vectorised rounds see them (ascending for the
+ *    right/lower neighbour, descending for the left/upper one, so no pixel sees a label given
+ *    in the same direction of the same round).
+ *
+ * numpy evaluates the concavity at every valid pixel of a per-chord box; only kept pixels are
+ * ever read, so here it is computed only there (with lazily cached depths-behind-chord and
+ * column sums), which is where the time goes.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int64_t i64;
+
+/* Layout of the configuration array (doubles) filled by occlusion_cli/_kernels/__init__.py. */
+enum {
+    CF_F_PX,         /* focal length, pixels */
+    CF_CHORD_M,      /* crease_chord_m */
+    CF_SEED_SIGMAS,  /* crease_seed_sigmas */
+    CF_TAN_SLANT,    /* tan(MAX_SLANT_DEG) */
+    CF_STEP_NOISE,   /* STEP_SIGMAS * sqrt(2) */
+    CF_CHORD_SIGMAS, /* CHORD_SIGMAS */
+    CF_MIN_CHORD,    /* MIN_CHORD_PX */
+    CF_MAX_CHORD,    /* MAX_CHORD_PX */
+    CF_MAX_ROUNDS,   /* MAX_GROW_ROUNDS */
+    CF_MIN_SIZE,     /* kept components smaller than this are left out first */
+    CF_NOISE_A,      /* xtion.NOISE_A_M */
+    CF_NOISE_B,      /* xtion.NOISE_B_PER_M */
+    CF_NOISE_Z0,     /* xtion.NOISE_Z0_M */
+    CF_DISP_STEP,    /* xtion.DISPARITY_STEP_PX */
+    CF_FX_BASELINE,  /* xtion.NATIVE_FX_PX * xtion.BASELINE_M */
+    CF_COUNT
+};
+
+/* xtion.depth_sigma_m on a float32 depth, operation by operation. */
+static inline float depth_sigma(float z, const float *nc) {
+    float t = z - nc[2];
+    float axial = nc[0] + nc[1] * (t * t);
+    float step = ((z * z) * nc[3]) / nc[4];
+    return sqrtf(axial * axial + (step * step) / 12.0f);
+}
+
+/* crease.chord_pixels on a float32 depth and its sigma. */
+static inline int chord_px(float z, float sigma, float chord_m, float chord_sigmas, float f,
+                           int min_chord, int max_chord) {
+    float length = chord_sigmas * sigma;
+    if (!(length >= chord_m)) length = chord_m; /* np.maximum(chord_m, ...) (no NaN here) */
+    float k = rintf((length * f) / z);
+    if (k < (float)min_chord) k = (float)min_chord;
+    if (k > (float)max_chord) k = (float)max_chord;
+    return (int)k;
+}
+
+/* Pixel flags of the working image. */
+enum { F_FINITE = 1, F_KEEP = 2, F_CONT_R = 4, F_CONT_D = 8, F_STEP = 16, F_MARK = 32 };
+
+/* 4-connected components of the pixels of (h, w) with `bit` set in flags, numbered first,
+ * first + 1, ... in raster order of their first pixel, written to out[] (which must be < 0
+ * there); `stack` holds h*w. Returns the number of components. */
+static int32_t label4(const uint8_t *flags, uint8_t bit, i64 h, i64 w, int32_t *out, int32_t first,
+                      int32_t *stack) {
+    int32_t next = first;
+    for (i64 p = 0; p < h * w; p++) {
+        if (!(flags[p] & bit) || out[p] >= 0) continue;
+        i64 top = 0;
+        stack[top++] = (int32_t)p;
+        out[p] = next;
+        while (top) {
+            const i64 q = stack[--top];
+            const i64 r = q / w, c = q - r * w;
+            const i64 nb[4] = {c + 1 < w ? q + 1 : -1, c > 0 ? q - 1 : -1, r + 1 < h ? q + w : -1, r > 0 ? q - w : -1};
+            for (int j = 0; j < 4; j++) {
+                const i64 s = nb[j];
+                if (s >= 0 && (flags[s] & bit) && out[s] < 0) { out[s] = next; stack[top++] = (int32_t)s; }
+            }
+        }
+        next++;
+    }
+    return next - first;
+}
+
+/* np.fmax: the larger, ignoring a NaN (libm's fmaxf is a call). */
+static inline float fmax_nan(float a, float b) { return (a > b || b != b) ? a : b; }
+
+/* The working image (the kept pixels' bounding box, widened) and the lazily filled caches of
+ * one chord length k and direction: depth behind the chord at a pixel, and column sums of it
+ * over the window's rows (with their means, as uniform_filter's first pass stores them). */
+typedef struct {
+    i64 h, w;
+    const float *z, *zz, *inv, *sig;
+    float slant_f, noise_f;
+    /* the current (k, direction) */
+    int32_t gen;
+    int win, half, sy, sx;
+    float kf;
+    double wd;
+    int32_t *d_gen, *c_gen;
+    float *d_val, *c_mean, *c_frac;
+    float frac[65]; /* (float)(n / win) for n = 0..win: uniform_filter's first pass of a 0/1 image */
+    double *c_sum;
+    int32_t *c_cnt;
+} Ctx;
+
+/* Depth behind the chord at pixel (r, c) (NaN where a point or a chord end is missing, or
+ * across a depth step): crease.concavity_maps before the window mean. zz = 1 / (1 / z), as
+ * numpy reads a chord end's depth back from the inverse-depth image. */
+static inline float behind_at(Ctx *x, i64 r, i64 c) {
+    const i64 q = r * x->w + c;
+    if (x->d_gen[q] == x->gen) return x->d_val[q];
+    float out = NAN;
+    const float z = x->z[q];
+    i64 ra = r + x->sy, ca = c + x->sx, rb = r - x->sy, cb = c - x->sx;
+    if (z == z && ra >= 0 && ra < x->h && ca >= 0 && ca < x->w && rb >= 0 && rb < x->h && cb >= 0 && cb < x->w) {
+        const i64 qa = ra * x->w + ca, qb = rb * x->w + cb;
+        const float limit = x->kf * (x->slant_f * z) + x->noise_f * x->sig[q];
+        const int across = (fabsf(x->zz[qa] - z) > limit) | (fabsf(x->zz[qb] - z) > limit);
+        const float d = z - 2.0f / (x->inv[qa] + x->inv[qb]);
+        out = across ? NAN : d;
+    }
+    x->d_gen[q] = x->gen;
+    x->d_val[q] = out;
+    return out;
+}
+
+/* Column c's window over rows r - half .. r + half (outside the image: nothing): the sum and
+ * count of its finite depths behind the chord, from the row above when that is cached (exact
+ * in double), and their means over the window as float (uniform_filter's first pass). */
+static inline void column_at(Ctx *x, i64 r, i64 c) {
+    const i64 q = r * x->w + c;
+    if (x->c_gen[q] == x->gen) return;
+    double s = 0.0;
+    int32_t n = 0;
+    if (r > 0 && x->c_gen[q - x->w] == x->gen) {
+        s = x->c_sum[q - x->w];
+        n = x->c_cnt[q - x->w];
+        const i64 out_r = r - x->half - 1, in_r = r + x->half;
+        if (out_r >= 0) {
+            float v = behind_at(x, out_r, c);
+            if (v == v) { s -= (double)v; n--; }
+        }
+        if (in_r < x->h) {
+            float v = behind_at(x, in_r, c);
+            if (v == v) { s += (double)v; n++; }
+        }
+    } else {
+        const i64 lo = r - x->half < 0 ? 0 : r - x->half, hi = r + x->half >= x->h ? x->h - 1 : r + x->half;
+        for (i64 rr = lo; rr <= hi; rr++) {
+            float v = behind_at(x, rr, c);
+            if (v == v) { s += (double)v; n++; }
+        }
+    }
+    x->c_gen[q] = x->gen;
+    x->c_sum[q] = s;
+    x->c_cnt[q] = n;
+    x->c_mean[q] = (float)(s / x->wd);
+    x->c_frac[q] = x->frac[n];
+}
+
+/* The window mean at pixel (r, c) (scipy's uniform_filter of the finite values over that of
+ * their indicator: two passes, each a double sum over the window divided by its length and
+ * stored as float), NaN where the pixel's own value is not finite. `run` carries the second
+ * pass's sums from the pixel to the left when `run->valid` (as scipy's running sum moves along
+ * a row: adding and dropping float values is exact in double here). */
+typedef struct {
+    int valid;
+    i64 r, c;
+    double total, count;
+} Run;
+
+static inline double column_mean_at(Ctx *x, i64 r, i64 c, double *frac) {
+    if (c < 0 || c >= x->w) { *frac = 0.0; return 0.0; }
+    column_at(x, r, c);
+    *frac = (double)x->c_frac[r * x->w + c];
+    return (double)x->c_mean[r * x->w + c];
+}
+
+static float window_mean(Ctx *x, i64 r, i64 c, Run *run) {
+    const float own = behind_at(x, r, c);
+    if (own != own) { run->valid = 0; return NAN; }
+    if (x->win <= 1) return own;
+    if (run->valid && run->r == r && run->c == c - 1) {
+        double f_in, f_out;
+        const double m_in = column_mean_at(x, r, c + x->half, &f_in);
+        const double m_out = column_mean_at(x, r, c - x->half - 1, &f_out);
+        run->total += m_in - m_out;
+        run->count += f_in - f_out;
+    } else {
+        double total = 0.0, count = 0.0, frac;
+        for (i64 cc = c - x->half; cc <= c + x->half; cc++) {
+            total += column_mean_at(x, r, cc, &frac);
+            count += frac;
+        }
+        run->total = total;
+        run->count = count;
+    }
+    run->valid = 1;
+    run->r = r;
+    run->c = c;
+    return (float)(run->total / x->wd) / (float)(run->count / x->wd);
+}
+
+typedef struct {
+    i64 key;
+    float r;
+} Border;
+
+static int border_cmp(const void *pa, const void *pb) {
+    const Border *a = (const Border *)pa, *b = (const Border *)pb;
+    if (a->key != b->key) return a->key < b->key ? -1 : 1;
+    return a->r < b->r ? -1 : (a->r > b->r ? 1 : 0);
+}
+
+static i64 uf_root(i64 *parent, i64 a) {
+    while (parent[a] != a) { parent[a] = parent[parent[a]]; a = parent[a]; }
+    return a;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* Workspace: the caller keeps one buffer per thread and passes it to every call (fresh pages */
+/* cost more than the method itself on a VGA frame). Its header holds the generation counter */
+/* of the caches and the image size it was laid out for; it must be zero-filled when new.    */
+/* ---------------------------------------------------------------------------------------- */
+#define WS_HEADER 64
+#define WS_PER_PIXEL (3 + 4 * 3 + 4 * 4 + 4 * 4 + 4 * 7 + 8)
+
+i64 occ_crease_workspace_bytes(i64 n) { return WS_HEADER + WS_PER_PIXEL * n + 64 * 16; }
+
+typedef struct {
+    char *next;
+} Arena;
+
+static void *take(Arena *a, i64 bytes) {
+    void *out = a->next;
+    a->next += (bytes + 15) & ~(i64)15;
+    return out;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* crease.crease_regions: steps 1-4 and the border statistics of step 5.                     */
+/* pts (h*w, 3) float64 metres (NaN where invalid), kept (h*w) uint8, cfg (CF_COUNT), ws a    */
+/* workspace of occ_crease_workspace_bytes(h*w). Writes regions (h*w) int64 (-1 outside the   */
+/* kept pixels), up to `cap` adjacent region pairs (a < b, ascending) with their border       */
+/* medians; *n_pairs = how many. Returns the number of regions, -1 when out of memory, -2     */
+/* when more than `cap` pairs.                                                                */
+/* ---------------------------------------------------------------------------------------- */
+i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, const double *cfg,
+                       char *ws, i64 ws_bytes, i64 *regions, i64 *pairs, float *medians, i64 cap,
+                       i64 *n_pairs) {
+    const i64 N = H * W;
+    const double f = cfg[CF_F_PX], tan_slant = cfg[CF_TAN_SLANT];
+    const float f32 = (float)f, chord_m = (float)cfg[CF_CHORD_M], chord_sigmas = (float)cfg[CF_CHORD_SIGMAS];
+    const float step_noise = (float)cfg[CF_STEP_NOISE], seed_sigmas = (float)cfg[CF_SEED_SIGMAS];
+    const int min_chord = (int)cfg[CF_MIN_CHORD], max_chord = (int)cfg[CF_MAX_CHORD];
+    const int max_rounds = (int)cfg[CF_MAX_ROUNDS];
+    const i64 min_size = (i64)cfg[CF_MIN_SIZE];
+    const float nc[5] = {(float)cfg[CF_NOISE_A], (float)cfg[CF_NOISE_B], (float)cfg[CF_NOISE_Z0],
+                         (float)cfg[CF_DISP_STEP], (float)cfg[CF_FX_BASELINE]};
+    *n_pairs = 0;
+    if (ws_bytes < occ_crease_workspace_bytes(N) || max_chord > 64) return -1;
+
+    /* the caches' generations: one per (chord, direction), increasing over calls, so stale
+       entries never match; restarted (caches zeroed) when the layout changes or near overflow */
+    int32_t *gen_counter = (int32_t *)ws;
+    i64 *layout = (i64 *)(ws + 8);
+    Arena arena = {ws + WS_HEADER};
+    int32_t *d_gen = (int32_t *)take(&arena, 4 * N), *c_gen = (int32_t *)take(&arena, 4 * N);
+    if (*layout != N || *gen_counter > (1 << 30)) {
+        memset(d_gen, 0, 4 * N);
+        memset(c_gen, 0, 4 * N);
+        *gen_counter = 0;
+        *layout = N;
+    }
+    uint8_t *keep_full = (uint8_t *)take(&arena, N);
+    int32_t *label = (int32_t *)take(&arena, 4 * N), *stack = (int32_t *)take(&arena, 4 * N);
+    int32_t *order = (int32_t *)take(&arena, 4 * N);
+
+    /* kept components smaller than min_size are left out first */
+    i64 any = 0;
+    for (i64 p = 0; p < N; p++) {
+        regions[p] = -1;
+        keep_full[p] = kept[p] ? F_KEEP : 0;
+        label[p] = -1;
+        any |= keep_full[p];
+    }
+    if (min_size > 1 && any) {
+        int32_t n_comp = label4(keep_full, F_KEEP, H, W, label, 0, stack);
+        int32_t *size = order; /* scratch: n_comp <= N */
+        memset(size, 0, sizeof(int32_t) * (size_t)n_comp);
+        for (i64 p = 0; p < N; p++) if (label[p] >= 0) size[label[p]]++;
+        any = 0;
+        for (i64 p = 0; p < N; p++) {
+            keep_full[p] = (label[p] >= 0 && size[label[p]] >= min_size) ? F_KEEP : 0;
+            any |= keep_full[p];
+        }
+    }
+    if (!any) return 0;
+
+    /* the working box: the kept pixels' bounding box, widened by twice the longest chord (a
+       kept pixel's window and chord ends lie within 1.5 chords of it) */
+    i64 rmin = H, rmax = -1, cmin = W, cmax = -1;
+    int k_max = min_chord;
+    for (i64 r = 0; r < H; r++)
+        for (i64 c = 0; c < W; c++) {
+            const i64 p = r * W + c;
+            if (!keep_full[p]) continue;
+            if (r < rmin) rmin = r;
+            if (r > rmax) rmax = r;
+            if (c < cmin) cmin = c;
+            if (c > cmax) cmax = c;
+            const double zd = pts[3 * p + 2];
+            if (zd > 0 && isfinite(zd)) {
+                const float z = (float)zd;
+                const int k = chord_px(z, depth_sigma(z, nc), chord_m, chord_sigmas, f32, min_chord, max_chord);
+                if (k > k_max) k_max = k;
+            }
+        }
+    const i64 pad = 2 * (i64)k_max + 1;
+    const i64 r0 = rmin - pad < 0 ? 0 : rmin - pad, r1 = rmax + pad >= H ? H - 1 : rmax + pad;
+    const i64 c0 = cmin - pad < 0 ? 0 : cmin - pad, c1 = cmax + pad >= W ? W - 1 : cmax + pad;
+    const i64 h = r1 - r0 + 1, w = c1 - c0 + 1, n = h * w;
+
+    uint8_t *flags = (uint8_t *)take(&arena, n), *chord = (uint8_t *)take(&arena, n);
+    float *z32 = (float *)take(&arena, 4 * n), *zz = (float *)take(&arena, 4 * n);
+    float *inv = (float *)take(&arena, 4 * n), *sig = (float *)take(&arena, 4 * n);
+    float *maps = (float *)take(&arena, 16 * n);
+    float *d_val = (float *)take(&arena, 4 * n), *c_mean = (float *)take(&arena, 4 * n);
+    float *c_frac = (float *)take(&arena, 4 * n);
+    int32_t *c_cnt = (int32_t *)take(&arena, 4 * n);
+    double *c_sum = (double *)take(&arena, 8 * n);
+    /* the generation arrays are laid out for the whole image; the box uses a prefix */
+
+    for (i64 r = 0; r < h; r++) {
+        const double *row = pts + 3 * ((r + r0) * W + c0);
+        const uint8_t *krow = keep_full + (r + r0) * W + c0;
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c;
+            const double zd = row[3 * c + 2];
+            const int fin = zd > 0 && isfinite(zd);
+            z32[p] = fin ? (float)zd : NAN;
+            flags[p] = (uint8_t)((fin ? F_FINITE : 0) | krow[c]);
+            label[p] = -1;
+        }
+    }
+    for (i64 p = 0; p < n; p++) { /* NaN stays NaN: numpy's where(finite, ..., nan) */
+        inv[p] = 1.0f / z32[p];
+        zz[p] = 1.0f / inv[p];
+        sig[p] = depth_sigma(z32[p] == z32[p] ? z32[p] : 1.0f, nc);
+    }
+
+    /* 1. continuity of right / lower neighbours among kept pixels (float64, as numpy), and the
+       pixels at a step */
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c;
+            if (!(flags[p] & F_KEEP)) continue;
+            const double *pt = pts + 3 * ((r + r0) * W + c + c0);
+            const double zp = (flags[p] & F_FINITE) ? pt[2] : NAN;
+            const double own = tan_slant * zp / f + (double)(step_noise * sig[p]);
+            if (c + 1 < w && (flags[p + 1] & F_KEEP)) {
+                const double zq = (flags[p + 1] & F_FINITE) ? pt[5] : NAN;
+                const double other = tan_slant * zq / f + (double)(step_noise * sig[p + 1]);
+                if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_R;
+                else { flags[p] |= F_STEP; flags[p + 1] |= F_STEP; }
+            }
+            if (r + 1 < h && (flags[p + w] & F_KEEP)) {
+                const double zq = (flags[p + w] & F_FINITE) ? pt[3 * W + 2] : NAN;
+                const double other = tan_slant * zq / f + (double)(step_noise * sig[p + w]);
+                if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_D;
+                else { flags[p] |= F_STEP; flags[p + w] |= F_STEP; }
+            }
+        }
+
+    /* 2. creases: the concavity along the four directions at the kept pixels, grouped by chord */
+    i64 k_count[65] = {0};
+    for (i64 p = 0; p < n; p++) {
+        chord[p] = 0;
+        if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
+            chord[p] = (uint8_t)chord_px(z32[p], sig[p], chord_m, chord_sigmas, f32, min_chord, max_chord);
+            k_count[chord[p]]++;
+        } else if (flags[p] & F_KEEP) {
+            for (int d = 0; d < 4; d++) maps[4 * p + d] = NAN;
+        }
+    }
+    {
+        i64 start[65];
+        i64 acc = 0;
+        for (int k = 0; k <= 64; k++) { start[k] = acc; acc += k_count[k]; }
+        for (i64 p = 0; p < n; p++)
+            if (chord[p]) order[start[chord[p]]++] = (int32_t)p;
+    }
+    Ctx x;
+    memset(&x, 0, sizeof x);
+    x.h = h; x.w = w; x.z = z32; x.zz = zz; x.inv = inv; x.sig = sig;
+    x.slant_f = (float)(tan_slant / f); x.noise_f = step_noise;
+    x.d_gen = d_gen; x.c_gen = c_gen; x.d_val = d_val; x.c_mean = c_mean; x.c_frac = c_frac;
+    x.c_sum = c_sum; x.c_cnt = c_cnt;
+    static const int dirs[4][2] = {{0, 1}, {1, 0}, {1, 1}, {1, -1}};
+    i64 at = 0;
+    for (int k = 1; k <= 64; k++) {
+        if (!k_count[k]) continue;
+        int diag = (int)floor((double)k / sqrt(2.0) + 0.5); /* round(k / sqrt 2): never a tie */
+        if (diag < 1) diag = 1;
+        x.kf = (float)k;
+        x.win = 2 * ((k + 1) / 2) - 1;
+        x.half = x.win / 2;
+        x.wd = (double)x.win;
+        for (int j = 0; j <= x.win; j++) x.frac[j] = (float)((double)j / x.wd);
+        for (int d = 0; d < 4; d++) {
+            const int st = (dirs[d][0] == 0 || dirs[d][1] == 0) ? k : diag;
+            x.gen = ++*gen_counter;
+            x.sy = dirs[d][0] * st;
+            x.sx = dirs[d][1] * st;
+            Run run = {0, 0, 0, 0.0, 0.0};
+            for (i64 i = at; i < at + k_count[k]; i++) {
+                const i64 p = order[i], r = p / w;
+                maps[4 * p + d] = window_mean(&x, r, p - r * w, &run);
+            }
+        }
+        at += k_count[k];
+    }
+
+    /* 3. seeds: kept pixels neither creased nor at a step */
+    for (i64 p = 0; p < n; p++) {
+        if (!(flags[p] & F_KEEP)) continue;
+        const float *m = maps + 4 * p;
+        const float worst = fmax_nan(fmax_nan(m[0], m[1]), fmax_nan(m[2], m[3]));
+        const int creased = worst > seed_sigmas * sig[p];
+        if (!creased && !(flags[p] & F_STEP)) flags[p] |= F_MARK;
+    }
+    const int32_t n_seeds = label4(flags, F_MARK, h, w, label, 0, stack);
+
+    /* 4. growth through continuous neighbours, in the order numpy's rounds see the pixels */
+    int32_t *todo = order;
+    i64 n_todo = 0;
+    for (i64 p = 0; p < n; p++)
+        if ((flags[p] & F_KEEP) && label[p] < 0) todo[n_todo++] = (int32_t)p;
+    for (int round = 0; round < max_rounds && n_todo > 0; round++) {
+        int grew = 0;
+        for (i64 i = 0; i < n_todo; i++) { /* from the right neighbour */
+            const i64 p = todo[i];
+            if (label[p] < 0 && (flags[p] & F_CONT_R) && label[p + 1] >= 0) { label[p] = label[p + 1]; grew = 1; }
+        }
+        for (i64 i = 0; i < n_todo; i++) { /* from the lower neighbour */
+            const i64 p = todo[i];
+            if (label[p] < 0 && (flags[p] & F_CONT_D) && label[p + w] >= 0) { label[p] = label[p + w]; grew = 1; }
+        }
+        for (i64 i = n_todo - 1; i >= 0; i--) { /* from the left (a row's first pixel: never linked) */
+            const i64 p = todo[i];
+            if (label[p] < 0 && p > 0 && (flags[p - 1] & F_CONT_R) && label[p - 1] >= 0) { label[p] = label[p - 1]; grew = 1; }
+        }
+        for (i64 i = n_todo - 1; i >= 0; i--) { /* from the upper neighbour */
+            const i64 p = todo[i];
+            if (label[p] < 0 && p >= w && (flags[p - w] & F_CONT_D) && label[p - w] >= 0) { label[p] = label[p - w]; grew = 1; }
+        }
+        i64 m = 0;
+        for (i64 i = 0; i < n_todo; i++)
+            if (label[todo[i]] < 0) todo[m++] = todo[i];
+        n_todo = m;
+        if (!grew) break;
+    }
+    /* pixels no seed reached: regions of their own */
+    for (i64 p = 0; p < n; p++) {
+        flags[p] &= (uint8_t)~F_MARK;
+        if ((flags[p] & F_KEEP) && label[p] < 0) flags[p] |= F_MARK;
+    }
+    const i64 n_regions = n_seeds + label4(flags, F_MARK, h, w, label, n_seeds, stack);
+
+    /* 5. border statistics: per pixel pair across two regions, the concavity in sigma */
+    i64 nb = 0;
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c;
+            if (label[p] < 0) continue;
+            nb += c + 1 < w && label[p + 1] >= 0 && label[p + 1] != label[p];
+            nb += r + 1 < h && label[p + w] >= 0 && label[p + w] != label[p];
+        }
+    Border *border = (Border *)malloc(sizeof(Border) * (size_t)(nb + 1));
+    if (!border) return -1;
+    nb = 0;
+    for (int pass = 0; pass < 2; pass++)
+        for (i64 r = 0; r < h; r++)
+            for (i64 c = 0; c < w; c++) {
+                const i64 p = r * w + c;
+                if (label[p] < 0) continue;
+                i64 q;
+                if (pass == 0) { if (c + 1 >= w) continue; q = p + 1; }
+                else { if (r + 1 >= h) continue; q = p + w; }
+                if (label[q] < 0 || label[q] == label[p]) continue;
+                const float s = 0.5f * (sig[p] + sig[q]);
+                float ratio = fmax_nan(maps[4 * p + pass], maps[4 * q + pass]) / s;
+                if (!isfinite(ratio)) ratio = 0.0f; /* no chord (near holes): no evidence */
+                if (!(flags[p] & (pass == 0 ? F_CONT_R : F_CONT_D))) ratio = INFINITY;
+                const i64 a = label[p] < label[q] ? label[p] : label[q], b = label[p] < label[q] ? label[q] : label[p];
+                border[nb].key = a * n_regions + b;
+                border[nb].r = ratio;
+                nb++;
+            }
+    qsort(border, (size_t)nb, sizeof(Border), border_cmp);
+    i64 np_ = 0, result = n_regions;
+    for (i64 i = 0; i < nb;) {
+        i64 j = i;
+        while (j < nb && border[j].key == border[i].key) j++;
+        if (np_ >= cap) { result = -2; break; }
+        pairs[2 * np_] = border[i].key / n_regions;
+        pairs[2 * np_ + 1] = border[i].key % n_regions;
+        medians[np_] = border[i + (j - i) / 2].r;
+        np_++;
+        i = j;
+    }
+    free(border);
+    *n_pairs = np_;
+    if (result >= 0)
+        for (i64 r = 0; r < h; r++)
+            for (i64 c = 0; c < w; c++) regions[(r + r0) * W + (c + c0)] = label[r * w + c];
+    return result;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* crease.merge_regions: join the regions of every pair whose border median is below         */
+/* merge_sigmas (compared in float, as numpy compares a float32 array with a Python float);  */
+/* segments are numbered by their smallest region. labels (n) int64 out, -1 where regions is */
+/* -1. Returns the number of segments, -1 when out of memory.                                */
+/* ---------------------------------------------------------------------------------------- */
+i64 occ_crease_merge(const i64 *regions, i64 n, i64 n_regions, const i64 *pairs, const float *medians,
+                     i64 n_pairs, double merge_sigmas, i64 *labels) {
+    if (n_regions <= 0) {
+        for (i64 p = 0; p < n; p++) labels[p] = -1;
+        return 0;
+    }
+    i64 *parent = (i64 *)malloc(sizeof(i64) * n_regions), *id = (i64 *)malloc(sizeof(i64) * n_regions);
+    if (!parent || !id) { free(parent); free(id); return -1; }
+    for (i64 i = 0; i < n_regions; i++) { parent[i] = i; id[i] = -1; }
+    const float limit = (float)merge_sigmas;
+    for (i64 i = 0; i < n_pairs; i++) {
+        if (!(medians[i] < limit)) continue;
+        i64 a = uf_root(parent, pairs[2 * i]), b = uf_root(parent, pairs[2 * i + 1]);
+        if (a != b) { if (a < b) parent[b] = a; else parent[a] = b; }
+    }
+    i64 k = 0;
+    for (i64 i = 0; i < n_regions; i++) {
+        i64 root = uf_root(parent, i);
+        if (id[root] < 0) id[root] = k++;
+        id[i] = id[root];
+    }
+    for (i64 p = 0; p < n; p++) labels[p] = regions[p] >= 0 ? id[regions[p]] : -1;
+    free(parent);
+    free(id);
+    return k;
+}
