@@ -12,7 +12,8 @@ scored
 
 C and gamma (and the block weight of a descriptor of several blocks) chosen by a grid search
 inside every training part, grouped the same way (leave one object out inside; 5 grouped
-folds inside leave-one-scene-out, to keep the run short). Each row: accuracy with its Wilson
+folds inside leave-one-scene-out, to keep the run short), by the one-standard-error rule as
+``occlude train`` chooses (``--selection best``: the plain argmax). Each row: accuracy with its Wilson
 95 % interval (segments) and bootstrap interval (units), balanced accuracy (bootstrap), the
 held-out probabilities' Brier score and ECE. An accuracy table, not a timing one; it is run by
 hand and quoted (each normal method is estimated once per scene and cached, so reruns are
@@ -116,9 +117,12 @@ def printable(row: dict[str, Any]) -> list[Any]:
             num(row["ece"]), row["seconds"]]
 
 
+SELECTION = "one-se"  # as occlude train; --selection best for the plain argmax
+
+
 def evaluate(table: DescriptorTable, config: DescriptorConfig, protocol: str, **kwargs: Any) -> dict[str, Any]:
     return cross_validate(table, protocol, block_sizes=config.block_lengths,
-                          inner_folds=None if protocol == "object" else 5, **kwargs)
+                          inner_folds=None if protocol == "object" else 5, selection=SELECTION, **kwargs)
 
 
 # -- Riemannian treatments: nested selection over C and gamma, with the same splits -----------
@@ -148,7 +152,8 @@ def riemann_report(table: DescriptorTable, config: DescriptorConfig, protocol: s
         if kind == "tangent":
             mean = riemannian_mean(covs[train])
             model, _ = grid_search(tangent_vectors(covs[train], mean), y[train], units[train],
-                                   cv="logo" if protocol == "object" else 5, probability=False)
+                                   cv="logo" if protocol == "object" else 5, probability=False,
+                                   selection=SELECTION)
             predicted[test] = model.predict(tangent_vectors(covs[test], mean))
             continue
         assert sq is not None
@@ -209,7 +214,11 @@ def main() -> int:
     parser.add_argument("--sim", action="store_true")
     parser.add_argument("--cache-dir", type=Path, default=None, help="descriptor cache (default: occlude's)")
     parser.add_argument("--json", type=Path, default=None, help="also write every row as JSON here")
+    parser.add_argument("--selection", choices=["one-se", "best"], default="one-se",
+                        help="how the nested search picks its setting (occlude train: one-se)")
     args = parser.parse_args()
+    global SELECTION
+    SELECTION = args.selection
     scene_dir = args.data / "mosd"
     if not (scene_dir / "learn0.pcd").is_file():
         print(f"missing {scene_dir}/learn*.pcd", file=sys.stderr)
@@ -273,7 +282,7 @@ def main() -> int:
                     sim = sim_moments.describe(config)
                     start = time.perf_counter()
                     model, _ = grid_search(sim.vectors, sim.classes, sim.groups, class_weight="balanced",
-                                           block_sizes=config.block_lengths)
+                                           block_sizes=config.block_lengths, selection=SELECTION)
                     report = evaluate_model(model, table)
                     report["intervals"] = accuracy_intervals(table.classes, model.predict(table.vectors),
                                                              table.physical)

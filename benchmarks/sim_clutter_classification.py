@@ -79,7 +79,9 @@ def main() -> int:
     parser.add_argument("--seeds", default="1,2", help="test seeds (0-99; 1000+ are reserved)")
     parser.add_argument("--steps", type=int, default=60, help="frames per clutter run")
     parser.add_argument("--clutter", default="clutter_low,clutter_medium,clutter_high")
-    parser.add_argument("--settings", default=",".join(SETTINGS))
+    parser.add_argument("--settings", default=";".join(SETTINGS), help="names separated by ';'")
+    parser.add_argument("--work", type=Path, default=None,
+                        help="keep the simulated data here (reused when present) instead of a temporary folder")
     parser.add_argument("--min-points", type=int, default=100)
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -88,25 +90,30 @@ def main() -> int:
         return 2
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
+        root = args.work or Path(tmp)
+
+        def made(recipe: Any, seed: int, out: Path, **kwargs: Any) -> None:
+            if not any(out.glob("*.json")):  # a finished dataset has its dataset.json / run.json
+                make_dataset(recipe, seed, out, **kwargs)
+
         train_recipe = load_recipe(HERE.parent / "datasets" / f"{args.train}.toml")
         names = class_table(train_recipe)
         start = time.perf_counter()
-        make_dataset(train_recipe, 0, root / "train")
+        made(train_recipe, 0, root / args.train)
         views = load_recipe(HERE.parent / "datasets" / "objects8_train.toml")
         for seed in seeds:
-            make_dataset(views, seed, root / f"views_{seed}")
+            made(views, seed, root / f"views_{seed}")
         runs = []
         for name in args.clutter.split(","):
             for seed in seeds:
-                out = root / f"{name}_{seed}"
-                make_dataset(load_recipe(HERE.parent / "datasets" / f"{name}.toml"), seed, out, steps=args.steps)
+                out = root / f"{name}_{seed}_{args.steps}"
+                made(load_recipe(HERE.parent / "datasets" / f"{name}.toml"), seed, out, steps=args.steps)
                 runs.append((name, out))
         print(f"simulated in {time.perf_counter() - start:.0f} s", file=sys.stderr)
-        for key in args.settings.split(","):
+        for key in args.settings.split(";"):
             config = DescriptorConfig(**SETTINGS[key])
             start = time.perf_counter()
-            train = load_moments(root / "train", config.normals if config.uses_normals else None).describe(config)
+            train = load_moments(root / args.train, config.normals if config.uses_normals else None).describe(config)
             model, report = grid_search(train.vectors, train.classes, train.groups, block_sizes=config.block_lengths)
             parts: dict[str, list[dict[str, np.ndarray]]] = {"isolated views": []}
             for seed in seeds:

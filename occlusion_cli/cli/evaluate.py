@@ -35,10 +35,12 @@ log = logging.getLogger(__name__)
 @click.option("--k", type=click.IntRange(min=2), default=5, show_default=True, help="Folds for kfold.")
 @click.option("--search", is_flag=True, help="Cross-validation: grid-search C and gamma in every "
               "training part instead of using the model's.")
+@click.option("--selection", type=click.Choice(["one-se", "best"]), default="one-se", show_default=True,
+              help="With --search: how each training part's search picks its setting (as train).")
 @cache_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: int, search: bool,
-             cache: Any, overwrite: bool) -> None:
+             selection: str, cache: Any, overwrite: bool) -> None:
     """Score MODEL (or its configuration) on the labelled DATASET."""
     from occlusion_cli.cli.output import echo_json, to_json
     from occlusion_cli.errors import DatasetError
@@ -72,7 +74,7 @@ def evaluate(model_path: Path, dataset: Path, out_dir: Path, protocol: str, k: i
                 table, protocol, k=k,
                 C=None if search else est.C, gamma=None if search else est.gamma_,
                 block_sizes=est.block_sizes, block_weight=None if search else est.block_weight,
-                class_weight=est.class_weight, probability=hasattr(est, "prob_a_"),
+                class_weight=est.class_weight, probability=hasattr(est, "prob_a_"), selection=selection,
             )
     except ValueError as exc:
         raise DatasetError(dataset, f"cannot evaluate: {exc}") from None

@@ -99,6 +99,9 @@ def _check_scoring(scoring: str) -> None:
 @click.option("--block-weights", "block_weights", default=None,
               help="Comma-separated weights of the later descriptor blocks against the first "
               "(several blocks only; default 0,0.01,0.03,0.1,0.3,1).")
+@click.option("--selection", type=click.Choice(["one-se", "best"]), default="one-se", show_default=True,
+              help="one-se: the simplest setting (smallest block weight, C, gamma) within one standard "
+              "error of the best cross-validated score; best: the highest score.")
 @click.option("--scoring", default="accuracy", show_default=True,
               help="scikit-learn scorer for the search (accuracy, balanced_accuracy, f1_macro, ...).")
 @click.option("--class-weight", type=click.Choice(["none", "balanced"]), default="none", show_default=True,
@@ -106,8 +109,8 @@ def _check_scoring(scoring: str) -> None:
 @cache_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor: Any, cv: str,
-          c_grid: str | None, gamma_grid: str | None, block_weights: str | None, scoring: str,
-          class_weight: str, cache: Any, overwrite: bool) -> None:
+          c_grid: str | None, gamma_grid: str | None, block_weights: str | None, selection: str,
+          scoring: str, class_weight: str, cache: Any, overwrite: bool) -> None:
     """Train a covariance-descriptor SVM on DATASET and save it to a model file."""
     import time
 
@@ -146,7 +149,7 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
             cv="logo" if folds is None else folds, scoring=scoring,
             class_weight=None if class_weight == "none" else class_weight,
             block_sizes=descriptor.block_lengths, block_weight_grid=weight_values,
-            probability_groups=table.physical if named else table.groups,
+            probability_groups=table.physical if named else table.groups, selection=selection,
         )
     except ValueError as exc:
         raise DatasetError(dataset, f"cannot cross-validate: {exc}") from None

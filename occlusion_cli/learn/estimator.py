@@ -443,6 +443,7 @@ def grid_search(
     block_sizes: tuple[int, ...] | None = None,
     block_weight_grid: tuple[float, ...] | list[float] | None = None,
     probability_groups: np.ndarray | None = None,
+    selection: str = "best",
 ) -> tuple[LogEuclideanSVC, dict[str, Any]]:
     """Choose C and gamma (and the block weight) by cross-validated grid search, then refit
     on all data.
@@ -464,6 +465,12 @@ def grid_search(
         too, over ``block_weight_grid``, default :data:`DEFAULT_BLOCK_WEIGHTS`)
     probability_groups : ndarray, shape (n,), optional
         Groups for the final model's probability cross-validation (default ``groups``).
+    selection : "best" or "one-se"
+        "best": the setting with the highest mean score (ties: the first in grid order).
+        "one-se": the simplest setting whose mean score is within one standard error (over
+        the splits) of the best -- smallest block weight, then smallest C, then smallest gamma
+        (the "one-standard-error rule", Hastie, Tibshirani & Friedman, ESL 7.10): with a few
+        objects per class the best score is mostly noise, and the simpler setting generalises.
 
     Returns
     -------
@@ -549,7 +556,17 @@ def grid_search(
         if blocks is not None:
             row["block_weight"] = float(params["block_weight"])
         results.append(row)
+    if selection not in ("best", "one-se"):
+        raise ValueError(f"selection must be 'best' or 'one-se', not {selection!r}")
     best = dict(search.best_params_)
+    if selection == "one-se":
+        means = np.asarray(res["mean_test_score"], dtype=np.float64)
+        top = int(np.argmax(means))
+        se = float(res["std_test_score"][top]) / np.sqrt(len(splits))
+        near = [i for i in range(len(means)) if means[i] >= means[top] - se]
+        simplest = min(near, key=lambda i: (float(res["params"][i].get("block_weight", 1.0)),
+                                            float(res["params"][i]["C"]), float(res["params"][i]["gamma"])))
+        best = dict(res["params"][simplest])
     chosen_w = float(best.get("block_weight", 1.0))
     model = LogEuclideanSVC(
         C=float(best["C"]),
@@ -577,6 +594,8 @@ def grid_search(
         "results": results,
         "best_params": best_params,
         "best_score": float(search.best_score_),
+        "selection": selection,
+        "chosen_score": float(res["mean_test_score"][[dict(q) for q in res["params"]].index(best)]),
         # A choice on the edge of the grid suggests the best value may lie outside it.
         "at_grid_edge": {
             "C": len(c_values) > 1 and float(best["C"]) in (min(c_values), max(c_values)),

@@ -98,6 +98,7 @@ def cross_validate(
     random_state: int = 0,
     extra_training: DescriptorTable | None = None,
     inner_folds: int | None = None,
+    selection: str = "best",
 ) -> dict[str, Any]:
     """Cross-validated metrics of the SVM on ``table`` under ``protocol`` ("kfold" | "group" |
     "object").
@@ -106,7 +107,8 @@ def cross_validate(
     views) added to every fold's training part, except the rows whose unit (physical object,
     group, or for k-fold the source segment, ``instance`` before a ``~``) is tested in that
     fold; it is never tested itself. ``inner_folds``: the nested search's folds (grouped like
-    the protocol); None leaves one unit out at a time.
+    the protocol); None leaves one unit out at a time. ``selection``: how the nested search
+    picks among its settings (:func:`~occlusion_cli.learn.estimator.grid_search`).
 
     With ``C`` and ``gamma`` (and, for several ``block_sizes``, ``block_weight``) given they are
     used in every fold; otherwise each fold runs its own grid search on its training part,
@@ -162,7 +164,8 @@ def cross_validate(
         model, chosen = _fold_model(X_train, y_train, inner, fixed=fixed, C=C, gamma=gamma, blocks=blocks,
                                     block_weight=block_weight, block_weight_grid=block_weight_grid,
                                     class_weight=class_weight, probability=probability,
-                                    random_state=random_state, inner_folds=inner_folds)
+                                    random_state=random_state, inner_folds=inner_folds,
+                                    selection=selection)
         predicted[test] = model.predict(X[test])
         if hasattr(model, "prob_a_"):
             p = model.predict_proba(X[test])
@@ -197,6 +200,7 @@ def _fold_model(
     gamma: float | None, blocks: tuple[int, ...] | None, block_weight: float | None,
     block_weight_grid: Any, class_weight: Any, probability: bool, random_state: int,
     inner_folds: int | None = None,
+    selection: str = "best",
 ) -> tuple[LogEuclideanSVC, dict[str, Any]]:
     """One fold's model: fixed parameters or a grid search grouped by ``groups``; with
     probabilities when the training part allows them (at least 2 samples of every class)."""
@@ -219,7 +223,7 @@ def _fold_model(
         X, y, groups, cv=("logo" if inner_folds is None else inner_folds) if groups is not None else 5,
         class_weight=class_weight,
         probability=with_proba, random_state=random_state, block_sizes=blocks,
-        block_weight_grid=block_weight_grid,
+        block_weight_grid=block_weight_grid, selection=selection,
     )
     return model, rep["best_params"]
 

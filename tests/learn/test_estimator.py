@@ -140,3 +140,29 @@ def test_grid_search_reports_space_and_choice_and_respects_groups():
     assert report2["protocol"]["kind"] == "stratified-k-fold" and len(report2["results"]) == 25
     # vectors are unvectorisable back to the symmetric logs (sanity of the inputs used here)
     assert unvectorize(X[0]).shape == (4, 4)
+
+
+def test_one_se_rule_picks_the_simplest_setting_among_near_ties():
+    """Two well-separated classes: many settings score 1.0 in cross-validation (with zero
+    spread), and the one-standard-error rule takes the simplest of them: smallest block
+    weight, then C, then gamma. On a harder set it never picks a setting scoring more than
+    one standard error below the best."""
+    rng = np.random.default_rng(4)
+    X = np.r_[rng.normal(0, 0.3, (30, 9)), rng.normal(3, 0.3, (30, 9))]
+    y = np.repeat(["a", "b"], 30)
+    groups = np.repeat(np.arange(12), 5)
+    model, rep = grid_search(X, y, groups, block_sizes=(3, 6), probability=False, selection="one-se",
+                             C_grid=[0.1, 1.0, 10.0], block_weight_grid=[0.0, 0.5, 1.0])
+    assert rep["selection"] == "one-se"
+    assert rep["best_params"]["block_weight"] == 0.0 and rep["best_params"]["C"] == 0.1
+    perfect = [r for r in rep["results"] if r["mean_score"] == 1.0]
+    simplest = min(perfect, key=lambda r: (r["block_weight"], r["C"], r["gamma"]))
+    assert rep["best_params"] == {k: simplest[k] for k in ("C", "gamma", "block_weight")}
+    hard = np.r_[rng.normal(0, 1, (30, 9)), rng.normal(0.6, 1, (30, 9))]
+    _, plain = grid_search(hard, y, groups, probability=False, selection="best")
+    _, simple = grid_search(hard, y, groups, probability=False, selection="one-se")
+    top = max(r["mean_score"] for r in plain["results"])
+    spread = [r["std_score"] for r in plain["results"] if r["mean_score"] == top][0]
+    assert simple["chosen_score"] >= top - spread / np.sqrt(plain["protocol"]["n_splits"]) - 1e-12
+    with pytest.raises(ValueError, match="selection"):
+        grid_search(hard, y, groups, selection="median")
