@@ -14,7 +14,9 @@ from occlusion_cli.sim.objects import class_names
 from occlusion_cli.sim.recipe import class_table, load_recipe, make_dataset, parse_recipe
 
 DATASETS = Path(__file__).resolve().parents[2] / "datasets"
-RECIPES = sorted(DATASETS.glob("*.toml"))
+# Simulator recipes: the TOML files of datasets/ with a [dataset] table (datasets/ also holds
+# data tables of other kinds, e.g. mosd_learn_objects.toml).
+RECIPES = [p for p in sorted(DATASETS.glob("*.toml")) if "[dataset]" in p.read_text(encoding="utf-8")]
 
 
 def test_the_required_recipes_exist():
