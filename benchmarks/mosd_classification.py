@@ -75,13 +75,18 @@ CORE_SETTINGS = 5
 
 
 def normal_setting(method: str, radius_m: float = 0.03, k: int = 30) -> NormalParams:
-    """The normal setting compared under one method name."""
-    return NormalParams(method=method, radius_m=radius_m, k=k)
+    """The normal setting compared under one method name (``grid-radius/4``: that method with
+    ``sample_half_px`` 4)."""
+    name, _, sample = method.partition("/")
+    extra = {"sample_half_px": int(sample)} if sample else {}
+    return NormalParams(method=name, radius_m=radius_m, k=k, **extra)
 
 
 def normals_label(normals: NormalParams) -> str:
     if normals.method == "hybrid":
         return f"hybrid k={normals.k} {normals.radius_m} m"
+    if normals.method == "grid-radius":
+        return f"grid-radius/{normals.sample_half_px} {normals.radius_m} m"
     return f"{normals.method} {normals.radius_m} m"
 
 

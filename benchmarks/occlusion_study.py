@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-seed", type=int, default=0)
     parser.add_argument("--work", default="occlusion-study", help="folder for the training views, model and study")
     parser.add_argument("--reuse-model", action="store_true", help="keep a model already in --work")
+    parser.add_argument("--normals", default=None, help="normal method of the classifier (default: the demo's)")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -59,9 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         occlude("simulate", "--recipe", args.train_recipe, "--seed", str(args.train_seed), "--out", str(work / "train"),
                 "--overwrite")
         print("training the classifier (the demo's settings)", file=sys.stderr)
-        from occlusion_cli.demo import train_model
+        from occlusion_cli.demo import DemoSettings, train_model
 
-        n = train_model(work / "train", model)
+        settings = DemoSettings() if args.normals is None else DemoSettings(normals=args.normals)
+        n = train_model(work / "train", model, settings)
         print(f"trained on {n} segments", file=sys.stderr)
     seeds = args.seeds
     held_out = ["--held-out"] if any(int(p.split("-")[-1]) >= 1000 for p in seeds.split(",")) else []

@@ -32,6 +32,8 @@ _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _P, _P]),
     "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
@@ -151,6 +153,46 @@ def grid_normals_at(
     )
     if status != 0:
         raise MemoryError("grid normals: out of memory")
+    return out
+
+
+def ball_normals_at(
+    points: np.ndarray,
+    shape: tuple[int, int],
+    label: np.ndarray,
+    index: np.ndarray,
+    fx: float,
+    fy: float,
+    radius_m: float,
+    min_count: int,
+    max_half_px: int,
+    sample_half_px: int,
+    viewpoint: np.ndarray,
+) -> np.ndarray:
+    """Radius normals of an organized cloud at the pixels ``index``, the neighbours found
+    through the image grid (see native.c).
+
+    ``points`` (h * w, 3) metres, float32 or float64; ``label`` (h * w,) int32, >= 0 for support
+    pixels (the points a neighbourhood may hold); ``index`` (k,) int64 pixels that need a
+    normal. ``sample_half_px`` > 0 scans each window on a lattice of at most
+    (2 * sample_half_px + 1) squared pixels; 0 scans every pixel (the exact radius
+    neighbourhood). Returns (k, 3) float64 in ``index`` order, NaN where fewer than
+    ``min_count`` neighbours.
+    """
+    h, w = shape
+    pts, suffix = _points(points, h * w)
+    lab = _arr(label, np.int32, (h * w,), "label")
+    idx = np.ascontiguousarray(index, dtype=np.int64)
+    if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= h * w)):
+        raise ValueError("index must be a 1-D array of pixel indices")
+    if int(sample_half_px) < 0 or int(max_half_px) < 1:
+        raise ValueError("sample_half_px must be >= 0 and max_half_px >= 1")
+    vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
+    out = np.empty((len(idx), 3))
+    getattr(_library(), f"occ_ball_normals_at_{suffix}")(
+        _ptr(pts), h, w, _ptr(lab), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
+        int(min_count), int(max_half_px), int(sample_half_px), _ptr(vp), _ptr(out),
+    )
     return out
 
 

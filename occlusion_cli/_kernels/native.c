@@ -1,5 +1,5 @@
-/* Compiled kernels of occlude's fast paths (organized-grid normals, grid connectivity, plane
- * scoring, per-segment moments).
+/* Compiled kernels of occlude's fast paths (organized-grid and grid-radius normals, grid
+ * connectivity, plane scoring, per-segment moments).
  *
  * Plain C functions over contiguous arrays, called through ctypes by
  * occlusion_cli/_kernels/__init__.py, which checks every shape and dtype before the call. The
@@ -509,6 +509,85 @@ done_##SUFFIX:                                                                  
     return status;                                                                                  \
 }
 
+/* ---------------------------------------------------------------------------------------- */
+/* Radius normals of an organized cloud, neighbours found through the image grid.            */
+/* The neighbours of a pixel's point c are the support points (label >= 0) strictly closer   */
+/* than `radius` in 3-D, as a radius search finds them. Every such point lies inside the     */
+/* image window of half size ceil(f r (1 + |x_c| / z_c) / (z_c - r)) pixels (it is at least  */
+/* z_c - r deep, and |x_q / z_q - x_c / z_c| <= r (1 + |x_c| / z_c) / z_q), so scanning that */
+/* window and keeping the points within the radius gives exactly the radius neighbourhood    */
+/* (windows are capped at max_half, which only binds closer than about 0.3 m). With          */
+/* sample_half > 0 the window is scanned on a lattice of stride                              */
+/* ceil(max half / sample_half) centred on the pixel: a uniform subsample of the same        */
+/* neighbourhood (its covariance, up to sampling noise), at a bounded cost per pixel; a      */
+/* pixel whose subsample holds fewer than min_count points is rescanned at stride 1.         */
+/* out (k, 3) in index order, flipped toward viewpoint; NaN where fewer than min_count       */
+/* neighbours (the point included). Returns 0.                                               */
+/* ---------------------------------------------------------------------------------------- */
+#define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                          \
+int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const i64 *index, \
+                                 i64 k, double fx, double fy, double radius, i64 min_count,          \
+                                 i64 max_half, i64 sample_half, const double *viewpoint,             \
+                                 double *out) {                                                      \
+    const double r2 = radius * radius;                                                              \
+    for (i64 i = 0; i < k; i++) {                                                                   \
+        i64 p = index[i];                                                                           \
+        out[3*i] = out[3*i+1] = out[3*i+2] = NAN;                                                   \
+        const double cx = (double)xyz[3*p], cy = (double)xyz[3*p+1], cz = (double)xyz[3*p+2];       \
+        if (label[p] < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) continue; \
+        double hu = (double)max_half, hv = (double)max_half;                                        \
+        if (cz > radius) {                                                                          \
+            hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));                         \
+            hv = ceil(fy * radius * (1.0 + fabs(cy) / cz) / (cz - radius));                         \
+            if (hu > (double)max_half) hu = (double)max_half;                                       \
+            if (hv > (double)max_half) hv = (double)max_half;                                       \
+        }                                                                                           \
+        const i64 ku = (i64)hu, kv = (i64)hv, row = p / w, col = p % w;                             \
+        i64 stride = 1;                                                                             \
+        if (sample_half > 0) {                                                                      \
+            i64 big = ku > kv ? ku : kv;                                                            \
+            stride = (big + sample_half - 1) / sample_half;                                         \
+            if (stride < 1) stride = 1;                                                             \
+        }                                                                                           \
+        double acc[10];                                                                             \
+        for (;;) {                                                                                  \
+            for (int t = 0; t < 10; t++) acc[t] = 0.0;                                              \
+            /* the lattice rows and columns inside both the window and the image */                 \
+            i64 ra = row - (kv / stride) * stride, ca = col - (ku / stride) * stride;               \
+            while (ra < 0) ra += stride;                                                            \
+            while (ca < 0) ca += stride;                                                            \
+            const i64 rb = row + kv < h ? row + kv : h - 1, cb = col + ku < w ? col + ku : w - 1;   \
+            for (i64 rr = ra; rr <= rb; rr += stride) {                                             \
+                const int32_t *lrow = label + rr * w;                                               \
+                const T *prow = xyz + 3 * rr * w;                                                   \
+                for (i64 cc = ca; cc <= cb; cc += stride) {                                         \
+                    if (lrow[cc] < 0) continue;                                                     \
+                    const T *q = prow + 3 * cc;                                                     \
+                    double x = (double)q[0] - cx, y = (double)q[1] - cy, z = (double)q[2] - cz;     \
+                    double d2 = x * x + y * y + z * z;                                              \
+                    if (!(d2 < r2)) continue; /* also drops NaN points */                           \
+                    acc[0] += 1.0; acc[1] += x; acc[2] += y; acc[3] += z;                           \
+                    acc[4] += x * x; acc[5] += x * y; acc[6] += x * z;                              \
+                    acc[7] += y * y; acc[8] += y * z; acc[9] += z * z;                              \
+                }                                                                                   \
+            }                                                                                       \
+            if (acc[0] >= (double)min_count - 0.5 || stride == 1) break;                            \
+            stride = 1;                                                                             \
+        }                                                                                           \
+        double cnt = acc[0];                                                                        \
+        if (cnt < (double)min_count - 0.5) continue;                                                \
+        double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;                             \
+        double nrm[3];                                                                              \
+        if (smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,         \
+                                 acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,         \
+                                 nrm, NULL) != 0) continue;                                         \
+        double vx = viewpoint[0] - cx, vy = viewpoint[1] - cy, vz = viewpoint[2] - cz;              \
+        if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; } \
+        out[3*i] = nrm[0]; out[3*i+1] = nrm[1]; out[3*i+2] = nrm[2];                                \
+    }                                                                                               \
+    return 0;                                                                                       \
+}
+
 /* Range crop: out[i] = 1 when the point is finite and zmin <= z <= zmax (PCL's PassThrough,  */
 /* both limits inclusive). Returns the number kept.                                          */
 #define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
@@ -545,6 +624,8 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
 
 DEFINE_GRID_NORMALS_AT(f32, float)
 DEFINE_GRID_NORMALS_AT(f64, double)
+DEFINE_BALL_NORMALS_AT(f32, float)
+DEFINE_BALL_NORMALS_AT(f64, double)
 DEFINE_RANGE_MASK(f32, float)
 DEFINE_RANGE_MASK(f64, double)
 DEFINE_LABEL_STATS(f32, float)

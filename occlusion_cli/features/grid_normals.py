@@ -13,6 +13,10 @@ of the centre pixel's own segment count (``grid-segment``; the segmentation has 
 cloud at every gap wider than its tolerance). Normals are computed only at the pixels that need
 them (the segments'), and the loops are compiled (:mod:`occlusion_cli._kernels`).
 
+``grid-radius`` is the sphere itself: radius normals whose neighbours are looked up in the image
+window that must contain them, instead of a k-d tree (:func:`radius_normals_at`), sampled on a
+lattice so that a pixel costs a bounded number of distance tests.
+
 The box is not the sphere of radius normals: on a slanted surface it reaches further in depth,
 and at silhouettes it holds fewer points. The descriptor it gives is therefore a different
 descriptor; it is judged by classification accuracy (docs/performance.md), not by its angle
@@ -155,6 +159,33 @@ def organized_normals_at(
     out[ok] = _normals_at(points, shape, intrinsics, lab, index[ok], radius_m, depth_change_factor,
                           min_count, viewpoint, group)
     return out
+
+
+def radius_normals_at(
+    points: np.ndarray,
+    shape: tuple[int, int],
+    intrinsics: Intrinsics,
+    index: np.ndarray,
+    *,
+    radius_m: float,
+    support: np.ndarray,
+    min_count: int = 3,
+    sample_half_px: int = 8,
+    viewpoint: np.ndarray | None = None,
+) -> np.ndarray:
+    """Radius normals (k, 3) at the pixels ``index`` (k,) of an organized cloud: the support
+    points within ``radius_m`` of each pixel's point, found in the image window that holds all
+    of them (native.c, ``occ_ball_normals_at``), scanned on a lattice of at most
+    ``sample_half_px`` pixels either side (0: every pixel, the exact radius neighbourhood).
+    NaN outside the support and where fewer than ``min_count`` neighbours."""
+    from occlusion_cli import _kernels
+
+    lab = _support_labels(points, support, None)
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    return _kernels.ball_normals_at(
+        points, shape, lab, np.asarray(index, dtype=np.int64), intrinsics.fx, intrinsics.fy, radius_m,
+        min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp,
+    )
 
 
 def _support_labels(points: np.ndarray, support: np.ndarray, labels: np.ndarray | None) -> np.ndarray:

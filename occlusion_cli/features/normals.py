@@ -36,7 +36,9 @@ class NormalParams:
       much faster on dense clouds); on organized camera clouds also ``"grid"`` (box sums over
       the image with a window of ``radius_m`` at each pixel's depth, shrunk at depth-change
       edges, as PCL's IntegralImageNormalEstimation) and ``"grid-segment"`` (the same box, over
-      the pixels of the centre's own segment only). See
+      the pixels of the centre's own segment only). ``"grid-radius"`` is ``"radius"`` with the
+      neighbours found through the image instead of a k-d tree (the same neighbourhood; its
+      window scanned on a lattice of at most ``(2 * sample_half_px + 1)`` squared pixels). See
       :mod:`occlusion_cli.features.grid_normals`. A grid method on a cloud that is not an
       organized pinhole image (lidar, voxelised, moved frames) falls back to ``"radius"``.
     - ``radius_m``: neighbourhood radius in metres (radius, hybrid, grid). CORE uses 0.03 m.
@@ -45,6 +47,10 @@ class NormalParams:
       points are the fewest that define a plane (PCL returns NaN below that too).
     - ``depth_change_factor``: ``grid`` only: a depth step between 4-neighbour pixels larger
       than this times the depth is an edge that no window crosses (PCL's default, 0.02).
+    - ``sample_half_px``: ``grid-radius`` only: each neighbourhood is scanned on a lattice of at
+      most this many pixels either side of the centre (a uniform subsample of the radius
+      neighbourhood: 8 gives at most 289 candidates where a 3 cm ball at 1 m holds about
+      2,000 points); 0 scans every pixel, the exact radius neighbourhood.
     """
 
     method: str = DEFAULT_NORMAL_METHOD
@@ -52,6 +58,7 @@ class NormalParams:
     k: int = 30
     min_neighbours: int = 3
     depth_change_factor: float = 0.02
+    sample_half_px: int = 8
 
     def __post_init__(self) -> None:
         if self.method not in NORMAL_METHODS:
@@ -64,6 +71,9 @@ class NormalParams:
             raise ConfigError(f"min_neighbours must be at least 3, not {self.min_neighbours}")
         if not (np.isfinite(self.depth_change_factor) and self.depth_change_factor >= 0):
             raise ConfigError(f"depth_change_factor must be a number >= 0, not {self.depth_change_factor}")
+        if isinstance(self.sample_half_px, bool) or int(self.sample_half_px) != self.sample_half_px \
+                or self.sample_half_px < 0:
+            raise ConfigError(f"sample_half_px must be a whole number >= 0, not {self.sample_half_px}")
 
     @property
     def uses_grid(self) -> bool:
@@ -200,6 +210,13 @@ def cloud_normals_at(
     intrinsics = _intrinsics(cloud) if params.uses_grid else None
     if intrinsics is None or cloud.shape is None:
         return estimate_normals(cloud.points, _spatial(params), viewpoint, support)[index]
+    if params.method == "grid-radius":
+        from occlusion_cli.features.grid_normals import radius_normals_at
+
+        return radius_normals_at(
+            cloud.points, cloud.shape, intrinsics, index, radius_m=params.radius_m, support=support,
+            min_count=params.min_neighbours, sample_half_px=int(params.sample_half_px), viewpoint=viewpoint,
+        )
     from occlusion_cli.features.grid_normals import organized_normals_at
 
     if params.method == "grid-segment" and labels is None:
