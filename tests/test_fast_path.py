@@ -78,7 +78,7 @@ def render(seed: int, kinds: tuple[str, ...] = ("box", "ball")) -> PointCloud:
 
 def test_defaults_are_the_fast_path_and_it_segments_as_the_exact_one():
     assert SegmentParams().method == "auto" and SegmentParams().plane_method == "lean"
-    assert DescriptorConfig().normals.method in ("grid", "grid-segment")
+    assert DescriptorConfig().normals.method == "grid-radius"
     cloud = render(0)
     assert segment_cloud(cloud, SegmentParams(min_range_m=0.3)).method == "crease"  # auto, organized
     fast = segment_cloud(cloud, PARAMS)

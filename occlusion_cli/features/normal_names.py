@@ -7,4 +7,4 @@ from __future__ import annotations
 NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment", "grid-radius")
 # Methods that use the organized image grid (occlusion_cli.features.grid_normals).
 GRID_METHODS = ("grid", "grid-segment", "grid-radius")
-DEFAULT_NORMAL_METHOD = "grid"
+DEFAULT_NORMAL_METHOD = "grid-radius"
