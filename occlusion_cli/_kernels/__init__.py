@@ -32,8 +32,8 @@ _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
-    "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _P, _P]),
-    "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _P, _P]),
     "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
@@ -168,6 +168,7 @@ def ball_normals_at(
     max_half_px: int,
     sample_half_px: int,
     viewpoint: np.ndarray,
+    own_label: bool = False,
 ) -> np.ndarray:
     """Radius normals of an organized cloud at the pixels ``index``, the neighbours found
     through the image grid (see native.c).
@@ -176,8 +177,8 @@ def ball_normals_at(
     pixels (the points a neighbourhood may hold); ``index`` (k,) int64 pixels that need a
     normal. ``sample_half_px`` > 0 scans each window on a lattice of at most
     (2 * sample_half_px + 1) squared pixels; 0 scans every pixel (the exact radius
-    neighbourhood). Returns (k, 3) float64 in ``index`` order, NaN where fewer than
-    ``min_count`` neighbours.
+    neighbourhood). With ``own_label`` only points of the centre's label are neighbours.
+    Returns (k, 3) float64 in ``index`` order, NaN where fewer than ``min_count`` neighbours.
     """
     h, w = shape
     pts, suffix = _points(points, h * w)
@@ -191,7 +192,7 @@ def ball_normals_at(
     out = np.empty((len(idx), 3))
     getattr(_library(), f"occ_ball_normals_at_{suffix}")(
         _ptr(pts), h, w, _ptr(lab), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
-        int(min_count), int(max_half_px), int(sample_half_px), _ptr(vp), _ptr(out),
+        int(min_count), int(max_half_px), int(sample_half_px), int(bool(own_label)), _ptr(vp), _ptr(out),
     )
     return out
 

@@ -520,21 +520,25 @@ done_##SUFFIX:                                                                  
 /* sample_half > 0 the window is scanned on a lattice of stride                              */
 /* ceil(max half / sample_half) centred on the pixel: a uniform subsample of the same        */
 /* neighbourhood (its covariance, up to sampling noise), at a bounded cost per pixel; a      */
-/* pixel whose subsample holds fewer than min_count points is rescanned at stride 1.         */
+/* pixel whose subsample holds fewer than min_count points is rescanned at stride 1. With     */
+/* own_label only points of the centre's own label count (its segment: nothing of a touching  */
+/* neighbour enters).                                                                        */
 /* out (k, 3) in index order, flipped toward viewpoint; NaN where fewer than min_count       */
 /* neighbours (the point included). Returns 0.                                               */
 /* ---------------------------------------------------------------------------------------- */
 #define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                          \
 int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const i64 *index, \
                                  i64 k, double fx, double fy, double radius, i64 min_count,          \
-                                 i64 max_half, i64 sample_half, const double *viewpoint,             \
+                                 i64 max_half, i64 sample_half, i64 own_label,                        \
+                                 const double *viewpoint,                                             \
                                  double *out) {                                                      \
     const double r2 = radius * radius;                                                              \
     for (i64 i = 0; i < k; i++) {                                                                   \
         i64 p = index[i];                                                                           \
         out[3*i] = out[3*i+1] = out[3*i+2] = NAN;                                                   \
         const double cx = (double)xyz[3*p], cy = (double)xyz[3*p+1], cz = (double)xyz[3*p+2];       \
-        if (label[p] < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) continue; \
+        const int32_t lp = label[p];                                                                \
+        if (lp < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) continue;       \
         double hu = (double)max_half, hv = (double)max_half;                                        \
         if (cz > radius) {                                                                          \
             hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));                         \
@@ -561,7 +565,7 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                 const int32_t *lrow = label + rr * w;                                               \
                 const T *prow = xyz + 3 * rr * w;                                                   \
                 for (i64 cc = ca; cc <= cb; cc += stride) {                                         \
-                    if (lrow[cc] < 0) continue;                                                     \
+                    if (own_label ? lrow[cc] != lp : lrow[cc] < 0) continue;                        \
                     const T *q = prow + 3 * cc;                                                     \
                     double x = (double)q[0] - cx, y = (double)q[1] - cy, z = (double)q[2] - cz;     \
                     double d2 = x * x + y * y + z * z;                                              \

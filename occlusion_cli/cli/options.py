@@ -181,7 +181,8 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      show_default=True, help="Normal neighbourhood: all within radius, k nearest, at most k "
                      "within radius; grid: a box of the radius at each pixel's depth on the image of an "
                      "organized camera cloud, cut at depth jumps; grid-segment: that box over the pixel's own "
-                     "segment; grid-radius: radius normals with the neighbours looked up in the image "
+                     "segment; grid-radius: radius normals with the neighbours looked up in the image; "
+                     "grid-radius-segment: the same within the pixel's own segment "
                      "(grid methods fall back to radius on other clouds)."),
         click.option("--normal-radius", type=FiniteFloatRange(min=0, min_open=True), default=0.03,
                      show_default=True, help="Normal neighbourhood radius, metres."),

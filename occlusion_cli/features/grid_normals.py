@@ -172,19 +172,21 @@ def radius_normals_at(
     min_count: int = 3,
     sample_half_px: int = 8,
     viewpoint: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
 ) -> np.ndarray:
     """Radius normals (k, 3) at the pixels ``index`` (k,) of an organized cloud: the support
     points within ``radius_m`` of each pixel's point, found in the image window that holds all
     of them (native.c, ``occ_ball_normals_at``), scanned on a lattice of at most
     ``sample_half_px`` pixels either side (0: every pixel, the exact radius neighbourhood).
-    NaN outside the support and where fewer than ``min_count`` neighbours."""
+    NaN outside the support and where fewer than ``min_count`` neighbours. ``labels`` (N,):
+    only points of the centre's own segment are neighbours (``grid-radius-segment``)."""
     from occlusion_cli import _kernels
 
-    lab = _support_labels(points, support, None)
+    lab = _support_labels(points, support, labels)
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
     return _kernels.ball_normals_at(
         points, shape, lab, np.asarray(index, dtype=np.int64), intrinsics.fx, intrinsics.fy, radius_m,
-        min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp,
+        min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp, own_label=labels is not None,
     )
 
 

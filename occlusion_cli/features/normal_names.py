@@ -4,7 +4,7 @@ that the command line can offer them without loading numpy (see
 
 from __future__ import annotations
 
-NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment", "grid-radius")
+NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment", "grid-radius", "grid-radius-segment")
 # Methods that use the organized image grid (occlusion_cli.features.grid_normals).
-GRID_METHODS = ("grid", "grid-segment", "grid-radius")
+GRID_METHODS = ("grid", "grid-segment", "grid-radius", "grid-radius-segment")
 DEFAULT_NORMAL_METHOD = "grid-radius"

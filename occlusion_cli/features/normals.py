@@ -38,7 +38,8 @@ class NormalParams:
       edges, as PCL's IntegralImageNormalEstimation) and ``"grid-segment"`` (the same box, over
       the pixels of the centre's own segment only). ``"grid-radius"`` is ``"radius"`` with the
       neighbours found through the image instead of a k-d tree (the same neighbourhood; its
-      window scanned on a lattice of at most ``(2 * sample_half_px + 1)`` squared pixels). See
+      window scanned on a lattice of at most ``(2 * sample_half_px + 1)`` squared pixels), and
+      ``"grid-radius-segment"`` the same over the points of the centre's own segment only. See
       :mod:`occlusion_cli.features.grid_normals`. A grid method on a cloud that is not an
       organized pinhole image (lidar, voxelised, moved frames) falls back to ``"radius"``.
     - ``radius_m``: neighbourhood radius in metres (radius, hybrid, grid). CORE uses 0.03 m.
@@ -210,12 +211,16 @@ def cloud_normals_at(
     intrinsics = _intrinsics(cloud) if params.uses_grid else None
     if intrinsics is None or cloud.shape is None:
         return estimate_normals(cloud.points, _spatial(params), viewpoint, support)[index]
-    if params.method == "grid-radius":
+    if params.method in ("grid-radius", "grid-radius-segment"):
         from occlusion_cli.features.grid_normals import radius_normals_at
 
+        own = params.method == "grid-radius-segment"
+        if own and labels is None:
+            raise ValueError("grid-radius-segment normals need the segment labels")
         return radius_normals_at(
             cloud.points, cloud.shape, intrinsics, index, radius_m=params.radius_m, support=support,
             min_count=params.min_neighbours, sample_half_px=int(params.sample_half_px), viewpoint=viewpoint,
+            labels=labels if own else None,
         )
     from occlusion_cli.features.grid_normals import organized_normals_at
 

@@ -109,3 +109,31 @@ def test_on_a_real_frame_grid_radius_is_radius_normals(shared_data):
     angle = angles_deg(sampled[ok], ref[ok])
     assert np.median(angle) < 1.0
     assert np.percentile(angle, 99) < 10.0
+
+
+def test_segment_variant_is_radius_normals_of_each_segment_alone():
+    """grid-radius-segment, every pixel scanned: the radius PCA of each segment's own points
+    (open3d on that segment alone), so a touching neighbour never enters a normal."""
+    from occlusion_cli.features.normals import estimate_normals
+
+    pts = rendered_scene(2)
+    cloud = PointCloud(pts, shape=(H, W))
+    support = np.isfinite(pts[:, 2])
+    # two segments touching along a column through the sphere, and the plane
+    labels = np.full(H * W, -1)
+    sphere = support & (pts[:, 2] < 1.15)
+    col = np.arange(H * W) % W
+    labels[sphere & (col < 80)], labels[sphere & (col >= 80)], labels[support & ~sphere] = 0, 1, 2
+    got = cloud_normals(cloud, NormalParams(method="grid-radius-segment", sample_half_px=0), support,
+                        labels=labels)
+    for lab in (0, 1, 2):
+        mine = labels == lab
+        ref = estimate_normals(pts, NormalParams(method="radius"), support=mine)
+        assert np.array_equal(np.isfinite(got[mine, 0]), np.isfinite(ref[mine, 0]))
+        ok = mine & np.isfinite(ref[:, 0])
+        assert ok.sum() > 100
+        assert angles_deg(got[ok], ref[ok]).max() < 1e-4
+    # and it differs from the whole-support radius normals where the halves touch
+    whole = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0), support)
+    seam = sphere & (np.abs(col - 79.5) < 3) & np.isfinite(got[:, 0])
+    assert np.median(angles_deg(got[seam], whole[seam])) > 1.0
