@@ -5,10 +5,10 @@ classifier training, tracker and fusion), the commands a user would run:
 
 1. ``occlude simulate --recipe TRAIN_RECIPE --seed TRAIN_SEED``: training views (instances
    seeded by (seed, dataset name), so never the test runs' objects);
-2. the classifier of the demo (``occlusion_cli.demo.train_model``: geometry features x, y, z,
-   normals, because simulated instances draw their own colours; grid-segment normals and C =
-   10, gamma "scale", chosen on the development seeds 0-4, docs/study.md; everything else the
-   library's defaults);
+2. ``occlude train`` with the demo's classifier settings (``occlusion_cli.demo``: geometry
+   features x, y, z, normals, because simulated instances draw their own colours; its normal
+   method, C = 10 and the data's scale gamma, chosen on the development seeds 0-4,
+   docs/study.md; everything else the defaults);
 3. ``occlude study --simulate RECIPE --seeds SEEDS``: per seed, the robot circles the cluster
    steered by its own segmentation, and a standing-still control records as many frames from
    its start pose; both are tracked, fused and scored (docs/study.md).
@@ -59,12 +59,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"training views: {args.train_recipe} seed {args.train_seed}", file=sys.stderr)
         occlude("simulate", "--recipe", args.train_recipe, "--seed", str(args.train_seed), "--out", str(work / "train"),
                 "--overwrite")
-        print("training the classifier (the demo's settings)", file=sys.stderr)
-        from occlusion_cli.demo import DemoSettings, train_model
+        print("training the classifier (the demo's settings, with occlude train)", file=sys.stderr)
+        from occlusion_cli.demo import DEMO_C, DEMO_FEATURES, DEMO_NORMALS
 
-        settings = DemoSettings() if args.normals is None else DemoSettings(normals=args.normals)
-        n = train_model(work / "train", model, settings)
-        print(f"trained on {n} segments", file=sys.stderr)
+        occlude("train", str(work / "train"), "--model", str(model), "--report", str(work / "train_report.json"),
+                "--features", ",".join(DEMO_FEATURES), "--normal-method", args.normals or DEMO_NORMALS,
+                "--C", str(DEMO_C), "--gamma-scale", "1", "--cv", "group", "--overwrite")
     seeds = args.seeds
     held_out = ["--held-out"] if any(int(p.split("-")[-1]) >= 1000 for p in seeds.split(",")) else []
     print(f"study: {args.recipe} seeds {seeds}", file=sys.stderr)

@@ -96,6 +96,9 @@ def _check_scoring(scoring: str) -> None:
 @click.option("--C", "c_grid", default=None, help="Comma-separated C values (default 0.1,1,10,100,1000).")
 @click.option("--gamma", "gamma_grid", default=None,
               help="Comma-separated gamma values (default: the data's scale gamma x 1/16..16).")
+@click.option("--gamma-scale", "gamma_factors", default=None,
+              help="Comma-separated multiples of the data's scale gamma, 1 / (n_features * var), instead "
+              "of --gamma (default 0.0625,0.25,1,4,16).")
 @click.option("--block-weights", "block_weights", default=None,
               help="Comma-separated weights of the later descriptor blocks against the first "
               "(several blocks only; default 0,0.01,0.03,0.1,0.3,1).")
@@ -109,7 +112,8 @@ def _check_scoring(scoring: str) -> None:
 @cache_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor: Any, cv: str,
-          c_grid: str | None, gamma_grid: str | None, block_weights: str | None, selection: str,
+          c_grid: str | None, gamma_grid: str | None, gamma_factors: str | None, block_weights: str | None,
+          selection: str,
           scoring: str, class_weight: str, cache: Any, overwrite: bool) -> None:
     """Train a covariance-descriptor SVM on DATASET and save it to a model file."""
     import time
@@ -128,6 +132,9 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
     folds = _folds(cv)
     _check_scoring(scoring)
     C_values, gamma_values = _floats(c_grid, "--C"), _floats(gamma_grid, "--gamma")
+    gamma_multiples = _floats(gamma_factors, "--gamma-scale")
+    if gamma_values is not None and gamma_multiples is not None:
+        raise click.UsageError("give --gamma or --gamma-scale, not both")
     weight_values = _weights(block_weights)
     if weight_values is not None and descriptor.blocks is None:
         raise click.UsageError("--block-weights needs a descriptor of several blocks (--features a+b)")
@@ -145,7 +152,7 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
     try:
         model, report = grid_search(
             table.vectors, table.classes, groups,
-            C_grid=C_values, gamma_grid=gamma_values,
+            C_grid=C_values, gamma_grid=gamma_values, gamma_factors=gamma_multiples,
             cv="logo" if folds is None else folds, scoring=scoring,
             class_weight=None if class_weight == "none" else class_weight,
             block_sizes=descriptor.block_lengths, block_weight_grid=weight_values,

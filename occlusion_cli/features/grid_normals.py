@@ -37,6 +37,8 @@ MAX_HALF_WINDOW_PX = 64
 _PINHOLE_TOLERANCE_PX = 0.05
 # Pixels looked at for the intrinsics fit: about this many, evenly spaced.
 _FIT_PIXELS = 4000
+# Fewer valid pixels than this in the sample: fit on every valid pixel instead.
+_MIN_FIT_PIXELS = 200
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +65,11 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
     stride = max(1, (h * w) // _FIT_PIXELS) | 1
     z = pts[::stride, 2]
     index = np.flatnonzero(np.isfinite(z) & (z > 0)) * stride
+    if len(index) < _MIN_FIT_PIXELS:
+        # a small object alone in its image (a training view of a mug: ~200 valid pixels) is
+        # missed by the sparse sample; fit on all its pixels rather than fall back to radius
+        z = pts[:, 2]
+        index = np.flatnonzero(np.isfinite(z) & (z > 0))
     if len(index) < 10:
         return None
     sub = pts[index].astype(np.float64)

@@ -435,6 +435,7 @@ def grid_search(
     *,
     C_grid: tuple[float, ...] | list[float] | None = None,
     gamma_grid: tuple[float, ...] | list[float] | None = None,
+    gamma_factors: tuple[float, ...] | list[float] | None = None,
     cv: int | str = 5,
     scoring: str = "accuracy",
     class_weight: dict | str | None = None,
@@ -459,6 +460,9 @@ def grid_search(
     C_grid, gamma_grid : sequences of positive floats
         Default C in 0.1..1000 and gamma = the data's scale gamma times 1/16..16 (the scale of
         the weighted vectors, for each block weight).
+    gamma_factors : sequence of positive floats, optional
+        Instead of ``gamma_grid``: gammas as multiples of that scale gamma (default
+        :data:`DEFAULT_GAMMA_FACTORS`).
     cv : int or "logo"
     scoring : a scikit-learn scorer name ("accuracy", "balanced_accuracy", "f1_macro", ...)
     block_sizes : columns per descriptor block (several blocks: the block weight is searched
@@ -495,12 +499,15 @@ def grid_search(
     grids: list[dict[str, Any]] = []
     gamma_by_weight: dict[float, list[float]] = {}
     scales: dict[float, float] = {}
+    if gamma_grid is not None and gamma_factors is not None:
+        raise ValueError("give gamma values or multiples of the scale gamma, not both")
+    factors = [float(f) for f in (gamma_factors if gamma_factors is not None else DEFAULT_GAMMA_FACTORS)]
     for w in weights:
         Xw = X if blocks is None else X * block_column_weights(blocks, w, X.shape[1])
         scales[w] = scale_gamma(Xw)
         gamma_by_weight[w] = (
             [float(g) for g in gamma_grid] if gamma_grid is not None
-            else [scales[w] * f for f in DEFAULT_GAMMA_FACTORS])
+            else [scales[w] * f for f in factors])
         grid: dict[str, Any] = {"C": c_values, "gamma": gamma_by_weight[w]}
         if blocks is not None:
             grid["block_weight"] = [w]

@@ -256,3 +256,24 @@ def test_default_descriptor_trained_and_evaluated_by_physical_object(tmp_path):
     assert summary["protocol"] == "leave-one-object-out" and summary["intervals"]["n_units"] == 4
     assert 0.0 <= summary["calibration"]["brier"] <= 2.0
     assert (out / "reliability.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_gamma_as_multiples_of_the_scale_gamma(tmp_path):
+    """--gamma-scale 1: the model's gamma is scikit-learn's "scale" of the training vectors,
+    1 / (n_features * var), computed here from the descriptor table; --gamma with it is refused."""
+    data = tmp_path / "data"
+    make_folder_dataset(data)
+    table = tmp_path / "table.csv"
+    knn = NORMALS[2:]
+    assert run(["describe", str(data), "--out", str(table), "--features", "xyz,normals", *knn]).exit_code == 0
+    rows = list(csv.reader(table.open()))
+    X = np.array([[float(v) for v in row[6:]] for row in rows[1:]])
+    model = tmp_path / "m.npz"
+    report = tmp_path / "r.json"
+    r = run(["train", str(data), "--model", str(model), "--report", str(report), "--features", "xyz,normals",
+             *knn, "--cv", "group", "--C", "10", "--gamma-scale", "1"])
+    assert r.exit_code == 0, r.output
+    chosen = json.loads(report.read_text())
+    assert np.isclose(chosen["best_params"]["gamma"], 1.0 / (X.shape[1] * X.var()), rtol=1e-6)
+    r = run(["train", str(data), "--model", str(tmp_path / "m2.npz"), "--gamma", "0.1", "--gamma-scale", "1"])
+    assert r.exit_code == 2 and "--gamma-scale" in r.output

@@ -169,3 +169,16 @@ def test_unorganized_cloud_falls_back_to_radius_normals():
     a = cloud_normals(cloud, NormalParams(method="grid"))
     b = cloud_normals(cloud, NormalParams(method="radius"))
     assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_intrinsics_of_a_small_object_alone_in_its_image():
+    """A training view holds one small object (a few hundred valid pixels, NaN elsewhere): the
+    sparse pixel sample misses most of it, yet the camera is recovered, so grid normals do
+    not fall back to radius normals for such views."""
+    pts = render_planes([(np.array([0.0, 0.0, 1.0]), -1.5)]).reshape(H, W, 3)
+    keep = np.zeros((H, W), dtype=bool)
+    keep[50:62, 70:85] = True  # 180 pixels
+    pts[~keep] = np.nan
+    k = estimate_intrinsics(pts.reshape(-1, 3), (H, W))
+    assert k is not None
+    assert np.allclose([k.fx, k.fy, k.cx, k.cy], [F, F, CX, CY], atol=1e-6)
