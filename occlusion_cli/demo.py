@@ -34,10 +34,10 @@ DEFAULT_RECIPES = Path(__file__).resolve().parent.parent / "datasets"
 # Geometry only: every simulated instance draws its own colours, so colour does not carry
 # over to unseen instances (docs/simulator.md; FINDINGS.md saw the same on real mOSD objects).
 DEMO_FEATURES = ("x", "y", "z", "nx", "ny", "nz")
-# Normals from the image grid, never across a segment's border: in clutter the plain grid
-# method reaches into the touching neighbour, and on the study's development runs (clutter_high
-# seeds 0-4) it named 39 of 60 objects by fusion against 52 for grid-segment and 53 for radius
-# (docs/study.md); grid-segment is the fast one of the two.
+# Normals from the image grid, never across a segment's border: objects in clutter touch, and a
+# neighbourhood that reaches into the neighbour describes both. On the study's development runs
+# (clutter_high seeds 0-4, 60 objects) grid-segment named 57-58 by fusion after one circle,
+# grid-radius-segment 57 and the library default grid-radius 56 (docs/study.md).
 DEMO_NORMALS = "grid-segment"
 # C = 10 with gamma "scale": on the same runs C = 100, or gamma 4x scale with C = 1 or 10 (what
 # cross-validation on the training views prefers), named 37-40 of 60 (docs/study.md).
