@@ -76,17 +76,21 @@ CORE_SETTINGS = 5
 
 def normal_setting(method: str, radius_m: float = 0.03, k: int = 30) -> NormalParams:
     """The normal setting compared under one method name (``grid-radius/4``: that method with
-    ``sample_half_px`` 4)."""
-    name, _, sample = method.partition("/")
-    extra = {"sample_half_px": int(sample)} if sample else {}
+    ``sample_half_px`` 4; ``grid-radius/8/2``: and ``centre_step_px`` 2)."""
+    name, _, rest = method.partition("/")
+    sample, _, step = rest.partition("/")
+    extra: dict[str, int] = {"sample_half_px": int(sample)} if sample else {}
+    if step:
+        extra["centre_step_px"] = int(step)
     return NormalParams(method=name, radius_m=radius_m, k=k, **extra)
 
 
 def normals_label(normals: NormalParams) -> str:
     if normals.method == "hybrid":
         return f"hybrid k={normals.k} {normals.radius_m} m"
-    if normals.method == "grid-radius":
-        return f"grid-radius/{normals.sample_half_px} {normals.radius_m} m"
+    if normals.method.startswith("grid-radius"):
+        step = f"/{normals.centre_step_px}" if normals.centre_step_px > 1 else ""
+        return f"{normals.method}/{normals.sample_half_px}{step} {normals.radius_m} m"
     return f"{normals.method} {normals.radius_m} m"
 
 
@@ -210,8 +214,9 @@ def main() -> int:
     parser.add_argument("--scenes", choices=["all", "paper"], default="all")
     parser.add_argument("--normals", default="radius,grid,grid-segment",
                         help="comma-separated normal methods (radius, hybrid, knn, grid, grid-segment)")
-    parser.add_argument("--settings", choices=["all", "core"], default="all",
-                        help="core: the first five settings; all: every setting for the first normal method "
+    parser.add_argument("--settings", choices=["all", "core", "default"], default="all",
+                        help="default: the default descriptor only; core: the first five settings; all: every "
+                        "setting for the first normal method "
                         "and the core ones for the others")
     parser.add_argument("--protocols", default="object,group")
     parser.add_argument("--riemann", action="store_true")
@@ -248,7 +253,8 @@ def main() -> int:
             moments = load_moments(manifest, normals, cache)
             print(f"{label}: {len(moments)} objects described in {time.perf_counter() - start:.1f} s",
                   file=sys.stderr)
-            chosen = SETTINGS if args.settings == "all" and n_method == 0 else SETTINGS[:CORE_SETTINGS]
+            chosen = (SETTINGS if args.settings == "all" and n_method == 0 else
+                      [SETTINGS[4]] if args.settings == "default" else SETTINGS[:CORE_SETTINGS])
             for name, kwargs in chosen:
                 config = DescriptorConfig(normals=normals, **kwargs)
                 table = moments.describe(config)

@@ -32,8 +32,8 @@ _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
-    "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _P, _P]),
-    "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _P, _P]),
+    "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _P, _P]),
     "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
@@ -169,6 +169,8 @@ def ball_normals_at(
     sample_half_px: int,
     viewpoint: np.ndarray,
     own_label: bool = False,
+    segment: np.ndarray | None = None,
+    centre_step_px: int = 1,
 ) -> np.ndarray:
     """Radius normals of an organized cloud at the pixels ``index``, the neighbours found
     through the image grid (see native.c).
@@ -178,6 +180,8 @@ def ball_normals_at(
     normal. ``sample_half_px`` > 0 scans each window on a lattice of at most
     (2 * sample_half_px + 1) squared pixels; 0 scans every pixel (the exact radius
     neighbourhood). With ``own_label`` only points of the centre's label are neighbours.
+    ``centre_step_px`` > 1: the pixels of each block of that many pixels square that share a
+    ``segment`` (h * w,) int32 (default: one segment) share the normal of its first pixel.
     Returns (k, 3) float64 in ``index`` order, NaN where fewer than ``min_count`` neighbours.
     """
     h, w = shape
@@ -189,11 +193,17 @@ def ball_normals_at(
     if int(sample_half_px) < 0 or int(max_half_px) < 1:
         raise ValueError("sample_half_px must be >= 0 and max_half_px >= 1")
     vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
+    seg = None if segment is None else _arr(segment, np.int32, (h * w,), "segment")
+    if int(centre_step_px) < 1:
+        raise ValueError("centre_step_px must be >= 1")
     out = np.empty((len(idx), 3))
-    getattr(_library(), f"occ_ball_normals_at_{suffix}")(
-        _ptr(pts), h, w, _ptr(lab), _ptr(idx), len(idx), float(fx), float(fy), float(radius_m),
-        int(min_count), int(max_half_px), int(sample_half_px), int(bool(own_label)), _ptr(vp), _ptr(out),
+    status = getattr(_library(), f"occ_ball_normals_at_{suffix}")(
+        _ptr(pts), h, w, _ptr(lab), None if seg is None else _ptr(seg), _ptr(idx), len(idx), float(fx), float(fy),
+        float(radius_m), int(min_count), int(max_half_px), int(sample_half_px), int(bool(own_label)),
+        int(centre_step_px), _ptr(vp), _ptr(out),
     )
+    if status != 0:
+        raise MemoryError("grid-radius normals: out of memory")
     return out
 
 

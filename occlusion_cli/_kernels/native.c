@@ -524,71 +524,108 @@ done_##SUFFIX:                                                                  
 /* own_label only points of the centre's own label count (its segment: nothing of a touching  */
 /* neighbour enters).                                                                        */
 /* out (k, 3) in index order, flipped toward viewpoint; NaN where fewer than min_count       */
-/* neighbours (the point included). Returns 0.                                               */
+/* neighbours (the point included). Returns 0, or -1 when out of memory.                     */
 /* ---------------------------------------------------------------------------------------- */
-#define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                          \
-int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, const i64 *index, \
-                                 i64 k, double fx, double fy, double radius, i64 min_count,          \
-                                 i64 max_half, i64 sample_half, i64 own_label,                        \
-                                 const double *viewpoint,                                             \
-                                 double *out) {                                                      \
+#define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
+static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, i64 p, double fx, \
+                                double fy, double radius, i64 min_count, i64 max_half,              \
+                                i64 sample_half, i64 own_label, double *nrm) {                      \
     const double r2 = radius * radius;                                                              \
-    for (i64 i = 0; i < k; i++) {                                                                   \
-        i64 p = index[i];                                                                           \
-        out[3*i] = out[3*i+1] = out[3*i+2] = NAN;                                                   \
-        const double cx = (double)xyz[3*p], cy = (double)xyz[3*p+1], cz = (double)xyz[3*p+2];       \
-        const int32_t lp = label[p];                                                                \
-        if (lp < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) continue;       \
-        double hu = (double)max_half, hv = (double)max_half;                                        \
-        if (cz > radius) {                                                                          \
-            hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));                         \
-            hv = ceil(fy * radius * (1.0 + fabs(cy) / cz) / (cz - radius));                         \
-            if (hu > (double)max_half) hu = (double)max_half;                                       \
-            if (hv > (double)max_half) hv = (double)max_half;                                       \
-        }                                                                                           \
-        const i64 ku = (i64)hu, kv = (i64)hv, row = p / w, col = p % w;                             \
-        i64 stride = 1;                                                                             \
-        if (sample_half > 0) {                                                                      \
-            i64 big = ku > kv ? ku : kv;                                                            \
-            stride = (big + sample_half - 1) / sample_half;                                         \
-            if (stride < 1) stride = 1;                                                             \
-        }                                                                                           \
-        double acc[10];                                                                             \
-        for (;;) {                                                                                  \
-            for (int t = 0; t < 10; t++) acc[t] = 0.0;                                              \
-            /* the lattice rows and columns inside both the window and the image */                 \
-            i64 ra = row - (kv / stride) * stride, ca = col - (ku / stride) * stride;               \
-            while (ra < 0) ra += stride;                                                            \
-            while (ca < 0) ca += stride;                                                            \
-            const i64 rb = row + kv < h ? row + kv : h - 1, cb = col + ku < w ? col + ku : w - 1;   \
-            for (i64 rr = ra; rr <= rb; rr += stride) {                                             \
-                const int32_t *lrow = label + rr * w;                                               \
-                const T *prow = xyz + 3 * rr * w;                                                   \
-                for (i64 cc = ca; cc <= cb; cc += stride) {                                         \
-                    if (own_label ? lrow[cc] != lp : lrow[cc] < 0) continue;                        \
-                    const T *q = prow + 3 * cc;                                                     \
-                    double x = (double)q[0] - cx, y = (double)q[1] - cy, z = (double)q[2] - cz;     \
-                    double d2 = x * x + y * y + z * z;                                              \
-                    if (!(d2 < r2)) continue; /* also drops NaN points */                           \
-                    acc[0] += 1.0; acc[1] += x; acc[2] += y; acc[3] += z;                           \
-                    acc[4] += x * x; acc[5] += x * y; acc[6] += x * z;                              \
-                    acc[7] += y * y; acc[8] += y * z; acc[9] += z * z;                              \
-                }                                                                                   \
+    const double cx = (double)xyz[3*p], cy = (double)xyz[3*p+1], cz = (double)xyz[3*p+2];           \
+    const int32_t lp = label[p];                                                                    \
+    if (lp < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) return -1;          \
+    double hu = (double)max_half, hv = (double)max_half;                                            \
+    if (cz > radius) {                                                                              \
+        hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));                             \
+        hv = ceil(fy * radius * (1.0 + fabs(cy) / cz) / (cz - radius));                             \
+        if (hu > (double)max_half) hu = (double)max_half;                                           \
+        if (hv > (double)max_half) hv = (double)max_half;                                           \
+    }                                                                                               \
+    const i64 ku = (i64)hu, kv = (i64)hv, row = p / w, col = p % w;                                 \
+    i64 stride = 1;                                                                                 \
+    if (sample_half > 0) {                                                                          \
+        i64 big = ku > kv ? ku : kv;                                                                \
+        stride = (big + sample_half - 1) / sample_half;                                             \
+        if (stride < 1) stride = 1;                                                                 \
+    }                                                                                               \
+    double acc[10];                                                                                 \
+    for (;;) {                                                                                      \
+        for (int t = 0; t < 10; t++) acc[t] = 0.0;                                                  \
+        /* the lattice rows and columns inside both the window and the image */                     \
+        i64 ra = row - (kv / stride) * stride, ca = col - (ku / stride) * stride;                   \
+        while (ra < 0) ra += stride;                                                                \
+        while (ca < 0) ca += stride;                                                                \
+        const i64 rb = row + kv < h ? row + kv : h - 1, cb = col + ku < w ? col + ku : w - 1;       \
+        for (i64 rr = ra; rr <= rb; rr += stride) {                                                 \
+            const int32_t *lrow = label + rr * w;                                                   \
+            const T *prow = xyz + 3 * rr * w;                                                       \
+            for (i64 cc = ca; cc <= cb; cc += stride) {                                             \
+                if (own_label ? lrow[cc] != lp : lrow[cc] < 0) continue;                            \
+                const T *q = prow + 3 * cc;                                                         \
+                double x = (double)q[0] - cx, y = (double)q[1] - cy, z = (double)q[2] - cz;         \
+                double d2 = x * x + y * y + z * z;                                                  \
+                if (!(d2 < r2)) continue; /* also drops NaN points */                               \
+                acc[0] += 1.0; acc[1] += x; acc[2] += y; acc[3] += z;                               \
+                acc[4] += x * x; acc[5] += x * y; acc[6] += x * z;                                  \
+                acc[7] += y * y; acc[8] += y * z; acc[9] += z * z;                                  \
             }                                                                                       \
-            if (acc[0] >= (double)min_count - 0.5 || stride == 1) break;                            \
-            stride = 1;                                                                             \
         }                                                                                           \
-        double cnt = acc[0];                                                                        \
-        if (cnt < (double)min_count - 0.5) continue;                                                \
-        double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;                             \
+        if (acc[0] >= (double)min_count - 0.5 || stride == 1) break;                                \
+        stride = 1;                                                                                 \
+    }                                                                                               \
+    double cnt = acc[0];                                                                            \
+    if (cnt < (double)min_count - 0.5) return -1;                                                   \
+    double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;                                 \
+    return smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,         \
+                                acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,         \
+                                nrm, NULL);                                                         \
+}                                                                                                   \
+/* centre_step > 1: the pixels of each centre_step x centre_step block of the image that belong */  \
+/* to one segment (segment, or one segment for all when NULL) share the normal of the block's   */  \
+/* first pixel, computed once (its ball's centre is at most centre_step - 1 pixels away, a few  */  \
+/* millimetres, well inside the depth noise at 3 cm); a pixel whose block pixel is not usable  */   \
+/* gets its own. centre_step 1: every pixel its own.                                           */   \
+int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label,                  \
+                                 const int32_t *segment, const i64 *index, i64 k, double fx,        \
+                                 double fy, double radius, i64 min_count, i64 max_half,             \
+                                 i64 sample_half, i64 own_label, i64 centre_step,                   \
+                                 const double *viewpoint, double *out) {                            \
+    const i64 step = centre_step > 1 ? centre_step : 1;                                             \
+    const i64 lh = (h + step - 1) / step, lw = (w + step - 1) / step;                               \
+    double *cache = NULL;                                                                           \
+    uint8_t *state = NULL; /* per block: 0 not computed, 1 normal cached, 2 no normal there */      \
+    if (step > 1) {                                                                                 \
+        cache = (double *)malloc(sizeof(double) * 3 * lh * lw);                                     \
+        state = (uint8_t *)calloc((size_t)(lh * lw), 1);                                            \
+        if (!cache || !state) { free(cache); free(state); return -1; }                              \
+    }                                                                                               \
+    for (i64 i = 0; i < k; i++) {                                                                   \
+        const i64 p = index[i];                                                                     \
+        out[3*i] = out[3*i+1] = out[3*i+2] = NAN;                                                   \
         double nrm[3];                                                                              \
-        if (smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,         \
-                                 acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,         \
-                                 nrm, NULL) != 0) continue;                                         \
-        double vx = viewpoint[0] - cx, vy = viewpoint[1] - cy, vz = viewpoint[2] - cz;              \
-        if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; } \
+        int ok = -1;                                                                                \
+        if (step > 1) {                                                                             \
+            const i64 row = p / w, col = p % w, b = (row / step) * lw + col / step;                 \
+            const i64 q = (row - row % step) * w + (col - col % step);                              \
+            if (label[q] >= 0 && (segment == NULL || segment[q] == segment[p])) {                   \
+                if (state[b] == 0) {                                                                \
+                    int got = ball_normal_##SUFFIX(xyz, h, w, label, q, fx, fy, radius, min_count,  \
+                                                   max_half, sample_half, own_label, cache + 3 * b);\
+                    state[b] = got == 0 ? 1 : 2;                                                    \
+                }                                                                                   \
+                if (state[b] == 1) { nrm[0] = cache[3*b]; nrm[1] = cache[3*b+1]; nrm[2] = cache[3*b+2]; ok = 0; }\
+            }                                                                                       \
+        }                                                                                           \
+        if (ok != 0)                                                                                \
+            ok = ball_normal_##SUFFIX(xyz, h, w, label, p, fx, fy, radius, min_count, max_half,     \
+                                      sample_half, own_label, nrm);                                 \
+        if (ok != 0) continue;                                                                      \
+        double vx = viewpoint[0] - (double)xyz[3*p], vy = viewpoint[1] - (double)xyz[3*p+1];        \
+        double vz = viewpoint[2] - (double)xyz[3*p+2];                                              \
+        if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; }\
         out[3*i] = nrm[0]; out[3*i+1] = nrm[1]; out[3*i+2] = nrm[2];                                \
     }                                                                                               \
+    free(cache); free(state);                                                                       \
     return 0;                                                                                       \
 }
 

@@ -180,13 +180,17 @@ def radius_normals_at(
     sample_half_px: int = 8,
     viewpoint: np.ndarray | None = None,
     labels: np.ndarray | None = None,
+    segments: np.ndarray | None = None,
+    centre_step_px: int = 1,
 ) -> np.ndarray:
     """Radius normals (k, 3) at the pixels ``index`` (k,) of an organized cloud: the support
     points within ``radius_m`` of each pixel's point, found in the image window that holds all
     of them (native.c, ``occ_ball_normals_at``), scanned on a lattice of at most
     ``sample_half_px`` pixels either side (0: every pixel, the exact radius neighbourhood).
     NaN outside the support and where fewer than ``min_count`` neighbours. ``labels`` (N,):
-    only points of the centre's own segment are neighbours (``grid-radius-segment``)."""
+    only points of the centre's own segment are neighbours (``grid-radius-segment``).
+    ``centre_step_px`` > 1: the pixels of a block that share a segment of ``segments`` (N,)
+    share one normal (native.c)."""
     from occlusion_cli import _kernels
 
     lab = _support_labels(points, support, labels)
@@ -194,6 +198,7 @@ def radius_normals_at(
     return _kernels.ball_normals_at(
         points, shape, lab, np.asarray(index, dtype=np.int64), intrinsics.fx, intrinsics.fy, radius_m,
         min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp, own_label=labels is not None,
+        segment=None if segments is None else np.asarray(segments), centre_step_px=centre_step_px,
     )
 
 

@@ -60,6 +60,7 @@ class NormalParams:
     min_neighbours: int = 3
     depth_change_factor: float = 0.02
     sample_half_px: int = 8
+    centre_step_px: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in NORMAL_METHODS:
@@ -72,6 +73,9 @@ class NormalParams:
             raise ConfigError(f"min_neighbours must be at least 3, not {self.min_neighbours}")
         if not (np.isfinite(self.depth_change_factor) and self.depth_change_factor >= 0):
             raise ConfigError(f"depth_change_factor must be a number >= 0, not {self.depth_change_factor}")
+        if isinstance(self.centre_step_px, bool) or int(self.centre_step_px) != self.centre_step_px \
+                or self.centre_step_px < 1:
+            raise ConfigError(f"centre_step_px must be a whole number >= 1, not {self.centre_step_px}")
         if isinstance(self.sample_half_px, bool) or int(self.sample_half_px) != self.sample_half_px \
                 or self.sample_half_px < 0:
             raise ConfigError(f"sample_half_px must be a whole number >= 0, not {self.sample_half_px}")
@@ -220,7 +224,7 @@ def cloud_normals_at(
         return radius_normals_at(
             cloud.points, cloud.shape, intrinsics, index, radius_m=params.radius_m, support=support,
             min_count=params.min_neighbours, sample_half_px=int(params.sample_half_px), viewpoint=viewpoint,
-            labels=labels if own else None,
+            labels=labels if own else None, segments=labels, centre_step_px=int(params.centre_step_px),
         )
     from occlusion_cli.features.grid_normals import organized_normals_at
 
