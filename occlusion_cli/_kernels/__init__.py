@@ -42,6 +42,8 @@ _SIGNATURES = {
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
+    "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
+    "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -292,6 +294,36 @@ def label_scatter(
     scatter = np.empty((n_labels, d, d))
     _library().occ_label_scatter(_ptr(feats), n, d, _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter))
     return count, mean, scatter
+
+
+def segment_moments(
+    points: np.ndarray, colors: np.ndarray | None, normals: np.ndarray | None, index: np.ndarray,
+    labels: np.ndarray, n_labels: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`label_scatter` of the features [x y z (r g b) (nx ny nz)] of the points ``index``
+    (k,) of a cloud, read in place: ``points`` (N, 3) float32 or float64, ``colors`` (N, 3)
+    uint8 or None, ``normals`` (k, 3) (one row per indexed point) or None, ``labels`` (k,) in
+    -1..L-1. Rows with a non-finite feature are left out. Returns count (L,), mean (L, d),
+    scatter (L, d, d) (equal to :func:`label_scatter` of the gathered features) and the largest
+    |x|, |y|, |z| per label (L, 3), 0 for a label with no row."""
+    pts, suffix = _points(points)
+    n = len(pts)
+    idx = _arr(index, np.int64, (len(index),), "index")
+    k = len(idx)
+    if k and (idx.min() < 0 or idx.max() >= n):
+        raise ValueError("index must hold point indices 0..N-1")
+    lab = _arr(labels, np.int64, (k,), "labels")
+    rgb = None if colors is None else _arr(colors, np.uint8, (n, 3), "colors")
+    nrm = None if normals is None else _arr(normals, np.float64, (k, 3), "normals")
+    d = 3 + (3 if rgb is not None else 0) + (3 if nrm is not None else 0)
+    count = np.empty(n_labels, dtype=np.int64)
+    mean, scatter = np.empty((n_labels, d)), np.empty((n_labels, d, d))
+    max_abs = np.empty((n_labels, 3))
+    getattr(_library(), f"occ_segment_moments_{suffix}")(
+        _ptr(pts), None if rgb is None else _ptr(rgb), None if nrm is None else _ptr(nrm), _ptr(idx), k,
+        _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter), _ptr(max_abs),
+    )
+    return count, mean, scatter, max_abs
 
 
 # Layout of the configuration array of the crease kernels (crease.c's CF_* enum).

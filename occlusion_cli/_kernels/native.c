@@ -622,6 +622,60 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
     }                                                                                               \
 }
 
+/* Per-segment moments of the descriptor features straight from the frame: for the rows k of  */
+/* index (k points of the cloud), the features f = [x y z (r g b) (nx ny nz)] (colours when   */
+/* rgb is given, normals (k, 3) when nrm is), rows with a non-finite feature left out; per     */
+/* label 0..L-1 (labels (k) int64, negative = none) the count, mean (L, d), scatter (L, d, d)  */
+/* exactly as occ_label_scatter computes them from the gathered features (same sums in the    */
+/* same order), and the largest |x|, |y|, |z| (L, 3; 0 for no row). Saves gathering a (k, 9)  */
+/* feature table and a per-row maximum in numpy for each validity set.                        */
+#define DEFINE_SEGMENT_MOMENTS(SUFFIX, T)                                                          \
+void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double *nrm,            \
+                                  const i64 *index, i64 k, const i64 *labels, i64 L, i64 *count,    \
+                                  double *mean, double *scatter, double *max_abs) {                 \
+    const i64 d = 3 + (rgb ? 3 : 0) + (nrm ? 3 : 0);                                                \
+    memset(count, 0, sizeof(i64) * L);                                                              \
+    memset(mean, 0, sizeof(double) * L * d);                                                        \
+    memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
+    memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
+    double f[9], g[9];                                                                              \
+    for (int pass = 0; pass < 2; pass++) {                                                          \
+        for (i64 r = 0; r < k; r++) {                                                               \
+            i64 l = labels[r];                                                                      \
+            if (l < 0 || l >= L) continue;                                                          \
+            i64 i = index[r], c = 0;                                                                \
+            f[c++] = (double)xyz[3*i]; f[c++] = (double)xyz[3*i+1]; f[c++] = (double)xyz[3*i+2];    \
+            if (rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }               \
+            if (nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }               \
+            int ok = 1;                                                                             \
+            for (i64 a = 0; a < d; a++) ok &= isfinite(f[a]) != 0;                                  \
+            if (!ok) continue;                                                                      \
+            if (pass == 0) {                                                                        \
+                count[l]++;                                                                         \
+                for (i64 a = 0; a < d; a++) mean[l * d + a] += f[a];                                \
+                for (int a = 0; a < 3; a++) {                                                       \
+                    double v = fabs(f[a]);                                                          \
+                    if (v > max_abs[3 * l + a]) max_abs[3 * l + a] = v;                             \
+                }                                                                                   \
+                continue;                                                                           \
+            }                                                                                       \
+            for (i64 a = 0; a < d; a++) g[a] = f[a] - mean[l * d + a];                              \
+            double *s = scatter + l * d * d;                                                        \
+            for (i64 a = 0; a < d; a++)                                                             \
+                for (i64 b = a; b < d; b++) s[a * d + b] += g[a] * g[b];                            \
+        }                                                                                           \
+        if (pass == 0)                                                                              \
+            for (i64 l = 0; l < L; l++)                                                             \
+                if (count[l])                                                                       \
+                    for (i64 a = 0; a < d; a++) mean[l * d + a] /= (double)count[l];                \
+    }                                                                                               \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        double *s = scatter + l * d * d;                                                            \
+        for (i64 a = 0; a < d; a++)                                                                 \
+            for (i64 b = 0; b < a; b++) s[a * d + b] = s[b * d + a];                                \
+    }                                                                                               \
+}
+
 DEFINE_GRID_NORMALS_AT(f32, float)
 DEFINE_GRID_NORMALS_AT(f64, double)
 DEFINE_BALL_NORMALS_AT(f32, float)
@@ -630,6 +684,8 @@ DEFINE_RANGE_MASK(f32, float)
 DEFINE_RANGE_MASK(f64, double)
 DEFINE_LABEL_STATS(f32, float)
 DEFINE_LABEL_STATS(f64, double)
+DEFINE_SEGMENT_MOMENTS(f32, float)
+DEFINE_SEGMENT_MOMENTS(f64, double)
 
 /* The file is an extension module only so that `pip install` builds it; it has no Python API. */
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",

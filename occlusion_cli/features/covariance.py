@@ -360,24 +360,23 @@ def _check_labels(cloud: PointCloud, labels: np.ndarray) -> np.ndarray:
 
 
 def _scatter_moments(
-    feats: np.ndarray, columns: list[int], compact: np.ndarray, n_labels: int
+    cloud: PointCloud, in_segment: np.ndarray, normals: np.ndarray | None, compact: np.ndarray, n_labels: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per label, over the rows whose ``columns`` of ``feats`` (m, 9) are all finite: the
-    count (L,), the 9 x 9 covariance with NaN outside ``columns`` (L, 9, 9) and the largest
-    |x|, |y|, |z| (L, 3). One compiled pass (:func:`occlusion_cli._kernels.label_scatter`)."""
+    """Per label, over the points ``in_segment`` (m,) whose features (x y z, colours when the
+    cloud has them, ``normals`` (m, 3) when given) are all finite: the count (L,), the 9 x 9
+    covariance with NaN outside those features (L, 9, 9) and the largest |x|, |y|, |z| (L, 3).
+    One compiled pass over the cloud in place (:func:`occlusion_cli._kernels.segment_moments`)."""
     from occlusion_cli import _kernels
 
-    sub = feats[:, columns]
-    count, _, scatter = _kernels.label_scatter(sub, compact, n_labels)
+    count, _, scatter, max_abs = _kernels.segment_moments(
+        cloud.points, cloud.colors, normals, in_segment, compact, n_labels)
+    columns = [0, 1, 2] + ([3, 4, 5] if cloud.colors is not None else []) + ([6, 7, 8] if normals is not None else [])
     covs = np.full((n_labels, 9, 9), np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         block = scatter / np.where(count > 1, count - 1, np.nan)[:, None, None]
     block = 0.5 * (block + np.swapaxes(block, 1, 2))
     cols = np.asarray(columns, dtype=np.int64)
     covs[np.ix_(np.arange(n_labels), cols, cols)] = block
-    valid = np.all(np.isfinite(sub), axis=1)
-    max_abs = np.zeros((n_labels, 3))
-    np.maximum.at(max_abs, compact[valid], np.abs(feats[valid, :3]))
     return count, covs, max_abs
 
 
@@ -414,22 +413,17 @@ def segment_moments(
                               np.zeros((0, 2, 3)), normal_params, np.zeros(0, bool))
     seg_ids, compact = _compact_labels(labels[in_segment])
     n_labels = len(seg_ids)
-    feats = np.full((len(in_segment), 9), np.nan)
-    feats[:, :3] = cloud.points[in_segment]
-    if cloud.colors is not None:
-        feats[:, 3:6] = cloud.colors[in_segment]
-    base = [0, 1, 2] + ([3, 4, 5] if has_colour else [])
     counts = np.zeros((n_labels, 2), dtype=np.int64)
     covs = np.full((n_labels, 2, 9, 9), np.nan)
     max_abs = np.zeros((n_labels, 2, 3))
-    counts[:, 0], covs[:, 0], max_abs[:, 0] = _scatter_moments(feats, base, compact, n_labels)
+    counts[:, 0], covs[:, 0], max_abs[:, 0] = _scatter_moments(cloud, in_segment, None, compact, n_labels)
     if normal_params is not None:
         if normals is not None:
-            feats[:, 6:] = np.asarray(normals)[in_segment]
+            at = np.asarray(normals)[in_segment]
         else:
             support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
-            feats[:, 6:] = cloud_normals_at(cloud, normal_params, support, in_segment, labels)
-        counts[:, 1], covs[:, 1], max_abs[:, 1] = _scatter_moments(feats, base + [6, 7, 8], compact, n_labels)
+            at = cloud_normals_at(cloud, normal_params, support, in_segment, labels)
+        counts[:, 1], covs[:, 1], max_abs[:, 1] = _scatter_moments(cloud, in_segment, at, compact, n_labels)
     return SegmentMoments(seg_ids, counts, covs, max_abs, normal_params, np.full(n_labels, has_colour))
 
 
