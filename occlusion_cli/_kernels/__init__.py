@@ -42,6 +42,9 @@ _SIGNATURES = {
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
+    "occ_plane_refit_sums": (_I, [_P, _I, _P, _P, _P, _P]),
+    "occ_support_removed_f32": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
+    "occ_support_removed_f64": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
     "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
@@ -294,6 +297,41 @@ def label_scatter(
     scatter = np.empty((n_labels, d, d))
     _library().occ_label_scatter(_ptr(feats), n, d, _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter))
     return count, mean, scatter
+
+
+def plane_refit_sums(
+    points: np.ndarray, plane: np.ndarray, margin: np.ndarray
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """The points (m, 3) float64 within ``margin`` (m,) of ``plane`` (4,) (strictly): their
+    number, centroid (3,) and scatter matrix about it (3, 3) (NaN centroid for none)."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    mg = _arr(margin, np.float64, (len(pts),), "margin")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    centroid, scatter = np.empty(3), np.empty((3, 3))
+    count = _library().occ_plane_refit_sums(_ptr(pts), len(pts), _ptr(pl), _ptr(mg), _ptr(centroid), _ptr(scatter))
+    return int(count), centroid, scatter
+
+
+def support_removed(
+    points: np.ndarray, plane: np.ndarray, distance_m: float, sigmas: float, noise: tuple[float, ...],
+    mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """bool (n,): the points (n, 3) (float32 or float64, read in place) that go with the support
+    ``plane`` (4,): beneath it, or above it by less than min(``distance_m``, ``sigmas`` x the
+    depth noise at max(z, 0)); ``noise`` = (a, b, z0, step, divisor) of
+    :func:`occlusion_cli.xtion.depth_sigma_m`. The height is computed in float32 and the margin
+    in the points' type, as the numpy code of segment/support.py does. Only points where
+    ``mask`` (n,) bool is set can be removed (the others may be NaN)."""
+    pts, suffix = _points(points)
+    flags = None if mask is None else _arr(mask, np.uint8, (len(pts),), "mask")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    nz = _arr(np.asarray(noise, dtype=np.float64), np.float64, (5,), "noise")
+    out = np.empty(len(pts), dtype=np.uint8)
+    getattr(_library(), f"occ_support_removed_{suffix}")(
+        _ptr(pts), len(pts), None if flags is None else _ptr(flags), _ptr(pl), float(distance_m), float(sigmas),
+        _ptr(nz), _ptr(out),
+    )
+    return out.view(bool)
 
 
 def segment_moments(

@@ -314,6 +314,36 @@ void occ_label_scatter(const double *feats, i64 n, i64 d, const i64 *labels, i64
     }
 }
 
+/* Least-squares sums of the points (m, 3) within margin (m) of a plane (|x a + y b + z c + d|  */
+/* < margin[i], the distance summed left to right as numpy's heights()): the centroid (3) (a  */
+/* running sum per coordinate, divided once) and the scatter about it (3, 3), two passes for  */
+/* exact centring. Returns the number of points within the margin.                           */
+i64 occ_plane_refit_sums(const double *pts, i64 m, const double *plane, const double *margin,
+                         double *centroid, double *scatter) {
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
+    i64 count = 0;
+    double sx = 0.0, sy = 0.0, sz = 0.0;
+    for (i64 i = 0; i < m; i++) {
+        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
+        if (fabs(e) < margin[i]) { count++; sx += pts[3 * i]; sy += pts[3 * i + 1]; sz += pts[3 * i + 2]; }
+    }
+    for (int k = 0; k < 9; k++) scatter[k] = 0.0;
+    if (count == 0) { centroid[0] = centroid[1] = centroid[2] = NAN; return 0; }
+    const double mx = sx / (double)count, my = sy / (double)count, mz = sz / (double)count;
+    centroid[0] = mx; centroid[1] = my; centroid[2] = mz;
+    double xx = 0.0, xy = 0.0, xz = 0.0, yy = 0.0, yz = 0.0, zz = 0.0;
+    for (i64 i = 0; i < m; i++) {
+        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
+        if (!(fabs(e) < margin[i])) continue;
+        double x = pts[3 * i] - mx, y = pts[3 * i + 1] - my, z = pts[3 * i + 2] - mz;
+        xx += x * x; xy += x * y; xz += x * z; yy += y * y; yz += y * z; zz += z * z;
+    }
+    scatter[0] = xx; scatter[1] = xy; scatter[2] = xz;
+    scatter[3] = xy; scatter[4] = yy; scatter[5] = yz;
+    scatter[6] = xz; scatter[7] = yz; scatter[8] = zz;
+    return count;
+}
+
 /* ---------------------------------------------------------------------------------------- */
 /* Kernels over the points as the cloud stores them (float32 or float64), generated for both */
 /* types so that no full-frame conversion is needed.                                        */
@@ -676,6 +706,44 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
     }                                                                                               \
 }
 
+/* The points that go with a support plane (segment/support.py): beneath it (height < 0), or  */
+/* above it by less than the depth-noise margin min(distance, sigmas sigma_z(max(z, 0))) when  */
+/* also closer than distance. Written out as numpy computes it there, so that the decision is */
+/* the same bit for bit: the height in float32 (coordinates and plane rounded to float32,     */
+/* summed left to right), the margin in the points' own type T (noise = a, b, z0 of the axial */
+/* model, the quantisation step per z^2 and its divisor, as xtion.depth_sigma_m). Only points */
+/* with mask set (all when mask is NULL) can be removed. out (n) uint8; returns the count.    */
+#define DEFINE_SUPPORT_REMOVED(SUFFIX, T, SQRT)                                                       \
+i64 occ_support_removed_##SUFFIX(const T *xyz, i64 n, const uint8_t *mask, const double *plane,    \
+                                 double distance, double sigmas, const double *noise, uint8_t *out) { \
+    const float pa = (float)plane[0], pb = (float)plane[1], pc = (float)plane[2], pd = (float)plane[3]; \
+    const float dist32 = (float)distance;                                                           \
+    const T na = (T)noise[0], nb = (T)noise[1], nz0 = (T)noise[2], step = (T)noise[3];              \
+    const T divisor = (T)noise[4], twelve = (T)12.0, k = (T)sigmas, dist = (T)distance;            \
+    i64 removed = 0;                                                                                \
+    for (i64 i = 0; i < n; i++) {                                                                   \
+        uint8_t r = 0;                                                                              \
+        if (!mask || mask[i]) {                                                                     \
+            float h = (float)xyz[3*i] * pa + (float)xyz[3*i+1] * pb;                                \
+            h = h + (float)xyz[3*i+2] * pc;                                                         \
+            h = h + pd;                                                                             \
+            if (h < 0.0f) r = 1;                                                                    \
+            else if (h < dist32) {                                                                  \
+                T z = xyz[3*i+2] > (T)0 ? xyz[3*i+2] : (T)0;                                        \
+                T t = z - nz0;                                                                      \
+                T axial = na + nb * (t * t);                                                        \
+                T q = (z * z) * step / divisor;                                                     \
+                T sigma = SQRT(axial * axial + (q * q) / twelve);                                  \
+                T margin = k * sigma;                                                               \
+                if (margin > dist) margin = dist;                                                   \
+                r = (T)h < margin;                                                                  \
+            }                                                                                       \
+        }                                                                                           \
+        out[i] = r; removed += r;                                                                   \
+    }                                                                                               \
+    return removed;                                                                                 \
+}
+
 DEFINE_GRID_NORMALS_AT(f32, float)
 DEFINE_GRID_NORMALS_AT(f64, double)
 DEFINE_BALL_NORMALS_AT(f32, float)
@@ -686,6 +754,8 @@ DEFINE_LABEL_STATS(f32, float)
 DEFINE_LABEL_STATS(f64, double)
 DEFINE_SEGMENT_MOMENTS(f32, float)
 DEFINE_SEGMENT_MOMENTS(f64, double)
+DEFINE_SUPPORT_REMOVED(f32, float, sqrtf)
+DEFINE_SUPPORT_REMOVED(f64, double, sqrt)
 
 /* The file is an extension module only so that `pip install` builds it; it has no Python API. */
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",

@@ -199,23 +199,24 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         # which plane is the support (segment/support.py); the dominant plane first, in place
         # when the fitter can read the frame so
         if lean_in_place:
-            fit_on = cloud.points[range_idx]
+            # the frame as stored, read through the range mask (removed is over the frame)
             first = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations,
                                    params.seed, mask=in_range)
-            if first is not None:
-                first = dataclasses.replace(first, inliers=first.inliers[range_idx])
-            fitted = first is not None
+            support = select_support_plane(
+                cloud.points, params.plane_selection, params.plane_distance_m,
+                params.plane_iterations, params.seed, fit=fit_plane, first=first, mask=in_range,
+            ) if first is not None else None
+            if support is not None:
+                plane_coefficients, plane_mask, plane_rule = (
+                    support.coefficients, support.removed, support.rule)
         else:
-            fit_on = work if params.voxel_m is not None else pts
-            first, fitted = None, True
-        support = select_support_plane(
-            fit_on, params.plane_selection, params.plane_distance_m, params.plane_iterations,
-            params.seed, fit=fit_plane, first=first,
-        ) if fitted else None
-        if support is not None:
-            plane_coefficients, plane_in_range, plane_rule = (
-                support.coefficients, support.removed, support.rule)
-        lean_in_place = False  # plane_in_range is over the in-range points
+            support = select_support_plane(
+                work if params.voxel_m is not None else pts, params.plane_selection,
+                params.plane_distance_m, params.plane_iterations, params.seed, fit=fit_plane,
+            )
+            if support is not None:
+                plane_coefficients, plane_in_range, plane_rule = (
+                    support.coefficients, support.removed, support.rule)
     elif params.remove_plane and lean_in_place:
         fit = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations, params.seed,
                              mask=in_range)

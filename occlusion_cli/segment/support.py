@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from occlusion_cli import xtion
+from occlusion_cli import _kernels, xtion
 from occlusion_cli.segment.filters import PlaneFit, fit_plane_ransac
 from occlusion_cli.segment.params import PLANE_SELECTIONS as SELECTIONS
 
@@ -108,6 +108,7 @@ def select_support_plane(
     fit: Fitter = fit_plane_ransac,
     *,
     first: PlaneFit | None = None,
+    mask: np.ndarray | None = None,
 ) -> SupportPlane | None:
     """The support plane of ``points`` ((M, 3) finite metres, float32 or float64, sensor at the
     origin) by the rule ``selection`` (module doc), or None when no plane can be fitted.
@@ -115,11 +116,22 @@ def select_support_plane(
     ``first``: the dominant plane of ``points`` if already fitted (inliers over the M points),
     e.g. by a fitter that reads the frame in place; the points are then only copied when
     another candidate must be fitted.
+
+    ``mask`` (N,) bool: ``points`` is a whole frame (N, 3) and the M points are those where
+    ``mask`` is set (the others may be NaN); ``first.inliers`` and the returned ``removed``
+    are then over all N points (never set outside the mask). Same plane and points as for
+    ``points[mask]``, without gathering them.
     """
     if selection not in SELECTIONS:
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
+    rows = None if mask is None else np.flatnonzero(mask)  # the M points' rows of the frame
     if first is None:
-        first = fit(np.asarray(points, dtype=np.float64), distance_m, iterations, seed)
+        first = fit(np.asarray(points if rows is None else points[rows], dtype=np.float64), distance_m,
+                    iterations, seed)
+        if first is not None and rows is not None:
+            inliers = np.zeros(len(points), dtype=bool)
+            inliers[rows] = first.inliers
+            first = dataclasses.replace(first, inliers=inliers)
     if first is None:
         return None
     dominant = _oriented(first.coefficients)
@@ -127,21 +139,24 @@ def select_support_plane(
         return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
     # shares and refits on a fixed subsample (30,000 points estimate a share to +-0.3 %, and
     # fit a table as well as 300,000); the removal at the end is decided for every point
-    m = len(points)
+    m = len(points) if rows is None else len(rows)
     rng = np.random.default_rng(seed)
-    sample = np.asarray(points[rng.integers(0, m, SAMPLE)] if m > SAMPLE else points, dtype=np.float64)
+    picked = rng.integers(0, m, SAMPLE) if m > SAMPLE else None
+    if rows is not None:
+        picked = rows if picked is None else rows[picked]
+    sample = np.asarray(points if picked is None else points[picked], dtype=np.float64)
 
     chosen, rule, n_fits = None, "support", 1
     if beneath_fraction(sample, dominant, distance_m) <= MAX_BENEATH_FRACTION:
         chosen = dominant
     else:
-        pts = np.asarray(points, dtype=np.float64)
-        left = np.flatnonzero(~first.inliers)
+        # the points not yet taken, as rows of ``points``
+        left = np.flatnonzero(~first.inliers if mask is None else mask & ~first.inliers)
         best_count = -1
         # candidates are real planes: their points lie within the depth noise of them
         near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(sample[:, 2], 0.0)))))
         while n_fits < MAX_CANDIDATES and len(left) >= 3:
-            candidate = fit(pts[left], near, iterations, seed + n_fits)
+            candidate = fit(np.asarray(points[left], dtype=np.float64), near, iterations, seed + n_fits)
             n_fits += 1
             if candidate is None or candidate.inlier_count < 3:
                 break
@@ -159,13 +174,28 @@ def select_support_plane(
             return SupportPlane(dominant, first.inliers.copy(),
                                 "dominant (no plane with nothing beneath)", n_fits)
     chosen = _refit_within_noise(sample, chosen, _margin(sample, distance_m))
-    # removed: everything beneath the plane and, within distance_m above it, what lies within
-    # the noise margin (computed only there: the margin never exceeds distance_m)
-    height = heights(np.asarray(points, dtype=np.float32), chosen)
+    return SupportPlane(chosen, _removed(points, chosen, distance_m, mask), rule, n_fits)
+
+
+def _removed(points: np.ndarray, plane: np.ndarray, distance_m: float, mask: np.ndarray | None) -> np.ndarray:
+    """Everything beneath the plane and, within ``distance_m`` above it, what lies within the
+    noise margin (computed only there: the margin never exceeds ``distance_m``); heights in
+    float32, the margin in the points' type. One compiled pass when the kernels are built."""
+    if _kernels.available():
+        noise = (xtion.NOISE_A_M, xtion.NOISE_B_PER_M, xtion.NOISE_Z0_M, xtion.DISPARITY_STEP_PX,
+                 xtion.NATIVE_FX_PX * xtion.BASELINE_M)
+        return _kernels.support_removed(points, plane, distance_m, NOISE_SIGMAS, noise, mask)
+    rows = None if mask is None else np.flatnonzero(mask)
+    pts = points if rows is None else points[rows]
+    height = heights(np.asarray(pts, dtype=np.float32), plane)
     removed = height < 0
     near_above = np.flatnonzero((height >= 0) & (height < distance_m))
-    removed[near_above] = height[near_above] < _margin(np.asarray(points[near_above]), distance_m)
-    return SupportPlane(chosen, removed, rule, n_fits)
+    removed[near_above] = height[near_above] < _margin(np.asarray(pts[near_above]), distance_m)
+    if rows is None:
+        return removed
+    out = np.zeros(len(points), dtype=bool)
+    out[rows] = removed
+    return out
 
 
 def _margin(pts: np.ndarray, distance_m: float) -> np.ndarray:
@@ -180,14 +210,20 @@ def _refit_within_noise(pts: np.ndarray, plane: np.ndarray, margin: np.ndarray) 
     they stop changing (at most :data:`REFIT_ROUNDS`): RANSAC's inliers within
     ``plane_distance_m`` include the low parts of objects standing on a small visible piece of
     table, which tilt its fit; the points within the depth noise are the table's own."""
+    compiled = _kernels.available()
     for _ in range(REFIT_ROUNDS):
-        inliers = np.abs(heights(pts, plane)) < margin
-        if np.count_nonzero(inliers) < 3:
+        if compiled:  # one pass for the inliers' centroid and scatter, no gathered copy
+            count, centroid, scatter = _kernels.plane_refit_sums(pts, plane, margin)
+        else:
+            inliers = np.abs(heights(pts, plane)) < margin
+            count = int(np.count_nonzero(inliers))
+            chosen = pts[inliers]
+            centroid = chosen.mean(axis=0) if count else np.full(3, np.nan)
+            centred = chosen - centroid
+            scatter = np.einsum("ij,ik->jk", centred, centred)
+        if count < 3:
             break
-        chosen = pts[inliers]
-        centroid = chosen.mean(axis=0)
-        centred = chosen - centroid
-        _, vectors = np.linalg.eigh(np.einsum("ij,ik->jk", centred, centred))
+        _, vectors = np.linalg.eigh(scatter)
         normal = vectors[:, 0]
         refit = _oriented(np.r_[normal, -normal @ centroid])
         moved = np.abs(refit - plane).max()
