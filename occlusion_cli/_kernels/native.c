@@ -16,6 +16,16 @@
 
 typedef int64_t i64;
 
+/* On x86-64 a loop that vectorises only with AVX2 is also compiled for it and chosen at run
+ * time when the CPU has it. Neither copy fuses multiply-adds (-ffp-contract=off) or reorders
+ * a sum, so both give the same results. */
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define OCC_AVX2 1
+#define OCC_AVX2_TARGET __attribute__((target("avx2")))
+#else
+#define OCC_AVX2 0
+#endif
+
 /* ---------------------------------------------------------------------------------------- */
 /* Smallest-eigenvalue eigenvector of a symmetric 3x3 matrix (a00 a01 a02 a11 a12 a22).      */
 /* The matrix is scaled by its largest entry; the eigenvalue comes from the trigonometric    */
@@ -223,16 +233,47 @@ i64 occ_grid_components(const double *xyz, i64 h, i64 w, const uint8_t *mask, do
 /* Plane hypotheses scored on a sample: counts[j] = #{i : |p_i . n_j + d_j| < dist}.         */
 /* pts (m, 3) double, planes (k, 4) double.                                                  */
 /* ---------------------------------------------------------------------------------------- */
+/* The points as three coordinate arrays (xs, ys, zs), so that the loop over them vectorises. */
+#define DEFINE_PLANE_COUNTS(NAME, ATTR)                                                            \
+ATTR static void NAME(const double *xs, const double *ys, const double *zs, i64 m,                \
+                      const double *planes, i64 k, double dist, i64 *counts) {                      \
+    for (i64 j = 0; j < k; j++) {                                                                   \
+        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3]; \
+        i64 cnt = 0;                                                                                \
+        for (i64 i = 0; i < m; i++) {                                                               \
+            double e = a * xs[i] + b * ys[i] + c * zs[i] + d;                                       \
+            cnt += (e < dist) & (e > -dist);                                                        \
+        }                                                                                           \
+        counts[j] = cnt;                                                                            \
+    }                                                                                               \
+}
+DEFINE_PLANE_COUNTS(plane_counts_soa, )
+#if OCC_AVX2
+DEFINE_PLANE_COUNTS(plane_counts_soa_avx2, OCC_AVX2_TARGET)
+#endif
+
 void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, double dist, i64 *counts) {
-    for (i64 j = 0; j < k; j++) {
-        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
-        i64 cnt = 0;
-        for (i64 i = 0; i < m; i++) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            cnt += (e < dist) & (e > -dist);
+    double *xs = (double *)malloc(sizeof(double) * 3 * (size_t)(m > 0 ? m : 1));
+    if (!xs) { /* out of memory: the points where they are */
+        for (i64 j = 0; j < k; j++) {
+            const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
+            i64 cnt = 0;
+            for (i64 i = 0; i < m; i++) {
+                double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
+                cnt += (e < dist) & (e > -dist);
+            }
+            counts[j] = cnt;
         }
-        counts[j] = cnt;
+        return;
     }
+    double *ys = xs + m, *zs = ys + m;
+    for (i64 i = 0; i < m; i++) { xs[i] = pts[3 * i]; ys[i] = pts[3 * i + 1]; zs[i] = pts[3 * i + 2]; }
+#if OCC_AVX2
+    if (__builtin_cpu_supports("avx2")) plane_counts_soa_avx2(xs, ys, zs, m, planes, k, dist, counts);
+    else
+#endif
+    plane_counts_soa(xs, ys, zs, m, planes, k, dist, counts);
+    free(xs);
 }
 
 /* Inliers of one plane (strict |distance| < dist) over the points (those with mask set, or   */
@@ -253,21 +294,34 @@ i64 occ_plane_inliers(const double *pts, i64 m, const uint8_t *mask, const doubl
         }
         return changed;
     }
-    for (int k = 0; k < 10; k++) mom[k] = 0.0;
-    for (i64 i = 0; i < m; i++) {
-        uint8_t in = 0;
-        if (!mask || mask[i]) {
+    /* In blocks: first the flags of a block (a loop without branches), then the sums over its
+     * inliers in order (inliers and outliers interleave, and a branch per point mispredicted
+     * cost more than the sums). The sums run over the same points in the same order as one
+     * loop would, so the moments are the same bit for bit. */
+    enum { BLOCK = 2048 };
+    int32_t at[BLOCK];
+    double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0;
+    const double sx = shift[0], sy = shift[1], sz = shift[2];
+    for (i64 lo = 0; lo < m; lo += BLOCK) {
+        const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;
+        int32_t n_in = 0;
+        for (i64 i = lo; i < hi; i++) {
             double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            in = (e < dist) & (e > -dist);
+            uint8_t in = (e < dist) & (e > -dist) & (mask ? mask[i] : 1);
+            changed += in != inliers[i];
+            inliers[i] = in;
+            at[n_in] = (int32_t)(i - lo);
+            n_in += in;
         }
-        changed += in != inliers[i];
-        inliers[i] = in;
-        if (in) {
-            double x = pts[3 * i] - shift[0], y = pts[3 * i + 1] - shift[1], z = pts[3 * i + 2] - shift[2];
-            mom[0] += 1.0; mom[1] += x; mom[2] += y; mom[3] += z;
-            mom[4] += x * x; mom[5] += x * y; mom[6] += x * z; mom[7] += y * y; mom[8] += y * z; mom[9] += z * z;
+        for (int32_t r = 0; r < n_in; r++) {
+            const double *q = pts + 3 * (lo + at[r]);
+            double x = q[0] - sx, y = q[1] - sy, z = q[2] - sz;
+            m0 += 1.0; m1 += x; m2 += y; m3 += z;
+            m4 += x * x; m5 += x * y; m6 += x * z; m7 += y * y; m8 += y * z; m9 += z * z;
         }
     }
+    mom[0] = m0; mom[1] = m1; mom[2] = m2; mom[3] = m3; mom[4] = m4;
+    mom[5] = m5; mom[6] = m6; mom[7] = m7; mom[8] = m8; mom[9] = m9;
     return changed;
 }
 
