@@ -406,11 +406,9 @@ def merge_regions(
 def segment_crease(inp: MethodInput) -> np.ndarray:
     """The ``crease`` method (module doc) with the ``crease_*`` fields of ``inp.params``.
     Raises :class:`SegmentationError` when the cloud is not a pinhole camera's image."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
-
     if inp.shape is None:
         raise SegmentationError("the crease method needs an organized cloud")
-    intrinsics = estimate_intrinsics(inp.points, inp.shape)
+    intrinsics = inp.intrinsics()
     if intrinsics is None:
         raise SegmentationError(
             "the crease method needs a depth camera's image (a pinhole projection); this "

@@ -266,7 +266,8 @@ def fit_plane_lean(
             need -= len(candidates)
         return np.concatenate(picked)
 
-    sample = (pts if flags is None else pts[flags.view(bool)]) if m <= sample_size else pts[draw(sample_size)]
+    # np.take: the same rows as fancy indexing, several times faster for (n, 3) rows
+    sample = (pts if flags is None else pts[flags.view(bool)]) if m <= sample_size else np.take(pts, draw(sample_size), axis=0)
     best_count, model = -1, None
     drawn = 0
     while drawn < hypotheses:
@@ -297,7 +298,7 @@ def fit_plane_lean(
         # The fixed point of a 30,000-point subsample, one least-squares refit to its inliers
         # among all points, and the inliers of that plane (fit_plane_ransac iterates on all
         # points until nothing changes; the inlier IoU against it is >= 0.99 on real frames).
-        model, _ = _lean_fixed_point(pts[draw(_REFINE_SAMPLE)], model, distance_m, shift)
+        model, _ = _lean_fixed_point(np.take(pts, draw(_REFINE_SAMPLE), axis=0), model, distance_m, shift)
         inliers = np.zeros(len(pts), dtype=np.uint8)
         _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags)
         if moments[0] >= 3:

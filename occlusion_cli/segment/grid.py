@@ -52,19 +52,16 @@ def grid_components(
 def accepts(inp: MethodInput) -> bool:
     """Whether ``inp`` is an organized image from a pinhole camera (so ``auto`` clusters an
     organized lidar scan with ``euclidean`` instead)."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
-
-    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
+    return inp.intrinsics() is not None
 
 
 def segment_euclidean_grid(inp: MethodInput) -> np.ndarray:
     """The ``euclidean-grid`` method: :func:`grid_components` at ``params.tolerance_m``.
     A cloud that is an image but not a pinhole camera's (an organized lidar scan) is clustered
     exactly instead (``euclidean``). Returns int64 (M,), -1 outside ``inp.kept``."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
     from occlusion_cli.segment.euclidean import segment_euclidean
 
-    intrinsics = None if inp.shape is None else estimate_intrinsics(inp.points, inp.shape)
+    intrinsics = inp.intrinsics()
     if intrinsics is None or inp.shape is None:
         log.info("euclidean-grid: not a pinhole camera image; clustering exactly")
         return segment_euclidean(inp)

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
+    from occlusion_cli.features.grid_normals import Intrinsics
     from occlusion_cli.segment.params import SegmentParams
 
 __all__ = [
@@ -72,6 +73,19 @@ class MethodInput:
     colors: np.ndarray | None = None
     normals: np.ndarray | None = None
     plane: np.ndarray | None = None
+    _camera: list[Any] = dataclasses.field(default_factory=list, init=False, repr=False, compare=False)
+
+    def intrinsics(self) -> Intrinsics | None:
+        """The pinhole camera of an organized ``points`` image
+        (:func:`~occlusion_cli.features.grid_normals.estimate_intrinsics`), None for an
+        unorganized cloud or an image that is no pinhole camera's; estimated once per input
+        (a method's ``accepts`` test and the method itself both ask)."""
+        if not self._camera:
+            from occlusion_cli.features.grid_normals import estimate_intrinsics
+
+            self._camera.append(None if self.shape is None else estimate_intrinsics(self.points, self.shape))
+        camera: Intrinsics | None = self._camera[0]
+        return camera
 
 
 # A method: MethodInput -> int64 (M,) segment ids (-1 = none; -1 wherever not kept).
@@ -155,9 +169,7 @@ def get_method(name: str) -> MethodSpec:
 def pinhole_image(inp: MethodInput) -> bool:
     """Whether ``inp`` is an organized image from a pinhole camera (a depth camera's frame;
     not an organized lidar scan): the ``accepts`` test of the image-grid methods."""
-    from occlusion_cli.features.grid_normals import estimate_intrinsics
-
-    return inp.shape is not None and estimate_intrinsics(inp.points, inp.shape) is not None
+    return inp.intrinsics() is not None
 
 
 def runnable(spec: MethodSpec, inp: MethodInput, auto: bool) -> MethodSpec:

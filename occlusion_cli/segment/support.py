@@ -126,7 +126,7 @@ def select_support_plane(
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
     rows = None if mask is None else np.flatnonzero(mask)  # the M points' rows of the frame
     if first is None:
-        first = fit(np.asarray(points if rows is None else points[rows], dtype=np.float64), distance_m,
+        first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64), distance_m,
                     iterations, seed)
         if first is not None and rows is not None:
             inliers = np.zeros(len(points), dtype=bool)
@@ -144,7 +144,8 @@ def select_support_plane(
     picked = rng.integers(0, m, SAMPLE) if m > SAMPLE else None
     if rows is not None:
         picked = rows if picked is None else rows[picked]
-    sample = np.asarray(points if picked is None else points[picked], dtype=np.float64)
+    # np.take: the same rows as fancy indexing, several times faster for (n, 3) rows
+    sample = np.asarray(points if picked is None else np.take(points, picked, axis=0), dtype=np.float64)
 
     chosen, rule, n_fits = None, "support", 1
     if beneath_fraction(sample, dominant, distance_m) <= MAX_BENEATH_FRACTION:
@@ -156,7 +157,7 @@ def select_support_plane(
         # candidates are real planes: their points lie within the depth noise of them
         near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(sample[:, 2], 0.0)))))
         while n_fits < MAX_CANDIDATES and len(left) >= 3:
-            candidate = fit(np.asarray(points[left], dtype=np.float64), near, iterations, seed + n_fits)
+            candidate = fit(np.asarray(np.take(points, left, axis=0), dtype=np.float64), near, iterations, seed + n_fits)
             n_fits += 1
             if candidate is None or candidate.inlier_count < 3:
                 break
