@@ -281,37 +281,58 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
 /* and their moments: mom = [count, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz] about the point  */
 /* shift (3), unless mom is NULL. Returns how many inlier flags changed from the previous     */
 /* contents. (Unmasked rows may be NaN: their comparison is false, and masked off anyway.)   */
+/* The flags of points lo..hi-1 (and how many changed): a loop without branches, which      */
+/* vectorises (with AVX2 when the CPU has it).                                               */
+#define DEFINE_INLIER_FLAGS(NAME, ATTR)                                                            \
+ATTR static i64 NAME(const double *pts, i64 lo, i64 hi, const uint8_t *mask, const double *plane,  \
+                     double dist, uint8_t *inliers) {                                               \
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];                            \
+    i64 changed = 0;                                                                                \
+    if (mask) {                                                                                     \
+        for (i64 i = lo; i < hi; i++) {                                                             \
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            uint8_t in = (uint8_t)((e < dist) & (e > -dist) & (mask[i] != 0));                      \
+            changed += in != inliers[i];                                                            \
+            inliers[i] = in;                                                                        \
+        }                                                                                           \
+    } else {                                                                                        \
+        for (i64 i = lo; i < hi; i++) {                                                             \
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            uint8_t in = (uint8_t)((e < dist) & (e > -dist));                                       \
+            changed += in != inliers[i];                                                            \
+            inliers[i] = in;                                                                        \
+        }                                                                                           \
+    }                                                                                               \
+    return changed;                                                                                 \
+}
+DEFINE_INLIER_FLAGS(inlier_flags, )
+#if OCC_AVX2
+DEFINE_INLIER_FLAGS(inlier_flags_avx2, OCC_AVX2_TARGET)
+#endif
+
 i64 occ_plane_inliers(const double *pts, i64 m, const uint8_t *mask, const double *plane, double dist,
                       const double *shift, uint8_t *inliers, double *mom) {
-    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
-    i64 changed = 0;
-    if (!mom) { /* inliers only */
-        for (i64 i = 0; i < m; i++) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            uint8_t in = (e < dist) & (e > -dist) & (mask ? mask[i] : 1);
-            changed += in != inliers[i];
-            inliers[i] = in;
-        }
-        return changed;
-    }
-    /* In blocks: first the flags of a block (a loop without branches), then the sums over its
-     * inliers in order (inliers and outliers interleave, and a branch per point mispredicted
-     * cost more than the sums). The sums run over the same points in the same order as one
-     * loop would, so the moments are the same bit for bit. */
+    i64 (*flags)(const double *, i64, i64, const uint8_t *, const double *, double, uint8_t *) = inlier_flags;
+#if OCC_AVX2
+    if (__builtin_cpu_supports("avx2")) flags = inlier_flags_avx2;
+#endif
+    if (!mom) return flags(pts, 0, m, mask, plane, dist, inliers); /* inliers only */
+    /* In blocks: first the flags of a block, then the sums over its inliers in order (inliers
+     * and outliers interleave, and a mispredicted branch per point cost more than the sums).
+     * The sums run over the same points in the same order as one loop would, so the moments
+     * are the same bit for bit. */
     enum { BLOCK = 2048 };
     int32_t at[BLOCK];
+    i64 changed = 0;
     double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0;
     const double sx = shift[0], sy = shift[1], sz = shift[2];
     for (i64 lo = 0; lo < m; lo += BLOCK) {
         const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;
+        changed += flags(pts, lo, hi, mask, plane, dist, inliers);
         int32_t n_in = 0;
         for (i64 i = lo; i < hi; i++) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            uint8_t in = (e < dist) & (e > -dist) & (mask ? mask[i] : 1);
-            changed += in != inliers[i];
-            inliers[i] = in;
             at[n_in] = (int32_t)(i - lo);
-            n_in += in;
+            n_in += inliers[i];
         }
         for (int32_t r = 0; r < n_in; r++) {
             const double *q = pts + 3 * (lo + at[r]);

@@ -124,8 +124,9 @@ def select_support_plane(
     """
     if selection not in SELECTIONS:
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
-    rows = None if mask is None else np.flatnonzero(mask)  # the M points' rows of the frame
+    rows = None  # with a mask, the M points' rows of the frame (found when first needed)
     if first is None:
+        rows = None if mask is None else np.flatnonzero(mask)
         first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64), distance_m,
                     iterations, seed)
         if first is not None and rows is not None:
@@ -139,6 +140,8 @@ def select_support_plane(
         return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
     # shares and refits on a fixed subsample (30,000 points estimate a share to +-0.3 %, and
     # fit a table as well as 300,000); the removal at the end is decided for every point
+    if rows is None and mask is not None:
+        rows = np.flatnonzero(mask)
     m = len(points) if rows is None else len(rows)
     rng = np.random.default_rng(seed)
     picked = rng.integers(0, m, SAMPLE) if m > SAMPLE else None

@@ -121,3 +121,18 @@ def test_masked_selection_equals_the_selection_of_the_gathered_points(box_fills_
     np.testing.assert_array_equal(masked.coefficients, gathered.coefficients)
     assert masked.rule == gathered.rule and not masked.removed[~mask].any()
     np.testing.assert_array_equal(masked.removed[mask], gathered.removed)
+
+
+def test_the_numpy_fallbacks_give_what_the_kernels_give(monkeypatch):
+    """Builds without the compiled module choose the support by numpy alone: the same points
+    removed, the same refitted plane (to rounding: the sums run in another order)."""
+    points, _ = box_fills_the_view()
+    frame = points.astype(np.float32)
+    mask = np.random.default_rng(8).random(len(frame)) < 0.9
+    frame[~mask] = np.nan
+    compiled = support.select_support_plane(frame, "support", 0.015, 200, 0, mask=mask)
+    monkeypatch.setattr(_kernels, "available", lambda: False)
+    plain = support.select_support_plane(frame, "support", 0.015, 200, 0, mask=mask)
+    assert compiled is not None and plain is not None and compiled.rule == plain.rule == "support"
+    np.testing.assert_allclose(plain.coefficients, compiled.coefficients, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(plain.removed, compiled.removed)
