@@ -11,6 +11,7 @@ let later stages (normals over the filtered cloud, as CORE computes them) reuse 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Any
 
@@ -293,13 +294,15 @@ def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: Segment
     kept = int(np.count_nonzero(in_range))
     if kept >= (1.0 - CROP_WARNING_FRACTION) * len(points):  # no need to count the finite ones
         return ""
-    finite = np.all(np.isfinite(points), axis=1)
+    from occlusion_cli import _kernels
+
+    finite = _kernels.range_mask(points, -math.inf, math.inf)  # one compiled pass: finite rows
     n_finite = int(np.count_nonzero(finite))
     if n_finite == 0 or kept >= (1.0 - CROP_WARNING_FRACTION) * n_finite:
         return ""
-    depth = points[finite, 2]
-    near = int(np.count_nonzero(depth < params.min_range_m))
-    far = int(np.count_nonzero(depth > params.max_range_m))
+    depth = np.asarray(points)[:, 2]  # counted where finite, without gathering those rows
+    near = int(np.count_nonzero(finite & (depth < params.min_range_m)))
+    far = int(np.count_nonzero(finite & (depth > params.max_range_m)))
     if near >= far:
         hint = (f"{near:,} are nearer than min_range_m = {params.min_range_m:g} m: lower it "
                 f"(--min-range 0 for close tabletop recordings)")

@@ -163,3 +163,21 @@ def test_range_crop_ignores_the_pcd_viewpoint():
         segment_cloud(flipped, params).labels, segment_cloud(cloud, params).labels
     )
     assert segment_cloud(flipped, params).in_range[idx["big"]].all()
+
+
+def test_the_range_crop_warning_counts_finite_near_and_far_points():
+    from occlusion_cli.segment.pipeline import range_crop_warning
+
+    rng = np.random.default_rng(11)
+    points = rng.uniform([-1, -1, 0.1], [1, 1, 5.0], (5000, 3)).astype(np.float32)
+    points[rng.random(5000) < 0.3] = np.nan
+    points[rng.random(5000) < 0.05, 0] = np.inf  # a non-finite x alone makes the row invalid
+    params = SegmentParams(min_range_m=2.0, max_range_m=3.0)
+    finite = np.isfinite(points).all(axis=1)
+    in_range = finite & (points[:, 2] >= 2.0) & (points[:, 2] <= 3.0)
+    near = int((finite & (points[:, 2] < 2.0)).sum())
+    far = int((finite & (points[:, 2] > 3.0)).sum())
+    message = range_crop_warning(points, in_range, params)
+    assert f"kept only {int(in_range.sum()):,} of {int(finite.sum()):,} finite points" in message
+    assert (f"{near:,} are nearer" if near >= far else f"{far:,} are farther") in message
+    assert range_crop_warning(points, finite, params) == ""
