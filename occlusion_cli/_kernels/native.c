@@ -727,22 +727,14 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
     }                                                                                               \
 }
 
-/* Per-segment moments of the descriptor features straight from the frame: for the rows k of  */
-/* index (k points of the cloud), the features f = [x y z (r g b) (nx ny nz)] (colours when   */
-/* rgb is given, normals (k, 3) when nrm is), rows with a non-finite feature left out; per     */
-/* label 0..L-1 (labels (k) int64, negative = none) the count, mean (L, d), scatter (L, d, d)  */
-/* exactly as occ_label_scatter computes them from the gathered features (same sums in the    */
-/* same order), and the largest |x|, |y|, |z| (L, 3; 0 for no row). Saves gathering a (k, 9)  */
-/* feature table and a per-row maximum in numpy for each validity set.                        */
-#define DEFINE_SEGMENT_MOMENTS(SUFFIX, T)                                                          \
-void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double *nrm,            \
-                                  const i64 *index, i64 k, const i64 *labels, i64 L, i64 *count,    \
-                                  double *mean, double *scatter, double *max_abs) {                 \
-    const i64 d = 3 + (rgb ? 3 : 0) + (nrm ? 3 : 0);                                                \
-    memset(count, 0, sizeof(i64) * L);                                                              \
-    memset(mean, 0, sizeof(double) * L * d);                                                        \
-    memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
-    memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
+/* The body, inlined once for each combination of colours and normals so that the feature    */
+/* count is a constant and the loops over the features unroll (the same sums, in order).      */
+#define SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                            \
+static inline __attribute__((always_inline)) void segment_moments_body_##SUFFIX(                  \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, i64 *count, double *mean, double *scatter, double *max_abs,      \
+        const int has_rgb, const int has_nrm) {                                                     \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                                        \
     double f[9], g[9];                                                                              \
     for (int pass = 0; pass < 2; pass++) {                                                          \
         for (i64 r = 0; r < k; r++) {                                                               \
@@ -750,8 +742,8 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
             if (l < 0 || l >= L) continue;                                                          \
             i64 i = index[r], c = 0;                                                                \
             f[c++] = (double)xyz[3*i]; f[c++] = (double)xyz[3*i+1]; f[c++] = (double)xyz[3*i+2];    \
-            if (rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }               \
-            if (nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }               \
+            if (has_rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }           \
+            if (has_nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }           \
             int ok = 1;                                                                             \
             for (i64 a = 0; a < d; a++) ok &= isfinite(f[a]) != 0;                                  \
             if (!ok) continue;                                                                      \
@@ -774,6 +766,33 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
                 if (count[l])                                                                       \
                     for (i64 a = 0; a < d; a++) mean[l * d + a] /= (double)count[l];                \
     }                                                                                               \
+}
+
+/* Per-segment moments of the descriptor features straight from the frame: for the rows k of  */
+/* index (k points of the cloud), the features f = [x y z (r g b) (nx ny nz)] (colours when   */
+/* rgb is given, normals (k, 3) when nrm is), rows with a non-finite feature left out; per     */
+/* label 0..L-1 (labels (k) int64, negative = none) the count, mean (L, d), scatter (L, d, d)  */
+/* exactly as occ_label_scatter computes them from the gathered features (same sums in the    */
+/* same order), and the largest |x|, |y|, |z| (L, 3; 0 for no row). Saves gathering a (k, 9)  */
+/* feature table and a per-row maximum in numpy for each validity set.                        */
+#define DEFINE_SEGMENT_MOMENTS(SUFFIX, T)                                                          \
+SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                                    \
+void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double *nrm,            \
+                                  const i64 *index, i64 k, const i64 *labels, i64 L, i64 *count,    \
+                                  double *mean, double *scatter, double *max_abs) {                 \
+    const i64 d = 3 + (rgb ? 3 : 0) + (nrm ? 3 : 0);                                                \
+    memset(count, 0, sizeof(i64) * L);                                                              \
+    memset(mean, 0, sizeof(double) * L * d);                                                        \
+    memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
+    memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
+    if (rgb && nrm)                                                                                 \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 1); \
+    else if (rgb)                                                                                   \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 0); \
+    else if (nrm)                                                                                   \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 1); \
+    else                                                                                            \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 0); \
     for (i64 l = 0; l < L; l++) {                                                                   \
         double *s = scatter + l * d * d;                                                            \
         for (i64 a = 0; a < d; a++)                                                                 \
