@@ -356,7 +356,9 @@ def _check_labels(cloud: PointCloud, labels: np.ndarray) -> np.ndarray:
         raise ValueError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
     if labels.dtype.kind not in "iu":
         raise ValueError(f"labels must be integers, got {labels.dtype}")
-    return labels.astype(np.int64, copy=False)
+    # a segmentation's int32 labels as they are (a frame-sized int64 copy per call cost more
+    # than what reads them); other integer types as int64
+    return labels if labels.dtype in (np.int32, np.int64) else labels.astype(np.int64)
 
 
 def _scatter_moments(
