@@ -363,17 +363,33 @@ def order_labels(
     valid = comp >= 0
     if not valid.any():
         return labels
-    uniq, first_index, inverse, sizes = np.unique(
-        comp[valid], return_index=True, return_inverse=True, return_counts=True
-    )
-    first_index = np.flatnonzero(valid)[first_index]
+    where = np.flatnonzero(valid)
+    ids = comp[where]
+    top = int(ids.max())
+    if top < 4 * len(ids) + 1024:
+        # small ids (a method's component numbers): counts, first points and ranks by table
+        # lookup instead of a sort; the same values np.unique gives
+        counts = np.bincount(ids, minlength=top + 1)
+        uniq = np.flatnonzero(counts)
+        sizes = counts[uniq]
+        first = np.full(top + 1, len(comp), dtype=np.int64)
+        np.minimum.at(first, ids, where)
+        first_index = first[uniq]
+        rank = np.zeros(top + 1, dtype=np.int64)
+        rank[uniq] = np.arange(len(uniq))
+        inverse = rank[ids]
+    else:
+        uniq, first_index, inverse, sizes = np.unique(
+            ids, return_index=True, return_inverse=True, return_counts=True
+        )
+        first_index = where[first_index]
     keep = (sizes >= min_size) & (sizes <= (max_size if max_size is not None else sizes.max()))
     # Sort key: size descending, then smallest point index ascending.
     rank_order = np.lexsort((first_index, -sizes))
     new_id = np.full(len(uniq), -1, dtype=np.int64)
     kept_sorted = rank_order[keep[rank_order]]
     new_id[kept_sorted] = np.arange(len(kept_sorted))
-    labels[valid] = new_id[inverse].astype(np.int32)
+    labels[where] = new_id[inverse].astype(np.int32)
     return labels
 
 

@@ -172,3 +172,30 @@ def test_far_outlier_stays_alone_and_numpy_stays_quiet():
         reference = brute_force_labels(pts[:-1], 0.02)
         np.testing.assert_array_equal(labels[:-1], reference)
         assert labels[-1] not in set(labels[:-1].tolist())  # alone, in its own cluster
+
+
+@pytest.mark.parametrize("sparse_ids", [False, True])
+def test_order_labels_numbers_by_size_then_first_point(sparse_ids):
+    """Against a plain count: largest first, ties by the smallest point index, sizes outside
+    the limits dropped; with small component ids (a table) and huge ones (a sort)."""
+    from occlusion_cli.segment.euclidean import order_labels
+
+    rng = np.random.default_rng(12)
+    comp = rng.integers(-1, 40, 20000)
+    comp[rng.random(len(comp)) < 0.3] = -1
+    comp[:500] = 41  # one large component, ties and singletons below
+    comp[600:603] = [50, 51, 51]
+    if sparse_ids:
+        comp = np.where(comp >= 0, comp * 10**12 + 7, -1)
+    kept_sizes = {}
+    for value in np.unique(comp[comp >= 0]):
+        at = np.flatnonzero(comp == value)
+        if 2 <= len(at) <= 600:
+            kept_sizes[int(value)] = (-len(at), int(at[0]))
+    order = sorted(kept_sizes, key=lambda v: kept_sizes[v])
+    want = np.full(len(comp), -1, dtype=np.int32)
+    for new_id, value in enumerate(order):
+        want[comp == value] = new_id
+    got = order_labels(comp, 2, 600)
+    assert got.dtype == np.int32
+    np.testing.assert_array_equal(got, want)
