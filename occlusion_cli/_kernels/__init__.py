@@ -8,8 +8,10 @@ kernels costs about 1.2 s in every new process (every ``occlude`` command and ev
 worker), and a clean checkout (CI) would JIT-compile them again; the extension loads in
 0.1 ms (docs/performance.md).
 
-Every kernel is single-threaded. Callers: :mod:`occlusion_cli.features.grid_normals`,
+Every kernel is single-threaded (a few hot loops also have an AVX2 copy, chosen at run time,
+that gives the same results). Callers: :mod:`occlusion_cli.features.grid_normals`,
 :mod:`occlusion_cli.segment.grid`, :mod:`occlusion_cli.segment.filters`,
+:mod:`occlusion_cli.segment.support`, :mod:`occlusion_cli.segment.pipeline`,
 :mod:`occlusion_cli.features.covariance`.
 """
 
