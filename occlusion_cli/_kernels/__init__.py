@@ -8,8 +8,10 @@ kernels costs about 1.2 s in every new process (every ``occlude`` command and ev
 worker), and a clean checkout (CI) would JIT-compile them again; the extension loads in
 0.1 ms (docs/performance.md).
 
-Every kernel is single-threaded. Callers: :mod:`occlusion_cli.features.grid_normals`,
+Every kernel is single-threaded (a few hot loops also have an AVX2 copy, chosen at run time,
+that gives the same results). Callers: :mod:`occlusion_cli.features.grid_normals`,
 :mod:`occlusion_cli.segment.grid`, :mod:`occlusion_cli.segment.filters`,
+:mod:`occlusion_cli.segment.support`, :mod:`occlusion_cli.segment.pipeline`,
 :mod:`occlusion_cli.features.covariance`.
 """
 
@@ -42,6 +44,11 @@ _SIGNATURES = {
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
+    "occ_plane_refit_sums": (_I, [_P, _I, _P, _P, _P, _P]),
+    "occ_support_removed_f32": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
+    "occ_support_removed_f64": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
+    "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
+    "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -303,6 +310,71 @@ def label_scatter(
     scatter = np.empty((n_labels, d, d))
     _library().occ_label_scatter(_ptr(feats), n, d, _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter))
     return count, mean, scatter
+
+
+def plane_refit_sums(
+    points: np.ndarray, plane: np.ndarray, margin: np.ndarray
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """The points (m, 3) float64 within ``margin`` (m,) of ``plane`` (4,) (strictly): their
+    number, centroid (3,) and scatter matrix about it (3, 3) (NaN centroid for none)."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    mg = _arr(margin, np.float64, (len(pts),), "margin")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    centroid, scatter = np.empty(3), np.empty((3, 3))
+    count = _library().occ_plane_refit_sums(_ptr(pts), len(pts), _ptr(pl), _ptr(mg), _ptr(centroid), _ptr(scatter))
+    return int(count), centroid, scatter
+
+
+def support_removed(
+    points: np.ndarray, plane: np.ndarray, distance_m: float, sigmas: float, noise: tuple[float, ...],
+    mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """bool (n,): the points (n, 3) (float32 or float64, read in place) that go with the support
+    ``plane`` (4,): beneath it, or above it by less than min(``distance_m``, ``sigmas`` x the
+    depth noise at max(z, 0)); ``noise`` = (a, b, z0, step, divisor) of
+    :func:`occlusion_cli.xtion.depth_sigma_m`. The height is computed in float32 and the margin
+    in the points' type, as the numpy code of segment/support.py does. Only points where
+    ``mask`` (n,) bool is set can be removed (the others may be NaN)."""
+    pts, suffix = _points(points)
+    flags = None if mask is None else _arr(mask, np.uint8, (len(pts),), "mask")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    nz = _arr(np.asarray(noise, dtype=np.float64), np.float64, (5,), "noise")
+    out = np.empty(len(pts), dtype=np.uint8)
+    getattr(_library(), f"occ_support_removed_{suffix}")(
+        _ptr(pts), len(pts), None if flags is None else _ptr(flags), _ptr(pl), float(distance_m), float(sigmas),
+        _ptr(nz), _ptr(out),
+    )
+    return out.view(bool)
+
+
+def segment_moments(
+    points: np.ndarray, colors: np.ndarray | None, normals: np.ndarray | None, index: np.ndarray,
+    labels: np.ndarray, n_labels: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`label_scatter` of the features [x y z (r g b) (nx ny nz)] of the points ``index``
+    (k,) of a cloud, read in place: ``points`` (N, 3) float32 or float64, ``colors`` (N, 3)
+    uint8 or None, ``normals`` (k, 3) (one row per indexed point) or None, ``labels`` (k,) in
+    -1..L-1. Rows with a non-finite feature are left out. Returns count (L,), mean (L, d),
+    scatter (L, d, d) (equal to :func:`label_scatter` of the gathered features) and the largest
+    |x|, |y|, |z| per label (L, 3), 0 for a label with no row."""
+    pts, suffix = _points(points)
+    n = len(pts)
+    idx = _arr(index, np.int64, (len(index),), "index")
+    k = len(idx)
+    if k and (idx.min() < 0 or idx.max() >= n):
+        raise ValueError("index must hold point indices 0..N-1")
+    lab = _arr(labels, np.int64, (k,), "labels")
+    rgb = None if colors is None else _arr(colors, np.uint8, (n, 3), "colors")
+    nrm = None if normals is None else _arr(normals, np.float64, (k, 3), "normals")
+    d = 3 + (3 if rgb is not None else 0) + (3 if nrm is not None else 0)
+    count = np.empty(n_labels, dtype=np.int64)
+    mean, scatter = np.empty((n_labels, d)), np.empty((n_labels, d, d))
+    max_abs = np.empty((n_labels, 3))
+    getattr(_library(), f"occ_segment_moments_{suffix}")(
+        _ptr(pts), None if rgb is None else _ptr(rgb), None if nrm is None else _ptr(nrm), _ptr(idx), k,
+        _ptr(lab), int(n_labels), _ptr(count), _ptr(mean), _ptr(scatter), _ptr(max_abs),
+    )
+    return count, mean, scatter, max_abs
 
 
 # Layout of the configuration array of the crease kernels (crease.c's CF_* enum).

@@ -16,6 +16,16 @@
 
 typedef int64_t i64;
 
+/* On x86-64 a loop that vectorises only with AVX2 is also compiled for it and chosen at run
+ * time when the CPU has it. Neither copy fuses multiply-adds (-ffp-contract=off) or reorders
+ * a sum, so both give the same results. */
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define OCC_AVX2 1
+#define OCC_AVX2_TARGET __attribute__((target("avx2")))
+#else
+#define OCC_AVX2 0
+#endif
+
 /* ---------------------------------------------------------------------------------------- */
 /* Smallest-eigenvalue eigenvector of a symmetric 3x3 matrix (a00 a01 a02 a11 a12 a22).      */
 /* The matrix is scaled by its largest entry; the eigenvalue comes from the trigonometric    */
@@ -223,16 +233,47 @@ i64 occ_grid_components(const double *xyz, i64 h, i64 w, const uint8_t *mask, do
 /* Plane hypotheses scored on a sample: counts[j] = #{i : |p_i . n_j + d_j| < dist}.         */
 /* pts (m, 3) double, planes (k, 4) double.                                                  */
 /* ---------------------------------------------------------------------------------------- */
+/* The points as three coordinate arrays (xs, ys, zs), so that the loop over them vectorises. */
+#define DEFINE_PLANE_COUNTS(NAME, ATTR)                                                            \
+ATTR static void NAME(const double *xs, const double *ys, const double *zs, i64 m,                \
+                      const double *planes, i64 k, double dist, i64 *counts) {                      \
+    for (i64 j = 0; j < k; j++) {                                                                   \
+        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3]; \
+        i64 cnt = 0;                                                                                \
+        for (i64 i = 0; i < m; i++) {                                                               \
+            double e = a * xs[i] + b * ys[i] + c * zs[i] + d;                                       \
+            cnt += (e < dist) & (e > -dist);                                                        \
+        }                                                                                           \
+        counts[j] = cnt;                                                                            \
+    }                                                                                               \
+}
+DEFINE_PLANE_COUNTS(plane_counts_soa, )
+#if OCC_AVX2
+DEFINE_PLANE_COUNTS(plane_counts_soa_avx2, OCC_AVX2_TARGET)
+#endif
+
 void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, double dist, i64 *counts) {
-    for (i64 j = 0; j < k; j++) {
-        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
-        i64 cnt = 0;
-        for (i64 i = 0; i < m; i++) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            cnt += (e < dist) & (e > -dist);
+    double *xs = (double *)malloc(sizeof(double) * 3 * (size_t)(m > 0 ? m : 1));
+    if (!xs) { /* out of memory: the points where they are */
+        for (i64 j = 0; j < k; j++) {
+            const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
+            i64 cnt = 0;
+            for (i64 i = 0; i < m; i++) {
+                double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
+                cnt += (e < dist) & (e > -dist);
+            }
+            counts[j] = cnt;
         }
-        counts[j] = cnt;
+        return;
     }
+    double *ys = xs + m, *zs = ys + m;
+    for (i64 i = 0; i < m; i++) { xs[i] = pts[3 * i]; ys[i] = pts[3 * i + 1]; zs[i] = pts[3 * i + 2]; }
+#if OCC_AVX2
+    if (__builtin_cpu_supports("avx2")) plane_counts_soa_avx2(xs, ys, zs, m, planes, k, dist, counts);
+    else
+#endif
+    plane_counts_soa(xs, ys, zs, m, planes, k, dist, counts);
+    free(xs);
 }
 
 /* Inliers of one plane (strict |distance| < dist) over the points (those with mask set, or   */
@@ -240,34 +281,68 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
 /* and their moments: mom = [count, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz] about the point  */
 /* shift (3), unless mom is NULL. Returns how many inlier flags changed from the previous     */
 /* contents. (Unmasked rows may be NaN: their comparison is false, and masked off anyway.)   */
+/* The flags of points lo..hi-1 (and how many changed): a loop without branches, which      */
+/* vectorises (with AVX2 when the CPU has it).                                               */
+#define DEFINE_INLIER_FLAGS(NAME, ATTR)                                                            \
+ATTR static i64 NAME(const double *pts, i64 lo, i64 hi, const uint8_t *mask, const double *plane,  \
+                     double dist, uint8_t *inliers) {                                               \
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];                            \
+    i64 changed = 0;                                                                                \
+    if (mask) {                                                                                     \
+        for (i64 i = lo; i < hi; i++) {                                                             \
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            uint8_t in = (uint8_t)((e < dist) & (e > -dist) & (mask[i] != 0));                      \
+            changed += in != inliers[i];                                                            \
+            inliers[i] = in;                                                                        \
+        }                                                                                           \
+    } else {                                                                                        \
+        for (i64 i = lo; i < hi; i++) {                                                             \
+            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            uint8_t in = (uint8_t)((e < dist) & (e > -dist));                                       \
+            changed += in != inliers[i];                                                            \
+            inliers[i] = in;                                                                        \
+        }                                                                                           \
+    }                                                                                               \
+    return changed;                                                                                 \
+}
+DEFINE_INLIER_FLAGS(inlier_flags, )
+#if OCC_AVX2
+DEFINE_INLIER_FLAGS(inlier_flags_avx2, OCC_AVX2_TARGET)
+#endif
+
 i64 occ_plane_inliers(const double *pts, i64 m, const uint8_t *mask, const double *plane, double dist,
                       const double *shift, uint8_t *inliers, double *mom) {
-    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
+    i64 (*flags)(const double *, i64, i64, const uint8_t *, const double *, double, uint8_t *) = inlier_flags;
+#if OCC_AVX2
+    if (__builtin_cpu_supports("avx2")) flags = inlier_flags_avx2;
+#endif
+    if (!mom) return flags(pts, 0, m, mask, plane, dist, inliers); /* inliers only */
+    /* In blocks: first the flags of a block, then the sums over its inliers in order (inliers
+     * and outliers interleave, and a mispredicted branch per point cost more than the sums).
+     * The sums run over the same points in the same order as one loop would, so the moments
+     * are the same bit for bit. */
+    enum { BLOCK = 2048 };
+    int32_t at[BLOCK];
     i64 changed = 0;
-    if (!mom) { /* inliers only */
-        for (i64 i = 0; i < m; i++) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            uint8_t in = (e < dist) & (e > -dist) & (mask ? mask[i] : 1);
-            changed += in != inliers[i];
-            inliers[i] = in;
+    double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0;
+    const double sx = shift[0], sy = shift[1], sz = shift[2];
+    for (i64 lo = 0; lo < m; lo += BLOCK) {
+        const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;
+        changed += flags(pts, lo, hi, mask, plane, dist, inliers);
+        int32_t n_in = 0;
+        for (i64 i = lo; i < hi; i++) {
+            at[n_in] = (int32_t)(i - lo);
+            n_in += inliers[i];
         }
-        return changed;
-    }
-    for (int k = 0; k < 10; k++) mom[k] = 0.0;
-    for (i64 i = 0; i < m; i++) {
-        uint8_t in = 0;
-        if (!mask || mask[i]) {
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;
-            in = (e < dist) & (e > -dist);
-        }
-        changed += in != inliers[i];
-        inliers[i] = in;
-        if (in) {
-            double x = pts[3 * i] - shift[0], y = pts[3 * i + 1] - shift[1], z = pts[3 * i + 2] - shift[2];
-            mom[0] += 1.0; mom[1] += x; mom[2] += y; mom[3] += z;
-            mom[4] += x * x; mom[5] += x * y; mom[6] += x * z; mom[7] += y * y; mom[8] += y * z; mom[9] += z * z;
+        for (int32_t r = 0; r < n_in; r++) {
+            const double *q = pts + 3 * (lo + at[r]);
+            double x = q[0] - sx, y = q[1] - sy, z = q[2] - sz;
+            m0 += 1.0; m1 += x; m2 += y; m3 += z;
+            m4 += x * x; m5 += x * y; m6 += x * z; m7 += y * y; m8 += y * z; m9 += z * z;
         }
     }
+    mom[0] = m0; mom[1] = m1; mom[2] = m2; mom[3] = m3; mom[4] = m4;
+    mom[5] = m5; mom[6] = m6; mom[7] = m7; mom[8] = m8; mom[9] = m9;
     return changed;
 }
 
@@ -312,6 +387,36 @@ void occ_label_scatter(const double *feats, i64 n, i64 d, const i64 *labels, i64
         for (i64 a = 0; a < d; a++)
             for (i64 b = 0; b < a; b++) s[a * d + b] = s[b * d + a];
     }
+}
+
+/* Least-squares sums of the points (m, 3) within margin (m) of a plane (|x a + y b + z c + d|  */
+/* < margin[i], the distance summed left to right as numpy's heights()): the centroid (3) (a  */
+/* running sum per coordinate, divided once) and the scatter about it (3, 3), two passes for  */
+/* exact centring. Returns the number of points within the margin.                           */
+i64 occ_plane_refit_sums(const double *pts, i64 m, const double *plane, const double *margin,
+                         double *centroid, double *scatter) {
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
+    i64 count = 0;
+    double sx = 0.0, sy = 0.0, sz = 0.0;
+    for (i64 i = 0; i < m; i++) {
+        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
+        if (fabs(e) < margin[i]) { count++; sx += pts[3 * i]; sy += pts[3 * i + 1]; sz += pts[3 * i + 2]; }
+    }
+    for (int k = 0; k < 9; k++) scatter[k] = 0.0;
+    if (count == 0) { centroid[0] = centroid[1] = centroid[2] = NAN; return 0; }
+    const double mx = sx / (double)count, my = sy / (double)count, mz = sz / (double)count;
+    centroid[0] = mx; centroid[1] = my; centroid[2] = mz;
+    double xx = 0.0, xy = 0.0, xz = 0.0, yy = 0.0, yz = 0.0, zz = 0.0;
+    for (i64 i = 0; i < m; i++) {
+        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
+        if (!(fabs(e) < margin[i])) continue;
+        double x = pts[3 * i] - mx, y = pts[3 * i + 1] - my, z = pts[3 * i + 2] - mz;
+        xx += x * x; xy += x * y; xz += x * z; yy += y * y; yz += y * z; zz += z * z;
+    }
+    scatter[0] = xx; scatter[1] = xy; scatter[2] = xz;
+    scatter[3] = xy; scatter[4] = yy; scatter[5] = yz;
+    scatter[6] = xz; scatter[7] = yz; scatter[8] = zz;
+    return count;
 }
 
 /* ---------------------------------------------------------------------------------------- */
@@ -663,6 +768,117 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
     }                                                                                               \
 }
 
+/* The body, inlined once for each combination of colours and normals so that the feature    */
+/* count is a constant and the loops over the features unroll (the same sums, in order).      */
+#define SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                            \
+static inline __attribute__((always_inline)) void segment_moments_body_##SUFFIX(                  \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, i64 *count, double *mean, double *scatter, double *max_abs,      \
+        const int has_rgb, const int has_nrm) {                                                     \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                                        \
+    double f[9], g[9];                                                                              \
+    for (int pass = 0; pass < 2; pass++) {                                                          \
+        for (i64 r = 0; r < k; r++) {                                                               \
+            i64 l = labels[r];                                                                      \
+            if (l < 0 || l >= L) continue;                                                          \
+            i64 i = index[r], c = 0;                                                                \
+            f[c++] = (double)xyz[3*i]; f[c++] = (double)xyz[3*i+1]; f[c++] = (double)xyz[3*i+2];    \
+            if (has_rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }           \
+            if (has_nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }           \
+            int ok = 1;                                                                             \
+            for (i64 a = 0; a < d; a++) ok &= isfinite(f[a]) != 0;                                  \
+            if (!ok) continue;                                                                      \
+            if (pass == 0) {                                                                        \
+                count[l]++;                                                                         \
+                for (i64 a = 0; a < d; a++) mean[l * d + a] += f[a];                                \
+                for (int a = 0; a < 3; a++) {                                                       \
+                    double v = fabs(f[a]);                                                          \
+                    if (v > max_abs[3 * l + a]) max_abs[3 * l + a] = v;                             \
+                }                                                                                   \
+                continue;                                                                           \
+            }                                                                                       \
+            for (i64 a = 0; a < d; a++) g[a] = f[a] - mean[l * d + a];                              \
+            double *s = scatter + l * d * d;                                                        \
+            for (i64 a = 0; a < d; a++)                                                             \
+                for (i64 b = a; b < d; b++) s[a * d + b] += g[a] * g[b];                            \
+        }                                                                                           \
+        if (pass == 0)                                                                              \
+            for (i64 l = 0; l < L; l++)                                                             \
+                if (count[l])                                                                       \
+                    for (i64 a = 0; a < d; a++) mean[l * d + a] /= (double)count[l];                \
+    }                                                                                               \
+}
+
+/* Per-segment moments of the descriptor features straight from the frame: for the rows k of  */
+/* index (k points of the cloud), the features f = [x y z (r g b) (nx ny nz)] (colours when   */
+/* rgb is given, normals (k, 3) when nrm is), rows with a non-finite feature left out; per     */
+/* label 0..L-1 (labels (k) int64, negative = none) the count, mean (L, d), scatter (L, d, d)  */
+/* exactly as occ_label_scatter computes them from the gathered features (same sums in the    */
+/* same order), and the largest |x|, |y|, |z| (L, 3; 0 for no row). Saves gathering a (k, 9)  */
+/* feature table and a per-row maximum in numpy for each validity set.                        */
+#define DEFINE_SEGMENT_MOMENTS(SUFFIX, T)                                                          \
+SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                                    \
+void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double *nrm,            \
+                                  const i64 *index, i64 k, const i64 *labels, i64 L, i64 *count,    \
+                                  double *mean, double *scatter, double *max_abs) {                 \
+    const i64 d = 3 + (rgb ? 3 : 0) + (nrm ? 3 : 0);                                                \
+    memset(count, 0, sizeof(i64) * L);                                                              \
+    memset(mean, 0, sizeof(double) * L * d);                                                        \
+    memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
+    memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
+    if (rgb && nrm)                                                                                 \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 1); \
+    else if (rgb)                                                                                   \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 0); \
+    else if (nrm)                                                                                   \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 1); \
+    else                                                                                            \
+        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 0); \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        double *s = scatter + l * d * d;                                                            \
+        for (i64 a = 0; a < d; a++)                                                                 \
+            for (i64 b = 0; b < a; b++) s[a * d + b] = s[b * d + a];                                \
+    }                                                                                               \
+}
+
+/* The points that go with a support plane (segment/support.py): beneath it (height < 0), or  */
+/* above it by less than the depth-noise margin min(distance, sigmas sigma_z(max(z, 0))) when  */
+/* also closer than distance. Written out as numpy computes it there, so that the decision is */
+/* the same bit for bit: the height in float32 (coordinates and plane rounded to float32,     */
+/* summed left to right), the margin in the points' own type T (noise = a, b, z0 of the axial */
+/* model, the quantisation step per z^2 and its divisor, as xtion.depth_sigma_m). Only points */
+/* with mask set (all when mask is NULL) can be removed. out (n) uint8; returns the count.    */
+#define DEFINE_SUPPORT_REMOVED(SUFFIX, T, SQRT)                                                       \
+i64 occ_support_removed_##SUFFIX(const T *xyz, i64 n, const uint8_t *mask, const double *plane,    \
+                                 double distance, double sigmas, const double *noise, uint8_t *out) { \
+    const float pa = (float)plane[0], pb = (float)plane[1], pc = (float)plane[2], pd = (float)plane[3]; \
+    const float dist32 = (float)distance;                                                           \
+    const T na = (T)noise[0], nb = (T)noise[1], nz0 = (T)noise[2], step = (T)noise[3];              \
+    const T divisor = (T)noise[4], twelve = (T)12.0, k = (T)sigmas, dist = (T)distance;            \
+    i64 removed = 0;                                                                                \
+    for (i64 i = 0; i < n; i++) {                                                                   \
+        uint8_t r = 0;                                                                              \
+        if (!mask || mask[i]) {                                                                     \
+            float h = (float)xyz[3*i] * pa + (float)xyz[3*i+1] * pb;                                \
+            h = h + (float)xyz[3*i+2] * pc;                                                         \
+            h = h + pd;                                                                             \
+            if (h < 0.0f) r = 1;                                                                    \
+            else if (h < dist32) {                                                                  \
+                T z = xyz[3*i+2] > (T)0 ? xyz[3*i+2] : (T)0;                                        \
+                T t = z - nz0;                                                                      \
+                T axial = na + nb * (t * t);                                                        \
+                T q = (z * z) * step / divisor;                                                     \
+                T sigma = SQRT(axial * axial + (q * q) / twelve);                                  \
+                T margin = k * sigma;                                                               \
+                if (margin > dist) margin = dist;                                                   \
+                r = (T)h < margin;                                                                  \
+            }                                                                                       \
+        }                                                                                           \
+        out[i] = r; removed += r;                                                                   \
+    }                                                                                               \
+    return removed;                                                                                 \
+}
+
 DEFINE_GRID_NORMALS_AT(f32, float)
 DEFINE_GRID_NORMALS_AT(f64, double)
 DEFINE_BALL_NORMALS_AT(f32, float)
@@ -671,6 +887,10 @@ DEFINE_RANGE_MASK(f32, float)
 DEFINE_RANGE_MASK(f64, double)
 DEFINE_LABEL_STATS(f32, float)
 DEFINE_LABEL_STATS(f64, double)
+DEFINE_SEGMENT_MOMENTS(f32, float)
+DEFINE_SEGMENT_MOMENTS(f64, double)
+DEFINE_SUPPORT_REMOVED(f32, float, sqrtf)
+DEFINE_SUPPORT_REMOVED(f64, double, sqrt)
 
 /* The file is an extension module only so that `pip install` builds it; it has no Python API. */
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",

@@ -11,6 +11,7 @@ let later stages (normals over the filtered cloud, as CORE computes them) reuse 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Any
 
@@ -199,23 +200,24 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         # which plane is the support (segment/support.py); the dominant plane first, in place
         # when the fitter can read the frame so
         if lean_in_place:
-            fit_on = cloud.points[range_idx]
+            # the frame as stored, read through the range mask (removed is over the frame)
             first = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations,
                                    params.seed, mask=in_range)
-            if first is not None:
-                first = dataclasses.replace(first, inliers=first.inliers[range_idx])
-            fitted = first is not None
+            support = select_support_plane(
+                cloud.points, params.plane_selection, params.plane_distance_m,
+                params.plane_iterations, params.seed, fit=fit_plane, first=first, mask=in_range,
+            ) if first is not None else None
+            if support is not None:
+                plane_coefficients, plane_mask, plane_rule = (
+                    support.coefficients, support.removed, support.rule)
         else:
-            fit_on = work if params.voxel_m is not None else pts
-            first, fitted = None, True
-        support = select_support_plane(
-            fit_on, params.plane_selection, params.plane_distance_m, params.plane_iterations,
-            params.seed, fit=fit_plane, first=first,
-        ) if fitted else None
-        if support is not None:
-            plane_coefficients, plane_in_range, plane_rule = (
-                support.coefficients, support.removed, support.rule)
-        lean_in_place = False  # plane_in_range is over the in-range points
+            support = select_support_plane(
+                work if params.voxel_m is not None else pts, params.plane_selection,
+                params.plane_distance_m, params.plane_iterations, params.seed, fit=fit_plane,
+            )
+            if support is not None:
+                plane_coefficients, plane_in_range, plane_rule = (
+                    support.coefficients, support.removed, support.rule)
     elif params.remove_plane and lean_in_place:
         fit = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations, params.seed,
                              mask=in_range)
@@ -292,13 +294,15 @@ def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: Segment
     kept = int(np.count_nonzero(in_range))
     if kept >= (1.0 - CROP_WARNING_FRACTION) * len(points):  # no need to count the finite ones
         return ""
-    finite = np.all(np.isfinite(points), axis=1)
+    from occlusion_cli import _kernels
+
+    finite = _kernels.range_mask(points, -math.inf, math.inf)  # one compiled pass: finite rows
     n_finite = int(np.count_nonzero(finite))
     if n_finite == 0 or kept >= (1.0 - CROP_WARNING_FRACTION) * n_finite:
         return ""
-    depth = points[finite, 2]
-    near = int(np.count_nonzero(depth < params.min_range_m))
-    far = int(np.count_nonzero(depth > params.max_range_m))
+    depth = np.asarray(points)[:, 2]  # counted where finite, without gathering those rows
+    near = int(np.count_nonzero(finite & (depth < params.min_range_m)))
+    far = int(np.count_nonzero(finite & (depth > params.max_range_m)))
     if near >= far:
         hint = (f"{near:,} are nearer than min_range_m = {params.min_range_m:g} m: lower it "
                 f"(--min-range 0 for close tabletop recordings)")
