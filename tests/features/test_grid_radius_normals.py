@@ -137,3 +137,26 @@ def test_segment_variant_is_radius_normals_of_each_segment_alone():
     whole = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0), support)
     seam = sphere & (np.abs(col - 79.5) < 3) & np.isfinite(got[:, 0])
     assert np.median(angles_deg(got[seam], whole[seam])) > 1.0
+
+
+def test_centre_step_shares_the_block_normal_within_a_segment_only():
+    """centre_step_px 2: a pixel takes the normal of its 2 x 2 block's first pixel when that
+    pixel is a support pixel of the same segment (its own otherwise), oriented to itself."""
+    pts = rendered_scene(3)
+    cloud = PointCloud(pts, shape=(H, W))
+    support = np.isfinite(pts[:, 2])
+    col, row = np.arange(H * W) % W, np.arange(H * W) // W
+    labels = np.where(support, (col >= 81).astype(int), -1)  # a segment border inside blocks
+    own = cloud_normals(cloud, NormalParams(method="grid-radius"), support, labels=labels)
+    shared = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=2), support, labels=labels)
+    first = (row - row % 2) * W + (col - col % 2)
+    usable = support & support[first] & (labels[first] == labels) & np.isfinite(own[first, 0])
+    expect = np.where(usable[:, None], own[first], own)
+    flip = np.einsum("ij,ij->i", expect, -pts) < 0
+    expect[flip] *= -1
+    ok = support & np.isfinite(expect[:, 0])
+    assert np.array_equal(np.isfinite(shared[:, 0]), ok | (support & np.isfinite(shared[:, 0])))
+    assert np.allclose(shared[ok], expect[ok], atol=1e-12)
+    # pixels at the segment border (col 81 starts a block's second column) kept their own
+    border = support & (col == 81)
+    assert np.allclose(shared[border & ok], own[border & ok], atol=1e-12)
