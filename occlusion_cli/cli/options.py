@@ -13,7 +13,12 @@ from typing import Any
 import click
 
 from occlusion_cli.errors import ConfigError
-from occlusion_cli.features.normal_names import DEFAULT_NORMAL_METHOD, NORMAL_METHODS
+from occlusion_cli.features.normal_names import (
+    DEFAULT_CENTRE_STEP_PX,
+    DEFAULT_NORMAL_METHOD,
+    DEFAULT_SAMPLE_HALF_PX,
+    NORMAL_METHODS,
+)
 from occlusion_cli.segment.methods import (
     AUTO,
     AUTO_ORGANIZED,
@@ -159,7 +164,8 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                 normalisation=kwargs.pop("normalisation"),
                 regulariser=kwargs.pop("regulariser"),
                 normals=NormalParams(method=kwargs.pop("normal_method"), radius_m=kwargs.pop("normal_radius"),
-                                     k=kwargs.pop("normal_k")),
+                                     k=kwargs.pop("normal_k"), sample_half_px=kwargs.pop("normal_sample"),
+                                     centre_step_px=kwargs.pop("normal_centre_step")),
             )
         except ConfigError as exc:
             raise click.BadParameter(str(exc)) from None
@@ -188,6 +194,12 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      show_default=True, help="Normal neighbourhood radius, metres."),
         click.option("--normal-k", type=click.IntRange(min=3), default=30, show_default=True,
                      help="Neighbours for knn normals, or the cap for hybrid."),
+        click.option("--normal-sample", type=click.IntRange(min=0), default=DEFAULT_SAMPLE_HALF_PX,
+                     show_default=True, help="grid-radius: scan each neighbourhood on a lattice of at most this "
+                     "many pixels either side (0: every pixel, exactly the radius neighbourhood)."),
+        click.option("--normal-centre-step", type=click.IntRange(min=1), default=DEFAULT_CENTRE_STEP_PX,
+                     show_default=True, help="grid-radius: the pixels of each block of this many pixels square "
+                     "within one segment share one normal (2: about 3x faster)."),
     ]
     for option in reversed(options):
         wrapper = option(wrapper)

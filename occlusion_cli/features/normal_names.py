@@ -8,3 +8,7 @@ NORMAL_METHODS = ("radius", "knn", "hybrid", "grid", "grid-segment", "grid-radiu
 # Methods that use the organized image grid (occlusion_cli.features.grid_normals).
 GRID_METHODS = ("grid", "grid-segment", "grid-radius", "grid-radius-segment")
 DEFAULT_NORMAL_METHOD = "grid-radius"
+# grid-radius: lattice half size of a neighbourhood scan, and the block of pixels sharing a normal
+# (docs/performance.md: chosen by classification accuracy against radius normals).
+DEFAULT_SAMPLE_HALF_PX = 8
+DEFAULT_CENTRE_STEP_PX = 1

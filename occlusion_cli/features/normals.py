@@ -22,7 +22,13 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import ConfigError
-from occlusion_cli.features.normal_names import DEFAULT_NORMAL_METHOD, GRID_METHODS, NORMAL_METHODS
+from occlusion_cli.features.normal_names import (
+    DEFAULT_CENTRE_STEP_PX,
+    DEFAULT_NORMAL_METHOD,
+    DEFAULT_SAMPLE_HALF_PX,
+    GRID_METHODS,
+    NORMAL_METHODS,
+)
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +58,9 @@ class NormalParams:
       most this many pixels either side of the centre (a uniform subsample of the radius
       neighbourhood: 8 gives at most 289 candidates where a 3 cm ball at 1 m holds about
       2,000 points); 0 scans every pixel, the exact radius neighbourhood.
+    - ``centre_step_px``: ``grid-radius`` only: the pixels of each block of this many pixels
+      square that belong to one segment share the normal of the block's first pixel (its ball
+      centre a pixel or two away); 1 gives every pixel its own.
     """
 
     method: str = DEFAULT_NORMAL_METHOD
@@ -59,8 +68,8 @@ class NormalParams:
     k: int = 30
     min_neighbours: int = 3
     depth_change_factor: float = 0.02
-    sample_half_px: int = 8
-    centre_step_px: int = 1
+    sample_half_px: int = DEFAULT_SAMPLE_HALF_PX
+    centre_step_px: int = DEFAULT_CENTRE_STEP_PX
 
     def __post_init__(self) -> None:
         if self.method not in NORMAL_METHODS:

@@ -22,8 +22,9 @@ to a fold's training part only when their physical object (or group) is not test
 fold, so no view of a test object reaches training through its copies.
 
 Measured (docs/classification.md): on the mOSD learn objects under the unseen-object protocol,
-partial views did not help (normals alone 0.987 -> 0.947), so ``occlude train`` does not
-augment; the benchmark keeps the comparison.
+with grid-radius normals, four partial views per object moved the normals-only descriptor from
+0.974 to 0.961 and the default from 0.974 to 0.987 (one object each way, within the noise of
+76 objects), so ``occlude train`` does not augment; the benchmark keeps the comparison.
 """
 
 from __future__ import annotations
