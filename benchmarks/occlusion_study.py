@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", required=True, help="simulator seeds of the test runs, e.g. 1000-1009")
     parser.add_argument("--recipe", default=str(ROOT / "datasets" / "clutter_high.toml"))
-    parser.add_argument("--train-recipe", default=str(ROOT / "datasets" / "objects8_occluded_train.toml"))
+    parser.add_argument("--train-recipe", default=str(ROOT / "datasets" / "objects8_occluded_train15.toml"))
     parser.add_argument("--train-seed", type=int, default=0)
     parser.add_argument("--work", default="occlusion-study", help="folder for the training views, model and study")
     parser.add_argument("--reuse-model", action="store_true", help="keep a model already in --work")

@@ -3,9 +3,10 @@ per stage and end to end, in the same process, pinned to one CPU.
 
 Both start from a frame in memory (reading is timed apart) and do the same job:
 
-- occlude: ``pipeline.classify_frame`` with its defaults (range crop, lean RANSAC plane,
-  ``auto`` segmentation = euclidean-grid on organized clouds, grid-segment normals only at the
-  segments' pixels, covariance + batched matrix log, the model's own RBF decision and Platt
+- occlude: ``pipeline.classify_frame`` with its defaults (range crop, lean RANSAC plane and
+  the support rule, ``auto`` segmentation = crease on depth-camera images, grid-radius normals
+  only at the segments' pixels, the default descriptor of ``occlude train``
+  (normals+xyz,normals) + batched matrix log, the model's own RBF decision and Platt
   probabilities); and the exact path (full RANSAC, PCL-semantics ``euclidean``, radius-0.03 m
   normals) as reference, and classify_frame with every registered segmentation method.
 - Open3D: crop (axis-aligned box on z), ``segment_plane(0.015, 3, 1000)``,
@@ -56,6 +57,7 @@ FRAMES = [
 TRAIN_SCENES = [(1, "box"), (3, "box"), (6, "box"), (9, "box"), (34, "cylinder"), (36, "cylinder"),
                 (39, "cylinder"), (42, "cylinder")]
 PLANE_M, TOLERANCE_M, RADIUS_M, KNN = 0.015, 0.02, 0.03, 30
+DEFAULT_FEATURES = "normals+xyz,normals"  # occlude train's default descriptor
 MIN_POINTS = 100
 
 
@@ -103,11 +105,14 @@ def train_models(data: Path, tmp: Path) -> dict[str, Any]:
 
     models = {}
     # frames without colour (the lidar) get models of the geometric features
+    # occlude: the descriptor `occlude train` makes by default (it needs no colour); the
+    # Open3D script: the paper's covariance of every feature the frame has
     for features, suffix in (("xyz,rgb,normals", ""), ("xyz,normals", "-xyz")):
-        for name, config in (("default", DescriptorConfig(features=features)),
-                             ("exact", DescriptorConfig(features=features, normals=NormalParams(method="radius")))):
+        for name, config in (("default", DescriptorConfig(features=DEFAULT_FEATURES)),
+                             ("exact", DescriptorConfig(features=DEFAULT_FEATURES,
+                                                        normals=NormalParams(method="radius")))):
             table = load_dataset(manifest, config)
-            est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
+            est = LogEuclideanSVC(C=10.0, block_sizes=config.block_lengths).fit(table.vectors, table.classes)
             models[name + suffix] = TrainedModel(estimator=est, descriptor=config, training_set={}, versions={})
         hybrid = DescriptorConfig(features=features, normals=NormalParams(method="hybrid", radius_m=RADIUS_M, k=KNN))
         table = load_dataset(manifest, hybrid)
