@@ -28,7 +28,7 @@ in any cloud frame whose origin is the sensor.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -187,8 +187,10 @@ def observe_frame(
     completeness = (_completeness(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape))
                     if label_image is not None and depth_image is not None else {})
     observations = []
+    labeled = np.flatnonzero(lab >= 0)  # each segment's pixels are found among these only
+    labeled_ids = lab[labeled]
     for info in segmentation.clusters:
-        index = np.flatnonzero(lab == info.id)
+        index = labeled[labeled_ids == info.id] if info.id >= 0 else np.flatnonzero(lab == info.id)
         pts = cloud.points[index].astype(np.float64)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) == 0:
@@ -293,21 +295,33 @@ def _extent_per_line(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return present, first, last
 
 
-def _gap_occluded(a: np.ndarray, b: np.ndarray, occluder: np.ndarray) -> tuple[int, int]:
-    """Rows where the column gap between masks ``a`` and ``b`` exists, and how many of them are
-    mostly covered by ``occluder`` pixels."""
-    pa, fa, la = _extent_per_line(a)
-    pb, fb, lb = _extent_per_line(b)
+Extents = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _gap_rows(ea: Extents, eb: Extents) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lines where a column gap separates two masks (given by their per-line extents),
+    and the gap's start and stop (exclusive) column on each of them."""
+    pa, fa, la = ea
+    pb, fb, lb = eb
     both = pa & pb
     start = np.where(la < fb, la + 1, lb + 1)
     stop = np.where(la < fb, fb, fa)  # exclusive
-    gap = both & ((la < fb) | (lb < fa)) & (stop > start)
-    if not gap.any():
+    rows = np.flatnonzero(both & ((la < fb) | (lb < fa)) & (stop > start))
+    return rows, start[rows], stop[rows]
+
+
+def _gap_occluded(ea: Extents, eb: Extents, occluder_rows: Callable[[np.ndarray], np.ndarray]) -> tuple[int, int]:
+    """Lines where the column gap between two masks exists, and how many of them are mostly
+    covered by occluder pixels (``occluder_rows(rows)``: the occluder mask of those lines only,
+    so nothing frame-sized is made per pair)."""
+    rows, start, stop = _gap_rows(ea, eb)
+    if len(rows) == 0:
         return 0, 0
-    csum = np.concatenate([np.zeros((occluder.shape[0], 1)), np.cumsum(occluder, axis=1)], axis=1)
-    rows = np.flatnonzero(gap)
-    covered = csum[rows, stop[rows]] - csum[rows, start[rows]]
-    return len(rows), int(np.count_nonzero(covered >= 0.5 * (stop[rows] - start[rows])))
+    occ = occluder_rows(rows)
+    csum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(occ, axis=1)], axis=1)
+    line = np.arange(len(rows))
+    covered = csum[line, stop] - csum[line, start]
+    return len(rows), int(np.count_nonzero(covered >= 0.5 * (stop - start)))
 
 
 def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
@@ -316,16 +330,27 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
     rows (or columns) where a gap separates them."""
     finite = np.isfinite(depth) & ~plane
     ids = sorted(centroids)
-    median = {i: float(np.median(depth[labels == i])) for i in ids}
+    median: dict[int, float] = {}
+    extents: dict[int, tuple[Extents, Extents]] = {}
+    for i in ids:
+        mask = labels == i
+        median[i] = float(np.median(depth[mask]))
+        extents[i] = (_extent_per_line(mask), _extent_per_line(mask.T))
     out = set()
     for x, a in enumerate(ids):
         for b in ids[x + 1:]:
             if np.linalg.norm(centroids[a] - centroids[b]) > PAIR_RADIUS_M:
                 continue
-            occluder = finite & (depth < min(median[a], median[b]) - DEPTH_MARGIN_M)
-            ma, mb = labels == a, labels == b
-            for m1, m2, occ in ((ma, mb, occluder), (ma.T, mb.T, occluder.T)):
-                rows, covered = _gap_occluded(m1, m2, occ)
+            threshold = min(median[a], median[b]) - DEPTH_MARGIN_M
+
+            def rows_of(rows: np.ndarray, t: float = threshold) -> np.ndarray:
+                return finite[rows] & (depth[rows] < t)
+
+            def columns_of(cols: np.ndarray, t: float = threshold) -> np.ndarray:
+                return (finite[:, cols] & (depth[:, cols] < t)).T
+
+            for orientation, occluder in ((0, rows_of), (1, columns_of)):
+                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], occluder)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break
@@ -337,16 +362,18 @@ def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray) -> Fra
     valid points; None when the cloud is not a pinhole image (residual over half a pixel)."""
     assert cloud.shape is not None
     h, w = cloud.shape
-    pts = cloud.points.astype(np.float64)
-    valid = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > 0)
+    # the depth image (distance to the sensor) is finite exactly where all three coordinates
+    # are: no frame-sized float64 copy of the points is needed to find the valid pixels
+    valid = np.isfinite(depth.reshape(-1)) & (cloud.points[:, 2] > 0)
     index = np.flatnonzero(valid)
     if len(index) < 20:
         return None
     index = index[np.linspace(0, len(index) - 1, min(2000, len(index))).astype(np.int64)]
+    pts = cloud.points[index].astype(np.float64)
     rows, cols = np.divmod(index, w)
     fits = []
-    for pixel, coord in ((cols, pts[index, 0]), (rows, pts[index, 1])):
-        ratio = coord / pts[index, 2]
+    for pixel, coord in ((cols, pts[:, 0]), (rows, pts[:, 1])):
+        ratio = coord / pts[:, 2]
         design = np.column_stack([ratio, np.ones_like(ratio)])
         solution, *_ = np.linalg.lstsq(design, pixel.astype(np.float64), rcond=None)
         if np.max(np.abs(design @ solution - pixel)) > 0.5 or solution[0] <= 0:

@@ -277,3 +277,41 @@ def test_gamma_as_multiples_of_the_scale_gamma(tmp_path):
     assert np.isclose(chosen["best_params"]["gamma"], 1.0 / (X.shape[1] * X.var()), rtol=1e-6)
     r = run(["train", str(data), "--model", str(tmp_path / "m2.npz"), "--gamma", "0.1", "--gamma-scale", "1"])
     assert r.exit_code == 2 and "--gamma-scale" in r.output
+
+
+def organized_frame(path, h=120, w=160, f=150.0):
+    """An organized pinhole frame: a floor (camera y down, 0.25 m below) and a box on it."""
+    v, u = np.mgrid[0:h, 0:w]
+    ray = np.stack([(u - (w - 1) / 2) / f, (v - (h - 1) / 2) / f, np.ones((h, w))], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ray[..., 1] > 1e-6, 0.25 / ray[..., 1], np.inf)
+        # the box's front face z = 0.9, |x| <= 0.08, 0.1 <= y <= 0.25
+        tb = 0.9 / ray[..., 2]
+    pb = ray * tb[..., None]
+    front = (np.abs(pb[..., 0]) <= 0.08) & (pb[..., 1] >= 0.1) & (pb[..., 1] <= 0.25)
+    t = np.where(front & (tb < t), tb, t)
+    t = np.where(t < 3.0, t, np.nan)
+    rng = np.random.default_rng(0)
+    pts = (ray * (t * (1 + rng.normal(0, 0.001, t.shape)))[..., None]).reshape(-1, 3).astype(np.float32)
+    write_pcd(path, PointCloud(pts, shape=(h, w)))
+
+
+def test_describe_grid_radius_without_lattice_equals_radius_normals(tmp_path):
+    """--normal-method grid-radius --normal-sample 0 finds radius normals' neighbourhood through
+    the image: the descriptors equal those made with open3d's radius normals."""
+    frame = tmp_path / "frame.pcd"
+    organized_frame(frame)
+    rows = {}
+    for name, opts in (("radius", ["--normal-method", "radius"]),
+                       ("grid-radius", ["--normal-method", "grid-radius", "--normal-sample", "0"]),
+                       ("sampled", ["--normal-method", "grid-radius", "--normal-centre-step", "2"])):
+        out = tmp_path / f"{name}.csv"
+        r = run(["describe", str(frame), "--out", str(out), "--min-range", "0", "--features", "xyz,normals",
+                 "--min-size", "50", *opts])
+        assert r.exit_code == 0, r.output
+        rows[name] = np.array([[float(v) for v in row[6:]] for row in list(csv.reader(out.open()))[1:]])
+    assert len(rows["radius"]) >= 1
+    assert np.allclose(rows["grid-radius"], rows["radius"], atol=1e-6)
+    # the lattice and shared block normals are another (nearby) descriptor
+    assert rows["sampled"].shape == rows["radius"].shape
+    assert not np.allclose(rows["sampled"], rows["radius"], atol=1e-6)

@@ -115,3 +115,73 @@ def test_cell_keys_round_trip_and_neighbours():
     assert sorted(map(tuple, np.round(cell_centres(keys, 0.02), 6))) == [(-1.99, 3.01), (0.01, -0.01)]
     around = cell_centres(neighbour_keys(cell_keys(pts[:1], 0.02)), 0.02)
     assert len(around) == 9 and np.abs(around - [0.01, -0.01]).max() == pytest.approx(0.02)
+
+
+def _pairs_brute_force(labels, depth, plane, centroids, radius, margin):
+    """The rule of observe._occluded_pairs written out line by line."""
+    finite = np.isfinite(depth) & ~plane
+    out = set()
+    ids = sorted(centroids)
+    for x, a in enumerate(ids):
+        for b in ids[x + 1:]:
+            if np.linalg.norm(centroids[a] - centroids[b]) > radius:
+                continue
+            t = min(np.median(depth[labels == a]), np.median(depth[labels == b])) - margin
+            occ = finite & (depth < t)
+            for lab, oc in ((labels, occ), (labels.T, occ.T)):
+                lines = covered = 0
+                for r in range(lab.shape[0]):
+                    ca, cb = np.flatnonzero(lab[r] == a), np.flatnonzero(lab[r] == b)
+                    if len(ca) == 0 or len(cb) == 0:
+                        continue
+                    if ca[-1] < cb[0]:
+                        lo, hi = ca[-1] + 1, cb[0]
+                    elif cb[-1] < ca[0]:
+                        lo, hi = cb[-1] + 1, ca[0]
+                    else:
+                        continue
+                    if hi <= lo:
+                        continue
+                    lines += 1
+                    covered += oc[r, lo:hi].sum() >= 0.5 * (hi - lo)
+                if lines and covered >= 0.5 * lines:
+                    out.add((a, b))
+                    break
+    return frozenset(out)
+
+
+def test_occluded_pairs_equal_the_rule_written_out():
+    from occlusion_cli.track import observe
+
+    rng = np.random.default_rng(5)
+    checked = found = 0
+    for case in range(30):
+        h, w = 40, 50
+        labels = np.full((h, w), -1)
+        depth = np.full((h, w), 2.0) + rng.normal(0, 0.01, (h, w))
+        centroids = {}
+        for i in range(4):  # boxes at random places and depths, some overlapping in the image
+            r, c = rng.integers(0, h - 8), rng.integers(0, w - 8)
+            hh, ww = rng.integers(3, 12), rng.integers(3, 14)
+            z = rng.uniform(0.8, 1.8)
+            labels[r:r + hh, c:c + ww] = i
+            depth[r:r + hh, c:c + ww] = z
+            centroids[i] = np.array([c / 50.0, r / 50.0, z])
+        for _ in range(2):  # occluders: nearer surfaces that are no segment
+            r, c = rng.integers(0, h - 5), rng.integers(0, w - 5)
+            depth[r:r + rng.integers(2, 20), c:c + rng.integers(2, 6)] = 0.5
+        # and one object cut in two by a post in front of it, in every other case
+        if case % 2 == 0:
+            labels[5:15, 10:30], depth[5:15, 10:30] = 4, 1.5
+            labels[5:15, 20:30] = 5
+            centroids[4], centroids[5] = np.array([0.3, 0.2, 1.5]), np.array([0.5, 0.2, 1.5])
+            depth[3:18, 18:20] = 0.5
+        labels[depth < 0.6] = -1
+        depth[(rng.random((h, w)) < 0.05) & (labels < 0)] = np.nan  # segment pixels are valid points
+        plane = rng.random((h, w)) < 0.1
+        present = {i: c for i, c in centroids.items() if np.any(labels == i)}
+        got = observe._occluded_pairs(labels, depth, plane, present)
+        assert got == _pairs_brute_force(labels, depth, plane, present, observe.PAIR_RADIUS_M, observe.DEPTH_MARGIN_M)
+        checked += 1
+        found += len(got)
+    assert checked == 30 and found > 5  # the cases exercise the rule
