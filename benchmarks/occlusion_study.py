@@ -15,9 +15,11 @@ classifier training, tracker and fusion), the commands a user would run:
 
 It prints the study table (single-view accuracy, fused accuracy after half and one full
 circle, standing still for as many frames, each with its counts) and writes everything under
-``--work``. The seeds 1000-1009 are the held-out evaluation: run them once, at the end.
+``--work``. Seeds from 1000 on are for held-out evaluations, each run once, at the end:
+1000-1009 (once, by an earlier version of the tracker), 1010-1019 and 1020-1029 have been
+used (docs/study.md); a new evaluation takes new seeds.
 
-    python benchmarks/occlusion_study.py --seeds 1000-1009 [--work occlusion-study]
+    python benchmarks/occlusion_study.py --seeds 1030-1039 [--work occlusion-study]
     python benchmarks/occlusion_study.py --seeds 0-4 --work /tmp/dev      # development seeds
 """
 
@@ -43,7 +45,7 @@ def occlude(*args: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", required=True, help="simulator seeds of the test runs, e.g. 1000-1009")
+    parser.add_argument("--seeds", required=True, help="simulator seeds of the test runs, e.g. 1030-1039")
     parser.add_argument("--recipe", default=str(ROOT / "datasets" / "clutter_high.toml"))
     parser.add_argument("--train-recipe", default=str(ROOT / "datasets" / "objects8_occluded_train15.toml"))
     parser.add_argument("--train-seed", type=int, default=0)
