@@ -254,7 +254,8 @@ def main() -> int:
             print(f"{label}: {len(moments)} objects described in {time.perf_counter() - start:.1f} s",
                   file=sys.stderr)
             chosen = (SETTINGS if args.settings == "all" and n_method == 0 else
-                      [SETTINGS[4]] if args.settings == "default" else SETTINGS[:CORE_SETTINGS])
+                      [st for st in SETTINGS if st[1]["features"] == DEFAULT][:1] if args.settings == "default"
+                      else SETTINGS[:CORE_SETTINGS])
             for name, kwargs in chosen:
                 config = DescriptorConfig(normals=normals, **kwargs)
                 table = moments.describe(config)

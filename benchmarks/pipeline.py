@@ -57,7 +57,6 @@ FRAMES = [
 TRAIN_SCENES = [(1, "box"), (3, "box"), (6, "box"), (9, "box"), (34, "cylinder"), (36, "cylinder"),
                 (39, "cylinder"), (42, "cylinder")]
 PLANE_M, TOLERANCE_M, RADIUS_M, KNN = 0.015, 0.02, 0.03, 30
-DEFAULT_FEATURES = "normals+xyz,normals"  # occlude train's default descriptor
 MIN_POINTS = 100
 
 
@@ -90,6 +89,7 @@ def load_frame(rel: str, data: Path, tmp: Path) -> Any:
 def train_models(data: Path, tmp: Path) -> dict[str, Any]:
     """occlude models (default descriptor, and radius normals for the exact path) and the
     Open3D script's SVC, all trained on the same mOSD objects."""
+    from occlusion_cli.cli.options import DEFAULT_FEATURES  # occlude train's default descriptor
     from occlusion_cli.features.covariance import DescriptorConfig
     from occlusion_cli.features.normals import NormalParams
     from occlusion_cli.learn.dataset import load_dataset

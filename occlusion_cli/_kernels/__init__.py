@@ -118,6 +118,21 @@ def _points(points: np.ndarray, n: int | None = None) -> tuple[np.ndarray, str]:
     return pts, ("f32" if pts.dtype == np.float32 else "f64")
 
 
+def _organized_inputs(
+    points: np.ndarray, shape: tuple[int, int], label: np.ndarray, index: np.ndarray, viewpoint: np.ndarray,
+) -> tuple[np.ndarray, str, np.ndarray, np.ndarray, np.ndarray]:
+    """The checked arrays every organized-normals kernel reads: points (h * w, 3) as stored and
+    their kernel suffix, label (h * w,) int32, index (k,) int64 of pixels in the image,
+    viewpoint (3,) float64."""
+    h, w = shape
+    pts, suffix = _points(points, h * w)
+    lab = _arr(label, np.int32, (h * w,), "label")
+    idx = np.ascontiguousarray(index, dtype=np.int64)
+    if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= h * w)):
+        raise ValueError("index must be a 1-D array of pixel indices")
+    return pts, suffix, lab, idx, _arr(viewpoint, np.float64, (3,), "viewpoint")
+
+
 def grid_normals_at(
     points: np.ndarray,
     shape: tuple[int, int],
@@ -142,14 +157,9 @@ def grid_normals_at(
     was estimated.
     """
     h, w = shape
-    pts, suffix = _points(points, h * w)
-    lab = _arr(label, np.int32, (h * w,), "label")
-    idx = np.ascontiguousarray(index, dtype=np.int64)
-    if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= h * w)):
-        raise ValueError("index must be a 1-D array of pixel indices")
+    pts, suffix, lab, idx, vp = _organized_inputs(points, shape, label, index, viewpoint)
     if len(idx) and np.any(lab[idx] < 0):
         raise ValueError("every indexed pixel must be a support pixel (label >= 0)")
-    vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
     grp = lab[idx] if group is None else _arr(group, np.int32, (len(idx),), "group")
     if len(idx) and grp.min() < 0:
         raise ValueError("groups must be >= 0")  # (a pixel whose label is not its group's gets NaN)
@@ -192,14 +202,9 @@ def ball_normals_at(
     Returns (k, 3) float64 in ``index`` order, NaN where fewer than ``min_count`` neighbours.
     """
     h, w = shape
-    pts, suffix = _points(points, h * w)
-    lab = _arr(label, np.int32, (h * w,), "label")
-    idx = np.ascontiguousarray(index, dtype=np.int64)
-    if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= h * w)):
-        raise ValueError("index must be a 1-D array of pixel indices")
+    pts, suffix, lab, idx, vp = _organized_inputs(points, shape, label, index, viewpoint)
     if int(sample_half_px) < 0 or int(max_half_px) < 1:
         raise ValueError("sample_half_px must be >= 0 and max_half_px >= 1")
-    vp = _arr(viewpoint, np.float64, (3,), "viewpoint")
     seg = None if segment is None else _arr(segment, np.int32, (h * w,), "segment")
     if int(centre_step_px) < 1:
         raise ValueError("centre_step_px must be >= 1")

@@ -233,7 +233,8 @@ def cloud_normals_at(
         return radius_normals_at(
             cloud.points, cloud.shape, intrinsics, index, radius_m=params.radius_m, support=support,
             min_count=params.min_neighbours, sample_half_px=int(params.sample_half_px), viewpoint=viewpoint,
-            labels=labels if own else None, segments=labels, centre_step_px=int(params.centre_step_px),
+            labels=labels if own else None, centre_step_px=int(params.centre_step_px),
+            segments=labels if params.centre_step_px > 1 else None,  # only block sharing reads them
         )
     from occlusion_cli.features.grid_normals import organized_normals_at
 

@@ -28,7 +28,7 @@ in any cloud frame whose origin is the sensor.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -298,26 +298,19 @@ def _extent_per_line(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 Extents = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _gap_rows(ea: Extents, eb: Extents) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The lines where a column gap separates two masks (given by their per-line extents),
-    and the gap's start and stop (exclusive) column on each of them."""
-    pa, fa, la = ea
-    pb, fb, lb = eb
-    both = pa & pb
+def _gap_occluded(ea: Extents, eb: Extents, finite: np.ndarray, depth: np.ndarray, threshold: float) -> tuple[int, int]:
+    """Lines where the column gap between two masks (given by their per-line extents) exists,
+    and how many of them are mostly covered by occluder pixels: ``finite`` (H, W) and nearer
+    than ``threshold`` in ``depth`` (H, W), read on those lines only (nothing frame-sized is
+    made per pair)."""
+    (pa, fa, la), (pb, fb, lb) = ea, eb
     start = np.where(la < fb, la + 1, lb + 1)
     stop = np.where(la < fb, fb, fa)  # exclusive
-    rows = np.flatnonzero(both & ((la < fb) | (lb < fa)) & (stop > start))
-    return rows, start[rows], stop[rows]
-
-
-def _gap_occluded(ea: Extents, eb: Extents, occluder_rows: Callable[[np.ndarray], np.ndarray]) -> tuple[int, int]:
-    """Lines where the column gap between two masks exists, and how many of them are mostly
-    covered by occluder pixels (``occluder_rows(rows)``: the occluder mask of those lines only,
-    so nothing frame-sized is made per pair)."""
-    rows, start, stop = _gap_rows(ea, eb)
+    rows = np.flatnonzero(pa & pb & ((la < fb) | (lb < fa)) & (stop > start))
     if len(rows) == 0:
         return 0, 0
-    occ = occluder_rows(rows)
+    start, stop = start[rows], stop[rows]
+    occ = finite[rows] & (depth[rows] < threshold)
     csum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(occ, axis=1)], axis=1)
     line = np.arange(len(rows))
     covered = csum[line, stop] - csum[line, start]
@@ -342,15 +335,9 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
             if np.linalg.norm(centroids[a] - centroids[b]) > PAIR_RADIUS_M:
                 continue
             threshold = min(median[a], median[b]) - DEPTH_MARGIN_M
-
-            def rows_of(rows: np.ndarray, t: float = threshold) -> np.ndarray:
-                return finite[rows] & (depth[rows] < t)
-
-            def columns_of(cols: np.ndarray, t: float = threshold) -> np.ndarray:
-                return (finite[:, cols] & (depth[:, cols] < t)).T
-
-            for orientation, occluder in ((0, rows_of), (1, columns_of)):
-                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], occluder)
+            # rows, then columns (the transposed views: no copies)
+            for orientation, (fin, dep) in enumerate(((finite, depth), (finite.T, depth.T))):
+                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], fin, dep, threshold)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break

@@ -155,7 +155,7 @@ def test_centre_step_shares_the_block_normal_within_a_segment_only():
     flip = np.einsum("ij,ij->i", expect, -pts) < 0
     expect[flip] *= -1
     ok = support & np.isfinite(expect[:, 0])
-    assert np.array_equal(np.isfinite(shared[:, 0]), ok | (support & np.isfinite(shared[:, 0])))
+    assert np.array_equal(np.isfinite(shared[:, 0]), ok)
     assert np.allclose(shared[ok], expect[ok], atol=1e-12)
     # pixels at the segment border (col 81 starts a block's second column) kept their own
     border = support & (col == 81)
