@@ -631,7 +631,36 @@ done_##SUFFIX:                                                                  
 /* out (k, 3) in index order, flipped toward viewpoint; NaN where fewer than min_count       */
 /* neighbours (the point included). Returns 0, or -1 when out of memory.                     */
 /* ---------------------------------------------------------------------------------------- */
-#define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
+/* The window's half sizes (ku, kv) and the lattice stride of the ball around (cx, cy, cz).     */
+static inline void ball_window(double cx, double cy, double cz, double fx, double fy, double radius,
+                               i64 max_half, i64 sample_half, i64 *ku, i64 *kv, i64 *stride) {
+    double hu = (double)max_half, hv = (double)max_half;
+    if (cz > radius) {
+        hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));
+        hv = ceil(fy * radius * (1.0 + fabs(cy) / cz) / (cz - radius));
+        if (hu > (double)max_half) hu = (double)max_half;
+        if (hv > (double)max_half) hv = (double)max_half;
+    }
+    *ku = (i64)hu; *kv = (i64)hv;
+    *stride = 1;
+    if (sample_half > 0) {
+        i64 big = *ku > *kv ? *ku : *kv;
+        *stride = (big + sample_half - 1) / sample_half;
+        if (*stride < 1) *stride = 1;
+    }
+}
+
+/* The normal of the moments acc (count, sums, second sums about the centre) or -1.             */
+static inline int ball_normal_of(const double *acc, i64 min_count, double *nrm) {
+    double cnt = acc[0];
+    if (cnt < (double)min_count - 0.5) return -1;
+    double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;
+    return smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,
+                                acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,
+                                nrm, NULL);
+}
+
+#define DEFINE_BALL_NORMAL(SUFFIX, T)                                                               \
 static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label, i64 p, double fx, \
                                 double fy, double radius, i64 min_count, i64 max_half,              \
                                 i64 sample_half, i64 own_label, double *nrm) {                      \
@@ -639,20 +668,9 @@ static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label
     const double cx = (double)xyz[3*p], cy = (double)xyz[3*p+1], cz = (double)xyz[3*p+2];           \
     const int32_t lp = label[p];                                                                    \
     if (lp < 0 || !(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) return -1;          \
-    double hu = (double)max_half, hv = (double)max_half;                                            \
-    if (cz > radius) {                                                                              \
-        hu = ceil(fx * radius * (1.0 + fabs(cx) / cz) / (cz - radius));                             \
-        hv = ceil(fy * radius * (1.0 + fabs(cy) / cz) / (cz - radius));                             \
-        if (hu > (double)max_half) hu = (double)max_half;                                           \
-        if (hv > (double)max_half) hv = (double)max_half;                                           \
-    }                                                                                               \
-    const i64 ku = (i64)hu, kv = (i64)hv, row = p / w, col = p % w;                                 \
-    i64 stride = 1;                                                                                 \
-    if (sample_half > 0) {                                                                          \
-        i64 big = ku > kv ? ku : kv;                                                                \
-        stride = (big + sample_half - 1) / sample_half;                                             \
-        if (stride < 1) stride = 1;                                                                 \
-    }                                                                                               \
+    i64 ku, kv, stride;                                                                             \
+    ball_window(cx, cy, cz, fx, fy, radius, max_half, sample_half, &ku, &kv, &stride);              \
+    const i64 row = p / w, col = p % w;                                                             \
     double acc[10];                                                                                 \
     for (;;) {                                                                                      \
         for (int t = 0; t < 10; t++) acc[t] = 0.0;                                                  \
@@ -678,18 +696,105 @@ static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label
         if (acc[0] >= (double)min_count - 0.5 || stride == 1) break;                                \
         stride = 1;                                                                                 \
     }                                                                                               \
-    double cnt = acc[0];                                                                            \
-    if (cnt < (double)min_count - 0.5) return -1;                                                   \
-    double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;                                 \
-    return smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,         \
-                                acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,         \
-                                nrm, NULL);                                                         \
-}                                                                                                   \
-/* centre_step > 1: the pixels of each centre_step x centre_step block of the image that belong */  \
-/* to one segment (segment, or one segment for all when NULL) share the normal of the block's   */  \
-/* first pixel, computed once (its ball's centre is at most centre_step - 1 pixels away, a few  */  \
-/* millimetres, well inside the depth noise at 3 cm); a pixel whose block pixel is not usable  */   \
-/* gets its own. centre_step 1: every pixel its own.                                           */   \
+    return ball_normal_of(acc, min_count, nrm);                                                     \
+}
+
+DEFINE_BALL_NORMAL(f32, float)
+DEFINE_BALL_NORMAL(f64, double)
+
+/* Four centres at once (AVX2): the pixels p..p+3 of one image row, when they have the same     */
+/* window and lattice stride and the window lies inside the image. The frame comes as double   */
+/* planes X, Y, Z (exact copies of the points, NaN off the support). Each of the four double    */
+/* lanes accumulates its own centre's ball over the same lattice offsets, in the scalar loop's  */
+/* order, a point outside the ball or support adding +0.0 (masked x, y, z are +0.0, and so are  */
+/* their products), so every lane's sums and normal are bit-identical to the one-centre        */
+/* function's (tested). Writes nrm[3*j] and ok[j] for each lane and returns 0, or returns -1    */
+/* when the group does not qualify (the caller then takes each pixel alone).                   */
+#if OCC_AVX2
+#include <immintrin.h>
+#define DEFINE_BALL_GROUP4(SUFFIX, T)                                                               \
+OCC_AVX2_TARGET                                                                                     \
+static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, const double *Z,    \
+                                i64 h, i64 w, const int32_t *label, i64 p, double fx, double fy,    \
+                                double radius, i64 min_count, i64 max_half, i64 sample_half,        \
+                                i64 own_label, double *nrm, int *ok) {                              \
+    const i64 row = p / w, col = p % w;                                                             \
+    if (col + 3 >= w) return -1;                                                                    \
+    i64 ku = 0, kv = 0, stride = 0;                                                                 \
+    for (int j = 0; j < 4; j++) {                                                                   \
+        const i64 q = p + j;                                                                        \
+        const double cx = X[q], cy = Y[q], cz = Z[q];                                               \
+        if (!(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) return -1;                \
+        i64 u, v, s;                                                                                \
+        ball_window(cx, cy, cz, fx, fy, radius, max_half, sample_half, &u, &v, &s);                 \
+        if (j == 0) { ku = u; kv = v; stride = s; }                                                 \
+        else if (u != ku || v != kv || s != stride) return -1;                                      \
+    }                                                                                               \
+    const i64 ra = row - (kv / stride) * stride, ca = col - (ku / stride) * stride;                 \
+    if (ra < 0 || ca < 0 || row + kv > h - 1 || col + 3 + ku > w - 1) return -1;                   \
+    const __m256d cx = _mm256_loadu_pd(X + p), cy = _mm256_loadu_pd(Y + p), cz = _mm256_loadu_pd(Z + p); \
+    const __m256d r2 = _mm256_set1_pd(radius * radius), one = _mm256_set1_pd(1.0);                  \
+    const __m128i lp = _mm_loadu_si128((const __m128i *)(label + p));                               \
+    __m256d a0 = _mm256_setzero_pd(), a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0,         \
+            a7 = a0, a8 = a0, a9 = a0;                                                              \
+    for (i64 rr = ra; rr <= row + kv; rr += stride) {                                               \
+        for (i64 q = rr * w + ca, qe = rr * w + col + ku; q <= qe; q += stride) {                   \
+            /* lane j reads pixel q + j */                                                          \
+            const __m256d x = _mm256_sub_pd(_mm256_loadu_pd(X + q), cx);                            \
+            const __m256d y = _mm256_sub_pd(_mm256_loadu_pd(Y + q), cy);                            \
+            const __m256d z = _mm256_sub_pd(_mm256_loadu_pd(Z + q), cz);                            \
+            const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), \
+                                             _mm256_mul_pd(z, z));                                  \
+            __m256d m = _mm256_cmp_pd(d2, r2, _CMP_LT_OQ); /* false for NaN: off the support */     \
+            if (own_label) {                                                                        \
+                const __m128i l = _mm_loadu_si128((const __m128i *)(label + q));                    \
+                m = _mm256_and_pd(m, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_cmpeq_epi32(l, lp)))); \
+            }                                                                                       \
+            const __m256d mx = _mm256_and_pd(m, x), my = _mm256_and_pd(m, y), mz = _mm256_and_pd(m, z); \
+            a0 = _mm256_add_pd(a0, _mm256_and_pd(m, one));                                          \
+            a1 = _mm256_add_pd(a1, mx);                                                             \
+            a2 = _mm256_add_pd(a2, my);                                                             \
+            a3 = _mm256_add_pd(a3, mz);                                                             \
+            a4 = _mm256_add_pd(a4, _mm256_mul_pd(mx, mx));                                          \
+            a5 = _mm256_add_pd(a5, _mm256_mul_pd(mx, my));                                          \
+            a6 = _mm256_add_pd(a6, _mm256_mul_pd(mx, mz));                                          \
+            a7 = _mm256_add_pd(a7, _mm256_mul_pd(my, my));                                          \
+            a8 = _mm256_add_pd(a8, _mm256_mul_pd(my, mz));                                          \
+            a9 = _mm256_add_pd(a9, _mm256_mul_pd(mz, mz));                                          \
+        }                                                                                           \
+    }                                                                                               \
+    double acc[10][4];                                                                              \
+    _mm256_storeu_pd(acc[0], a0); _mm256_storeu_pd(acc[1], a1); _mm256_storeu_pd(acc[2], a2);      \
+    _mm256_storeu_pd(acc[3], a3); _mm256_storeu_pd(acc[4], a4); _mm256_storeu_pd(acc[5], a5);      \
+    _mm256_storeu_pd(acc[6], a6); _mm256_storeu_pd(acc[7], a7); _mm256_storeu_pd(acc[8], a8);      \
+    _mm256_storeu_pd(acc[9], a9);                                                                   \
+    for (int j = 0; j < 4; j++) {                                                                   \
+        double lane[10];                                                                            \
+        for (int t = 0; t < 10; t++) lane[t] = acc[t][j];                                           \
+        if (lane[0] < (double)min_count - 0.5 && stride > 1) /* too sparse: rescanned at stride 1 */ \
+            ok[j] = ball_normal_##SUFFIX(xyz, h, w, label, p + j, fx, fy, radius, min_count,        \
+                                         max_half, sample_half, own_label, nrm + 3 * j);            \
+        else                                                                                        \
+            ok[j] = ball_normal_of(lane, min_count, nrm + 3 * j);                                   \
+    }                                                                                               \
+    return 0;                                                                                       \
+}
+DEFINE_BALL_GROUP4(f32, float)
+DEFINE_BALL_GROUP4(f64, double)
+#endif
+
+#if OCC_AVX2
+#define BALL_GROUP4(SUFFIX, ...) ball_group4_##SUFFIX(__VA_ARGS__)
+#else
+#define BALL_GROUP4(SUFFIX, ...) (-1)
+#endif
+
+/* centre_step > 1: the pixels of each centre_step x centre_step block of the image that belong */
+/* to one segment (segment, or one segment for all when NULL) share the normal of the block's   */
+/* first pixel, computed once (its ball's centre is at most centre_step - 1 pixels away, a few  */
+/* millimetres, well inside the depth noise at 3 cm); a pixel whose block pixel is not usable  */
+/* gets its own. centre_step 1: every pixel its own (four at a time where the CPU allows).     */
+#define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
 int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label,                  \
                                  const int32_t *segment, const i64 *index, i64 k, double fx,        \
                                  double fy, double radius, i64 min_count, i64 max_half,             \
@@ -697,6 +802,19 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                                  const double *viewpoint, double *out) {                            \
     const i64 step = centre_step > 1 ? centre_step : 1;                                             \
     const i64 lh = (h + step - 1) / step, lw = (w + step - 1) / step;                               \
+    double *X = NULL, *Y = NULL, *Z = NULL; /* double planes for the four-centre kernel */        \
+    int group4 = 0;                                                                                 \
+    if (OCC_AVX2 && step == 1 && k >= 4 && __builtin_cpu_supports("avx2")) {                        \
+        X = (double *)malloc(sizeof(double) * 3 * h * w);                                           \
+        if (X) {                                                                                    \
+            Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \
+            for (i64 q = 0; q < h * w; q++) {                                                       \
+                const int off = label[q] < 0;                                                       \
+                X[q] = off ? NAN : (double)xyz[3*q]; Y[q] = off ? NAN : (double)xyz[3*q+1];         \
+                Z[q] = off ? NAN : (double)xyz[3*q+2];                                              \
+            }                                                                                       \
+        }                                                                                           \
+    }                                                                                               \
     double *cache = NULL;                                                                           \
     uint8_t *state = NULL; /* per block: 0 not computed, 1 normal cached, 2 no normal there */      \
     if (step > 1) {                                                                                 \
@@ -706,10 +824,13 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
     }                                                                                               \
     for (i64 i = 0; i < k; i++) {                                                                   \
         const i64 p = index[i];                                                                     \
-        out[3*i] = out[3*i+1] = out[3*i+2] = NAN;                                                   \
-        double nrm[3];                                                                              \
-        int ok = -1;                                                                                \
-        if (step > 1) {                                                                             \
+        double nrm[12];                                                                             \
+        int ok[4] = {-1, -1, -1, -1}, lanes = 1;                                                    \
+        if (group4 && i + 3 < k && index[i+1] == p + 1 && index[i+2] == p + 2 && index[i+3] == p + 3 \
+            && BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, p, fx, fy, radius, min_count,         \
+                           max_half, sample_half, own_label, nrm, ok) == 0) {                       \
+            lanes = 4;                                                                              \
+        } else if (step > 1) {                                                                      \
             const i64 row = p / w, col = p % w, b = (row / step) * lw + col / step;                 \
             const i64 q = (row - row % step) * w + (col - col % step);                              \
             if (label[q] >= 0 && (segment == NULL || segment[q] == segment[p])) {                   \
@@ -718,19 +839,25 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                                                    max_half, sample_half, own_label, cache + 3 * b);\
                     state[b] = got == 0 ? 1 : 2;                                                    \
                 }                                                                                   \
-                if (state[b] == 1) { nrm[0] = cache[3*b]; nrm[1] = cache[3*b+1]; nrm[2] = cache[3*b+2]; ok = 0; }\
+                if (state[b] == 1) { nrm[0] = cache[3*b]; nrm[1] = cache[3*b+1]; nrm[2] = cache[3*b+2]; ok[0] = 0; }\
             }                                                                                       \
         }                                                                                           \
-        if (ok != 0)                                                                                \
-            ok = ball_normal_##SUFFIX(xyz, h, w, label, p, fx, fy, radius, min_count, max_half,     \
-                                      sample_half, own_label, nrm);                                 \
-        if (ok != 0) continue;                                                                      \
-        double vx = viewpoint[0] - (double)xyz[3*p], vy = viewpoint[1] - (double)xyz[3*p+1];        \
-        double vz = viewpoint[2] - (double)xyz[3*p+2];                                              \
-        if (vx * nrm[0] + vy * nrm[1] + vz * nrm[2] < 0) { nrm[0] = -nrm[0]; nrm[1] = -nrm[1]; nrm[2] = -nrm[2]; }\
-        out[3*i] = nrm[0]; out[3*i+1] = nrm[1]; out[3*i+2] = nrm[2];                                \
+        if (lanes == 1 && ok[0] != 0)                                                               \
+            ok[0] = ball_normal_##SUFFIX(xyz, h, w, label, p, fx, fy, radius, min_count, max_half,  \
+                                         sample_half, own_label, nrm);                              \
+        for (int j = 0; j < lanes; j++) {                                                           \
+            const i64 o = i + j, pj = p + j;                                                        \
+            double *n = nrm + 3 * j;                                                                \
+            out[3*o] = out[3*o+1] = out[3*o+2] = NAN;                                               \
+            if (ok[j] != 0) continue;                                                               \
+            double vx = viewpoint[0] - (double)xyz[3*pj], vy = viewpoint[1] - (double)xyz[3*pj+1];  \
+            double vz = viewpoint[2] - (double)xyz[3*pj+2];                                         \
+            if (vx * n[0] + vy * n[1] + vz * n[2] < 0) { n[0] = -n[0]; n[1] = -n[1]; n[2] = -n[2]; }\
+            out[3*o] = n[0]; out[3*o+1] = n[1]; out[3*o+2] = n[2];                                  \
+        }                                                                                           \
+        i += lanes - 1;                                                                             \
     }                                                                                               \
-    free(cache); free(state);                                                                       \
+    free(cache); free(state); free(X);                                                              \
     return 0;                                                                                       \
 }
 

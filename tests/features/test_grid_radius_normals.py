@@ -160,3 +160,62 @@ def test_centre_step_shares_the_block_normal_within_a_segment_only():
     # pixels at the segment border (col 81 starts a block's second column) kept their own
     border = support & (col == 81)
     assert np.allclose(shared[border & ok], own[border & ok], atol=1e-12)
+
+
+def _one_at_a_time(points, label, index, **kwargs):
+    """The kernel at the pixels in descending order: no four consecutive ascending pixels, so
+    every pixel takes the one-centre loop (the four-centre kernel needs p, p+1, p+2, p+3)."""
+    from occlusion_cli import _kernels
+
+    return _kernels.ball_normals_at(points, (H, W), label, index[::-1].copy(), **kwargs)[::-1]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("own_label", [False, True])
+@pytest.mark.parametrize("sample_half", [0, 8])
+def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_label, sample_half):
+    """The AVX2 kernel computes four neighbouring pixels' balls in the lanes of one vector; each
+    lane must add the same terms in the same order as the one-centre loop, so the normals are
+    equal bit for bit (not merely close): the descriptors, and so the classifications, cannot
+    depend on which CPU ran them."""
+    from occlusion_cli import _kernels
+
+    pts = rendered_scene(3).astype(dtype)
+    finite = np.isfinite(pts[:, 2])
+    col = np.arange(H * W) % W
+    # support labels (one label), or two touching segments for the own-label variant
+    label = np.where(finite, (col >= 80).astype(np.int32) if own_label else 0, -1).astype(np.int32)
+    index = np.flatnonzero(finite)
+    kwargs = dict(fx=F, fy=F, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=sample_half,
+                  viewpoint=np.zeros(3), own_label=own_label)
+    together = _kernels.ball_normals_at(pts, (H, W), label, index, **kwargs)
+    alone = _one_at_a_time(pts, label, index, **kwargs)
+    assert np.isfinite(together[:, 0]).sum() > 0.8 * len(index)
+    assert np.array_equal(together, alone, equal_nan=True)
+    # float32 frames hold the same values as their float64 copies: the same normals
+    if dtype is np.float32:
+        wide = _kernels.ball_normals_at(pts.astype(np.float64), (H, W), label, index, **kwargs)
+        assert np.array_equal(together, wide, equal_nan=True)
+
+
+@pytest.mark.shared_data
+def test_four_centres_at_once_on_a_real_frame(shared_data):
+    """The same on a real Kinect frame (mOSD learn33, its segments' pixels as classify_frame
+    asks for them)."""
+    from occlusion_cli import _kernels
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+    from occlusion_cli.io.pcd import read_pcd
+
+    cloud = read_pcd(shared_data("mosd/learn33.pcd"))
+    z = cloud.points[:, 2]
+    finite = np.isfinite(z) & (z > 0.3) & (z < 2.0)
+    label = np.where(finite, 0, -1).astype(np.int32)
+    index = np.flatnonzero(finite)[::3]  # broken runs as well as whole ones
+    cam = estimate_intrinsics(cloud.points, cloud.shape)
+    kwargs = dict(fx=cam.fx, fy=cam.fy, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=8,
+                  viewpoint=np.zeros(3))
+    index = np.unique(np.r_[index, np.flatnonzero(finite)[:40_000]])
+    together = _kernels.ball_normals_at(cloud.points, cloud.shape, label, index, **kwargs)
+    alone = _kernels.ball_normals_at(cloud.points, cloud.shape, label, index[::-1].copy(), **kwargs)[::-1]
+    assert np.isfinite(together[:, 0]).sum() > 0.9 * len(index)
+    assert np.array_equal(together, alone, equal_nan=True)
