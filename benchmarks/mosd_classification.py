@@ -76,12 +76,15 @@ CORE_SETTINGS = 5
 
 def normal_setting(method: str, radius_m: float = 0.03, k: int = 30) -> NormalParams:
     """The normal setting compared under one method name (``grid-radius/4``: that method with
-    ``sample_half_px`` 4; ``grid-radius/8/2``: and ``centre_step_px`` 2)."""
+    ``sample_half_px`` 4; ``grid-radius/8/2``: and ``centre_step_px`` 2, blocks shared at every
+    depth; ``grid-radius/8/2/0.003``: shared only where a block spans at most 3 mm)."""
     name, _, rest = method.partition("/")
-    sample, _, step = rest.partition("/")
-    extra: dict[str, int] = {"sample_half_px": int(sample)} if sample else {}
+    sample, _, rest = rest.partition("/")
+    step, _, within = rest.partition("/")
+    extra: dict[str, Any] = {"sample_half_px": int(sample)} if sample else {}
     if step:
         extra["centre_step_px"] = int(step)
+        extra["share_within_m"] = float(within) if within else None
     return NormalParams(method=name, radius_m=radius_m, k=k, **extra)
 
 
@@ -90,6 +93,8 @@ def normals_label(normals: NormalParams) -> str:
         return f"hybrid k={normals.k} {normals.radius_m} m"
     if normals.method.startswith("grid-radius"):
         step = f"/{normals.centre_step_px}" if normals.centre_step_px > 1 else ""
+        if normals.centre_step_px > 1 and normals.share_within_m is not None:
+            step += f"/{normals.share_within_m:g}"
         return f"{normals.method}/{normals.sample_half_px}{step} {normals.radius_m} m"
     return f"{normals.method} {normals.radius_m} m"
 

@@ -791,20 +791,39 @@ DEFINE_BALL_GROUP4(f64, double)
 
 /* centre_step > 1: the pixels of each centre_step x centre_step block of the image that belong */
 /* to one segment (segment, or one segment for all when NULL) share the normal of the block's   */
-/* first pixel, computed once (its ball's centre is at most centre_step - 1 pixels away, a few  */
-/* millimetres, well inside the depth noise at 3 cm); a pixel whose block pixel is not usable  */
-/* gets its own. centre_step 1: every pixel its own (four at a time where the CPU allows).     */
+/* first pixel, computed once, where that pixel's ball centre is near: where the block's far    */
+/* corner, (centre_step - 1) pixels along both axes, lies at most share_max_m from the first   */
+/* pixel at its depth (share_max_m < 0: at any depth). A pixel whose block pixel is not usable  */
+/* or too far gets its own normal. centre_step 1: every pixel its own. Pixels with their own    */
+/* normal go four at a time where the CPU allows.                                              */
 #define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
+static inline i64 block_source_##SUFFIX(const T *xyz, i64 w, const int32_t *label,                  \
+                                        const int32_t *segment, i64 p, i64 step, double span_per_z,  \
+                                        double share_max_m) {                                       \
+    const i64 row = p / w, col = p % w, q = (row - row % step) * w + (col - col % step);            \
+    if (label[q] < 0 || (segment != NULL && segment[q] != segment[p])) return -1;                   \
+    if (share_max_m >= 0 && !(span_per_z * (double)xyz[3*q+2] <= share_max_m)) return -1;          \
+    return q;                                                                                       \
+}                                                                                                   \
 int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label,                  \
                                  const int32_t *segment, const i64 *index, i64 k, double fx,        \
                                  double fy, double radius, i64 min_count, i64 max_half,             \
                                  i64 sample_half, i64 own_label, i64 centre_step,                   \
-                                 const double *viewpoint, double *out) {                            \
+                                 double share_max_m, const double *viewpoint, double *out) {        \
     const i64 step = centre_step > 1 ? centre_step : 1;                                             \
     const i64 lh = (h + step - 1) / step, lw = (w + step - 1) / step;                               \
+    /* metres between a block's first pixel and its far corner, per metre of depth */               \
+    const double span_per_z = (double)(step - 1) * sqrt(1.0 / (fx * fx) + 1.0 / (fy * fy));         \
+    double *cache = NULL;                                                                           \
+    uint8_t *state = NULL; /* per block: 0 not computed, 1 normal cached, 2 no normal there */      \
+    if (step > 1) {                                                                                 \
+        cache = (double *)malloc(sizeof(double) * 3 * lh * lw);                                     \
+        state = (uint8_t *)calloc((size_t)(lh * lw), 1);                                            \
+        if (!cache || !state) { free(cache); free(state); return -1; }                              \
+    }                                                                                               \
     double *X = NULL, *Y = NULL, *Z = NULL; /* double planes for the four-centre kernel */        \
     int group4 = 0;                                                                                 \
-    if (OCC_AVX2 && step == 1 && k >= 4 && __builtin_cpu_supports("avx2")) {                        \
+    if (OCC_AVX2 && k >= 4 && __builtin_cpu_supports("avx2")) {                                     \
         X = (double *)malloc(sizeof(double) * 3 * h * w);                                           \
         if (X) {                                                                                    \
             Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \
@@ -815,32 +834,27 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
             }                                                                                       \
         }                                                                                           \
     }                                                                                               \
-    double *cache = NULL;                                                                           \
-    uint8_t *state = NULL; /* per block: 0 not computed, 1 normal cached, 2 no normal there */      \
-    if (step > 1) {                                                                                 \
-        cache = (double *)malloc(sizeof(double) * 3 * lh * lw);                                     \
-        state = (uint8_t *)calloc((size_t)(lh * lw), 1);                                            \
-        if (!cache || !state) { free(cache); free(state); return -1; }                              \
-    }                                                                                               \
     for (i64 i = 0; i < k; i++) {                                                                   \
         const i64 p = index[i];                                                                     \
         double nrm[12];                                                                             \
         int ok[4] = {-1, -1, -1, -1}, lanes = 1;                                                    \
-        if (group4 && i + 3 < k && index[i+1] == p + 1 && index[i+2] == p + 2 && index[i+3] == p + 3 \
+        const i64 src = step > 1 ? block_source_##SUFFIX(xyz, w, label, segment, p, step, span_per_z, share_max_m) : -1; \
+        if (src < 0 && group4 && i + 3 < k && index[i+1] == p + 1 && index[i+2] == p + 2           \
+            && index[i+3] == p + 3                                                                  \
+            && (step == 1 || (block_source_##SUFFIX(xyz, w, label, segment, p + 1, step, span_per_z, share_max_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 2, step, span_per_z, share_max_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 3, step, span_per_z, share_max_m) < 0)) \
             && BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, p, fx, fy, radius, min_count,         \
                            max_half, sample_half, own_label, nrm, ok) == 0) {                       \
             lanes = 4;                                                                              \
-        } else if (step > 1) {                                                                      \
-            const i64 row = p / w, col = p % w, b = (row / step) * lw + col / step;                 \
-            const i64 q = (row - row % step) * w + (col - col % step);                              \
-            if (label[q] >= 0 && (segment == NULL || segment[q] == segment[p])) {                   \
-                if (state[b] == 0) {                                                                \
-                    int got = ball_normal_##SUFFIX(xyz, h, w, label, q, fx, fy, radius, min_count,  \
-                                                   max_half, sample_half, own_label, cache + 3 * b);\
-                    state[b] = got == 0 ? 1 : 2;                                                    \
-                }                                                                                   \
-                if (state[b] == 1) { nrm[0] = cache[3*b]; nrm[1] = cache[3*b+1]; nrm[2] = cache[3*b+2]; ok[0] = 0; }\
+        } else if (src >= 0) {                                                                      \
+            const i64 b = ((p / w) / step) * lw + (p % w) / step;                                   \
+            if (state[b] == 0) {                                                                    \
+                int got = ball_normal_##SUFFIX(xyz, h, w, label, src, fx, fy, radius, min_count,    \
+                                               max_half, sample_half, own_label, cache + 3 * b);    \
+                state[b] = got == 0 ? 1 : 2;                                                        \
             }                                                                                       \
+            if (state[b] == 1) { nrm[0] = cache[3*b]; nrm[1] = cache[3*b+1]; nrm[2] = cache[3*b+2]; ok[0] = 0; }\
         }                                                                                           \
         if (lanes == 1 && ok[0] != 0)                                                               \
             ok[0] = ball_normal_##SUFFIX(xyz, h, w, label, p, fx, fy, radius, min_count, max_half,  \

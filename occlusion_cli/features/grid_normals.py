@@ -182,6 +182,7 @@ def radius_normals_at(
     labels: np.ndarray | None = None,
     segments: np.ndarray | None = None,
     centre_step_px: int = 1,
+    share_within_m: float | None = None,
 ) -> np.ndarray:
     """Radius normals (k, 3) at the pixels ``index`` (k,) of an organized cloud: the support
     points within ``radius_m`` of each pixel's point, found in the image window that holds all
@@ -190,7 +191,8 @@ def radius_normals_at(
     NaN outside the support and where fewer than ``min_count`` neighbours. ``labels`` (N,):
     only points of the centre's own segment are neighbours (``grid-radius-segment``).
     ``centre_step_px`` > 1: the pixels of a block that share a segment of ``segments`` (N,)
-    share one normal (native.c)."""
+    share one normal, where the block spans at most ``share_within_m`` at its depth (None:
+    everywhere; native.c)."""
     from occlusion_cli import _kernels
 
     lab = _support_labels(points, support, labels)
@@ -199,6 +201,7 @@ def radius_normals_at(
         points, shape, lab, np.asarray(index, dtype=np.int64), intrinsics.fx, intrinsics.fy, radius_m,
         min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp, own_label=labels is not None,
         segment=None if segments is None else np.asarray(segments), centre_step_px=centre_step_px,
+        share_max_m=share_within_m,
     )
 
 

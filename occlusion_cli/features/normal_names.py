@@ -12,3 +12,6 @@ DEFAULT_NORMAL_METHOD = "grid-radius"
 # (docs/performance.md: chosen by classification accuracy against radius normals).
 DEFAULT_SAMPLE_HALF_PX = 8
 DEFAULT_CENTRE_STEP_PX = 1
+# ...and only where the block spans at most this many metres (its far corner from its first
+# pixel, at the block's depth); None: at every depth.
+DEFAULT_SHARE_WITHIN_M: float | None = None

@@ -26,6 +26,7 @@ from occlusion_cli.features.normal_names import (
     DEFAULT_CENTRE_STEP_PX,
     DEFAULT_NORMAL_METHOD,
     DEFAULT_SAMPLE_HALF_PX,
+    DEFAULT_SHARE_WITHIN_M,
     GRID_METHODS,
     NORMAL_METHODS,
 )
@@ -61,6 +62,10 @@ class NormalParams:
     - ``centre_step_px``: ``grid-radius`` only: the pixels of each block of this many pixels
       square that belong to one segment share the normal of the block's first pixel (its ball
       centre a pixel or two away); 1 gives every pixel its own.
+    - ``share_within_m``: with ``centre_step_px`` > 1, a block shares only where it spans at
+      most this many metres (from its first pixel to its far corner, at its depth: the
+      farthest any pixel's ball centre moves); ``None``: at every depth. Settings written
+      before this existed load as ``None`` (what they were trained with).
     """
 
     method: str = DEFAULT_NORMAL_METHOD
@@ -70,6 +75,7 @@ class NormalParams:
     depth_change_factor: float = 0.02
     sample_half_px: int = DEFAULT_SAMPLE_HALF_PX
     centre_step_px: int = DEFAULT_CENTRE_STEP_PX
+    share_within_m: float | None = DEFAULT_SHARE_WITHIN_M
 
     def __post_init__(self) -> None:
         if self.method not in NORMAL_METHODS:
@@ -85,6 +91,9 @@ class NormalParams:
         if isinstance(self.centre_step_px, bool) or int(self.centre_step_px) != self.centre_step_px \
                 or self.centre_step_px < 1:
             raise ConfigError(f"centre_step_px must be a whole number >= 1, not {self.centre_step_px}")
+        if self.share_within_m is not None and (
+                isinstance(self.share_within_m, bool) or not (float(self.share_within_m) >= 0)):
+            raise ConfigError(f"share_within_m must be a number of metres >= 0 or None, not {self.share_within_m}")
         if isinstance(self.sample_half_px, bool) or int(self.sample_half_px) != self.sample_half_px \
                 or self.sample_half_px < 0:
             raise ConfigError(f"sample_half_px must be a whole number >= 0, not {self.sample_half_px}")
@@ -103,6 +112,11 @@ class NormalParams:
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"unknown normal settings: {', '.join(sorted(unknown))}")
+        data = dict(data)
+        # written before these existed: what the model was trained with (every pixel its own
+        # normal; blocks shared at every depth)
+        data.setdefault("centre_step_px", 1)
+        data.setdefault("share_within_m", None)
         return cls(**data)
 
 
@@ -234,6 +248,7 @@ def cloud_normals_at(
             cloud.points, cloud.shape, intrinsics, index, radius_m=params.radius_m, support=support,
             min_count=params.min_neighbours, sample_half_px=int(params.sample_half_px), viewpoint=viewpoint,
             labels=labels if own else None, centre_step_px=int(params.centre_step_px),
+            share_within_m=None if params.share_within_m is None else float(params.share_within_m),
             segments=labels if params.centre_step_px > 1 else None,  # only block sharing reads them
         )
     from occlusion_cli.features.grid_normals import organized_normals_at
