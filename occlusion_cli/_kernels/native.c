@@ -702,8 +702,10 @@ static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label
 DEFINE_BALL_NORMAL(f32, float)
 DEFINE_BALL_NORMAL(f64, double)
 
-/* Four centres at once (AVX2): the pixels p..p+3 of one image row, when they have the same     */
-/* window and lattice stride and the window lies inside the image. The frame comes as double   */
+/* Four centres at once (AVX2): the pixels p + j dq (j = 0..3) of one image row (dq 1: adjacent */
+/* pixels; dq = centre_step: the first pixels of four adjacent blocks), when they have the same */
+/* lattice stride and their windows lie inside the image (a lane skips the lattice points of    */
+/* the four windows' union outside its own). The frame comes as double   */
 /* planes X, Y, Z (exact copies of the points, NaN off the support). Each of the four double    */
 /* lanes accumulates its own centre's ball over the same lattice offsets, in the scalar loop's  */
 /* order, a point outside the ball or support adding +0.0 (masked x, y, z are +0.0, and so are  */
@@ -712,42 +714,76 @@ DEFINE_BALL_NORMAL(f64, double)
 /* when the group does not qualify (the caller then takes each pixel alone).                   */
 #if OCC_AVX2
 #include <immintrin.h>
+/* The four lanes' values at q, q + dq, q + 2 dq, q + 3 dq: one load for adjacent pixels. */
+#define LANES_PD(A, q) (dq == 1 ? _mm256_loadu_pd((A) + (q)) : _mm256_i64gather_pd((A) + (q), lanes, 8))
+#define LANES_EPI32(A, q) (dq == 1 ? _mm_loadu_si128((const __m128i *)((A) + (q)))                 \
+                                   : _mm_i32gather_epi32((const int *)((A) + (q)), lanes32, 4))
+#define GROUP4_MAX_COLS 160 /* lattice columns of a union window (max_half 64 at stride 1: 129) */
+/* All-ones in the lanes j whose lo[j] <= offset <= hi[j], zero elsewhere. */
+OCC_AVX2_TARGET static inline __m256d lane_window_mask(i64 offset, const i64 *lo, const i64 *hi) {
+    return _mm256_castsi256_pd(_mm256_set_epi64x(
+        -(i64)(offset >= lo[3] && offset <= hi[3]), -(i64)(offset >= lo[2] && offset <= hi[2]),
+        -(i64)(offset >= lo[1] && offset <= hi[1]), -(i64)(offset >= lo[0] && offset <= hi[0])));
+}
 #define DEFINE_BALL_GROUP4(SUFFIX, T)                                                               \
 OCC_AVX2_TARGET                                                                                     \
 static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, const double *Z,    \
                                 i64 h, i64 w, const int32_t *label, i64 p, double fx, double fy,    \
                                 double radius, i64 min_count, i64 max_half, i64 sample_half,        \
-                                i64 own_label, double *nrm, int *ok) {                              \
+                                i64 own_label, i64 dq, double *nrm, int *ok) {                      \
     const i64 row = p / w, col = p % w;                                                             \
-    if (col + 3 >= w) return -1;                                                                    \
-    i64 ku = 0, kv = 0, stride = 0;                                                                 \
+    if (col + 3 * dq >= w) return -1;                                                               \
+    const __m256i lanes = _mm256_set_epi64x(3 * dq, 2 * dq, dq, 0);                                 \
+    const __m128i lanes32 = _mm_set_epi32((int)(3 * dq), (int)(2 * dq), (int)dq, 0);                \
+    /* each lane's lattice offsets from its centre: rows lo_r..hi_r, columns lo_c..hi_c, all    */ \
+    /* multiples of the one stride; the loop runs over their union (usually all the same) and   */ \
+    /* masks each lane to its own window                                                        */ \
+    i64 stride = 0, lo_r[4], hi_r[4], lo_c[4], hi_c[4];                                             \
+    int uniform = 1;                                                                                \
     for (int j = 0; j < 4; j++) {                                                                   \
-        const i64 q = p + j;                                                                        \
+        const i64 q = p + j * dq;                                                                   \
         const double cx = X[q], cy = Y[q], cz = Z[q];                                               \
         if (!(cz > 0) || !isfinite(cx) || !isfinite(cy) || !isfinite(cz)) return -1;                \
         i64 u, v, s;                                                                                \
         ball_window(cx, cy, cz, fx, fy, radius, max_half, sample_half, &u, &v, &s);                 \
-        if (j == 0) { ku = u; kv = v; stride = s; }                                                 \
-        else if (u != ku || v != kv || s != stride) return -1;                                      \
+        if (j == 0) stride = s;                                                                     \
+        else if (s != stride) return -1;                                                            \
+        lo_r[j] = -(v / s) * s; hi_r[j] = v; lo_c[j] = -(u / s) * s; hi_c[j] = u;                   \
+        if (j > 0 && (u != hi_c[0] || v != hi_r[0])) uniform = 0;                                   \
     }                                                                                               \
-    const i64 ra = row - (kv / stride) * stride, ca = col - (ku / stride) * stride;                 \
-    if (ra < 0 || ca < 0 || row + kv > h - 1 || col + 3 + ku > w - 1) return -1;                   \
-    const __m256d cx = _mm256_loadu_pd(X + p), cy = _mm256_loadu_pd(Y + p), cz = _mm256_loadu_pd(Z + p); \
+    i64 LR = lo_r[0], HR = hi_r[0], LC = lo_c[0], HC = hi_c[0];                                     \
+    for (int j = 1; j < 4; j++) {                                                                   \
+        if (lo_r[j] < LR) LR = lo_r[j];                                                             \
+        if (hi_r[j] > HR) HR = hi_r[j];                                                             \
+        if (lo_c[j] < LC) LC = lo_c[j];                                                             \
+        if (hi_c[j] > HC) HC = hi_c[j];                                                             \
+    }                                                                                               \
+    const i64 ra = row + LR, ca = col + LC;                                                         \
+    if (ra < 0 || ca < 0 || row + HR > h - 1 || col + 3 * dq + HC > w - 1) return -1;              \
+    const i64 n_cols = (HC - LC) / stride + 1;                                                      \
+    if (n_cols > GROUP4_MAX_COLS) return -1;                                                        \
+    __m256d col_in[GROUP4_MAX_COLS];                                                                \
+    if (!uniform)                                                                                   \
+        for (i64 t = 0; t < n_cols; t++) col_in[t] = lane_window_mask(LC + t * stride, lo_c, hi_c); \
+    const __m256d cx = LANES_PD(X, p), cy = LANES_PD(Y, p), cz = LANES_PD(Z, p);                    \
     const __m256d r2 = _mm256_set1_pd(radius * radius), one = _mm256_set1_pd(1.0);                  \
-    const __m128i lp = _mm_loadu_si128((const __m128i *)(label + p));                               \
+    const __m128i lp = LANES_EPI32(label, p);                                                       \
     __m256d a0 = _mm256_setzero_pd(), a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0,         \
             a7 = a0, a8 = a0, a9 = a0;                                                              \
-    for (i64 rr = ra; rr <= row + kv; rr += stride) {                                               \
-        for (i64 q = rr * w + ca, qe = rr * w + col + ku; q <= qe; q += stride) {                   \
-            /* lane j reads pixel q + j */                                                          \
-            const __m256d x = _mm256_sub_pd(_mm256_loadu_pd(X + q), cx);                            \
-            const __m256d y = _mm256_sub_pd(_mm256_loadu_pd(Y + q), cy);                            \
-            const __m256d z = _mm256_sub_pd(_mm256_loadu_pd(Z + q), cz);                            \
+    for (i64 rr = ra; rr <= row + HR; rr += stride) {                                               \
+        const __m256d row_in = uniform ? one : lane_window_mask(rr - row, lo_r, hi_r);              \
+        i64 t = 0;                                                                                  \
+        for (i64 q = rr * w + ca, qe = rr * w + col + HC; q <= qe; q += stride, t++) {              \
+            /* lane j reads pixel q + j dq */                                                       \
+            const __m256d x = _mm256_sub_pd(LANES_PD(X, q), cx);                                    \
+            const __m256d y = _mm256_sub_pd(LANES_PD(Y, q), cy);                                    \
+            const __m256d z = _mm256_sub_pd(LANES_PD(Z, q), cz);                                    \
             const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), \
                                              _mm256_mul_pd(z, z));                                  \
             __m256d m = _mm256_cmp_pd(d2, r2, _CMP_LT_OQ); /* false for NaN: off the support */     \
+            if (!uniform) m = _mm256_and_pd(m, _mm256_and_pd(row_in, col_in[t]));                   \
             if (own_label) {                                                                        \
-                const __m128i l = _mm_loadu_si128((const __m128i *)(label + q));                    \
+                const __m128i l = LANES_EPI32(label, q);                                            \
                 m = _mm256_and_pd(m, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_cmpeq_epi32(l, lp)))); \
             }                                                                                       \
             const __m256d mx = _mm256_and_pd(m, x), my = _mm256_and_pd(m, y), mz = _mm256_and_pd(m, z); \
@@ -772,7 +808,7 @@ static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, 
         double lane[10];                                                                            \
         for (int t = 0; t < 10; t++) lane[t] = acc[t][j];                                           \
         if (lane[0] < (double)min_count - 0.5 && stride > 1) /* too sparse: rescanned at stride 1 */ \
-            ok[j] = ball_normal_##SUFFIX(xyz, h, w, label, p + j, fx, fy, radius, min_count,        \
+            ok[j] = ball_normal_##SUFFIX(xyz, h, w, label, p + j * dq, fx, fy, radius, min_count,   \
                                          max_half, sample_half, own_label, nrm + 3 * j);            \
         else                                                                                        \
             ok[j] = ball_normal_of(lane, min_count, nrm + 3 * j);                                   \
@@ -827,7 +863,16 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
         X = (double *)malloc(sizeof(double) * 3 * h * w);                                           \
         if (X) {                                                                                    \
             Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \
-            for (i64 q = 0; q < h * w; q++) {                                                       \
+            /* only the rows a window of the wanted pixels can reach are read */                    \
+            i64 r0 = h, r1 = -1;                                                                    \
+            for (i64 i = 0; i < k; i++) {                                                           \
+                const i64 r = index[i] / w;                                                         \
+                if (r < r0) r0 = r;                                                                 \
+                if (r > r1) r1 = r;                                                                 \
+            }                                                                                       \
+            r0 = r0 - max_half < 0 ? 0 : r0 - max_half;                                             \
+            r1 = r1 + max_half > h - 1 ? h - 1 : r1 + max_half;                                     \
+            for (i64 q = r0 * w; q < (r1 + 1) * w; q++) {                                           \
                 const int off = label[q] < 0;                                                       \
                 X[q] = off ? NAN : (double)xyz[3*q]; Y[q] = off ? NAN : (double)xyz[3*q+1];         \
                 Z[q] = off ? NAN : (double)xyz[3*q+2];                                              \
@@ -845,10 +890,26 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                               && block_source_##SUFFIX(xyz, w, label, segment, p + 2, step, span_per_z, share_max_m) < 0 \
                               && block_source_##SUFFIX(xyz, w, label, segment, p + 3, step, span_per_z, share_max_m) < 0)) \
             && BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, p, fx, fy, radius, min_count,         \
-                           max_half, sample_half, own_label, nrm, ok) == 0) {                       \
+                           max_half, sample_half, own_label, 1, nrm, ok) == 0) {                    \
             lanes = 4;                                                                              \
         } else if (src >= 0) {                                                                      \
             const i64 b = ((p / w) / step) * lw + (p % w) / step;                                   \
+            /* this block and the next three of its row, when their normals come from their     */  \
+            /* first pixels for this row's pixels too: computed together, cached for later      */  \
+            if (state[b] == 0 && group4 && (p % w) + 3 * step < w                                  \
+                && state[b+1] == 0 && state[b+2] == 0 && state[b+3] == 0                            \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + step, step, span_per_z, share_max_m) == src + step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 2 * step, step, span_per_z, share_max_m) == src + 2 * step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 3 * step, step, span_per_z, share_max_m) == src + 3 * step) { \
+                double bn[12];                                                                      \
+                int bok[4];                                                                         \
+                if (BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, src, fx, fy, radius, min_count,  \
+                                max_half, sample_half, own_label, step, bn, bok) == 0)              \
+                    for (int j = 0; j < 4; j++) {                                                   \
+                        memcpy(cache + 3 * (b + j), bn + 3 * j, 3 * sizeof(double));                \
+                        state[b+j] = bok[j] == 0 ? 1 : 2;                                           \
+                    }                                                                               \
+            }                                                                                       \
             if (state[b] == 0) {                                                                    \
                 int got = ball_normal_##SUFFIX(xyz, h, w, label, src, fx, fy, radius, min_count,    \
                                                max_half, sample_half, own_label, cache + 3 * b);    \
