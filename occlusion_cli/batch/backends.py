@@ -129,6 +129,9 @@ def _init_pool_worker(progress_queue: Any, parent_pid: int, counter: Any) -> Non
     # The parent handles Ctrl-C for the whole batch; a worker stops when the parent says so.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     limit_threads()
+    from occlusion_cli.runtime import keep_freed_memory
+
+    keep_freed_memory()  # spawned: the parent's setting is not inherited
     from occlusion_cli.batch import tasks
 
     def report(slug: str, frames: int) -> None:

@@ -101,4 +101,7 @@ def cli(ctx: click.Context, verbose: int, quiet: int, config_path: str | None) -
 
 def main() -> None:
     """Console-script entry point."""
+    from occlusion_cli.runtime import keep_freed_memory
+
+    keep_freed_memory()  # frame after frame: reuse freed memory (occlusion_cli/runtime.py)
     cli(prog_name="occlude")
