@@ -147,8 +147,9 @@ def test_centre_step_shares_the_block_normal_within_a_segment_only():
     support = np.isfinite(pts[:, 2])
     col, row = np.arange(H * W) % W, np.arange(H * W) // W
     labels = np.where(support, (col >= 81).astype(int), -1)  # a segment border inside blocks
-    own = cloud_normals(cloud, NormalParams(method="grid-radius"), support, labels=labels)
-    shared = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=2), support, labels=labels)
+    own = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=1), support, labels=labels)
+    shared = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=2, share_within_m=None),
+                           support, labels=labels)
     first = (row - row % 2) * W + (col - col % 2)
     usable = support & support[first] & (labels[first] == labels) & np.isfinite(own[first, 0])
     expect = np.where(usable[:, None], own[first], own)
@@ -160,6 +161,51 @@ def test_centre_step_shares_the_block_normal_within_a_segment_only():
     # pixels at the segment border (col 81 starts a block's second column) kept their own
     border = support & (col == 81)
     assert np.allclose(shared[border & ok], own[border & ok], atol=1e-12)
+
+
+def test_blocks_share_only_where_they_span_at_most_share_within_m():
+    """share_within_m: a 2 x 2 block shares its first pixel's normal only where the block's far
+    corner, one pixel along both axes, lies within that distance at the first pixel's depth
+    (sqrt(2) z / f); elsewhere every pixel keeps its own normal."""
+    pts = rendered_scene(4)
+    cloud = PointCloud(pts, shape=(H, W))
+    support = np.isfinite(pts[:, 2])
+    col, row = np.arange(H * W) % W, np.arange(H * W) // W
+    own = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=1), support)
+    everywhere = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=2, share_within_m=None),
+                               support)
+    # the scene's blocks span 2.4-4.3 mm (depths 0.89-1.6 m): a limit that splits them about half
+    limit = 0.0032
+    limited = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=2, share_within_m=limit),
+                            support)
+    first = (row - row % 2) * W + (col - col % 2)
+    span = np.sqrt(2.0) * pts[first, 2] / F
+    near, far = support & (span <= limit), support & (span > limit)
+    assert near.sum() > 1000 and far.sum() > 1000
+    assert np.array_equal(limited[near], everywhere[near], equal_nan=True)
+    assert np.array_equal(limited[far], own[far], equal_nan=True)
+    # with sharing somewhere different from every pixel its own (else this proves nothing)
+    moved = near & (first != np.arange(H * W)) & np.isfinite(own[:, 0]) & np.isfinite(limited[:, 0])
+    assert np.median(angles_deg(limited[moved], own[moved])) > 0.01
+
+
+def test_old_settings_load_as_they_were_trained():
+    """Model files written before centre_step_px and share_within_m existed: every pixel its own
+    normal; before share_within_m: blocks shared at every depth."""
+    base = {"method": "grid-radius", "radius_m": 0.03, "k": 30, "min_neighbours": 3, "depth_change_factor": 0.02,
+            "sample_half_px": 8}
+    assert NormalParams.from_dict(base).centre_step_px == 1
+    older = NormalParams.from_dict({**base, "centre_step_px": 2})
+    assert older.centre_step_px == 2 and older.share_within_m is None
+    assert NormalParams.from_dict(NormalParams().to_dict()) == NormalParams()
+
+
+@pytest.mark.parametrize("value", [-0.001, float("nan"), True])
+def test_bad_share_within_is_refused(value):
+    from occlusion_cli.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="share_within_m"):
+        NormalParams(method="grid-radius", share_within_m=value)
 
 
 def _one_at_a_time(points, label, index, **kwargs):
