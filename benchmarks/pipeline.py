@@ -14,6 +14,9 @@ Both start from a frame in memory (reading is timed apart) and do the same job:
   oriented to the camera, covariance of (x y z r g b nx ny nz) per cluster of >= 100 points,
   matrix log by eigh, scikit-learn ``SVC.predict``.
 
+The process keeps freed memory for reuse as the ``occlude`` command does
+(:func:`occlusion_cli.runtime.keep_freed_memory`; both sides share the process).
+
 Frames: the PCL VGA frames, mOSD scenes, one simulated VGA frame (paper6, seed 0) and a lidar
 frame (unorganized: occlude takes its spatial-index path there). The two sides run
 interleaved, run after run, so machine load hits both alike; medians of ``--runs``; CPU time
@@ -271,6 +274,10 @@ def main() -> int:
     parser.add_argument("--model-dir", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.cpu})
+    from occlusion_cli.runtime import keep_freed_memory
+
+    # as the occlude command does for itself (and each batch worker): both sides run with it
+    keep_freed_memory()
     frames = [f for f in args.frames.split(",") if f.startswith("sim:") or (args.data / f).exists()]
     if args.memory_child:
         memory_child(args.memory_child, args.data, frames, args.model_dir)

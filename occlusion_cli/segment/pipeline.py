@@ -206,6 +206,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
             support = select_support_plane(
                 cloud.points, params.plane_selection, params.plane_distance_m,
                 params.plane_iterations, params.seed, fit=fit_plane, first=first, mask=in_range,
+                mask_rows=range_idx,
             ) if first is not None else None
             if support is not None:
                 plane_coefficients, plane_mask, plane_rule = (

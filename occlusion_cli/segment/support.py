@@ -109,6 +109,7 @@ def select_support_plane(
     *,
     first: PlaneFit | None = None,
     mask: np.ndarray | None = None,
+    mask_rows: np.ndarray | None = None,
 ) -> SupportPlane | None:
     """The support plane of ``points`` ((M, 3) finite metres, float32 or float64, sensor at the
     origin) by the rule ``selection`` (module doc), or None when no plane can be fitted.
@@ -120,13 +121,15 @@ def select_support_plane(
     ``mask`` (N,) bool: ``points`` is a whole frame (N, 3) and the M points are those where
     ``mask`` is set (the others may be NaN); ``first.inliers`` and the returned ``removed``
     are then over all N points (never set outside the mask). Same plane and points as for
-    ``points[mask]``, without gathering them.
+    ``points[mask]``, without gathering them. ``mask_rows``: ``np.flatnonzero(mask)`` when the
+    caller has it already.
     """
     if selection not in SELECTIONS:
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
-    rows = None  # with a mask, the M points' rows of the frame (found when first needed)
+    # with a mask, the M points' rows of the frame (found when first needed)
+    rows = None if mask is None else mask_rows
     if first is None:
-        rows = None if mask is None else np.flatnonzero(mask)
+        rows = None if mask is None else (np.flatnonzero(mask) if rows is None else rows)
         first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64), distance_m,
                     iterations, seed)
         if first is not None and rows is not None:
