@@ -297,14 +297,17 @@ def organized_frame(path, h=120, w=160, f=150.0):
 
 
 def test_describe_grid_radius_without_lattice_equals_radius_normals(tmp_path):
-    """--normal-method grid-radius --normal-sample 0 finds radius normals' neighbourhood through
-    the image: the descriptors equal those made with open3d's radius normals."""
+    """--normal-method grid-radius --normal-sample 0 --normal-centre-step 1 finds radius normals'
+    neighbourhood through the image: the descriptors equal those made with open3d's radius
+    normals."""
     frame = tmp_path / "frame.pcd"
     organized_frame(frame)
     rows = {}
     for name, opts in (("radius", ["--normal-method", "radius"]),
-                       ("grid-radius", ["--normal-method", "grid-radius", "--normal-sample", "0"]),
-                       ("sampled", ["--normal-method", "grid-radius", "--normal-centre-step", "2"])):
+                       ("grid-radius", ["--normal-method", "grid-radius", "--normal-sample", "0",
+                                        "--normal-centre-step", "1"]),
+                       ("sampled", ["--normal-method", "grid-radius", "--normal-centre-step", "2",
+                                    "--normal-share-within", "inf"])):
         out = tmp_path / f"{name}.csv"
         r = run(["describe", str(frame), "--out", str(out), "--min-range", "0", "--features", "xyz,normals",
                  "--min-size", "50", *opts])

@@ -47,7 +47,7 @@ def test_every_pixel_scanned_gives_the_radius_neighbourhood_exactly():
     cloud = PointCloud(rendered_scene(), shape=(H, W))
     support = np.isfinite(cloud.points[:, 2])
     ref = cloud_normals(cloud, NormalParams(method="radius"), support)
-    got = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0), support)
+    got = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0, centre_step_px=1), support)
     # the same points have normals, and the same normals (to rounding)
     assert np.array_equal(np.isfinite(got[:, 0]), np.isfinite(ref[:, 0]))
     assert np.isnan(got[10 * W + 10]).all()
@@ -63,7 +63,7 @@ def test_sampled_windows_stay_close_to_radius_normals_and_compute_only_what_is_w
     support = np.isfinite(cloud.points[:, 2])
     want = support & (np.arange(H * W) % 3 == 0)
     ref = cloud_normals(cloud, NormalParams(method="radius"), support)
-    got = cloud_normals(cloud, NormalParams(method="grid-radius"), support, want=want)
+    got = cloud_normals(cloud, NormalParams(method="grid-radius", centre_step_px=1), support, want=want)
     assert np.isnan(got[~want]).all()
     ok = want & np.isfinite(ref[:, 0]) & np.isfinite(got[:, 0])
     assert ok.sum() > 0.95 * (want & np.isfinite(ref[:, 0])).sum()
@@ -101,7 +101,7 @@ def test_on_a_real_frame_grid_radius_is_radius_normals(shared_data):
     z = cloud.points[:, 2]
     support = np.isfinite(z) & (z > 0.3) & (z < 2.0)
     ref = cloud_normals(cloud, NormalParams(method="radius"), support)
-    exact = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0), support)
+    exact = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0, centre_step_px=1), support)
     assert np.array_equal(np.isfinite(exact[:, 0]), np.isfinite(ref[:, 0]))
     ok = np.isfinite(ref[:, 0])
     assert angles_deg(exact[ok], ref[ok]).max() < 1e-3
@@ -124,7 +124,7 @@ def test_segment_variant_is_radius_normals_of_each_segment_alone():
     sphere = support & (pts[:, 2] < 1.15)
     col = np.arange(H * W) % W
     labels[sphere & (col < 80)], labels[sphere & (col >= 80)], labels[support & ~sphere] = 0, 1, 2
-    got = cloud_normals(cloud, NormalParams(method="grid-radius-segment", sample_half_px=0), support,
+    got = cloud_normals(cloud, NormalParams(method="grid-radius-segment", sample_half_px=0, centre_step_px=1), support,
                         labels=labels)
     for lab in (0, 1, 2):
         mine = labels == lab
@@ -134,7 +134,7 @@ def test_segment_variant_is_radius_normals_of_each_segment_alone():
         assert ok.sum() > 100
         assert angles_deg(got[ok], ref[ok]).max() < 1e-4
     # and it differs from the whole-support radius normals where the halves touch
-    whole = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0), support)
+    whole = cloud_normals(cloud, NormalParams(method="grid-radius", sample_half_px=0, centre_step_px=1), support)
     seam = sphere & (np.abs(col - 79.5) < 3) & np.isfinite(got[:, 0])
     assert np.median(angles_deg(got[seam], whole[seam])) > 1.0
 
