@@ -389,6 +389,7 @@ def segment_moments(
     *,
     normals: np.ndarray | None = None,
     normal_support: np.ndarray | None = None,
+    without_normals: bool = True,
 ) -> SegmentMoments:
     """Moments of every labelled segment of one frame (see :class:`SegmentMoments`).
 
@@ -404,6 +405,10 @@ def segment_moments(
     normals : ndarray, shape (N, 3), optional
         Precomputed normals (made with ``normal_params``) instead of estimating them.
     normal_support : ndarray of bool, shape (N,), optional
+    without_normals : bool, default True
+        False skips the moments without normals (their counts are then -1 and covariances NaN):
+        only descriptors without normals read them, and the message that names a segment too
+        small for a descriptor with normals, so a frame described to be classified saves a pass.
     """
     labels = _check_labels(cloud, labels)
     if normals is not None and np.shape(normals) != (len(cloud), 3):
@@ -418,7 +423,10 @@ def segment_moments(
     counts = np.zeros((n_labels, 2), dtype=np.int64)
     covs = np.full((n_labels, 2, 9, 9), np.nan)
     max_abs = np.zeros((n_labels, 2, 3))
-    counts[:, 0], covs[:, 0], max_abs[:, 0] = _scatter_moments(cloud, in_segment, None, compact, n_labels)
+    if without_normals or normal_params is None:
+        counts[:, 0], covs[:, 0], max_abs[:, 0] = _scatter_moments(cloud, in_segment, None, compact, n_labels)
+    else:
+        counts[:, 0] = -1
     if normal_params is not None:
         if normals is not None:
             at = np.asarray(normals)[in_segment]
@@ -645,6 +653,7 @@ def describe_moments(
     *,
     normals: np.ndarray | None = None,
     normal_support: np.ndarray | None = None,
+    without_normals: bool = True,
 ) -> SegmentMoments:
     """:func:`segment_moments` with what ``config`` needs: normals only when it uses them,
     colours checked first (no normals are computed for a descriptor that cannot be made)."""
@@ -652,7 +661,7 @@ def describe_moments(
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
     return segment_moments(cloud, labels, config.normals if config.uses_normals else None,
-                           normals=normals, normal_support=normal_support)
+                           normals=normals, normal_support=normal_support, without_normals=without_normals)
 
 
 def describe(
@@ -671,7 +680,9 @@ def describe(
     features, always finite. See :func:`segment_covariances` for the arguments.
     """
     config = config or DescriptorConfig()
-    moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support)
+    # with skip_small and normals, nothing reads the moments without normals
+    moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support,
+                               without_normals=not (skip_small and config.uses_normals))
     return descriptors_from_moments(moments, config, skip_small=skip_small)
 
 

@@ -319,3 +319,31 @@ def test_settings_missing_from_an_old_dict_take_their_legacy_values():
     config = DescriptorConfig.from_dict(old)
     assert config.regulariser == "additive" and config.blocks is None
     assert DescriptorConfig().regulariser == "clip"  # what new descriptors use
+
+
+def test_describing_to_classify_skips_only_the_pass_nothing_reads():
+    """describe(skip_small=True) with normals computes only the moments with normals; its
+    vectors must equal those from the full moments, and the skipped pass must say so (counts
+    -1), not look like an empty one. Without normals the pass is the one used."""
+    from occlusion_cli.features.covariance import descriptors_from_moments, segment_moments
+
+    parts = [random_segment(n, seed) for n, seed in ((400, 1), (250, 2), (30, 3))]
+    pts = np.concatenate([p for p, _, _ in parts])
+    cols = np.concatenate([c for _, c, _ in parts])
+    nrm = np.concatenate([n for _, _, n in parts])
+    nrm[::7] = np.nan  # some points without a normal: the two passes count differently
+    labels = np.repeat([0, 1, 2], [400, 250, 30])
+    cloud = PointCloud(pts, colors=cols)
+    config = DescriptorConfig(features="normals+xyz,normals", min_points=30)
+    ids, vectors = describe(cloud, labels, config, normals=nrm, skip_small=True)
+    full = segment_moments(cloud, labels, config.normals, normals=nrm)
+    ref_ids, ref = descriptors_from_moments(full, config, skip_small=True)
+    assert np.array_equal(ids, ref_ids) and np.array_equal(vectors, ref)
+    assert list(ids) == [0, 1]  # segment 2 has 30 points but only 25 with normals
+    lean = segment_moments(cloud, labels, config.normals, normals=nrm, without_normals=False)
+    assert np.all(lean.counts[:, 0] == -1) and np.isnan(lean.covs[:, 0]).all()
+    assert np.array_equal(lean.counts[:, 1], full.counts[:, 1])
+    # a descriptor without normals still gets its pass
+    geo = DescriptorConfig(features="xyz,rgb")
+    assert np.array_equal(describe(cloud, labels, geo, skip_small=True)[1],
+                          descriptors_from_moments(segment_moments(cloud, labels, None), geo)[1])
