@@ -41,6 +41,7 @@ from occlusion_cli.track.observe import (
     cell_keys,
     level_frame,
     observe_frame,
+    sensor_distance,
     view_completeness,
 )
 from occlusion_cli.track.tracker import Tracker, TrackerParams, TrackView
@@ -102,15 +103,17 @@ class RecordingTracker:
         if self.model is not None and self.settings.merge_parts:
             frame_to_world = to_world if to_world is not None else cloud.world_pose
             assert frame_to_world is not None  # posed frames have one, the others get a level frame
-            self._classify_merge_parts(index, cloud, found, assigned, frame_to_world)
+            self._classify_merge_parts(index, cloud, found, assigned, frame_to_world, observed.depth)
         self.frames += 1
         return observed, assigned
 
     def _classify_merge_parts(self, index: int, cloud: PointCloud, found: FrameClassification,
-                              assigned: dict[int, list[tuple[int, str]]], to_world: np.ndarray) -> None:
+                              assigned: dict[int, list[tuple[int, str]]], to_world: np.ndarray,
+                              depth: np.ndarray | None = None) -> None:
         """Divide every segment covering several tracks among them (each point to the track
         whose footprint is nearest, within ``divide_reach_cells``), classify each part as a
-        segment of its own, and add it to its track as a ``part`` view."""
+        segment of its own, and add it to its track as a ``part`` view. ``depth``: the frame's
+        depth image (:attr:`FrameObservations.depth`), if already made."""
         from scipy.spatial import cKDTree
 
         from occlusion_cli.pipeline import classify_parts
@@ -119,13 +122,16 @@ class RecordingTracker:
         seg = found.segmentation
         parts = np.full(len(cloud), -1, dtype=np.int64)
         owner: list[int] = []
+        finite: np.ndarray | None = None
         for seg_id, links in assigned.items():
             if not links or links[0][1] != "merge":
                 continue
             tracks = [self.tracker.tracks[t] for t, _ in links if t in self.tracker.tracks and self.tracker.tracks[t].cells]
             if not tracks:
                 continue
-            index_of = np.flatnonzero((seg.labels == seg_id) & cloud.finite_mask())
+            if finite is None:
+                finite = cloud.finite_mask()
+            index_of = np.flatnonzero((seg.labels == seg_id) & finite)
             world_xy = (cloud.points[index_of].astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
             dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))
                              .query(world_xy)[0] for t in tracks])
@@ -141,8 +147,9 @@ class RecordingTracker:
         ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept)
         complete: dict[int, float] = {}
         if cloud.shape is not None:
-            sensor_cloud = np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3]
-            depth = np.linalg.norm(cloud.points.astype(np.float64) - sensor_cloud, axis=1).reshape(cloud.shape)
+            if depth is None:
+                depth = sensor_distance(cloud.points, np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3])
+            depth = depth.reshape(cloud.shape)
             complete = view_completeness(parts.reshape(cloud.shape), depth, seg.plane_mask.reshape(cloud.shape),
                                          cut_by_other_labels=True)
         sensor = to_world[:3, :3] @ np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3] + to_world[:3, 3]

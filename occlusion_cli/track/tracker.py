@@ -204,6 +204,7 @@ class Tracker:
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
         self._trees: dict[int, object] = {}
+        self._bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
 
@@ -215,6 +216,7 @@ class Tracker:
         frame = frame_obs.frame
         obs = frame_obs.observations
         self._trees = {}  # the recent tracks' point trees, built once per frame
+        self._bounds = {}  # and their points' bounding boxes
         self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
         links = self._divide_split_tracks(frame_obs, links)
@@ -303,15 +305,32 @@ class Tracker:
         if recent:
             from scipy.spatial import cKDTree
 
-            tree = cKDTree(o.points)
+            # Beyond this gap along any axis no two points are within match_m, whatever the
+            # rounding of the trees' distances: such pairs are skipped, and only the points
+            # within it of the other's bounding box are queried (the shares are unchanged).
+            reach = p.match_m * (1 + 1e-9)
+            o_lo, o_hi = o.points.min(axis=0), o.points.max(axis=0)
+            tree = None
             for t in recent:
                 assert t.last_points is not None
+                if len(t.last_points) == 0:
+                    continue  # nothing to overlap (both shares would be 0 or undefined)
+                if t.track_id not in self._bounds:
+                    self._bounds[t.track_id] = (t.last_points.min(axis=0), t.last_points.max(axis=0))
+                t_lo, t_hi = self._bounds[t.track_id]
+                if np.any(o_lo - t_hi > reach) or np.any(t_lo - o_hi > reach):
+                    continue
                 if t.track_id not in self._trees:
                     self._trees[t.track_id] = cKDTree(t.last_points)
                 t_tree = self._trees[t.track_id]
-                near_t = t_tree.query(o.points, distance_upper_bound=p.match_m)[0] < p.match_m  # type: ignore[attr-defined]
-                share_of_o = float(np.mean(near_t))
-                share_of_t = float(np.mean(tree.query(t.last_points, distance_upper_bound=p.match_m)[0] < p.match_m))
+                if tree is None:
+                    tree = cKDTree(o.points)
+                o_near_box = o.points[_in_box(o.points, t_lo - reach, t_hi + reach)]
+                t_near_box = t.last_points[_in_box(t.last_points, o_lo - reach, o_hi + reach)]
+                near_o = np.count_nonzero(t_tree.query(o_near_box, distance_upper_bound=p.match_m)[0] < p.match_m)  # type: ignore[attr-defined]
+                near_t = np.count_nonzero(tree.query(t_near_box, distance_upper_bound=p.match_m)[0] < p.match_m)
+                share_of_o = near_o / len(o.points)
+                share_of_t = near_t / len(t.last_points)
                 if share_of_o >= p.link_share or share_of_t >= p.link_share:
                     linked[t.track_id] = share_of_o
                     self._covers.setdefault(id(o), {})[t.track_id] = share_of_t
@@ -565,6 +584,11 @@ class Tracker:
         """Whether most of ``o``'s cells are ones ``track`` covered more than once before."""
         counts = [track.cells.get(k, 0) for k in o.cells.tolist()]
         return bool(counts) and sum(c >= 2 for c in counts) >= 0.5 * len(counts)
+
+
+def _in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points (N, 3) inside the box ``lo``..``hi`` (inclusive)."""
+    return np.all((points >= lo) & (points <= hi), axis=1)
 
 
 def _occluder_groups(pieces: list[Observation], frame_obs: FrameObservations) -> list[list[Observation]]:
