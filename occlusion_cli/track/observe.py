@@ -360,8 +360,8 @@ Extents = tuple[np.ndarray, np.ndarray, np.ndarray]
 def _gap_occluded(ea: Extents, eb: Extents, finite: np.ndarray, depth: np.ndarray, threshold: float) -> tuple[int, int]:
     """Lines where the column gap between two masks (given by their per-line extents) exists,
     and how many of them are mostly covered by occluder pixels: ``finite`` (H, W) and nearer
-    than ``threshold`` in ``depth`` (H, W), read on those lines only (nothing frame-sized is
-    made per pair)."""
+    than ``threshold`` in ``depth`` (H, W), read on those lines and across the gaps' columns
+    only (nothing frame-sized is made per pair)."""
     (pa, fa, la), (pb, fb, lb) = ea, eb
     start = np.where(la < fb, la + 1, lb + 1)
     stop = np.where(la < fb, fb, fa)  # exclusive
@@ -369,10 +369,11 @@ def _gap_occluded(ea: Extents, eb: Extents, finite: np.ndarray, depth: np.ndarra
     if len(rows) == 0:
         return 0, 0
     start, stop = start[rows], stop[rows]
-    occ = finite[rows] & (depth[rows] < threshold)
+    lo, hi = int(start.min()), int(stop.max())
+    occ = finite[rows, lo:hi] & (depth[rows, lo:hi] < threshold)
     csum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(occ, axis=1)], axis=1)
     line = np.arange(len(rows))
-    covered = csum[line, stop] - csum[line, start]
+    covered = csum[line, stop - lo] - csum[line, start - lo]
     return len(rows), int(np.count_nonzero(covered >= 0.5 * (stop - start)))
 
 

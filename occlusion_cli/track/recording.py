@@ -122,16 +122,14 @@ class RecordingTracker:
         seg = found.segmentation
         parts = np.full(len(cloud), -1, dtype=np.int64)
         owner: list[int] = []
-        finite: np.ndarray | None = None
         for seg_id, links in assigned.items():
             if not links or links[0][1] != "merge":
                 continue
             tracks = [self.tracker.tracks[t] for t, _ in links if t in self.tracker.tracks and self.tracker.tracks[t].cells]
             if not tracks:
                 continue
-            if finite is None:
-                finite = cloud.finite_mask()
-            index_of = np.flatnonzero((seg.labels == seg_id) & finite)
+            index_of = np.flatnonzero(seg.labels == seg_id)
+            index_of = index_of[np.all(np.isfinite(cloud.points[index_of]), axis=1)]  # its finite points
             world_xy = (cloud.points[index_of].astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
             dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))
                              .query(world_xy)[0] for t in tracks])
