@@ -185,3 +185,96 @@ def test_occluded_pairs_equal_the_rule_written_out():
         checked += 1
         found += len(got)
     assert checked == 30 and found > 5  # the cases exercise the rule
+
+
+def test_sensor_distance_is_numpys_norm_bit_for_bit():
+    from occlusion_cli.track.observe import sensor_distance
+
+    rng = np.random.default_rng(11)
+    for dtype in (np.float32, np.float64):
+        points = (rng.normal(0, 3, (5000, 3)) * rng.choice([1e-3, 1.0, 1e3], (5000, 1))).astype(dtype)
+        points[rng.random(5000) < 0.3, rng.integers(0, 3)] = np.nan  # no return
+        points[7] = [np.inf, 0, 1]
+        sensor = np.array([0.3, -1.2, 0.05])
+        want = np.linalg.norm(points.astype(np.float64) - sensor, axis=1)
+        got = sensor_distance(points, sensor)
+        assert got.dtype == np.float64
+        assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.isnan(got), np.isnan(want))
+
+
+def _completeness_pixel_by_pixel(labels, depth, plane, margin, cut_by_other_labels=False):
+    """The completeness rule of the module doc, one outline pixel pair at a time."""
+    h, w = labels.shape
+    free, total = {}, {}
+    for r in range(h):
+        for c in range(w):
+            i = int(labels[r, c])
+            if i < 0:
+                continue
+            for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+                rr, cc = r + dr, c + dc
+                inside = 0 <= rr < h and 0 <= cc < w
+                if inside and labels[rr, cc] == i:
+                    continue  # not on the outline
+                total[i] = total.get(i, 0) + 1
+                blocked = not inside or (np.isfinite(depth[rr, cc]) and not plane[rr, cc]
+                                         and depth[rr, cc] < depth[r, c] - margin)
+                if cut_by_other_labels and inside and labels[rr, cc] >= 0:
+                    blocked = True
+                free[i] = free.get(i, 0) + (not blocked)
+    return {i: free[i] / total[i] for i in sorted(total)}
+
+
+def _random_label_image(rng, h=30, w=40):
+    labels = np.full((h, w), -1)
+    depth = rng.uniform(1.0, 3.0, (h, w))
+    for i in range(5):  # boxes anywhere, some on the image border, some overlapping others
+        r, c = rng.integers(-3, h - 2), rng.integers(-3, w - 2)
+        hh, ww = rng.integers(1, 12), rng.integers(1, 14)
+        labels[max(r, 0):r + hh, max(c, 0):c + ww] = i if i != 3 else 7  # ids need not be consecutive
+        depth[max(r, 0):r + hh, max(c, 0):c + ww] = rng.uniform(0.8, 2.5)
+    depth[(rng.random((h, w)) < 0.1) & (labels < 0)] = np.nan
+    plane = (rng.random((h, w)) < 0.15) & (labels < 0)
+    return labels, depth, plane
+
+
+def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel():
+    from occlusion_cli.track import observe
+
+    rng = np.random.default_rng(8)
+    blocked_some = 0
+    for case in range(40):
+        labels, depth, plane = _random_label_image(rng)
+        cut = case % 2 == 1
+        got = observe.view_completeness(labels, depth, plane, cut_by_other_labels=cut)
+        want = _completeness_pixel_by_pixel(labels, depth, plane, observe.DEPTH_MARGIN_M, cut)
+        assert list(got) == list(want) and all(got[i] == want[i] for i in want)  # exactly: same counts
+        blocked_some += sum(v < 1 for v in got.values())
+    assert blocked_some > 40  # the cases exercise the rule (borders, nearer surfaces, cuts)
+
+
+def test_label_boxes_and_extents_in_a_box_equal_the_whole_image():
+    from occlusion_cli.track import observe
+
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        labels, _, _ = _random_label_image(rng)
+        boxes = observe.label_boxes(labels)
+        assert sorted(boxes) == sorted(int(i) for i in np.unique(labels[labels >= 0]))
+        h, w = labels.shape
+        for i, (r0, r1, c0, c1) in boxes.items():
+            rows, cols = np.nonzero(labels == i)
+            assert (r0, r1, c0, c1) == (rows.min(), rows.max(), cols.min(), cols.max())
+            mask = labels[r0:r1 + 1, c0:c1 + 1] == i
+            for got, want in ((observe._extent_per_line_in_box(mask, r0, c0, h, w), observe._extent_per_line(labels == i)),
+                              (observe._extent_per_line_in_box(mask.T, c0, r0, w, h), observe._extent_per_line((labels == i).T))):
+                assert all(np.array_equal(g, x) and g.dtype == x.dtype for g, x in zip(got, want, strict=True))
+    assert observe.label_boxes(np.full((3, 4), -1)) == {}
+
+
+def test_the_frames_depth_image_is_kept_with_its_observations(observed):
+    cloud, seg, owner, obs = observed
+    sensor = np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3]
+    want = np.linalg.norm(cloud.points.astype(np.float64) - sensor, axis=1).reshape(cloud.shape)
+    assert np.array_equal(obs.depth, want, equal_nan=True)
+    assert obs.view is not None and np.array_equal(obs.view.depth, want, equal_nan=True)

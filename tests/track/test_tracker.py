@@ -181,3 +181,51 @@ def test_bad_parameters_are_config_errors():
     for bad in ({"cell_m": 0.0}, {"link_share": 1.5}, {"alone_share": 0.1}, {"max_misses": 0}):
         with pytest.raises(ConfigError):
             TrackerParams(**bad)
+
+
+def _point_links_every_pair(tracker: Tracker, o, frame_index: int) -> tuple[dict[int, float], dict[int, float]]:
+    """The point-overlap links of ``o`` and its covers, every recent track queried with every
+    point (the association before pairs were screened by their bounding boxes)."""
+    from scipy.spatial import cKDTree
+
+    p = tracker.params
+    recent = [t for t in tracker.tracks.values() if t.last_points is not None and t.status in ("tentative", "active")
+              and frame_index - t.last_seen <= p.recent_frames]
+    linked, covers = {}, {}
+    tree = cKDTree(o.points)
+    for t in recent:
+        share_of_o = float(np.mean(cKDTree(t.last_points).query(o.points, distance_upper_bound=p.match_m)[0] < p.match_m))
+        share_of_t = float(np.mean(tree.query(t.last_points, distance_upper_bound=p.match_m)[0] < p.match_m))
+        if share_of_o >= p.link_share or share_of_t >= p.link_share:
+            linked[t.track_id], covers[t.track_id] = share_of_o, share_of_t
+    return linked, covers
+
+
+def test_links_screened_by_bounding_boxes_equal_every_pair_queried():
+    rng = np.random.default_rng(4)
+    match = TrackerParams().match_m
+    checked = linked_pairs = 0
+    for case in range(12):
+        tracker = Tracker()
+        places = [(rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3)) for _ in range(6)]
+        for k in range(3):
+            tracker.update(frame(k, *[cylinder(x, y, seed=100 * case + 10 * k + i) for i, (x, y) in enumerate(places)]))
+        # the next frame: the same objects a little moved, and small pieces exactly match_m
+        # (or a hair more or less) beside a track's outermost point, along x
+        segments = [cylinder(x + rng.normal(0, 0.01), y + rng.normal(0, 0.01), seed=1000 + case * 10 + i)
+                    for i, (x, y) in enumerate(places)]
+        last = next(iter(tracker.tracks.values())).last_points
+        outermost = last[np.argmax(last[:, 0])]
+        for gap in (match, match * (1 + 1e-12), match * (1 - 1e-12), match * (1 + 2e-9)):
+            segments.append(np.repeat([outermost + [gap, 0.0, 0.0]], 5, axis=0))
+        fo = frame(3, *segments)
+        tracker._trees, tracker._bounds, tracker._covers = {}, {}, {}
+        for o in fo.observations:
+            want_links, want_covers = _point_links_every_pair(tracker, o, 3)
+            got = tracker._links(o, 3)
+            got_point_links = {t: s for t, s in got.items() if t in want_links or t in tracker._covers.get(id(o), {})}
+            assert got_point_links == want_links  # exactly: same counts over the same totals
+            assert tracker._covers.get(id(o), {}) == want_covers
+            checked += 1
+            linked_pairs += len(want_links)
+    assert checked == 12 * 10 and linked_pairs > 60
