@@ -20,6 +20,7 @@ import tracemalloc
 import zlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -281,3 +282,17 @@ def test_a_chunk_claiming_gigabytes_from_kilobytes_is_refused_before_decompressi
     assert peak < 8 << 20
     with pytest.raises(MCAPError, match="beyond the reader's limit"):
         list(MCAPReader(path))
+
+
+def test_a_zstd_chunk_decompresses_to_its_records_read_only_and_short_data_is_caught():
+    from occlusion_cli.io.mcap import records as rec
+    from occlusion_cli.io.mcap.container import decompress_chunk
+
+    rng = np.random.default_rng(2)
+    records = rng.integers(0, 4, 9 << 20, dtype=np.uint8).tobytes()  # larger than any one read of the decoder
+    header = rec.parse_chunk(memoryview(_chunk(records, 1, 2, "zstd"))[9:])
+    out = decompress_chunk(header)
+    assert out.readonly and out.tobytes() == records
+    short = rec.parse_chunk(memoryview(_chunk(records, 1, 2, "zstd", claimed=len(records) + 5, crc=False))[9:])
+    with pytest.raises(ValueError, match="decompressed to"):
+        decompress_chunk(short)

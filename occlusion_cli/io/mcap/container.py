@@ -69,8 +69,6 @@ RATIO_SLACK_BYTES = 1 << 20
 #: Decompressed bytes of chunks held open at once while merging overlapping chunks.
 MERGE_BUDGET_BYTES = 1 << 30
 
-_READ_PIECE = 1 << 22  # decompression output is produced in pieces of this size
-
 
 def _limit_text(n: int) -> str:
     return f"{n / 2**20:.0f} MiB" if n >= 2**20 else f"{n} bytes"
@@ -80,8 +78,8 @@ def decompress_chunk(chunk: rec.ChunkHeader, *, max_bytes: int = MAX_CHUNK_BYTES
                      max_ratio: int = MAX_CHUNK_RATIO) -> memoryview:
     """The decompressed, CRC-checked records of a chunk; ValueError for anything wrong.
 
-    Output is produced in pieces and stops one byte past the claimed size, so a chunk that
-    expands beyond its claim costs no more than the claim.
+    Output goes into a buffer of the claimed size plus one byte (zstd) or stops one byte
+    past it (lz4), so a chunk that expands beyond its claim costs no more than the claim.
     """
     claimed = chunk.uncompressed_size
     packed = len(chunk.records)
@@ -110,28 +108,30 @@ def decompress_chunk(chunk: rec.ChunkHeader, *, max_bytes: int = MAX_CHUNK_BYTES
     return out
 
 
-def _zstd(data: memoryview, claimed: int) -> bytes:
+def _zstd(data: memoryview, claimed: int) -> memoryview:
     import zstandard
 
     # A frame cannot need a window larger than its content; refusing larger windows keeps a
     # corrupt header from allocating the decoder's default 128 MiB.
     window = max(1 << 23, 1 << max(claimed - 1, 1).bit_length())
-    pieces: list[bytes] = []
+    # Decompressed into one buffer of the claim plus one byte (a chunk expanding beyond its
+    # claim is caught there): read() in pieces is 3-4x slower on an 8 MB point-cloud chunk.
+    out = bytearray(claimed + 1)
+    view = memoryview(out)
     total = 0
     try:
         reader = zstandard.ZstdDecompressor(max_window_size=min(window, 1 << 31)).stream_reader(data)
         with reader:
             while total <= claimed:
-                piece = reader.read(min(_READ_PIECE, claimed + 1 - total))
-                if not piece:
+                n = reader.readinto(view[total:])
+                if not n:
                     break
-                pieces.append(piece)
-                total += len(piece)
+                total += n
     except zstandard.ZstdError as exc:
         raise ValueError(f"zstd decompression failed: {exc}") from None
     if total > claimed:
         raise ValueError(f"zstd data expands beyond the claimed {claimed} bytes")
-    return pieces[0] if len(pieces) == 1 else b"".join(pieces)
+    return view[:total].toreadonly()  # read-only, as bytes were: decoded arrays must not write into the chunk
 
 
 def _lz4(data: memoryview, claimed: int) -> bytes:
