@@ -94,6 +94,7 @@ def decompress_chunk(chunk: rec.ChunkHeader, *, max_bytes: int = MAX_CHUNK_BYTES
                 f"chunk claims {claimed} uncompressed bytes from {packed} compressed: beyond the "
                 f"reader's limit of {_limit_text(limit)} (at most {_limit_text(max_bytes)}, and at most "
                 f"{max_ratio}x the compressed size)")
+        data: bytes | memoryview
         if chunk.compression == "zstd":
             data = _zstd(chunk.records, claimed)
         elif chunk.compression == "lz4":
@@ -116,8 +117,8 @@ def _zstd(data: memoryview, claimed: int) -> memoryview:
     window = max(1 << 23, 1 << max(claimed - 1, 1).bit_length())
     # Decompressed into one buffer of the claim plus one byte (a chunk expanding beyond its
     # claim is caught there): read() in pieces is 3-4x slower on an 8 MB point-cloud chunk.
-    out = bytearray(claimed + 1)
-    view = memoryview(out)
+    # Uninitialised (np.empty, not bytearray's zero fill): only the bytes written are returned.
+    view = np.empty(claimed + 1, dtype=np.uint8).data
     total = 0
     try:
         reader = zstandard.ZstdDecompressor(max_window_size=min(window, 1 << 31)).stream_reader(data)
