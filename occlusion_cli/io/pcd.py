@@ -464,7 +464,9 @@ def _read_compressed(
     for name, dt, c in fields:
         values = np.frombuffer(raw, dtype=dt, count=n * c, offset=offset)
         offset += n * c * dt.itemsize
-        columns[name] = (values.reshape(n, c) if c > 1 else values).copy()
+        values = values.reshape(n, c) if c > 1 else values
+        # read-only views of what _to_cloud copies into the cloud's own arrays; copies of the rest
+        columns[name] = values if name in _COPIED_BY_TO_CLOUD else values.copy()
     return columns
 
 
@@ -710,6 +712,10 @@ def _color_bytes(path: Path, name: str, values: np.ndarray) -> np.ndarray:
     if values.ndim != 1 or values.dtype.itemsize != 4:
         raise PCDError(path, f"field {name!r} must be one 4-byte value per point (F4 or U4)")
     return np.ascontiguousarray(values).view(np.uint8).reshape(-1, 4)
+
+
+# Columns that _to_cloud only reads (into new points, colours and normals arrays).
+_COPIED_BY_TO_CLOUD = frozenset({"x", "y", "z", "rgb", "rgba", *_NORMALS})
 
 
 def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> PointCloud:

@@ -325,6 +325,24 @@ def test_rgb_as_uint_and_rgba_alpha(tmp_path):
     assert cloud.fields["alpha"].tolist() == [0x80]
 
 
+@pytest.mark.parametrize("colour", ["rgb", "rgba"])
+def test_a_compressed_clouds_arrays_are_its_own_and_writable(tmp_path, colour):
+    # the decoded buffer is read-only: every array of the cloud must be a copy out of it
+    rng = np.random.default_rng(1)
+    n = 50
+    cloud = PointCloud(points=rng.normal(size=(n, 3)).astype(np.float32),
+                       colors=rng.integers(0, 256, (n, 3), dtype=np.uint8),
+                       normals=rng.normal(size=(n, 3)).astype(np.float32),
+                       fields={"label": np.arange(n, dtype=np.uint32), **({"alpha": np.full(n, 7, np.uint8)} if colour == "rgba" else {})})
+    path = tmp_path / "c.pcd"
+    write_pcd(path, cloud, encoding="binary_compressed")
+    back = read_pcd(path)
+    assert np.array_equal(back.points, cloud.points) and np.array_equal(back.colors, cloud.colors)
+    assert read_pcd_header(path).fields[3] == colour
+    for a in [back.points, back.colors, back.normals, *back.fields.values()]:
+        a[...] = 0  # writable: not a view of the decoded buffer
+
+
 def test_writer_layout_is_what_pcl_expects(tmp_path):
     """Decode our own files with the independent decoder (struct + python-lzf)."""
     cloud = PointCloud(
