@@ -422,11 +422,19 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
             threshold = min(median[a], median[b]) - DEPTH_MARGIN_M
             # rows, then columns (the transposed views: no copies)
             for orientation, (fin, dep) in enumerate(((finite, depth), (finite.T, depth.T))):
+                if a in boxes and b in boxes and not _spans_meet(boxes[a], boxes[b], orientation):
+                    continue  # no line holds both: no gap to read
                 rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], fin, dep, threshold)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break
     return frozenset(out)
+
+
+def _spans_meet(a: Box, b: Box, orientation: int) -> bool:
+    """Whether boxes ``a`` and ``b`` share a row (``orientation`` 0) or a column (1)."""
+    lo, hi = 2 * orientation, 2 * orientation + 1
+    return max(a[lo], b[lo]) <= min(a[hi], b[hi])
 
 
 def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray) -> FrameView | None:
