@@ -294,6 +294,9 @@ def _dask_run_recording(job: RecordingJob, submitter_pid: int) -> RecordingResul
             index = int(name) if isinstance(name, int) or str(name).isdigit() else os.getpid()
             pin_to_one_cpu(index)
             _pinned = True
+            from occlusion_cli.runtime import keep_freed_memory
+
+            keep_freed_memory()  # the worker is ours, as a pool worker is (occlusion_cli/runtime.py)
         limit_threads()
 
         def report(slug: str, frames: int) -> None:
