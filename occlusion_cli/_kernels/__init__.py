@@ -32,6 +32,7 @@ _D = ctypes.c_double
 
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
+    "occ_set_ball_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _D, _P, _P]),
@@ -221,6 +222,13 @@ def ball_normals_at(
     if status != 0:
         raise MemoryError("grid-radius normals: out of memory")
     return out
+
+
+def set_ball_vectors(on: bool) -> bool:
+    """Let :func:`ball_normals_at` compute four pixels at once where the CPU has AVX2 (the
+    default), or only one at a time (the reference the four-pixel kernel is tested against).
+    Process-wide; returns the previous setting."""
+    return bool(_library().occ_set_ball_vectors(int(bool(on))))
 
 
 def range_mask(points: np.ndarray, min_z: float, max_z: float) -> np.ndarray:

@@ -819,6 +819,11 @@ DEFINE_BALL_GROUP4(f32, float)
 DEFINE_BALL_GROUP4(f64, double)
 #endif
 
+/* Whether the grid-radius normals may take the four-centre kernel (on by default; tests turn
+ * it off to compare it with the one-centre loop). */
+static int ball_vectors_on = 1;
+int occ_set_ball_vectors(int on) { int was = ball_vectors_on; ball_vectors_on = on != 0; return was; }
+
 #if OCC_AVX2
 #define BALL_GROUP4(SUFFIX, ...) ball_group4_##SUFFIX(__VA_ARGS__)
 #else
@@ -859,7 +864,7 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
     }                                                                                               \
     double *X = NULL, *Y = NULL, *Z = NULL; /* double planes for the four-centre kernel */        \
     int group4 = 0;                                                                                 \
-    if (OCC_AVX2 && k >= 4 && __builtin_cpu_supports("avx2")) {                                     \
+    if (OCC_AVX2 && ball_vectors_on && k >= 4 && __builtin_cpu_supports("avx2")) {                  \
         X = (double *)malloc(sizeof(double) * 3 * h * w);                                           \
         if (X) {                                                                                    \
             Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \

@@ -208,22 +208,31 @@ def test_bad_share_within_is_refused(value):
         NormalParams(method="grid-radius", share_within_m=value)
 
 
-def _one_at_a_time(points, label, index, **kwargs):
-    """The kernel at the pixels in descending order: no four consecutive ascending pixels, so
-    every pixel takes the one-centre loop (the four-centre kernel needs p, p+1, p+2, p+3)."""
+@pytest.fixture
+def one_centre_at_a_time():
+    """Turns the four-centre (AVX2) kernel off for a reference computation, and back on."""
     from occlusion_cli import _kernels
 
-    return _kernels.ball_normals_at(points, (H, W), label, index[::-1].copy(), **kwargs)[::-1]
+    def compute(*args, **kwargs):
+        was = _kernels.set_ball_vectors(False)
+        try:
+            return _kernels.ball_normals_at(*args, **kwargs)
+        finally:
+            _kernels.set_ball_vectors(was)
+
+    return compute
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("own_label", [False, True])
 @pytest.mark.parametrize("sample_half", [0, 8])
-def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_label, sample_half):
-    """The AVX2 kernel computes four neighbouring pixels' balls in the lanes of one vector; each
-    lane must add the same terms in the same order as the one-centre loop, so the normals are
-    equal bit for bit (not merely close): the descriptors, and so the classifications, cannot
-    depend on which CPU ran them."""
+@pytest.mark.parametrize("blocks", [(1, None), (2, None), (2, 0.0032)])
+def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_label, sample_half, blocks,
+                                                                 one_centre_at_a_time):
+    """The AVX2 kernel computes four neighbouring pixels' balls (or four blocks' first pixels')
+    in the lanes of one vector; each lane must add the same terms in the same order as the
+    one-centre loop, so the normals are equal bit for bit (not merely close): the descriptors,
+    and so the classifications, cannot depend on which CPU ran them."""
     from occlusion_cli import _kernels
 
     pts = rendered_scene(3).astype(dtype)
@@ -232,10 +241,12 @@ def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_labe
     # support labels (one label), or two touching segments for the own-label variant
     label = np.where(finite, (col >= 80).astype(np.int32) if own_label else 0, -1).astype(np.int32)
     index = np.flatnonzero(finite)
+    step, share = blocks
     kwargs = dict(fx=F, fy=F, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=sample_half,
-                  viewpoint=np.zeros(3), own_label=own_label)
+                  viewpoint=np.zeros(3), own_label=own_label, centre_step_px=step, share_max_m=share,
+                  segment=label if step > 1 else None)
     together = _kernels.ball_normals_at(pts, (H, W), label, index, **kwargs)
-    alone = _one_at_a_time(pts, label, index, **kwargs)
+    alone = one_centre_at_a_time(pts, (H, W), label, index, **kwargs)
     assert np.isfinite(together[:, 0]).sum() > 0.8 * len(index)
     assert np.array_equal(together, alone, equal_nan=True)
     # float32 frames hold the same values as their float64 copies: the same normals
@@ -245,9 +256,10 @@ def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_labe
 
 
 @pytest.mark.shared_data
-def test_four_centres_at_once_on_a_real_frame(shared_data):
-    """The same on a real Kinect frame (mOSD learn33, its segments' pixels as classify_frame
-    asks for them)."""
+@pytest.mark.parametrize("blocks", [(1, None), (2, 0.003)])
+def test_four_centres_at_once_on_a_real_frame(shared_data, blocks, one_centre_at_a_time):
+    """The same on a real Kinect frame (mOSD learn33), its pixels in runs broken at random as
+    well as whole, every pixel its own and the default blocks."""
     from occlusion_cli import _kernels
     from occlusion_cli.features.grid_normals import estimate_intrinsics
     from occlusion_cli.io.pcd import read_pcd
@@ -256,12 +268,14 @@ def test_four_centres_at_once_on_a_real_frame(shared_data):
     z = cloud.points[:, 2]
     finite = np.isfinite(z) & (z > 0.3) & (z < 2.0)
     label = np.where(finite, 0, -1).astype(np.int32)
-    index = np.flatnonzero(finite)[::3]  # broken runs as well as whole ones
+    rng = np.random.default_rng(0)
+    index = np.flatnonzero(finite)
+    index = np.unique(np.r_[index[rng.random(len(index)) < 0.3], index[:40_000]])
     cam = estimate_intrinsics(cloud.points, cloud.shape)
+    step, share = blocks
     kwargs = dict(fx=cam.fx, fy=cam.fy, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=8,
-                  viewpoint=np.zeros(3))
-    index = np.unique(np.r_[index, np.flatnonzero(finite)[:40_000]])
+                  viewpoint=np.zeros(3), centre_step_px=step, share_max_m=share)
     together = _kernels.ball_normals_at(cloud.points, cloud.shape, label, index, **kwargs)
-    alone = _kernels.ball_normals_at(cloud.points, cloud.shape, label, index[::-1].copy(), **kwargs)[::-1]
+    alone = one_centre_at_a_time(cloud.points, cloud.shape, label, index, **kwargs)
     assert np.isfinite(together[:, 0]).sum() > 0.9 * len(index)
     assert np.array_equal(together, alone, equal_nan=True)
