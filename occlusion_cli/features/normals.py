@@ -94,6 +94,8 @@ class NormalParams:
         if self.share_within_m is not None and (
                 isinstance(self.share_within_m, bool) or not (float(self.share_within_m) >= 0)):
             raise ConfigError(f"share_within_m must be a number of metres >= 0 or None, not {self.share_within_m}")
+        if self.share_within_m is not None and np.isinf(self.share_within_m):
+            object.__setattr__(self, "share_within_m", None)  # at every depth, one spelling (and valid JSON)
         if isinstance(self.sample_half_px, bool) or int(self.sample_half_px) != self.sample_half_px \
                 or self.sample_half_px < 0:
             raise ConfigError(f"sample_half_px must be a whole number >= 0, not {self.sample_half_px}")

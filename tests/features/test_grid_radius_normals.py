@@ -198,6 +198,8 @@ def test_old_settings_load_as_they_were_trained():
     older = NormalParams.from_dict({**base, "centre_step_px": 2})
     assert older.centre_step_px == 2 and older.share_within_m is None
     assert NormalParams.from_dict(NormalParams().to_dict()) == NormalParams()
+    # "at every depth" has one spelling, so a model file never holds an infinity
+    assert NormalParams(share_within_m=float("inf")).share_within_m is None
 
 
 @pytest.mark.parametrize("value", [-0.001, float("nan"), True])
