@@ -189,7 +189,7 @@ def ball_normals_at(
     own_label: bool = False,
     segment: np.ndarray | None = None,
     centre_step_px: int = 1,
-    share_max_m: float | None = None,
+    share_within_m: float | None = None,
 ) -> np.ndarray:
     """Radius normals of an organized cloud at the pixels ``index``, the neighbours found
     through the image grid (see native.c).
@@ -201,7 +201,7 @@ def ball_normals_at(
     neighbourhood). With ``own_label`` only points of the centre's label are neighbours.
     ``centre_step_px`` > 1: the pixels of each block of that many pixels square that share a
     ``segment`` (h * w,) int32 (default: one segment) share the normal of its first pixel,
-    where the block's far corner lies within ``share_max_m`` of that pixel at its depth (None:
+    where the block's far corner lies within ``share_within_m`` of that pixel at its depth (None:
     at any depth). Returns (k, 3) float64 in ``index`` order, NaN where fewer than ``min_count`` neighbours.
     """
     h, w = shape
@@ -211,13 +211,13 @@ def ball_normals_at(
     seg = None if segment is None else _arr(segment, np.int32, (h * w,), "segment")
     if int(centre_step_px) < 1:
         raise ValueError("centre_step_px must be >= 1")
-    if share_max_m is not None and not (share_max_m >= 0):
-        raise ValueError("share_max_m must be None or >= 0")
+    if share_within_m is not None and not (share_within_m >= 0):
+        raise ValueError("share_within_m must be None or >= 0")
     out = np.empty((len(idx), 3))
     status = getattr(_library(), f"occ_ball_normals_at_{suffix}")(
         _ptr(pts), h, w, _ptr(lab), None if seg is None else _ptr(seg), _ptr(idx), len(idx), float(fx), float(fy),
         float(radius_m), int(min_count), int(max_half_px), int(sample_half_px), int(bool(own_label)),
-        int(centre_step_px), -1.0 if share_max_m is None else float(share_max_m), _ptr(vp), _ptr(out),
+        int(centre_step_px), -1.0 if share_within_m is None else float(share_within_m), _ptr(vp), _ptr(out),
     )
     if status != 0:
         raise MemoryError("grid-radius normals: out of memory")

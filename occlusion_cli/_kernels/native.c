@@ -833,24 +833,24 @@ int occ_set_ball_vectors(int on) { int was = ball_vectors_on; ball_vectors_on = 
 /* centre_step > 1: the pixels of each centre_step x centre_step block of the image that belong */
 /* to one segment (segment, or one segment for all when NULL) share the normal of the block's   */
 /* first pixel, computed once, where that pixel's ball centre is near: where the block's far    */
-/* corner, (centre_step - 1) pixels along both axes, lies at most share_max_m from the first   */
-/* pixel at its depth (share_max_m < 0: at any depth). A pixel whose block pixel is not usable  */
-/* or too far gets its own normal. centre_step 1: every pixel its own. Pixels with their own    */
-/* normal go four at a time where the CPU allows.                                              */
+/* corner, (centre_step - 1) pixels along both axes, lies at most share_within_m from the      */
+/* first pixel at its depth (share_within_m < 0: at any depth). A pixel whose block pixel is    */
+/* not usable or too far gets its own normal. centre_step 1: every pixel its own. Pixels with   */
+/* their own normal go four at a time where the CPU allows.                                    */
 #define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
 static inline i64 block_source_##SUFFIX(const T *xyz, i64 w, const int32_t *label,                  \
                                         const int32_t *segment, i64 p, i64 step, double span_per_z,  \
-                                        double share_max_m) {                                       \
+                                        double share_within_m) {                                       \
     const i64 row = p / w, col = p % w, q = (row - row % step) * w + (col - col % step);            \
     if (label[q] < 0 || (segment != NULL && segment[q] != segment[p])) return -1;                   \
-    if (share_max_m >= 0 && !(span_per_z * (double)xyz[3*q+2] <= share_max_m)) return -1;          \
+    if (share_within_m >= 0 && !(span_per_z * (double)xyz[3*q+2] <= share_within_m)) return -1;          \
     return q;                                                                                       \
 }                                                                                                   \
 int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label,                  \
                                  const int32_t *segment, const i64 *index, i64 k, double fx,        \
                                  double fy, double radius, i64 min_count, i64 max_half,             \
                                  i64 sample_half, i64 own_label, i64 centre_step,                   \
-                                 double share_max_m, const double *viewpoint, double *out) {        \
+                                 double share_within_m, const double *viewpoint, double *out) {        \
     const i64 step = centre_step > 1 ? centre_step : 1;                                             \
     const i64 lh = (h + step - 1) / step, lw = (w + step - 1) / step;                               \
     /* metres between a block's first pixel and its far corner, per metre of depth */               \
@@ -888,12 +888,12 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
         const i64 p = index[i];                                                                     \
         double nrm[12];                                                                             \
         int ok[4] = {-1, -1, -1, -1}, lanes = 1;                                                    \
-        const i64 src = step > 1 ? block_source_##SUFFIX(xyz, w, label, segment, p, step, span_per_z, share_max_m) : -1; \
+        const i64 src = step > 1 ? block_source_##SUFFIX(xyz, w, label, segment, p, step, span_per_z, share_within_m) : -1; \
         if (src < 0 && group4 && i + 3 < k && index[i+1] == p + 1 && index[i+2] == p + 2           \
             && index[i+3] == p + 3                                                                  \
-            && (step == 1 || (block_source_##SUFFIX(xyz, w, label, segment, p + 1, step, span_per_z, share_max_m) < 0 \
-                              && block_source_##SUFFIX(xyz, w, label, segment, p + 2, step, span_per_z, share_max_m) < 0 \
-                              && block_source_##SUFFIX(xyz, w, label, segment, p + 3, step, span_per_z, share_max_m) < 0)) \
+            && (step == 1 || (block_source_##SUFFIX(xyz, w, label, segment, p + 1, step, span_per_z, share_within_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 2, step, span_per_z, share_within_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 3, step, span_per_z, share_within_m) < 0)) \
             && BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, p, fx, fy, radius, min_count,         \
                            max_half, sample_half, own_label, 1, nrm, ok) == 0) {                    \
             lanes = 4;                                                                              \
@@ -903,9 +903,9 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
             /* first pixels for this row's pixels too: computed together, cached for later      */  \
             if (state[b] == 0 && group4 && (p % w) + 3 * step < w                                  \
                 && state[b+1] == 0 && state[b+2] == 0 && state[b+3] == 0                            \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + step, step, span_per_z, share_max_m) == src + step \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + 2 * step, step, span_per_z, share_max_m) == src + 2 * step \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + 3 * step, step, span_per_z, share_max_m) == src + 3 * step) { \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + step, step, span_per_z, share_within_m) == src + step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 2 * step, step, span_per_z, share_within_m) == src + 2 * step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 3 * step, step, span_per_z, share_within_m) == src + 3 * step) { \
                 double bn[12];                                                                      \
                 int bok[4];                                                                         \
                 if (BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, src, fx, fy, radius, min_count,  \

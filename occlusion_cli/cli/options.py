@@ -147,11 +147,6 @@ def segment_options(command: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
-def _share_within(value: float | None) -> float | None:
-    """--normal-share-within: inf (or no value) means at every depth."""
-    return None if value is None or value == float("inf") else value
-
-
 def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """Add the descriptor options (features, normalisation, normal settings) to a command and
     hand it one ``descriptor`` argument (a checked
@@ -172,7 +167,7 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                 normals=NormalParams(method=kwargs.pop("normal_method"), radius_m=kwargs.pop("normal_radius"),
                                      k=kwargs.pop("normal_k"), sample_half_px=kwargs.pop("normal_sample"),
                                      centre_step_px=kwargs.pop("normal_centre_step"),
-                                     share_within_m=_share_within(kwargs.pop("normal_share_within"))),
+                                     share_within_m=kwargs.pop("normal_share_within")),  # inf: every depth
             )
         except ConfigError as exc:
             raise click.BadParameter(str(exc)) from None
@@ -208,7 +203,7 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      show_default=True, help="grid-radius: the pixels of each block of this many pixels square "
                      "within one segment share one normal (2: about 3x faster)."),
         click.option("--normal-share-within", type=click.FloatRange(min=0), default=DEFAULT_SHARE_WITHIN_M,
-                     show_default="every depth" if DEFAULT_SHARE_WITHIN_M is None else True,
+                     show_default=True,
                      help="grid-radius with --normal-centre-step > 1: a block shares its normal only where "
                      "it spans at most this many metres at its depth (inf: at every depth)."),
     ]

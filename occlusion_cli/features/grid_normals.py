@@ -201,7 +201,7 @@ def radius_normals_at(
         points, shape, lab, np.asarray(index, dtype=np.int64), intrinsics.fx, intrinsics.fy, radius_m,
         min_count, MAX_HALF_WINDOW_PX, sample_half_px, vp, own_label=labels is not None,
         segment=None if segments is None else np.asarray(segments), centre_step_px=centre_step_px,
-        share_max_m=share_within_m,
+        share_within_m=share_within_m,
     )
 
 

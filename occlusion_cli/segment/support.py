@@ -129,7 +129,8 @@ def select_support_plane(
     # with a mask, the M points' rows of the frame (found when first needed)
     rows = None if mask is None else mask_rows
     if first is None:
-        rows = None if mask is None else (np.flatnonzero(mask) if rows is None else rows)
+        if mask is not None and rows is None:
+            rows = np.flatnonzero(mask)
         first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64), distance_m,
                     iterations, seed)
         if first is not None and rows is not None:

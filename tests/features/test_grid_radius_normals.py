@@ -245,7 +245,7 @@ def test_four_centres_at_once_are_bit_identical_to_one_at_a_time(dtype, own_labe
     index = np.flatnonzero(finite)
     step, share = blocks
     kwargs = dict(fx=F, fy=F, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=sample_half,
-                  viewpoint=np.zeros(3), own_label=own_label, centre_step_px=step, share_max_m=share,
+                  viewpoint=np.zeros(3), own_label=own_label, centre_step_px=step, share_within_m=share,
                   segment=label if step > 1 else None)
     together = _kernels.ball_normals_at(pts, (H, W), label, index, **kwargs)
     alone = one_centre_at_a_time(pts, (H, W), label, index, **kwargs)
@@ -276,7 +276,7 @@ def test_four_centres_at_once_on_a_real_frame(shared_data, blocks, one_centre_at
     cam = estimate_intrinsics(cloud.points, cloud.shape)
     step, share = blocks
     kwargs = dict(fx=cam.fx, fy=cam.fy, radius_m=0.03, min_count=3, max_half_px=64, sample_half_px=8,
-                  viewpoint=np.zeros(3), centre_step_px=step, share_max_m=share)
+                  viewpoint=np.zeros(3), centre_step_px=step, share_within_m=share)
     together = _kernels.ball_normals_at(cloud.points, cloud.shape, label, index, **kwargs)
     alone = one_centre_at_a_time(cloud.points, cloud.shape, label, index, **kwargs)
     assert np.isfinite(together[:, 0]).sum() > 0.9 * len(index)
