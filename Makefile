@@ -12,7 +12,7 @@ DEMO_OUT ?= demo-output
 setup: $(STAMP)
 
 # Reinstall when the package metadata or the compiled kernels' source change.
-$(STAMP): pyproject.toml setup.py $(wildcard occlusion_cli/_kernels/*.c) | syslibs
+$(STAMP): pyproject.toml setup.py $(wildcard occlusion_cli/_kernels/*.c occlusion_cli/_kernels/*.h) | syslibs
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'

@@ -3,8 +3,9 @@
  *
  * Plain C functions over contiguous arrays, called through ctypes by
  * occlusion_cli/_kernels/__init__.py, which checks every shape and dtype before the call. The
- * file is built as an (otherwise empty) extension module by the normal `pip install`, so that
- * no run-time compiler or JIT is needed. Everything is single-threaded: one frame, one core.
+ * file is built as an extension module by the normal `pip install`, so that no run-time
+ * compiler or JIT is needed; its only Python function is the LZF decoder of lzf.c. Everything
+ * is single-threaded: one frame, one core.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -13,6 +14,8 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "lzf.h"
 
 typedef int64_t i64;
 
@@ -1099,9 +1102,16 @@ DEFINE_SEGMENT_MOMENTS(f64, double)
 DEFINE_SUPPORT_REMOVED(f32, float, sqrtf)
 DEFINE_SUPPORT_REMOVED(f64, double, sqrt)
 
-/* The file is an extension module only so that `pip install` builds it; it has no Python API. */
+/* The module's one Python function is the LZF decoder (lzf.c: it returns a bytes object and
+ * releases the GIL); the kernels above have no Python API and are called through ctypes. */
+static PyMethodDef native_methods[] = {
+    {"lzf_decompress", occ_py_lzf_decompress, METH_VARARGS,
+     "lzf_decompress(data, size) -> bytes: LZF data decoded to exactly size bytes (ValueError if corrupt)."},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",
-                                           "occlude's compiled kernels (called through ctypes).", -1,
-                                           NULL, NULL, NULL, NULL, NULL};
+                                           "occlude's compiled kernels (called through ctypes) and LZF decoder.", -1,
+                                           native_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&native_module); }

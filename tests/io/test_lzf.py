@@ -1,5 +1,5 @@
-"""LZF: the pure-Python reference against the C library (python-lzf), hand-made streams, and
-corrupt input."""
+"""LZF: the pure-Python reference against the C decoders (occlude's own, python-lzf), hand-made
+streams, and corrupt input."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from occlusion_cli.io import lzf
+
+native = pytest.importorskip("occlusion_cli._kernels._native")
 
 # Byte strings with repetitions (so that back-references occur) and without.
 _data = st.one_of(
@@ -104,6 +106,7 @@ def test_pcd_reads_and_writes_with_the_pure_python_fallback(shared_data, tmp_pat
     path = shared_data("pcl/milk_color.pcd")
     fast = read_pcd(path)
     monkeypatch.setattr(lzf, "_clzf", None)
+    monkeypatch.setattr(lzf, "_native_decompress", None)
     assert not lzf.have_c_lzf()
     slow = read_pcd(path)
     assert slow.points.tobytes() == fast.points.tobytes()
@@ -113,3 +116,70 @@ def test_pcd_reads_and_writes_with_the_pure_python_fallback(shared_data, tmp_pat
     monkeypatch.undo()
     back = read_pcd(out)  # decoded by the C library
     assert back.points.tobytes() == fast.points[:500].tobytes()
+
+
+# Long outputs, so that occlude's decoder runs its block-copy loop (it finishes the last ~300
+# output bytes and ~34 input bytes checked byte by byte): repeated patterns of every period
+# from 1 to 40 bytes (back-references that overlap what they write), runs of one float, and
+# noise (literals).
+_long_data = st.lists(
+    st.one_of(
+        st.tuples(st.binary(min_size=1, max_size=40), st.integers(1, 300)).map(lambda t: t[0] * t[1]),
+        st.binary(min_size=1, max_size=200),
+        st.sampled_from([np.float32(np.nan).tobytes() * 500, bytes(1000), b"\x80\x3f" * 300]),
+    ),
+    min_size=1,
+    max_size=30,
+).map(b"".join)
+
+
+@settings(max_examples=80, deadline=None)
+@given(_long_data)
+def test_compiled_decoder_matches_the_reference_on_long_streams(data):
+    packed = clzf.compress(data, len(data) + len(data) // 32 + 16)
+    assert native.lzf_decompress(packed, len(data)) == data
+    assert lzf.decompress(packed, len(data)) == data
+    # and on what the reference encoder writes (other tokens for the same bytes)
+    assert native.lzf_decompress(lzf.compress_py(data), len(data)) == data
+
+
+@settings(max_examples=150, deadline=None)
+@given(_long_data, st.lists(st.tuples(st.integers(0, 1 << 30), st.integers(0, 255)), min_size=1, max_size=4),
+       st.integers(-40, 40))
+def test_compiled_decoder_agrees_with_the_reference_on_corrupt_streams(data, flips, size_change):
+    # A damaged stream (bytes changed, the announced size wrong) is refused by both decoders,
+    # or decodes to the same bytes in both: never a crash, never bytes the reference would not give.
+    packed = bytearray(clzf.compress(data, len(data) + len(data) // 32 + 16))
+    for position, value in flips:
+        packed[position % len(packed)] = value
+    size = max(0, len(data) + size_change)
+    try:
+        expected = lzf.decompress_py(bytes(packed), size)
+    except lzf.LZFError:
+        with pytest.raises(ValueError):
+            native.lzf_decompress(bytes(packed), size)
+    else:
+        assert native.lzf_decompress(bytes(packed), size) == expected
+
+
+@pytest.mark.parametrize("name", ["pcl/milk_color.pcd", "mosd/learn33.pcd"])
+def test_compiled_decoder_reads_real_pcd_blocks_as_python_lzf_does(shared_data, name):
+    raw = shared_data(name).read_bytes()
+    marker = b"DATA binary_compressed\n"
+    start = raw.index(marker) + len(marker)
+    compressed, uncompressed = (int(v) for v in np.frombuffer(raw, "<u4", count=2, offset=start))
+    block = raw[start + 8 : start + 8 + compressed]
+    decoded = native.lzf_decompress(block, uncompressed)
+    assert decoded == clzf.decompress(block, uncompressed)
+    # cut short anywhere, the stream is refused (a truncated file), naming what is wrong
+    for cut in (1, 2, 33, 35, 300, len(block) // 2):
+        with pytest.raises(ValueError, match="past the end|missing|expands to"):
+            native.lzf_decompress(block[:-cut], uncompressed)
+
+
+def test_compiled_decoder_names_a_reference_before_the_output():
+    # a long valid prefix (the block loop runs), then a reference 8,000 bytes back from 600
+    good = clzf.compress(bytes(range(200)) * 3, 700)
+    bad = good + bytes([(1 << 5) | 0x1F, 0x3F]) + bytes([0]) * 40
+    with pytest.raises(ValueError, match="before the start of the output"):
+        native.lzf_decompress(bad, 4000)
