@@ -41,6 +41,9 @@ _SIGNATURES = {
     "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _D, _P, _P]),
     "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
+    "occ_sensor_distance_f32": (None, [_P, _I, _D, _D, _D, _P]),
+    "occ_count_near": (_I, [_P, _I, _P, _I, _D]),
+    "occ_sensor_distance_f64": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
@@ -239,6 +242,39 @@ def range_mask(points: np.ndarray, min_z: float, max_z: float) -> np.ndarray:
     out = np.empty(len(pts), dtype=np.uint8)
     getattr(_library(), f"occ_range_mask_{suffix}")(_ptr(pts), len(pts), float(min_z), float(max_z), _ptr(out))
     return out.view(bool)
+
+
+def sensor_distance(points: np.ndarray, sensor: np.ndarray) -> np.ndarray:
+    """(n,) float64 distance of each point (n, 3) from ``sensor`` (3,), NaN where a coordinate
+    is: the same numbers as numpy's norm of the float64 differences, in one pass."""
+    pts, suffix = _points(points)
+    s = _arr(sensor, np.float64, (3,), "sensor")
+    out = np.empty(len(pts))
+    getattr(_library(), f"occ_sensor_distance_{suffix}")(_ptr(pts), len(pts), float(s[0]), float(s[1]), float(s[2]),
+                                                          _ptr(out))
+    return out
+
+
+def sorted_by_x(points: np.ndarray) -> np.ndarray:
+    """``points`` (m, 3) as a C-contiguous float64 copy in ascending x (the reference set of
+    :func:`count_near`; NaN rows are not allowed)."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    if not np.isfinite(pts).all():
+        raise ValueError("points must be finite")
+    return np.ascontiguousarray(pts[np.argsort(pts[:, 0], kind="stable")])
+
+
+def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float) -> int:
+    """How many points of ``query`` (n, 3) have a point of ``reference_sorted`` (m, 3, from
+    :func:`sorted_by_x`) nearer than ``radius``: the count of
+    ``cKDTree(reference).query(query, distance_upper_bound=radius)[0] < radius``."""
+    q = _arr(query, np.float64, (len(query), 3), "query")
+    ref = _arr(reference_sorted, np.float64, (len(reference_sorted), 3), "reference_sorted")
+    if len(ref) > 1 and np.any(np.diff(ref[:, 0]) < 0):
+        raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
+    if not len(q) or not len(ref):
+        return 0
+    return int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius)))
 
 
 def label_stats(

@@ -957,6 +957,46 @@ i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8
     return kept;                                                                                    \
 }
 
+/* Distance of each point from the sensor, in double: ((x-sx)^2 + (y-sy)^2) + (z-sz)^2 under  */
+/* the root, the order numpy's column-at-a-time version sums in (NaN where a coordinate is). */
+#define DEFINE_SENSOR_DISTANCE(SUFFIX, T)                                                          \
+void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, double sz, double *out) { \
+    for (i64 i = 0; i < n; i++) {                                                                   \
+        double dx = (double)xyz[3*i] - sx, dy = (double)xyz[3*i+1] - sy, dz = (double)xyz[3*i+2] - sz; \
+        double total = dx * dx;                                                                     \
+        total += dy * dy;                                                                           \
+        total += dz * dz;                                                                           \
+        out[i] = sqrt(total);                                                                       \
+    }                                                                                               \
+}
+
+/* How many points of a (n, 3) have a point of b (m, 3, sorted by x) nearer than r: the       */
+/* question a k-d tree query with distance_upper_bound = r answers (scipy's cKDTree: squared */
+/* distance below r*r, summed x, y, z, and its root below r), by a sweep over b's points in   */
+/* x within r of each point of a (a binary search, then a scan that stops at the first hit). */
+/* For the few hundred points of two views of one object this is several times a tree's     */
+/* build plus query.                                                                          */
+i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r) {
+    const double r2 = r * r, reach = r * (1.0 + 1e-9);
+    i64 near = 0;
+    for (i64 i = 0; i < n; i++) {
+        const double ax = a[3*i], ay = a[3*i+1], az = a[3*i+2];
+        i64 lo = 0, hi = m;                                  /* first j with b_x >= ax - reach */
+        while (lo < hi) {
+            i64 mid = lo + (hi - lo) / 2;
+            if (b[3*mid] < ax - reach) lo = mid + 1; else hi = mid;
+        }
+        for (i64 j = lo; j < m && b[3*j] <= ax + reach; j++) {
+            double dx = ax - b[3*j], dy = ay - b[3*j+1], dz = az - b[3*j+2];
+            double d2 = dx * dx;
+            d2 += dy * dy;
+            d2 += dz * dz;
+            if (d2 < r2 && sqrt(d2) < r) { near++; break; }
+        }
+    }
+    return near;
+}
+
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
 #define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
 void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \
@@ -1095,6 +1135,8 @@ DEFINE_BALL_NORMALS_AT(f32, float)
 DEFINE_BALL_NORMALS_AT(f64, double)
 DEFINE_RANGE_MASK(f32, float)
 DEFINE_RANGE_MASK(f64, double)
+DEFINE_SENSOR_DISTANCE(f32, float)
+DEFINE_SENSOR_DISTANCE(f64, double)
 DEFINE_LABEL_STATS(f32, float)
 DEFINE_LABEL_STATS(f64, double)
 DEFINE_SEGMENT_MOMENTS(f32, float)

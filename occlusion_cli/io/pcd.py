@@ -740,7 +740,7 @@ def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> 
     for name in ("rgb", "rgba"):
         if name in columns:
             bgra = _color_bytes(path, name, columns.pop(name))
-            colors = np.ascontiguousarray(bgra[:, 2::-1])
+            colors = bgra[:, [2, 1, 0]]  # a gather: 5x a copy of the reversed view on VGA
             if name == "rgba":
                 if "alpha" in columns:
                     raise PCDError(path, "has both rgba and an alpha field")

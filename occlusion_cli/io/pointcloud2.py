@@ -134,13 +134,9 @@ def _native(arr: np.ndarray) -> np.ndarray:
 def unpack_rgb(packed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split packed 0xAARRGGBB colours (uint32 values, shape (N,)) into (colors (N, 3) uint8,
     alpha (N,) uint8)."""
-    packed = packed.astype(np.uint32, copy=False)
-    colors = np.empty((len(packed), 3), dtype=np.uint8)
-    colors[:, 0] = (packed >> 16) & 0xFF
-    colors[:, 1] = (packed >> 8) & 0xFF
-    colors[:, 2] = packed & 0xFF
-    alpha = ((packed >> 24) & 0xFF).astype(np.uint8)
-    return colors, alpha
+    # little-endian bytes of 0xAARRGGBB are B, G, R, A: one gather, not three shifted passes
+    bgra = packed.astype("<u4", copy=False).view(np.uint8).reshape(len(packed), 4)
+    return bgra[:, [2, 1, 0]], bgra[:, 3].copy()
 
 
 def pack_rgb(colors: np.ndarray, alpha: np.ndarray | None = None) -> np.ndarray:

@@ -203,7 +203,7 @@ class Tracker:
         self.events: list[Event] = []
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
-        self._trees: dict[int, object] = {}
+        self._indexed: dict[int, object] = {}
         self._bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
@@ -215,7 +215,7 @@ class Tracker:
         every track it covers)."""
         frame = frame_obs.frame
         obs = frame_obs.observations
-        self._trees = {}  # the recent tracks' point trees, built once per frame
+        self._indexed = {}  # the recent tracks' points indexed for _count_near, once per frame
         self._bounds = {}  # and their points' bounding boxes
         self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
@@ -303,14 +303,12 @@ class Tracker:
                   and frame - t.last_seen <= p.recent_frames]
         linked: dict[int, float] = {}
         if recent:
-            from scipy.spatial import cKDTree
-
             # Beyond this gap along any axis no two points are within match_m, whatever the
             # rounding of the trees' distances: such pairs are skipped, and only the points
             # within it of the other's bounding box are queried (the shares are unchanged).
             reach = p.match_m * (1 + 1e-9)
             o_lo, o_hi = o.points.min(axis=0), o.points.max(axis=0)
-            tree = None
+            o_index = None
             for t in recent:
                 assert t.last_points is not None
                 if len(t.last_points) == 0:
@@ -320,15 +318,14 @@ class Tracker:
                 t_lo, t_hi = self._bounds[t.track_id]
                 if np.any(o_lo - t_hi > reach) or np.any(t_lo - o_hi > reach):
                     continue
-                if t.track_id not in self._trees:
-                    self._trees[t.track_id] = cKDTree(t.last_points)
-                t_tree = self._trees[t.track_id]
-                if tree is None:
-                    tree = cKDTree(o.points)
+                if t.track_id not in self._indexed:
+                    self._indexed[t.track_id] = _near_index(t.last_points)
+                if o_index is None:
+                    o_index = _near_index(o.points)
                 o_near_box = o.points[_in_box(o.points, t_lo - reach, t_hi + reach)]
                 t_near_box = t.last_points[_in_box(t.last_points, o_lo - reach, o_hi + reach)]
-                near_o = np.count_nonzero(t_tree.query(o_near_box, distance_upper_bound=p.match_m)[0] < p.match_m)  # type: ignore[attr-defined]
-                near_t = np.count_nonzero(tree.query(t_near_box, distance_upper_bound=p.match_m)[0] < p.match_m)
+                near_o = _count_near(o_near_box, self._indexed[t.track_id], p.match_m)
+                near_t = _count_near(t_near_box, o_index, p.match_m)
                 share_of_o = near_o / len(o.points)
                 share_of_t = near_t / len(t.last_points)
                 if share_of_o >= p.link_share or share_of_t >= p.link_share:
@@ -584,6 +581,30 @@ class Tracker:
         """Whether most of ``o``'s cells are ones ``track`` covered more than once before."""
         counts = [track.cells.get(k, 0) for k in o.cells.tolist()]
         return bool(counts) and sum(c >= 2 for c in counts) >= 0.5 * len(counts)
+
+
+def _near_index(points: np.ndarray) -> object:
+    """``points`` (m, 3) made ready for :func:`_count_near`: sorted by x for the compiled sweep,
+    or a k-d tree when the kernels are not built (the same counts: tests/track)."""
+    from occlusion_cli import _kernels
+
+    if _kernels.available():
+        return _kernels.sorted_by_x(points)
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points)
+
+
+def _count_near(query: np.ndarray, index: object, radius: float) -> int:
+    """How many points of ``query`` (n, 3) lie nearer than ``radius`` to a point of ``index``
+    (from :func:`_near_index`)."""
+    if isinstance(index, np.ndarray):
+        from occlusion_cli import _kernels
+
+        return _kernels.count_near(query, index, radius)
+    if not len(query):
+        return 0
+    return int(np.count_nonzero(index.query(query, distance_upper_bound=radius)[0] < radius))  # type: ignore[attr-defined]
 
 
 def _in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

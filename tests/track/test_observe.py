@@ -187,9 +187,13 @@ def test_occluded_pairs_equal_the_rule_written_out():
     assert checked == 30 and found > 5  # the cases exercise the rule
 
 
-def test_sensor_distance_is_numpys_norm_bit_for_bit():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_sensor_distance_is_numpys_norm_bit_for_bit(compiled, monkeypatch):
+    from occlusion_cli import _kernels
     from occlusion_cli.track.observe import sensor_distance
 
+    if not compiled:  # the numpy fallback of an install without the kernels
+        monkeypatch.setattr(_kernels, "available", lambda: False)
     rng = np.random.default_rng(11)
     for dtype in (np.float32, np.float64):
         points = (rng.normal(0, 3, (5000, 3)) * rng.choice([1e-3, 1.0, 1e3], (5000, 1))).astype(dtype)

@@ -201,7 +201,12 @@ def _point_links_every_pair(tracker: Tracker, o, frame_index: int) -> tuple[dict
     return linked, covers
 
 
-def test_links_screened_by_bounding_boxes_equal_every_pair_queried():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_links_screened_by_bounding_boxes_equal_every_pair_queried(compiled, monkeypatch):
+    from occlusion_cli import _kernels
+
+    if not compiled:  # the k-d tree fallback of an install without the kernels
+        monkeypatch.setattr(_kernels, "available", lambda: False)
     rng = np.random.default_rng(4)
     match = TrackerParams().match_m
     checked = linked_pairs = 0
@@ -219,7 +224,7 @@ def test_links_screened_by_bounding_boxes_equal_every_pair_queried():
         for gap in (match, match * (1 + 1e-12), match * (1 - 1e-12), match * (1 + 2e-9)):
             segments.append(np.repeat([outermost + [gap, 0.0, 0.0]], 5, axis=0))
         fo = frame(3, *segments)
-        tracker._trees, tracker._bounds, tracker._covers = {}, {}, {}
+        tracker._indexed, tracker._bounds, tracker._covers = {}, {}, {}
         for o in fo.observations:
             want_links, want_covers = _point_links_every_pair(tracker, o, 3)
             got = tracker._links(o, 3)
@@ -229,3 +234,36 @@ def test_links_screened_by_bounding_boxes_equal_every_pair_queried():
             checked += 1
             linked_pairs += len(want_links)
     assert checked == 12 * 10 and linked_pairs > 60
+
+
+def test_compiled_near_count_is_the_k_d_tree_query_count():
+    # The tracker's overlap question, against scipy's cKDTree: random clouds, a view and its
+    # noisy copy, and lattices whose points lie exactly the radius apart (or a hair nearer or
+    # farther), where the strict "nearer than" decides.
+    from scipy.spatial import cKDTree
+
+    from occlusion_cli import _kernels
+
+    rng = np.random.default_rng(8)
+    r = TrackerParams().match_m
+    cases = []
+    for _ in range(40):
+        cases.append((rng.random((rng.integers(0, 500), 3)) * rng.choice([0.05, 0.3]), rng.random((300, 3)) * 0.2))
+        b = rng.random((400, 3)) * 0.1
+        cases.append((b[:250] + rng.normal(0, 0.01, (250, 3)), b))
+    # a lattice of spacing 2r: each shifted point's nearest lattice point is its own, r * step away
+    lattice = np.stack(np.meshgrid(*(np.arange(6) * 2 * r,) * 3), axis=-1).reshape(-1, 3) + 0.37
+    shares = []
+    for step in (0.5, np.nextafter(1.0, 0.0), 1.0, np.nextafter(1.0, 2.0), 1.0 + 1e-9):
+        for shift in ([r * step, 0.0, 0.0], [0.0, r * step * 0.6, r * step * 0.8]):
+            cases.append((lattice + shift, lattice))
+            shares.append(None)
+    for i, (query, reference) in enumerate(cases):
+        want = int(np.count_nonzero(cKDTree(reference).query(query, distance_upper_bound=r)[0] < r)) if len(query) else 0
+        assert _kernels.count_near(query, _kernels.sorted_by_x(reference), r) == want
+        if i >= len(cases) - len(shares):
+            shares[i - len(cases)] = want / len(query)
+    assert shares[0] == 1.0 and min(shares) == 0.0  # half a radius: all near; a hair beyond it: none
+    assert any(0.0 < s < 1.0 for s in shares[2:6])  # at one radius, rounding splits them: the boundary is met
+    with pytest.raises(ValueError, match="sorted by x"):
+        _kernels.count_near(lattice, lattice[::-1].copy(), r)
