@@ -91,7 +91,10 @@ def available() -> bool:
 
 
 def _arr(a: np.ndarray, dtype: type, shape: tuple[int, ...], name: str) -> np.ndarray:
-    """``a`` as a C-contiguous array of ``dtype`` with ``shape`` (a copy only when needed)."""
+    """``a`` as a C-contiguous array of ``dtype`` with ``shape`` (a copy only when needed; a
+    bool mask is read as the uint8 0 / 1 it is stored as)."""
+    if dtype is np.uint8 and isinstance(a, np.ndarray) and a.dtype == np.bool_:
+        a = np.ascontiguousarray(a).view(np.uint8)
     out: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
     if out.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {out.shape}")

@@ -40,6 +40,7 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import PCDError
+from occlusion_cli.io.pointcloud2 import rgb_of_bgra
 from occlusion_cli.io import lzf
 from occlusion_cli.io.atomic import atomic_write
 from occlusion_cli.io.transforms import matrix_to_quaternion, quaternion_to_matrix
@@ -740,7 +741,7 @@ def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> 
     for name in ("rgb", "rgba"):
         if name in columns:
             bgra = _color_bytes(path, name, columns.pop(name))
-            colors = bgra[:, [2, 1, 0]]  # a gather: 5x a copy of the reversed view on VGA
+            colors = rgb_of_bgra(bgra)
             if name == "rgba":
                 if "alpha" in columns:
                     raise PCDError(path, "has both rgba and an alpha field")

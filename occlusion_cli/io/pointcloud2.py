@@ -134,9 +134,19 @@ def _native(arr: np.ndarray) -> np.ndarray:
 def unpack_rgb(packed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split packed 0xAARRGGBB colours (uint32 values, shape (N,)) into (colors (N, 3) uint8,
     alpha (N,) uint8)."""
-    # little-endian bytes of 0xAARRGGBB are B, G, R, A: one gather, not three shifted passes
+    # little-endian bytes of 0xAARRGGBB are B, G, R, A: byte copies, not shifted passes
     bgra = packed.astype("<u4", copy=False).view(np.uint8).reshape(len(packed), 4)
-    return bgra[:, [2, 1, 0]], bgra[:, 3].copy()
+    return rgb_of_bgra(bgra), bgra[:, 3].copy()
+
+
+def rgb_of_bgra(bgra: np.ndarray) -> np.ndarray:
+    """(N, 4) uint8 B, G, R, A -> a C-contiguous (N, 3) R, G, B, column by column: 5x a copy
+    of the reversed view (``bgra[:, 2::-1]``) on a VGA frame; a fancy-indexed gather would
+    leave a non-contiguous array that every kernel then copies."""
+    rgb = np.empty((len(bgra), 3), dtype=np.uint8)
+    for k in range(3):
+        rgb[:, k] = bgra[:, 2 - k]
+    return rgb
 
 
 def pack_rgb(colors: np.ndarray, alpha: np.ndarray | None = None) -> np.ndarray:
