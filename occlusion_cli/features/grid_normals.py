@@ -58,14 +58,24 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
 
     Fitted by least squares on a subsample of the valid pixels (u against x / z, v against
     y / z); accepted only when every fitted pixel is reproduced to ``_PINHOLE_TOLERANCE_PX``.
+    When the fit reads the sampled rows only (every image but a nearly empty one), its answer
+    is kept with them: asked again for the same frame (segmentation, then the descriptors'
+    normals), it is not refitted.
     """
+    global _last_fit
     h, w = shape
     pts = np.asarray(points).reshape(h * w, 3)
     # an odd stride, so the sampled pixels do not all fall in a few columns
     stride = max(1, (h * w) // _FIT_PIXELS) | 1
-    z = pts[::stride, 2]
+    sampled = pts[::stride].astype(np.float64)  # float64: a float32 frame and its copy match
+    last = _last_fit
+    if last is not None and last[0] == (h, w) and np.array_equal(last[1], sampled, equal_nan=True):
+        return last[2]
+    z = sampled[:, 2]
     index = np.flatnonzero(np.isfinite(z) & (z > 0)) * stride
+    from_sample = True  # whether the answer depends on the sampled rows only
     if len(index) < _MIN_FIT_PIXELS:
+        from_sample = stride == 1
         # a small object alone in its image (a training view of a mug: ~200 valid pixels) is
         # missed by the sparse sample; fit on all its pixels rather than fall back to radius
         z = pts[:, 2]
@@ -90,7 +100,14 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
             return None
         fitted.append((float(f), float(c)))
     (fx, cx), (fy, cy) = fitted
-    return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+    camera = Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+    if from_sample:
+        _last_fit = ((h, w), sampled, camera)
+    return camera
+
+
+# The last fit of estimate_intrinsics: (shape, its sampled rows as float64, the camera).
+_last_fit: tuple[tuple[int, int], np.ndarray, Intrinsics | None] | None = None
 
 
 def organized_normals(

@@ -44,6 +44,25 @@ def test_intrinsics_are_recovered_and_non_pinhole_clouds_refused():
     assert estimate_intrinsics(rng.normal(size=(H * W, 3)), (H, W)) is None
 
 
+def test_intrinsics_asked_again_for_the_same_frame_are_the_same_and_never_stale():
+    from occlusion_cli.features import grid_normals
+
+    pts = render_planes([(np.array([0.0, 0.0, 1.0]), -1.5)]).astype(np.float32)
+    grid_normals._last_fit = None
+    fresh_64 = estimate_intrinsics(pts.astype(np.float64), (H, W))  # segmentation's float64 copy
+    grid_normals._last_fit = None
+    fresh_32 = estimate_intrinsics(pts, (H, W))  # the frame as stored, fitted anew
+    assert fresh_32 is not None and fresh_32 == fresh_64
+    assert grid_normals._last_fit is not None  # kept with its sampled rows
+    assert estimate_intrinsics(pts.astype(np.float64), (H, W)) == fresh_32  # the kept answer
+    # a frame that differs in a sampled row (a point moved off its pixel) is fitted anew: refused
+    moved = pts.copy()
+    stride = max(1, (H * W) // grid_normals._FIT_PIXELS) | 1
+    moved[7 * stride] += np.float32(0.3)
+    assert estimate_intrinsics(moved, (H, W)) is None
+    assert estimate_intrinsics(pts, (H, W)) == fresh_32
+
+
 def test_tilted_plane_normals_are_exact_and_face_the_sensor():
     normal = np.array([0.3, -0.2, 1.0])
     normal /= np.linalg.norm(normal)
