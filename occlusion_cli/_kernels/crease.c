@@ -431,9 +431,11 @@ i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, con
             x.sy = dirs[d][0] * st;
             x.sx = dirs[d][1] * st;
             Run run = {0, 0, 0, 0.0, 0.0};
+            i64 r = 0, row_start = 0; /* p's row, found by stepping: a group's pixels ascend */
             for (i64 i = at; i < at + k_count[k]; i++) {
-                const i64 p = order[i], r = p / w;
-                maps[4 * p + d] = window_mean(&x, r, p - r * w, &run);
+                const i64 p = order[i];
+                while (p >= row_start + w) { r++; row_start += w; }
+                maps[4 * p + d] = window_mean(&x, r, p - row_start, &run);
             }
         }
         at += k_count[k];
