@@ -6,7 +6,8 @@ The recording is the one ``bench_batch.py --inputs sim-vga`` measures (``dataset
 at 640 x 480, seed 0, ``--frames`` frames, as a PCD folder and as MCAP) with a model trained on
 the paper6 training views, unless ``--recording`` and ``--model`` name others. The stages are
 timed by wrapping the chain's functions (process time, so the other CPU's load counts little);
-``other`` is the rest of the run (planning and hashing, frame iteration, tables).
+``other`` is the rest of the run (planning and hashing, frame iteration, tables). The process
+keeps freed memory for reuse, as the ``occlude`` command and each batch worker do.
 
     python benchmarks/batch_frame_costs.py [--frames 120] [--runs 3] [--cpu 0] [--recording R --model M]
 """
@@ -95,6 +96,9 @@ def main() -> None:
     parser.add_argument("--model", type=Path)
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.cpu})
+    from occlusion_cli.runtime import keep_freed_memory
+
+    keep_freed_memory()  # as the occlude command and each batch worker do
     from occlusion_cli.batch.backends import SerialBackend
     from occlusion_cli.batch.runner import BatchConfig, run_batch
     from occlusion_cli.cli.output import format_table
