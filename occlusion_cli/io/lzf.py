@@ -72,8 +72,8 @@ def decompress(data: bytes, expected_size: int) -> bytes:
     if _native_decompress is not None:
         try:
             return _native_decompress(data, expected_size)
-        except ValueError as exc:
-            raise LZFError(f"corrupt LZF data ({exc})") from None
+        except ValueError as exc:  # its message names the fault and where it is
+            raise LZFError(str(exc)) from None
     if _clzf is None:
         return decompress_py(data, expected_size)
     try:

@@ -304,7 +304,7 @@ class Tracker:
         linked: dict[int, float] = {}
         if recent:
             # Beyond this gap along any axis no two points are within match_m, whatever the
-            # rounding of the trees' distances: such pairs are skipped, and only the points
+            # rounding of the distances: such pairs are skipped, and only the points
             # within it of the other's bounding box are queried (the shares are unchanged).
             reach = p.match_m * (1 + 1e-9)
             o_lo, o_hi = o.points.min(axis=0), o.points.max(axis=0)

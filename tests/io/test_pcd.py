@@ -592,8 +592,10 @@ def test_corrupt_lzf_block_is_a_pcd_error(tmp_path):
     payload[8] = 0xFF
     payload[9] = 0xFF
     path = _write(tmp_path, _GOOD_HEADER.format(n=2000, enc="binary_compressed"), bytes(payload))
-    with pytest.raises(PCDError, match="LZF"):
+    with pytest.raises(PCDError, match="corrupt LZF data: back-reference at input byte 0 reaches before "
+                                       "the start of the output") as info:
         read_pcd(path)
+    assert str(info.value).removeprefix(f"{path}: ").count("corrupt") == 1  # said once, with the fault and where
 
 
 def test_uncompressed_size_disagreeing_with_header_is_a_pcd_error(tmp_path):
