@@ -40,9 +40,9 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import PCDError
-from occlusion_cli.io.pointcloud2 import rgb_of_bgra
 from occlusion_cli.io import lzf
 from occlusion_cli.io.atomic import atomic_write
+from occlusion_cli.io.pointcloud2 import rgb_of_bgra
 from occlusion_cli.io.transforms import matrix_to_quaternion, quaternion_to_matrix
 
 Encoding = Literal["ascii", "binary", "binary_compressed"]
