@@ -221,8 +221,8 @@ def sensor_distance(points: np.ndarray, sensor: np.ndarray) -> np.ndarray:
     """(N,) float64 distance of each point (N, 3) from ``sensor`` (3,): NaN where a coordinate is.
 
     The same numbers as ``np.linalg.norm(points.astype(np.float64) - sensor, axis=1)`` (the
-    squares summed in the same order): in one compiled pass (0.4 ms on a VGA frame), else a
-    column at a time (2 ms; no (N, 3) float64 copies).
+    squares summed in the same order): in one compiled pass (0.9 ms on a VGA frame), else a
+    column at a time (1.7 ms; no (N, 3) float64 copies).
     """
     from occlusion_cli import _kernels
 

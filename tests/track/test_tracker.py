@@ -251,19 +251,22 @@ def test_compiled_near_count_is_the_k_d_tree_query_count():
         cases.append((rng.random((rng.integers(0, 500), 3)) * rng.choice([0.05, 0.3]), rng.random((300, 3)) * 0.2))
         b = rng.random((400, 3)) * 0.1
         cases.append((b[:250] + rng.normal(0, 0.01, (250, 3)), b))
-    # a lattice of spacing 2r: each shifted point's nearest lattice point is its own, r * step away
-    lattice = np.stack(np.meshgrid(*(np.arange(6) * 2 * r,) * 3), axis=-1).reshape(-1, 3) + 0.37
-    shares = []
-    for step in (0.5, np.nextafter(1.0, 0.0), 1.0, np.nextafter(1.0, 2.0), 1.0 + 1e-9):
-        for shift in ([r * step, 0.0, 0.0], [0.0, r * step * 0.6, r * step * 0.8]):
-            cases.append((lattice + shift, lattice))
-            shares.append(None)
-    for i, (query, reference) in enumerate(cases):
+    for query, reference in cases:
         want = int(np.count_nonzero(cKDTree(reference).query(query, distance_upper_bound=r)[0] < r)) if len(query) else 0
         assert _kernels.count_near(query, _kernels.sorted_by_x(reference), r) == want
-        if i >= len(cases) - len(shares):
-            shares[i - len(cases)] = want / len(query)
-    assert shares[0] == 1.0 and min(shares) == 0.0  # half a radius: all near; a hair beyond it: none
-    assert any(0.0 < s < 1.0 for s in shares[2:6])  # at one radius, rounding splits them: the boundary is met
+    # a lattice of spacing 3r, shifted: each point's nearest lattice point is its own, r * step away
+    lattice = np.stack(np.meshgrid(*(np.arange(6) * 3 * r,) * 3), axis=-1).reshape(-1, 3) + 0.37
+    shares = {}  # step -> shares of the shifted points counted near, one per shift direction
+    at_radius = (np.nextafter(1.0, 0.0), 1.0, np.nextafter(1.0, 2.0))
+    for step in (0.5, 1.0 - 1e-9, *at_radius, 1.0 + 1e-9):
+        for shift in ([r * step, 0.0, 0.0], [0.0, r * step * 0.6, r * step * 0.8]):
+            query = lattice + shift
+            tree = cKDTree(lattice)
+            want = int(np.count_nonzero(tree.query(query, distance_upper_bound=r)[0] < r))
+            assert _kernels.count_near(query, _kernels.sorted_by_x(lattice), r) == want
+            shares.setdefault(step, []).append(want / len(query))
+            if step in at_radius:  # the boundary is met: every distance is the radius to rounding
+                assert np.all(np.abs(tree.query(query)[0] - r) < 1e-15)
+    assert shares[0.5] == shares[1.0 - 1e-9] == [1.0, 1.0] and shares[1.0 + 1e-9] == [0.0, 0.0]
     with pytest.raises(ValueError, match="sorted by x"):
         _kernels.count_near(lattice, lattice[::-1].copy(), r)
