@@ -190,10 +190,20 @@ def observe_frame(
     completeness = (_completeness(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape), boxes=boxes)
                     if label_image is not None and depth_image is not None else {})
     observations = []
-    labeled = np.flatnonzero(lab >= 0)  # each segment's pixels are found among these only
-    labeled_ids = lab[labeled]
+    labeled = labeled_ids = None
     for info in segmentation.clusters:
-        index = labeled[labeled_ids == info.id] if info.id >= 0 else np.flatnonzero(lab == info.id)
+        if info.id in boxes:  # an image's segment: its pixels in its bounding box, in raster order
+            assert label_image is not None and cloud.shape is not None  # boxes come from the image
+            r0, r1, c0, c1 = boxes[info.id]
+            rows, cols = np.nonzero(label_image[r0:r1 + 1, c0:c1 + 1] == info.id)
+            index = (rows + r0) * cloud.shape[1] + (cols + c0)
+        elif info.id >= 0:
+            if labeled is None:  # each segment's pixels are found among these only
+                labeled = np.flatnonzero(lab >= 0)
+                labeled_ids = lab[labeled]
+            index = labeled[labeled_ids == info.id]
+        else:
+            index = np.flatnonzero(lab == info.id)
         pts = cloud.points[index].astype(np.float64)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) == 0:
@@ -361,11 +371,11 @@ def _extent_per_line(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 Extents = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _gap_occluded(ea: Extents, eb: Extents, finite: np.ndarray, depth: np.ndarray, threshold: float) -> tuple[int, int]:
+def _gap_occluded(ea: Extents, eb: Extents, plane: np.ndarray, depth: np.ndarray, threshold: float) -> tuple[int, int]:
     """Lines where the column gap between two masks (given by their per-line extents) exists,
-    and how many of them are mostly covered by occluder pixels: ``finite`` (H, W) and nearer
-    than ``threshold`` in ``depth`` (H, W), read on those lines and across the gaps' columns
-    only (nothing frame-sized is made per pair)."""
+    and how many of them are mostly covered by occluder pixels: not ``plane`` (H, W) and nearer
+    than ``threshold`` in ``depth`` (H, W) (so finite: NaN is never nearer), read on those lines
+    and across the gaps' columns only (nothing frame-sized is made per pair or per frame)."""
     (pa, fa, la), (pb, fb, lb) = ea, eb
     start = np.where(la < fb, la + 1, lb + 1)
     stop = np.where(la < fb, fb, fa)  # exclusive
@@ -374,7 +384,7 @@ def _gap_occluded(ea: Extents, eb: Extents, finite: np.ndarray, depth: np.ndarra
         return 0, 0
     start, stop = start[rows], stop[rows]
     lo, hi = int(start.min()), int(stop.max())
-    occ = finite[rows, lo:hi] & (depth[rows, lo:hi] < threshold)
+    occ = ~plane[rows, lo:hi] & (depth[rows, lo:hi] < threshold)
     csum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(occ, axis=1)], axis=1)
     line = np.arange(len(rows))
     covered = csum[line, stop - lo] - csum[line, start - lo]
@@ -401,7 +411,6 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
     """Pairs (a, b), a < b, of nearby segments with a nearer surface between them in most of the
     rows (or columns) where a gap separates them. ``boxes``: the labels' :func:`label_boxes`,
     if known (each segment's mask is then made in its box only)."""
-    finite = np.isfinite(depth) & ~plane
     ids = sorted(centroids)
     if boxes is None:
         boxes = label_boxes(labels)
@@ -425,10 +434,10 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
                 continue
             threshold = min(median[a], median[b]) - DEPTH_MARGIN_M
             # rows, then columns (the transposed views: no copies)
-            for orientation, (fin, dep) in enumerate(((finite, depth), (finite.T, depth.T))):
+            for orientation, (flat, dep) in enumerate(((plane, depth), (plane.T, depth.T))):
                 if a in boxes and b in boxes and not _spans_meet(boxes[a], boxes[b], orientation):
                     continue  # no line holds both: no gap to read
-                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], fin, dep, threshold)
+                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], flat, dep, threshold)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break
