@@ -106,8 +106,9 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
     return camera
 
 
-# The last fit of estimate_intrinsics: (shape, its sampled rows as float64, the camera).
-_last_fit: tuple[tuple[int, int], np.ndarray, Intrinsics | None] | None = None
+# The last successful fit of estimate_intrinsics that read its sampled rows only: (shape,
+# those rows as float64, the camera).
+_last_fit: tuple[tuple[int, int], np.ndarray, Intrinsics] | None = None
 
 
 def organized_normals(
