@@ -152,7 +152,7 @@ def method_times(cloud: Any, out: dict[str, list[tuple[float, float]]]) -> None:
     seg = segment_cloud(cloud, SegmentParams(**MOSD, plane_selection="support"))
     for name in STAGE_METHODS:
         params = SegmentParams(**MOSD, method=name, plane_selection="support")
-        inp = MethodInput(points=cloud.points.astype(np.float64), kept=seg.kept, shape=cloud.shape,
+        inp = MethodInput(stored_points=cloud.points, kept=seg.kept, shape=cloud.shape,
                           params=params, colors=cloud.colors, plane=seg.plane_coefficients)
         function = get_method(name).load()
         function(inp)  # first call: imports and caches outside the timing

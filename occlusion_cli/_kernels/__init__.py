@@ -39,8 +39,8 @@ _SIGNATURES = {
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _D, _P, _P]),
     "occ_ball_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _D, _P, _P]),
-    "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P]),
-    "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P]),
+    "occ_range_mask_f32": (_I, [_P, _I, _D, _D, _P, _P]),
+    "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P, _P]),
     "occ_sensor_distance_f32": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_sensor_distance_f64": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_count_near": (_I, [_P, _I, _P, _I, _D]),
@@ -48,7 +48,8 @@ _SIGNATURES = {
     "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
-    "occ_plane_inliers": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
+    "occ_plane_inliers_f64": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
+    "occ_plane_inliers_f32": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
     "occ_plane_refit_sums": (_I, [_P, _I, _P, _P, _P, _P]),
     "occ_support_removed_f32": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
@@ -56,7 +57,7 @@ _SIGNATURES = {
     "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
-    "occ_crease_regions": (_I, [_P, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
+    "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
 }
 
@@ -241,10 +242,17 @@ def set_ball_vectors(on: bool) -> bool:
 
 def range_mask(points: np.ndarray, min_z: float, max_z: float) -> np.ndarray:
     """bool (n,): finite points with ``min_z <= z <= max_z`` (both inclusive)."""
+    return range_mask_counted(points, min_z, max_z)[0]
+
+
+def range_mask_counted(points: np.ndarray, min_z: float, max_z: float) -> tuple[np.ndarray, int]:
+    """:func:`range_mask` and the number of finite points, from the same pass."""
     pts, suffix = _points(points)
     out = np.empty(len(pts), dtype=np.uint8)
-    getattr(_library(), f"occ_range_mask_{suffix}")(_ptr(pts), len(pts), float(min_z), float(max_z), _ptr(out))
-    return out.view(bool)
+    finite = ctypes.c_int64(0)
+    getattr(_library(), f"occ_range_mask_{suffix}")(_ptr(pts), len(pts), float(min_z), float(max_z), _ptr(out),
+                                                    ctypes.addressof(finite))
+    return out.view(bool), int(finite.value)
 
 
 def sensor_distance(points: np.ndarray, sensor: np.ndarray) -> np.ndarray:
@@ -334,10 +342,11 @@ def plane_inliers(
     """Update ``inliers`` (m,) uint8 in place to the points strictly within ``distance_m`` of
     ``plane`` (4,) (only points where ``mask`` (m,) uint8 is set, when given); return (number
     of flags changed, moments (10,) of the inliers about ``shift``: count, sums of x y z, sums
-    of xx xy xz yy yz zz; empty when ``moments`` is False). ``points`` must already be C-contiguous float64 (m, 3) (it is
-    passed many times per frame, so it is not copied); rows outside ``mask`` may be NaN."""
-    if points.dtype != np.float64 or not points.flags.c_contiguous or points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError("points must be a C-contiguous float64 (m, 3) array")
+    of xx xy xz yy yz zz; empty when ``moments`` is False). ``points`` must already be C-contiguous float64 or float32 (m, 3)
+    (it is passed many times per frame, so it is not copied; float32 is read as double, so a
+    float32 frame and its float64 copy give the same result); rows outside ``mask`` may be NaN."""
+    if points.dtype not in (np.float64, np.float32) or not points.flags.c_contiguous or points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError("points must be a C-contiguous float64 or float32 (m, 3) array")
     if inliers.dtype != np.uint8 or not inliers.flags.c_contiguous or inliers.shape != (len(points),):
         raise ValueError("inliers must be a C-contiguous uint8 (m,) array")
     if mask is not None and (mask.dtype != np.uint8 or not mask.flags.c_contiguous or mask.shape != (len(points),)):
@@ -345,7 +354,8 @@ def plane_inliers(
     pl = _arr(plane, np.float64, (4,), "plane")
     sh = _arr(shift, np.float64, (3,), "shift")
     mom = np.empty(10 if moments else 0)
-    changed = _library().occ_plane_inliers(
+    kernel = _library().occ_plane_inliers_f32 if points.dtype == np.float32 else _library().occ_plane_inliers_f64
+    changed = kernel(
         _ptr(points), len(points), None if mask is None else _ptr(mask), _ptr(pl), float(distance_m),
         _ptr(sh), _ptr(inliers), _ptr(mom) if moments else None,
     )
@@ -463,13 +473,14 @@ def crease_regions(
     """Steps 1-4 of the crease method and its border statistics (crease.c; the numpy
     reference is :func:`occlusion_cli.segment.crease.crease_regions`).
 
-    ``points`` (h * w, 3) float64 metres, ``kept`` (h * w,) bool, ``config`` every name of
+    ``points`` (h * w, 3) float32 or float64 metres (read as stored: only the depths, exact in
+    double either way), ``kept`` (h * w,) bool, ``config`` every name of
     :data:`CREASE_CONFIG`. Returns ``label`` int64 (h * w,) (-1 outside the kept pixels),
     ``pairs`` int64 (P, 2) (a < b, ascending) and ``medians`` float32 (P,).
     """
     h, w = shape
-    if points.dtype != np.float64 or not points.flags.c_contiguous or points.shape != (h * w, 3):
-        raise ValueError(f"points must be a C-contiguous float64 ({h * w}, 3) array")
+    if points.dtype not in (np.float32, np.float64) or not points.flags.c_contiguous or points.shape != (h * w, 3):
+        raise ValueError(f"points must be a C-contiguous float32 or float64 ({h * w}, 3) array")
     keep = _arr(kept, np.uint8, (h * w,), "kept")
     cfg = np.array([float(config[name]) for name in CREASE_CONFIG])
     if not 1 <= config["min_chord_px"] <= config["max_chord_px"] <= 64:
@@ -482,7 +493,7 @@ def crease_regions(
     lib = _library()
     ws = _workspace(lib.occ_crease_workspace_bytes(h * w))
     n_regions = lib.occ_crease_regions(
-        _ptr(points), h, w, _ptr(keep), _ptr(cfg), _ptr(ws), len(ws), _ptr(label), _ptr(pairs),
+        _ptr(points), int(points.dtype == np.float32), h, w, _ptr(keep), _ptr(cfg), _ptr(ws), len(ws), _ptr(label), _ptr(pairs),
         _ptr(medians), cap, ctypes.addressof(n_pairs),
     )
     if n_regions < 0:

@@ -219,6 +219,11 @@ static float window_mean(Ctx *x, i64 r, i64 c, Run *run) {
     return (float)(run->total / x->wd) / (float)(run->count / x->wd);
 }
 
+/* The depth (z) of image pixel p of a float32 or float64 (h*w, 3) point array, as double. */
+static inline double depth_at(const void *pts, i64 f32, i64 p) {
+    return f32 ? (double)((const float *)pts)[3 * p + 2] : ((const double *)pts)[3 * p + 2];
+}
+
 typedef struct {
     i64 key;
     float r;
@@ -257,13 +262,15 @@ static void *take(Arena *a, i64 bytes) {
 
 /* ---------------------------------------------------------------------------------------- */
 /* crease.crease_regions: steps 1-4 and the border statistics of step 5.                     */
-/* pts (h*w, 3) float64 metres (NaN where invalid), kept (h*w) uint8, cfg (CF_COUNT), ws a    */
+/* pts (h*w, 3) metres (NaN where invalid), float32 when pts_f32 else float64 (only the depths */
+/* are read, as double: a float32 depth converts exactly, so both give the same result),     */
+/* kept (h*w) uint8, cfg (CF_COUNT), ws a                                                    */
 /* workspace of occ_crease_workspace_bytes(h*w). Writes regions (h*w) int64 (-1 outside the   */
 /* kept pixels), up to `cap` adjacent region pairs (a < b, ascending) with their border       */
 /* medians; *n_pairs = how many. Returns the number of regions, -1 when out of memory, -2     */
 /* when more than `cap` pairs.                                                                */
 /* ---------------------------------------------------------------------------------------- */
-i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, const double *cfg,
+i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t *kept, const double *cfg,
                        char *ws, i64 ws_bytes, i64 *regions, i64 *pairs, float *medians, i64 cap,
                        i64 *n_pairs) {
     const i64 N = H * W;
@@ -327,7 +334,7 @@ i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, con
             if (r > rmax) rmax = r;
             if (c < cmin) cmin = c;
             if (c > cmax) cmax = c;
-            const double zd = pts[3 * p + 2];
+            const double zd = depth_at(pts, pts_f32, p);
             if (zd > 0 && isfinite(zd)) {
                 const float z = (float)zd;
                 const int k = chord_px(z, depth_sigma(z, nc), chord_m, chord_sigmas, f32, min_chord, max_chord);
@@ -350,11 +357,11 @@ i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, con
     /* the generation arrays are laid out for the whole image; the box uses a prefix */
 
     for (i64 r = 0; r < h; r++) {
-        const double *row = pts + 3 * ((r + r0) * W + c0);
+        const i64 row = (r + r0) * W + c0;
         const uint8_t *krow = keep_full + (r + r0) * W + c0;
         for (i64 c = 0; c < w; c++) {
             const i64 p = r * w + c;
-            const double zd = row[3 * c + 2];
+            const double zd = depth_at(pts, pts_f32, row + c);
             const int fin = zd > 0 && isfinite(zd);
             z32[p] = fin ? (float)zd : NAN;
             flags[p] = (uint8_t)((fin ? F_FINITE : 0) | krow[c]);
@@ -373,17 +380,17 @@ i64 occ_crease_regions(const double *pts, i64 H, i64 W, const uint8_t *kept, con
         for (i64 c = 0; c < w; c++) {
             const i64 p = r * w + c;
             if (!(flags[p] & F_KEEP)) continue;
-            const double *pt = pts + 3 * ((r + r0) * W + c + c0);
-            const double zp = (flags[p] & F_FINITE) ? pt[2] : NAN;
+            const i64 q = (r + r0) * W + c + c0; /* the pixel in the image */
+            const double zp = (flags[p] & F_FINITE) ? depth_at(pts, pts_f32, q) : NAN;
             const double own = tan_slant * zp / f + (double)(step_noise * sig[p]);
             if (c + 1 < w && (flags[p + 1] & F_KEEP)) {
-                const double zq = (flags[p + 1] & F_FINITE) ? pt[5] : NAN;
+                const double zq = (flags[p + 1] & F_FINITE) ? depth_at(pts, pts_f32, q + 1) : NAN;
                 const double other = tan_slant * zq / f + (double)(step_noise * sig[p + 1]);
                 if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_R;
                 else { flags[p] |= F_STEP; flags[p + 1] |= F_STEP; }
             }
             if (r + 1 < h && (flags[p + w] & F_KEEP)) {
-                const double zq = (flags[p + w] & F_FINITE) ? pt[3 * W + 2] : NAN;
+                const double zq = (flags[p + w] & F_FINITE) ? depth_at(pts, pts_f32, q + W) : NAN;
                 const double other = tan_slant * zq / f + (double)(step_noise * sig[p + w]);
                 if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_D;
                 else { flags[p] |= F_STEP; flags[p + w] |= F_STEP; }

@@ -286,21 +286,21 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
 /* contents. (Unmasked rows may be NaN: their comparison is false, and masked off anyway.)   */
 /* The flags of points lo..hi-1 (and how many changed): a loop without branches, which      */
 /* vectorises (with AVX2 when the CPU has it).                                               */
-#define DEFINE_INLIER_FLAGS(NAME, ATTR)                                                            \
-ATTR static i64 NAME(const double *pts, i64 lo, i64 hi, const uint8_t *mask, const double *plane,  \
+#define DEFINE_INLIER_FLAGS(NAME, ATTR, T)                                                         \
+ATTR static i64 NAME(const T *pts, i64 lo, i64 hi, const uint8_t *mask, const double *plane,  \
                      double dist, uint8_t *inliers) {                                               \
     const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];                            \
     i64 changed = 0;                                                                                \
     if (mask) {                                                                                     \
         for (i64 i = lo; i < hi; i++) {                                                             \
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            double e = a * (double)pts[3 * i] + b * (double)pts[3 * i + 1] + c * (double)pts[3 * i + 2] + d; \
             uint8_t in = (uint8_t)((e < dist) & (e > -dist) & (mask[i] != 0));                      \
             changed += in != inliers[i];                                                            \
             inliers[i] = in;                                                                        \
         }                                                                                           \
     } else {                                                                                        \
         for (i64 i = lo; i < hi; i++) {                                                             \
-            double e = a * pts[3 * i] + b * pts[3 * i + 1] + c * pts[3 * i + 2] + d;                \
+            double e = a * (double)pts[3 * i] + b * (double)pts[3 * i + 1] + c * (double)pts[3 * i + 2] + d; \
             uint8_t in = (uint8_t)((e < dist) & (e > -dist));                                       \
             changed += in != inliers[i];                                                            \
             inliers[i] = in;                                                                        \
@@ -308,46 +308,55 @@ ATTR static i64 NAME(const double *pts, i64 lo, i64 hi, const uint8_t *mask, con
     }                                                                                               \
     return changed;                                                                                 \
 }
-DEFINE_INLIER_FLAGS(inlier_flags, )
+DEFINE_INLIER_FLAGS(inlier_flags_f64, , double)
+DEFINE_INLIER_FLAGS(inlier_flags_f32, , float)
 #if OCC_AVX2
-DEFINE_INLIER_FLAGS(inlier_flags_avx2, OCC_AVX2_TARGET)
+DEFINE_INLIER_FLAGS(inlier_flags_avx2_f64, OCC_AVX2_TARGET, double)
+DEFINE_INLIER_FLAGS(inlier_flags_avx2_f32, OCC_AVX2_TARGET, float)
 #endif
 
-i64 occ_plane_inliers(const double *pts, i64 m, const uint8_t *mask, const double *plane, double dist,
-                      const double *shift, uint8_t *inliers, double *mom) {
-    i64 (*flags)(const double *, i64, i64, const uint8_t *, const double *, double, uint8_t *) = inlier_flags;
-#if OCC_AVX2
-    if (__builtin_cpu_supports("avx2")) flags = inlier_flags_avx2;
-#endif
-    if (!mom) return flags(pts, 0, m, mask, plane, dist, inliers); /* inliers only */
-    /* In blocks: first the flags of a block, then the sums over its inliers in order (inliers
-     * and outliers interleave, and a mispredicted branch per point cost more than the sums).
-     * The sums run over the same points in the same order as one loop would, so the moments
-     * are the same bit for bit. */
-    enum { BLOCK = 2048 };
-    int32_t at[BLOCK];
-    i64 changed = 0;
-    double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0;
-    const double sx = shift[0], sy = shift[1], sz = shift[2];
-    for (i64 lo = 0; lo < m; lo += BLOCK) {
-        const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;
-        changed += flags(pts, lo, hi, mask, plane, dist, inliers);
-        int32_t n_in = 0;
-        for (i64 i = lo; i < hi; i++) {
-            at[n_in] = (int32_t)(i - lo);
-            n_in += inliers[i];
-        }
-        for (int32_t r = 0; r < n_in; r++) {
-            const double *q = pts + 3 * (lo + at[r]);
-            double x = q[0] - sx, y = q[1] - sy, z = q[2] - sz;
-            m0 += 1.0; m1 += x; m2 += y; m3 += z;
-            m4 += x * x; m5 += x * y; m6 += x * z; m7 += y * y; m8 += y * z; m9 += z * z;
-        }
-    }
-    mom[0] = m0; mom[1] = m1; mom[2] = m2; mom[3] = m3; mom[4] = m4;
-    mom[5] = m5; mom[6] = m6; mom[7] = m7; mom[8] = m8; mom[9] = m9;
-    return changed;
+#define DEFINE_PLANE_INLIERS(SUFFIX, T)                                                             \
+i64 occ_plane_inliers_##SUFFIX(const T *pts, i64 m, const uint8_t *mask, const double *plane, double dist, \
+                      const double *shift, uint8_t *inliers, double *mom) {                         \
+    i64 (*flags)(const T *, i64, i64, const uint8_t *, const double *, double, uint8_t *) = inlier_flags_##SUFFIX; \
+    if (OCC_AVX2 && __builtin_cpu_supports("avx2")) flags = INLIER_FLAGS_AVX2(SUFFIX);              \
+    if (!mom) return flags(pts, 0, m, mask, plane, dist, inliers); /* inliers only */               \
+    /* In blocks: first the flags of a block, then the sums over its inliers in order (inliers      \
+     * and outliers interleave, and a mispredicted branch per point cost more than the sums).       \
+     * The sums run over the same points in the same order as one loop would, so the moments        \
+     * are the same bit for bit. */                                                                 \
+    enum { BLOCK = 2048 };                                                                          \
+    int32_t at[BLOCK];                                                                              \
+    i64 changed = 0;                                                                                \
+    double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0; \
+    const double sx = shift[0], sy = shift[1], sz = shift[2];                                       \
+    for (i64 lo = 0; lo < m; lo += BLOCK) {                                                         \
+        const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;                                             \
+        changed += flags(pts, lo, hi, mask, plane, dist, inliers);                                  \
+        int32_t n_in = 0;                                                                           \
+        for (i64 i = lo; i < hi; i++) {                                                             \
+            at[n_in] = (int32_t)(i - lo);                                                           \
+            n_in += inliers[i];                                                                     \
+        }                                                                                           \
+        for (int32_t r = 0; r < n_in; r++) {                                                        \
+            const T *q = pts + 3 * (lo + at[r]);                                                    \
+            double x = (double)q[0] - sx, y = (double)q[1] - sy, z = (double)q[2] - sz;             \
+            m0 += 1.0; m1 += x; m2 += y; m3 += z;                                                   \
+            m4 += x * x; m5 += x * y; m6 += x * z; m7 += y * y; m8 += y * z; m9 += z * z;           \
+        }                                                                                           \
+    }                                                                                               \
+    mom[0] = m0; mom[1] = m1; mom[2] = m2; mom[3] = m3; mom[4] = m4;                                \
+    mom[5] = m5; mom[6] = m6; mom[7] = m7; mom[8] = m8; mom[9] = m9;                                \
+    return changed;                                                                                 \
 }
+
+#if OCC_AVX2
+#define INLIER_FLAGS_AVX2(SUFFIX) inlier_flags_avx2_##SUFFIX
+#else
+#define INLIER_FLAGS_AVX2(SUFFIX) inlier_flags_##SUFFIX
+#endif
+DEFINE_PLANE_INLIERS(f64, double)
+DEFINE_PLANE_INLIERS(f32, float)
 
 /* ---------------------------------------------------------------------------------------- */
 /* Per-label mean and covariance sums of d-dimensional features, rows with a non-finite     */
@@ -945,15 +954,18 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
 }
 
 /* Range crop: out[i] = 1 when the point is finite and zmin <= z <= zmax (PCL's PassThrough,  */
-/* both limits inclusive). Returns the number kept.                                          */
+/* both limits inclusive). Returns the number kept; *n_finite (unless NULL) = the number of    */
+/* finite points (the crop's warning and the batch's frame rows need it: no second pass).     */
 #define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
-i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out) {         \
-    i64 kept = 0;                                                                                   \
+i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out, i64 *n_finite) { \
+    i64 kept = 0, finite = 0;                                                                       \
     for (i64 i = 0; i < n; i++) {                                                                   \
         double x = (double)xyz[3*i], y = (double)xyz[3*i+1], z = (double)xyz[3*i+2];                \
-        uint8_t in = isfinite(x) && isfinite(y) && isfinite(z) && z >= zmin && z <= zmax;           \
-        out[i] = in; kept += in;                                                                    \
+        uint8_t fin = isfinite(x) && isfinite(y) && isfinite(z);                                    \
+        uint8_t in = fin && z >= zmin && z <= zmax;                                                 \
+        out[i] = in; kept += in; finite += fin;                                                     \
     }                                                                                               \
+    if (n_finite) *n_finite = finite;                                                               \
     return kept;                                                                                    \
 }
 

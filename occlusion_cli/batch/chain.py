@@ -123,12 +123,14 @@ def _table(rows: Sequence[Mapping[str, Any]], schema):
     return pa.Table.from_pydict({name: [row.get(name) for row in rows] for name in schema.names}, schema=schema)
 
 
-def frame_row(index: int, cloud: PointCloud, n_segments: int) -> dict[str, Any]:
-    """The frames-table row of one frame."""
-    from occlusion_cli import _kernels
+def frame_row(index: int, cloud: PointCloud, n_segments: int, n_finite: int | None = None) -> dict[str, Any]:
+    """The frames-table row of one frame; ``n_finite``: its finite points when already
+    counted (the segmentation's range crop counts them)."""
+    if n_finite is None:
+        from occlusion_cli import _kernels
 
-    # the finite points counted in one compiled pass (numpy's isfinite + all costs ~1.5 ms a VGA frame)
-    n_finite = int(np.count_nonzero(_kernels.range_mask(cloud.points, -np.inf, np.inf)))
+        # one compiled pass (numpy's isfinite + all costs ~1.5 ms a VGA frame)
+        n_finite = _kernels.range_mask_counted(cloud.points, -np.inf, np.inf)[1]
     return {
         "frame_index": index,
         "stamp_ns": cloud.stamp_ns,
@@ -292,7 +294,8 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
                         row["object_id"] = links[0][0]
             segment_rows += rows
             position_frames.add("world" if cloud.world_pose is not None else (cloud.frame_id or "sensor"))
-            frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters)))
+            frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters),
+                                        n_finite=found.segmentation.finite_count))
             if annotated is not None:
                 from occlusion_cli.track.overlay import frame_overlays, recording_aimer
 

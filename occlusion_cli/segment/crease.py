@@ -240,7 +240,11 @@ def crease_regions(
         from occlusion_cli import _kernels
 
         h, w = shape
-        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(h * w, 3))
+        # float32 frames are read in place (the kernel reads the depths as double, exactly)
+        pts = np.asarray(points)
+        if pts.dtype != np.float32:
+            pts = np.asarray(pts, dtype=np.float64)
+        pts = np.ascontiguousarray(pts.reshape(h * w, 3))
         return _kernels.crease_regions(pts, np.asarray(kept, dtype=bool).reshape(-1), shape,
                                        kernel_config(f_px, chord_m, seed_sigmas, min_size))
     return _crease_regions_numpy(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)
@@ -416,7 +420,7 @@ def segment_crease(inp: MethodInput) -> np.ndarray:
         )
     p = inp.params
     return crease_segments(
-        inp.points,
+        inp.stored_points,
         inp.kept,
         inp.shape,
         0.5 * (intrinsics.fx + intrinsics.fy),

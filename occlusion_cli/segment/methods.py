@@ -17,6 +17,7 @@ grid when there is one), so methods do not do any of that.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -51,9 +52,11 @@ AUTO_UNORGANIZED = "euclidean"
 class MethodInput:
     """What a segmentation method receives (arrays over the M *working* points).
 
-    - ``points``: float64 (M, 3), metres. Without a voxel grid the working points are all the
-      input points in input order (rows outside ``kept`` may be NaN); with one, the voxel
-      centroids.
+    - ``stored_points``: (M, 3) metres, float32 or float64 as the cloud stores them. Without a
+      voxel grid the working points are all the input points in input order (rows outside
+      ``kept`` may be NaN); with one, the voxel centroids.
+    - ``points``: the same as float64, converted on first use (a method that reads float32
+      too takes ``stored_points`` and saves a frame-sized copy).
     - ``kept``: bool (M,), the points to segment: finite, in range, not on the support plane.
     - ``shape``: (height, width) when ``points`` is an organized image in row-major order
       (height * width == M), else None (unorganized input, or a voxel grid).
@@ -66,7 +69,7 @@ class MethodInput:
       towards the sensor) or None when no plane was removed.
     """
 
-    points: np.ndarray
+    stored_points: np.ndarray
     kept: np.ndarray
     shape: tuple[int, int] | None
     params: SegmentParams
@@ -74,6 +77,14 @@ class MethodInput:
     normals: np.ndarray | None = None
     plane: np.ndarray | None = None
     _camera: list[Any] = dataclasses.field(default_factory=list, init=False, repr=False, compare=False)
+
+    @functools.cached_property
+    def points(self) -> np.ndarray:
+        """float64 (M, 3): ``stored_points``, converted once (a frozen dataclass allows this
+        cache: cached_property writes the instance dict directly)."""
+        import numpy
+
+        return numpy.asarray(self.stored_points, dtype=numpy.float64)
 
     def intrinsics(self) -> Intrinsics | None:
         """The pinhole camera of an organized ``points`` image
@@ -83,7 +94,7 @@ class MethodInput:
         if not self._camera:
             from occlusion_cli.features.grid_normals import estimate_intrinsics
 
-            self._camera.append(None if self.shape is None else estimate_intrinsics(self.points, self.shape))
+            self._camera.append(None if self.shape is None else estimate_intrinsics(self.stored_points, self.shape))
         camera: Intrinsics | None = self._camera[0]
         return camera
 

@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from occlusion_cli import _kernels
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import SegmentationError
 from occlusion_cli.segment.euclidean import order_labels
 from occlusion_cli.segment.filters import (
     fit_plane_lean,
     fit_plane_ransac,
-    range_mask,
     voxel_downsample,
 )
 from occlusion_cli.segment.methods import AUTO, MethodInput, resolve_method, runnable
@@ -72,6 +72,8 @@ class Segmentation:
       :mod:`occlusion_cli.segment.support`), None when no plane was removed.
     - ``warnings``: messages about the input that the caller should show (e.g. the range crop
       removed most of the finite points); the library does not print them.
+    - ``finite_count``: how many input points are finite (counted by the range crop), None
+      when a caller built the result without it.
     """
 
     labels: np.ndarray
@@ -85,6 +87,7 @@ class Segmentation:
     method: str = "euclidean"
     warnings: tuple[str, ...] = ()
     plane_rule: str | None = None
+    finite_count: int | None = None
 
     @property
     def kept(self) -> np.ndarray:
@@ -124,8 +127,6 @@ class Segmentation:
 
 
 def _cluster_infos(points: np.ndarray, labels: np.ndarray) -> list[ClusterInfo]:
-    from occlusion_cli import _kernels
-
     k = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
     if k == 0:
         return []
@@ -164,7 +165,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     # Depth = z of the points' own frame, as PCL's PassThrough (and CORE) use it. The PCD
     # VIEWPOINT is not applied: PCL's writers set it inconsistently (office1.pcd says "rotated
     # 180 deg about x" while its points are plainly optical-frame, z = depth 1.8-5.4 m).
-    in_range = range_mask(cloud.points, params.min_range_m, params.max_range_m)
+    in_range, n_finite = _kernels.range_mask_counted(cloud.points, params.min_range_m, params.max_range_m)
     range_idx = np.flatnonzero(in_range)
     # The in-range points as a new array, only where a step needs them (the voxel grid, the
     # full RANSAC); the lean plane fit reads them in place through the mask.
@@ -184,7 +185,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         work_in_range = np.ones(len(work), dtype=bool)
         work_shape = None
     else:
-        work = cloud.points.astype(np.float64)
+        work = cloud.points  # as stored: MethodInput converts to float64 only if a method asks
         work_in_range = in_range
         work_shape = cloud.shape
         colors, normals = cloud.colors, cloud.normals
@@ -240,7 +241,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
 
     t = time.perf_counter()
     method_input = MethodInput(
-        points=work,
+        stored_points=work,
         kept=work_in_range & ~work_plane,
         shape=work_shape,
         params=params,
@@ -267,7 +268,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     timings["cluster"] = time.perf_counter() - t
 
     clusters = _cluster_infos(cloud.points, labels)
-    warnings = [w for w in (range_crop_warning(cloud.points, in_range, params),) if w]
+    warnings = [w for w in (range_crop_warning(cloud.points, in_range, params, n_finite),) if w]
     timings["total"] = time.perf_counter() - t_start
     return Segmentation(
         labels=labels,
@@ -281,6 +282,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         method=spec.name,
         warnings=tuple(warnings),
         plane_rule=plane_rule,
+        finite_count=n_finite,
     )
 
 
@@ -288,19 +290,19 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
 CROP_WARNING_FRACTION = 0.5
 
 
-def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: SegmentParams) -> str:
+def range_crop_warning(points: np.ndarray, in_range: np.ndarray, params: SegmentParams,
+                       n_finite: int | None = None) -> str:
     """A message when the range crop removed most (> 50 %) of the finite points, naming the
     parameter (and its flag) that changes it; "" otherwise. ``points`` (N, 3), ``in_range``
-    bool (N,)."""
+    bool (N,), ``n_finite`` the number of finite points when the caller counted them."""
     kept = int(np.count_nonzero(in_range))
     if kept >= (1.0 - CROP_WARNING_FRACTION) * len(points):  # no need to count the finite ones
         return ""
-    from occlusion_cli import _kernels
-
-    finite = _kernels.range_mask(points, -math.inf, math.inf)  # one compiled pass: finite rows
-    n_finite = int(np.count_nonzero(finite))
+    if n_finite is None:
+        n_finite = _kernels.range_mask_counted(points, -math.inf, math.inf)[1]  # one compiled pass
     if n_finite == 0 or kept >= (1.0 - CROP_WARNING_FRACTION) * n_finite:
         return ""
+    finite = _kernels.range_mask(points, -math.inf, math.inf)  # the message says where they went
     depth = np.asarray(points)[:, 2]  # counted where finite, without gathering those rows
     near = int(np.count_nonzero(finite & (depth < params.min_range_m)))
     far = int(np.count_nonzero(finite & (depth > params.max_range_m)))

@@ -66,6 +66,21 @@ def test_compiled_crease_equals_numpy_on_pcl_frames(shared_data, name):
     _assert_identical(*_inputs(cloud, min_range_m=0.0, max_range_m=3.5))
 
 
+@pytest.mark.shared_data
+@pytest.mark.parametrize("name", ["mosd/learn33.pcd", "pcl/milk_cartoon_all_small_clorox.pcd"])
+def test_compiled_crease_reads_a_float32_frame_as_its_float64_copy(shared_data, name):
+    """The pipeline hands the kernel the frame as stored (float32 from a PCD file): its depths
+    convert to double exactly, so regions, pairs and medians are those of the float64 copy."""
+    cloud = read_pcd(shared_data(name))
+    assert cloud.points.dtype == np.float32
+    points, kept, shape, f_px = _inputs(cloud, min_range_m=0.0, max_range_m=3.5)
+    as64 = crease_regions(points, kept, shape, f_px, 0.01, 2.0, 100, compiled=True)
+    as32 = crease_regions(cloud.points, kept, shape, f_px, 0.01, 2.0, 100, compiled=True)
+    assert as64[0].max() >= 1
+    for a, b in zip(as32, as64):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.slow
 def test_compiled_crease_equals_numpy_on_simulated_clutter(tmp_path):
     from occlusion_cli.sim.recipe import load_recipe, make_dataset

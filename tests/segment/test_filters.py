@@ -16,6 +16,20 @@ def test_range_mask_inclusive_limits_and_nan():
     assert list(range_mask(pts, 0.8, 3.5)) == [False, True, True, True, False, False]
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_range_mask_counts_the_finite_points_in_the_same_pass(dtype):
+    from occlusion_cli import _kernels
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0.0, 5.0, (4001, 3)).astype(dtype)
+    pts[rng.random(len(pts)) < 0.2] = np.nan
+    pts[rng.random(len(pts)) < 0.05, 1] = -np.inf  # one non-finite coordinate is enough
+    finite = np.isfinite(pts).all(axis=1)
+    mask, n_finite = _kernels.range_mask_counted(pts, 1.0, 4.0)
+    np.testing.assert_array_equal(mask, finite & (pts[:, 2] >= 1.0) & (pts[:, 2] <= 4.0))
+    assert n_finite == int(finite.sum()) < len(pts)
+
+
 def test_range_mask_uses_the_sensor_frame():
     # Sensor at (0, 0, 1) looking along -z of the cloud frame (rotation of 180 deg about x):
     # a point at cloud z = 0 is 1 m in front of it, a point at z = 3 is behind it.

@@ -110,7 +110,7 @@ def test_auto_runs_a_method_the_cloud_allows():
     # methods decline it (tests/test_fast_path.py has a camera image, where auto runs them)
     for name in (registry.AUTO_ORGANIZED, "euclidean-grid"):
         assert not registry.get_method(name).can_run(
-            registry.MethodInput(points=cloud.points.astype(float), kept=cloud.finite_mask(), shape=cloud.shape,
+            registry.MethodInput(stored_points=cloud.points.astype(float), kept=cloud.finite_mask(), shape=cloud.shape,
                                  params=params))
     assert segment_cloud(cloud, params).method == registry.AUTO_UNORGANIZED
     assert segment_cloud(cloud.replace(shape=None), params).method == registry.AUTO_UNORGANIZED

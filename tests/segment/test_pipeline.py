@@ -181,3 +181,9 @@ def test_the_range_crop_warning_counts_finite_near_and_far_points():
     assert f"kept only {int(in_range.sum()):,} of {int(finite.sum()):,} finite points" in message
     assert (f"{near:,} are nearer" if near >= far else f"{far:,} are farther") in message
     assert range_crop_warning(points, finite, params) == ""
+    # the count the crop made is used as given, and the segmentation carries it
+    assert range_crop_warning(points, in_range, params, int(finite.sum())) == message
+    cloud = PointCloud(points=points)
+    seg = segment_cloud(cloud, params)
+    assert seg.finite_count == int(finite.sum())
+    assert seg.warnings == (message,)

@@ -61,3 +61,26 @@ def test_plane_inliers_flags_changes_and_moments(m, masked):
     assert _kernels.plane_inliers(pts, plane, 0.3, flags_only, shift, mask.astype(np.uint8) if masked else None,
                                   moments=False)[0] == changed
     np.testing.assert_array_equal(flags_only, flags)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_plane_inliers_read_float32_points_as_their_float64_copy(masked):
+    """A float32 frame is read in place: every coordinate converts to double exactly, so its
+    flags, changes and moments are those of its float64 copy, bit for bit."""
+    rng = np.random.default_rng(7)
+    pts = rng.normal(0, 0.5, (3 * 2048 + 5, 3)).astype(np.float32)
+    mask = rng.random(len(pts)) < 0.7
+    if masked:
+        pts[~mask] = np.nan
+    plane = _planes(rng, 1)[0]
+    shift = np.array([0.01, 0.02, -0.03])
+    m = mask.astype(np.uint8) if masked else None
+    start = (rng.random(len(pts)) < 0.5).astype(np.uint8)
+    got, want = start.copy(), start.copy()
+    changed32, moments32 = _kernels.plane_inliers(pts, plane, 0.2, got, shift, m)
+    changed64, moments64 = _kernels.plane_inliers(pts.astype(np.float64), plane, 0.2, want, shift, m)
+    assert changed32 == changed64 > 0
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(moments32, moments64)
+    with pytest.raises(ValueError, match="float64 or float32"):
+        _kernels.plane_inliers(pts.astype(np.float16), plane, 0.2, got, shift, m)

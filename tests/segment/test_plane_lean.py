@@ -57,3 +57,21 @@ def test_lean_plane_inliers_match_the_full_ransac_on_real_frames(shared_data, na
         assert lean is not None
         iou = np.count_nonzero(lean.inliers & full.inliers) / np.count_nonzero(lean.inliers | full.inliers)
         assert iou >= 0.99, (seed, iou)
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("name", ["pcl/milk_cartoon_all_small_clorox.pcd", "mosd/learn33.pcd"])
+def test_lean_plane_of_a_float32_frame_is_that_of_its_float64_copy(shared_data, name):
+    """The frame is read as stored (no float64 copy of it): the same plane, bit for bit, and
+    the same inliers, with the range mask (in place) and on the cropped points (gathered)."""
+    from occlusion_cli.io.pcd import read_pcd
+
+    cloud = read_pcd(shared_data(name))
+    assert cloud.points.dtype == np.float32
+    mask = range_mask(cloud.points, 0.0, 3.5)
+    for points, fit_mask in ((cloud.points, mask), (cloud.points[mask], None)):
+        as32 = fit_plane_lean(points, 0.015, seed=1, mask=fit_mask)
+        as64 = fit_plane_lean(points.astype(np.float64), 0.015, seed=1, mask=fit_mask)
+        assert as32 is not None and as64 is not None
+        np.testing.assert_array_equal(as32.coefficients, as64.coefficients)
+        np.testing.assert_array_equal(as32.inliers, as64.inliers)
