@@ -1,10 +1,11 @@
 """occlude's compiled kernels: the inner loops of the fast paths that numpy cannot make fast.
 
-The C source (``native.c``, ``crease.c``, ``lzf.c``) is built into the extension ``_native`` by
-the normal ``pip install`` (``setup.py``). Its kernels are loaded here through :mod:`ctypes`
-and wrapped in functions that check shapes and dtypes, so a wrong array raises
-:class:`ValueError` instead of crashing; its one Python function, the LZF decoder, is imported
-by :mod:`occlusion_cli.io.lzf`.
+The C source (``native.c``, ``crease.c``, ``lzf.c``, ``crc32.c``) is built into the extension
+``_native`` by the normal ``pip install`` (``setup.py``). Its kernels are loaded here through
+:mod:`ctypes` and wrapped in functions that check shapes and dtypes, so a wrong array raises
+:class:`ValueError` instead of crashing; its two Python functions are imported where they are
+used: the LZF decoder by :mod:`occlusion_cli.io.lzf`, the CRC-32 by
+:mod:`occlusion_cli.io.mcap.container`.
 Why C and not numba: the same loops run as fast, but ``import numba`` plus loading cached
 kernels costs about 1.2 s in every new process (every ``occlude`` command and every batch
 worker), and a clean checkout (CI) would JIT-compile them again; the extension loads in

@@ -15,6 +15,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "crc32.h"
 #include "lzf.h"
 
 typedef int64_t i64;
@@ -1156,11 +1157,14 @@ DEFINE_SEGMENT_MOMENTS(f64, double)
 DEFINE_SUPPORT_REMOVED(f32, float, sqrtf)
 DEFINE_SUPPORT_REMOVED(f64, double, sqrt)
 
-/* The module's one Python function is the LZF decoder (lzf.c: it returns a bytes object and
- * releases the GIL); the kernels above have no Python API and are called through ctypes. */
+/* The module's Python functions are the LZF decoder (lzf.c: it returns a bytes object) and the
+ * CRC-32 of the MCAP reader (crc32.c), both releasing the GIL; the kernels above have no
+ * Python API and are called through ctypes. */
 static PyMethodDef native_methods[] = {
     {"lzf_decompress", occ_py_lzf_decompress, METH_VARARGS,
      "lzf_decompress(data, size) -> bytes: LZF data decoded to exactly size bytes (ValueError if corrupt)."},
+    {"crc32", occ_py_crc32, METH_VARARGS,
+     "crc32(data, value=0, simd=True) -> int: zlib.crc32(data, value), folded with PCLMULQDQ where the CPU has it."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -59,6 +59,14 @@ from occlusion_cli.io.messages import (
 
 log = logging.getLogger(__name__)
 
+# CRC-32 of chunks and the summary: occlude's compiled one where built (crc32.c: PCLMULQDQ
+# folding, 3x zlib's on a VGA cloud's chunk), else zlib's (the same values).
+crc32: Callable[..., int]
+try:
+    from occlusion_cli._kernels._native import crc32
+except ImportError:  # the extension is not built: a plain source checkout
+    crc32 = zlib.crc32
+
 #: No chunk may claim more decompressed bytes than this.
 MAX_CHUNK_BYTES = 512 * 2**20
 #: ... nor more than this many times its compressed size (plus :data:`RATIO_SLACK_BYTES`):
@@ -104,7 +112,7 @@ def decompress_chunk(chunk: rec.ChunkHeader, *, max_bytes: int = MAX_CHUNK_BYTES
         if len(data) != claimed:
             raise ValueError(f"chunk decompressed to {len(data)} bytes, its header says {claimed}")
         out = memoryview(data)
-    if chunk.uncompressed_crc != 0 and zlib.crc32(out) != chunk.uncompressed_crc:
+    if chunk.uncompressed_crc != 0 and crc32(out) != chunk.uncompressed_crc:
         raise ValueError("chunk CRC mismatch (corrupt data)")
     return out
 
@@ -432,8 +440,8 @@ class McapContainer:
             self.fh.seek(summary_start)
             raw = memoryview(self.fh.read(footer_at - summary_start))
             if crc != 0:
-                covered = zlib.crc32(raw)
-                covered = zlib.crc32(self.fh.read(rec.RECORD_PREFIX + 16), covered)
+                covered = crc32(raw)
+                covered = crc32(self.fh.read(rec.RECORD_PREFIX + 16), covered)
                 if covered != crc:
                     return None, "summary section CRC mismatch (the summary was altered or is corrupt)"
             summary = self._parse_summary(raw, summary_start)
