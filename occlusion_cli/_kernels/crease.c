@@ -240,6 +240,34 @@ static i64 uf_root(i64 *parent, i64 a) {
     return a;
 }
 
+/* The inverse depth, the depth read back from it and the depth noise of every pixel of the box
+ * (NaN stays NaN: numpy's where(finite, ..., nan); the noise of a NaN pixel is that of 1 m, as
+ * numpy computes it). Restrict pointers and no branches, so the loop vectorises: division and
+ * square root are correctly rounded in every lane, so the values are the scalar loop's. */
+static void depth_images(const float *restrict z32, float *restrict inv, float *restrict zz,
+                         float *restrict sig, i64 n, const float *nc) {
+    const float a = nc[0], b = nc[1], z0 = nc[2], s = nc[3], d = nc[4];
+    for (i64 p = 0; p < n; p++) {
+        const float z = z32[p];
+        const float q = 1.0f / z;
+        inv[p] = q;
+        zz[p] = 1.0f / q;
+        /* zs = z, or 1 where z is NaN, selected on the bits: a compare-and-choose here would be
+           a branch to GCC (it may trap), and the loop would not vectorise */
+        uint32_t bits, one = 0x3f800000u;
+        memcpy(&bits, &z, 4);
+        const uint32_t is_nan = (bits & 0x7fffffffu) > 0x7f800000u ? 0xffffffffu : 0u;
+        bits = (bits & ~is_nan) | (one & is_nan);
+        float zs;
+        memcpy(&zs, &bits, 4);
+        /* depth_sigma(zs, nc), operation by operation */
+        const float t = zs - z0;
+        const float axial = a + b * (t * t);
+        const float step = ((zs * zs) * s) / d;
+        sig[p] = sqrtf(axial * axial + (step * step) / 12.0f);
+    }
+}
+
 /* ---------------------------------------------------------------------------------------- */
 /* Workspace: the caller keeps one buffer per thread and passes it to every call (fresh pages */
 /* cost more than the method itself on a VGA frame). Its header holds the generation counter */
@@ -368,11 +396,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
             label[p] = -1;
         }
     }
-    for (i64 p = 0; p < n; p++) { /* NaN stays NaN: numpy's where(finite, ..., nan) */
-        inv[p] = 1.0f / z32[p];
-        zz[p] = 1.0f / inv[p];
-        sig[p] = depth_sigma(z32[p] == z32[p] ? z32[p] : 1.0f, nc);
-    }
+    depth_images(z32, inv, zz, sig, n, nc);
 
     /* 1. continuity of right / lower neighbours among kept pixels (float64, as numpy), and the
        pixels at a step */
