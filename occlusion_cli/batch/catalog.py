@@ -166,20 +166,35 @@ def discover_recordings(inputs: Sequence[str | os.PathLike[str]]) -> list[Record
     return list(found.values())
 
 
-def hash_file(path: str | os.PathLike[str]) -> str:
-    """``"blake2b:<hex>"`` of the file's bytes, read in 1 MiB chunks (constant memory)."""
-    digest = hashlib.blake2b(digest_size=32)
+# The content hashes a catalog may hold, by the name that prefixes them ("sha256:<hex>").
+# Recordings are hashed with INPUT_HASH: SHA-256 runs on the CPU's SHA extensions where it has
+# them (1.6 GB/s here against blake2b's 0.8, about 1 ms of every VGA frame a batch reads);
+# catalogs written before hold blake2b hashes, which are still checked with blake2b. Model
+# files (small) keep blake2b, so configuration hashes, which include them, do not change.
+HASHES = {"blake2b": lambda: hashlib.blake2b(digest_size=32), "sha256": hashlib.sha256}
+INPUT_HASH = "sha256"
+
+
+def hash_algorithm(content_hash: str) -> str | None:
+    """The algorithm named by a ``"<name>:<hex>"`` hash, or None when it is not one of :data:`HASHES`."""
+    name = content_hash.split(":", 1)[0]
+    return name if name in HASHES else None
+
+
+def hash_file(path: str | os.PathLike[str], algorithm: str = "blake2b") -> str:
+    """``"<algorithm>:<hex>"`` of the file's bytes, read in 1 MiB chunks (constant memory)."""
+    digest = HASHES[algorithm]()
     try:
         with open(path, "rb") as handle:
             while chunk := handle.read(_HASH_CHUNK_BYTES):
                 digest.update(chunk)
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
-    return "blake2b:" + digest.hexdigest()
+    return f"{algorithm}:{digest.hexdigest()}"
 
 
-def hash_recording(recording: Recording) -> tuple[str, int]:
-    """Content hash and total size in bytes of a recording.
+def hash_recording(recording: Recording, algorithm: str = INPUT_HASH) -> tuple[str, int]:
+    """Content hash (``"<algorithm>:<hex>"``) and total size in bytes of a recording.
 
     A folder's hash covers the sorted names of its ``.pcd`` frames and of its ``poses.csv``
     (which sets the frames' stamps and world poses), with each file's own hash, so renaming,
@@ -187,8 +202,8 @@ def hash_recording(recording: Recording) -> tuple[str, int]:
     A rosbag2 folder's hash covers its ``metadata.yaml`` and storage files the same way.
     """
     if not os.path.isdir(recording.path):
-        return hash_file(recording.path), os.path.getsize(recording.path)
-    digest = hashlib.blake2b(digest_size=32)
+        return hash_file(recording.path, algorithm), os.path.getsize(recording.path)
+    digest = HASHES[algorithm]()
     size = 0
     if recording.kind == ROSBAG2:
         members = sorted(p for p in Path(recording.path).iterdir()
@@ -199,9 +214,9 @@ def hash_recording(recording: Recording) -> tuple[str, int]:
         if poses.is_file():
             members.append(poses)
     for frame in members:
-        digest.update(f"{frame.name}\0{hash_file(frame)}\n".encode())
+        digest.update(f"{frame.name}\0{hash_file(frame, algorithm)}\n".encode())
         size += frame.stat().st_size
-    return "blake2b:" + digest.hexdigest(), size
+    return f"{algorithm}:{digest.hexdigest()}", size
 
 
 def config_hash(config: Mapping[str, Any]) -> str:

@@ -39,6 +39,7 @@ from typing import Any, Protocol
 from occlusion_cli import __version__
 from occlusion_cli.batch.catalog import (
     CATALOG_NAME,
+    INPUT_HASH,
     MCAP,
     PCD_FILE,
     PCD_FOLDER,
@@ -50,6 +51,7 @@ from occlusion_cli.batch.catalog import (
     Recording,
     config_hash,
     discover_recordings,
+    hash_algorithm,
     hash_file,
     hash_recording,
     pcd_frames_in,
@@ -278,8 +280,10 @@ def plan_batch(
     """Hash every recording and decide run / skip / stale against the catalog."""
 
     def plan_one(recording: Recording) -> PlannedRecording:
-        input_hash, size = hash_recording(recording)
         row = catalog.get(recording.path)
+        # compared with the hash the catalog holds, in its algorithm (an older catalog's blake2b)
+        algorithm = (hash_algorithm(row.input_hash) if row is not None else None) or INPUT_HASH
+        input_hash, size = hash_recording(recording, algorithm)
         action, reason = "run", "new"
         if row is not None:
             if row.status != STATUS_OK:
@@ -300,6 +304,8 @@ def plan_batch(
                 else:
                     action, reason = "run", "its output folder is missing or does not match the catalog"
                     log.warning("%s: %s; processing it again", recording.path, reason)
+        if action != "skip" and algorithm != INPUT_HASH:  # its new entry gets today's hash
+            input_hash, size = hash_recording(recording, INPUT_HASH)
         estimate = estimate_frames(recording, topic) if action != "skip" else None
         return PlannedRecording(recording, input_hash, size, action, reason, estimate)
 

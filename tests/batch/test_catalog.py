@@ -71,11 +71,14 @@ def test_list_file_entry_that_does_not_exist_names_the_list(tmp_path):
         discover_recordings([listing])
 
 
-def test_hash_file_is_blake2b_of_the_bytes(tmp_path):
+def test_hash_file_is_blake2b_or_sha256_of_the_bytes(tmp_path):
     data = os.urandom(3 * 1024 * 1024 + 17)  # crosses the 1 MiB read chunks
     path = tmp_path / "r.mcap"
     path.write_bytes(data)
     assert hash_file(path) == "blake2b:" + hashlib.blake2b(data, digest_size=32).hexdigest()
+    assert hash_file(path, "sha256") == "sha256:" + hashlib.sha256(data).hexdigest()
+    # a recording file is hashed with SHA-256 (model files, part of the configuration, keep blake2b)
+    assert hash_recording(Recording(os.fspath(path), MCAP)) == (hash_file(path, "sha256"), len(data))
 
 
 def test_folder_hash_covers_names_and_contents_of_frames_and_poses_only(tmp_path):

@@ -67,6 +67,40 @@ def test_changed_configuration_model_or_input_is_detected(tmp_path, make_recordi
         run_batch(folders, out, _config(model_file), SerialBackend())
 
 
+def test_a_catalog_of_older_blake2b_input_hashes_is_still_honoured(tmp_path, make_recordings, model_file,
+                                                                   monkeypatch):
+    """Catalogs written before inputs were hashed with SHA-256 hold blake2b hashes: a re-run
+    checks them with blake2b (done recordings are skipped, edited ones are found), and a
+    recording processed again gets a SHA-256 entry."""
+    import hashlib
+
+    from occlusion_cli.batch import runner
+
+    folders, _ = make_recordings(2, frames=1)
+    out = tmp_path / "out"
+    monkeypatch.setattr(runner, "INPUT_HASH", "blake2b")  # what the older version wrote
+    run_batch(folders, out, _config(model_file), SerialBackend())
+    monkeypatch.undo()
+    assert {r["input_hash"].split(":")[0] for r in _catalog(out).values()} == {"blake2b"}
+    again = run_batch(folders, out, _config(model_file), SerialBackend())
+    assert (again.processed, again.skipped) == (0, 2)
+    frame = sorted(folders[1].glob("*.pcd"))[0]
+    frame.write_bytes(frame.read_bytes() + b"\n")
+    with pytest.raises(BatchError, match="run1.*content changed"):
+        run_batch(folders, out, _config(model_file), SerialBackend())
+    redone = run_batch(folders, out, _config(model_file), SerialBackend(), overwrite=True)
+    assert (redone.processed, redone.skipped) == (1, 1)
+    rows = _catalog(out)
+    assert rows[os.fspath(folders[0])]["input_hash"].startswith("blake2b:")
+    new = rows[os.fspath(folders[1])]["input_hash"]
+    # a folder's hash: each frame's own hash with its name, in name order
+    frames = sorted(folders[1].glob("*.pcd"))
+    want = hashlib.sha256()
+    for f in frames:
+        want.update(f"{f.name}\0sha256:{hashlib.sha256(f.read_bytes()).hexdigest()}\n".encode())
+    assert new == "sha256:" + want.hexdigest()
+
+
 def test_moving_the_model_file_is_not_a_change(tmp_path, make_recordings, model_file):
     folders, _ = make_recordings(1, frames=1)
     out = tmp_path / "out"
