@@ -57,6 +57,8 @@ _SIGNATURES = {
     "occ_support_removed_f64": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
     "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
+    "occ_outline_counts": (None, [_P, _I, _I, _P, _P, _P, _P, _I, _D, _I, _P, _P]),
+    "occ_gap_lines": (None, [_P, _I, _I, _P, _P, _I, _I, _P, _P, _D, _I, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -287,6 +289,49 @@ def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float) -
     if not len(q) or not len(ref):
         return 0
     return int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius)))
+
+
+def _view_images(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (h, w) label (int32), depth (float64) and floor (uint8) images as the view kernels read them."""
+    if labels.ndim != 2 or depth.shape != labels.shape or plane.shape != labels.shape:
+        raise ValueError(f"labels, depth and plane must be (h, w) images of one shape, got "
+                         f"{labels.shape}, {depth.shape}, {plane.shape}")
+    n = labels.size
+    return (_arr(labels.reshape(-1), np.int32, (n,), "labels"), _arr(depth.reshape(-1), np.float64, (n,), "depth"),
+            _arr(plane.reshape(-1), np.uint8, (n,), "plane"))
+
+
+def outline_counts(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, ids: np.ndarray, boxes: np.ndarray,
+                   margin: float, cut_by_other: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per label ``ids`` (k,) with its bounding box ``boxes`` (k, 4: first and last row, first
+    and last column): its free and total outline pixel pairs (k,) int64 each, by the rule of
+    :func:`occlusion_cli.track.observe.view_completeness`."""
+    lab, dep, pl = _view_images(labels, depth, plane)
+    h, w = labels.shape
+    ids = _arr(ids, np.int64, (len(ids),), "ids")
+    bx = _arr(boxes, np.int64, (len(ids), 4), "boxes")
+    if len(bx) and (bx[:, 0].min() < 0 or bx[:, 1].max() >= h or bx[:, 2].min() < 0 or bx[:, 3].max() >= w):
+        raise ValueError("boxes must lie inside the image")
+    free, total = np.empty(len(ids), dtype=np.int64), np.empty(len(ids), dtype=np.int64)
+    _library().occ_outline_counts(_ptr(lab), h, w, _ptr(dep), _ptr(pl), _ptr(ids), _ptr(bx), len(ids),
+                                  float(margin), int(cut_by_other), _ptr(free), _ptr(total))
+    return free, total
+
+
+def gap_lines(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, a: int, b: int, box_a: tuple[int, ...],
+              box_b: tuple[int, ...], threshold: float, by_columns: bool) -> tuple[int, int]:
+    """The rows (columns, ``by_columns``) with a gap between labels ``a`` and ``b``, and how
+    many gaps are at least half occluded (not floor, nearer than ``threshold``): the rule of
+    :func:`occlusion_cli.track.observe._gap_occluded`, read in the labels' boxes."""
+    lab, dep, pl = _view_images(labels, depth, plane)
+    h, w = labels.shape
+    boxes = np.array([box_a, box_b], dtype=np.int64)
+    if boxes[:, 0].min() < 0 or boxes[:, 1].max() >= h or boxes[:, 2].min() < 0 or boxes[:, 3].max() >= w:
+        raise ValueError("boxes must lie inside the image")
+    out = np.zeros(2, dtype=np.int64)
+    _library().occ_gap_lines(_ptr(lab), h, w, _ptr(dep), _ptr(pl), int(a), int(b), _ptr(boxes[0]), _ptr(boxes[1]),
+                             float(threshold), int(by_columns), _ptr(out), _ptr(out[1:]))
+    return int(out[0]), int(out[1])
 
 
 def label_stats(

@@ -1010,6 +1010,86 @@ i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r) {
     return near;
 }
 
+/* ---------------------------------------------------------------------------------------- */
+/* The tracker's view of a frame (track/observe.py): segment outlines and the occluders in the */
+/* gaps between two segments, read in the segments' bounding boxes on the (h, w) label image  */
+/* (int32, -1 = none), depth image (double, NaN = no return) and floor mask (uint8).          */
+/* ---------------------------------------------------------------------------------------- */
+/* Outline pixel pairs of each label ids[j] in its box (r0, r1, c0, c1, inclusive): an own    */
+/* pixel and a 4-neighbour that is not (beyond the border counts as not). total[j] = their    */
+/* number, free[j] = those whose neighbour is inside the image, not a finite non-floor surface */
+/* nearer than the own depth minus margin, and (with cut_by_other) not another label.        */
+void occ_outline_counts(const int32_t *labels, i64 h, i64 w, const double *depth, const uint8_t *plane,
+                        const i64 *ids, const i64 *boxes, i64 k, double margin, i64 cut_by_other,
+                        i64 *free_out, i64 *total_out) {
+    static const int dr[4] = {0, 0, 1, -1}, dc[4] = {1, -1, 0, 0};
+    for (i64 j = 0; j < k; j++) {
+        const int32_t id = (int32_t)ids[j];
+        const i64 r0 = boxes[4 * j], r1 = boxes[4 * j + 1], c0 = boxes[4 * j + 2], c1 = boxes[4 * j + 3];
+        i64 free = 0, total = 0;
+        for (i64 r = r0; r <= r1; r++)
+            for (i64 c = c0; c <= c1; c++) {
+                const i64 p = r * w + c;
+                if (labels[p] != id) continue;
+                const double limit = depth[p] - margin;
+                for (int d = 0; d < 4; d++) {
+                    const i64 rr = r + dr[d], cc = c + dc[d];
+                    const int inside = rr >= 0 && rr < h && cc >= 0 && cc < w;
+                    const i64 q = rr * w + cc;
+                    if (inside && labels[q] == id) continue;
+                    total++;
+                    int blocked = !inside;
+                    if (inside) {
+                        const double other = depth[q];
+                        blocked = (isfinite(other) && !plane[q] && other < limit) || (cut_by_other && labels[q] >= 0);
+                    }
+                    free += !blocked;
+                }
+            }
+        free_out[j] = free;
+        total_out[j] = total;
+    }
+}
+
+/* The lines (rows; columns when by_columns) that hold pixels of both labels a and b with a   */
+/* gap of other pixels between them, and how many of those gaps are at least half covered by  */
+/* occluders: pixels not on the floor and nearer than threshold (so finite). Boxes as above;  */
+/* only the lines both boxes span can hold both. Writes lines[0] and covered[0].              */
+void occ_gap_lines(const int32_t *labels, i64 h, i64 w, const double *depth, const uint8_t *plane,
+                   i64 a, i64 b, const i64 *box_a, const i64 *box_b, double threshold, i64 by_columns,
+                   i64 *lines, i64 *covered) {
+    (void)h;
+    /* along a line: index t in [lo_x, hi_x] of each box; the line index s in [lo_s, hi_s] */
+    const int L = by_columns ? 2 : 0, X = by_columns ? 0 : 2;
+    const i64 lo_s = box_a[L] > box_b[L] ? box_a[L] : box_b[L];
+    const i64 hi_s = box_a[L + 1] < box_b[L + 1] ? box_a[L + 1] : box_b[L + 1];
+    const i64 step_s = by_columns ? 1 : w, step_x = by_columns ? w : 1;
+    i64 n_lines = 0, n_covered = 0;
+    for (i64 s = lo_s; s <= hi_s; s++) {
+        i64 fa = -1, la = -1, fb = -1, lb = -1;
+        for (i64 t = box_a[X]; t <= box_a[X + 1]; t++)
+            if (labels[s * step_s + t * step_x] == a) { if (fa < 0) fa = t; la = t; }
+        if (fa < 0) continue;
+        for (i64 t = box_b[X]; t <= box_b[X + 1]; t++)
+            if (labels[s * step_s + t * step_x] == b) { if (fb < 0) fb = t; lb = t; }
+        if (fb < 0) continue;
+        i64 start, stop; /* the gap [start, stop) */
+        if (la < fb) { start = la + 1; stop = fb; }
+        else if (lb < fa) { start = lb + 1; stop = fa; }
+        else continue;
+        if (stop <= start) continue;
+        n_lines++;
+        i64 occ = 0;
+        for (i64 t = start; t < stop; t++) {
+            const i64 q = s * step_s + t * step_x;
+            occ += !plane[q] && depth[q] < threshold;
+        }
+        n_covered += 2 * occ >= stop - start;
+    }
+    lines[0] = n_lines;
+    covered[0] = n_covered;
+}
+
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
 #define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
 void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \

@@ -332,6 +332,13 @@ def _completeness(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
     beside it), not over the whole image; beyond the image border is label -2."""
     if boxes is None:
         boxes = label_boxes(labels)
+    from occlusion_cli import _kernels
+
+    if _kernels.available() and boxes:  # one compiled pass per box, the same counts
+        ids = sorted(boxes)
+        free_n, total_n = _kernels.outline_counts(labels, depth, plane, np.array(ids), np.array([boxes[i] for i in ids]),
+                                                  DEPTH_MARGIN_M, cut_by_other_labels)
+        return {i: f / t for i, f, t in zip(ids, free_n.tolist(), total_n.tolist(), strict=True) if t > 0}
     out = {}
     for i, box in sorted(boxes.items()):
         lab = _window(labels, box, -2)
@@ -411,9 +418,14 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
     """Pairs (a, b), a < b, of nearby segments with a nearer surface between them in most of the
     rows (or columns) where a gap separates them. ``boxes``: the labels' :func:`label_boxes`,
     if known (each segment's mask is then made in its box only)."""
+    from occlusion_cli import _kernels
+
     ids = sorted(centroids)
     if boxes is None:
         boxes = label_boxes(labels)
+    compiled = _kernels.available()  # the gaps are then read by a kernel in the two boxes
+    # the per-line extents, for the numpy rule (and a segment without pixels of its own)
+    need_extents = not compiled or any(i not in boxes for i in ids)
     h, w = labels.shape
     median: dict[int, float] = {}
     extents: dict[int, tuple[Extents, Extents]] = {}
@@ -426,7 +438,8 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
         r0, r1, c0, c1 = boxes[i]
         mask = labels[r0:r1 + 1, c0:c1 + 1] == i
         median[i] = float(np.median(depth[r0:r1 + 1, c0:c1 + 1][mask]))  # the same values, so the same median
-        extents[i] = (_extent_per_line_in_box(mask, r0, c0, h, w), _extent_per_line_in_box(mask.T, c0, r0, w, h))
+        if need_extents:
+            extents[i] = (_extent_per_line_in_box(mask, r0, c0, h, w), _extent_per_line_in_box(mask.T, c0, r0, w, h))
     out = set()
     for x, a in enumerate(ids):
         for b in ids[x + 1:]:
@@ -437,7 +450,12 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
             for orientation, (flat, dep) in enumerate(((plane, depth), (plane.T, depth.T))):
                 if a in boxes and b in boxes and not _spans_meet(boxes[a], boxes[b], orientation):
                     continue  # no line holds both: no gap to read
-                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], flat, dep, threshold)
+                if compiled and a in boxes and b in boxes:  # the same rule, read in the two boxes
+                    rows, covered = _kernels.gap_lines(labels, depth, plane, a, b, boxes[a], boxes[b], threshold,
+                                                       by_columns=orientation == 1)
+                else:
+                    rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], flat, dep,
+                                                  threshold)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break

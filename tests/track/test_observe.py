@@ -150,8 +150,15 @@ def _pairs_brute_force(labels, depth, plane, centroids, radius, margin):
     return frozenset(out)
 
 
-def test_occluded_pairs_equal_the_rule_written_out():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_occluded_pairs_equal_the_rule_written_out(compiled, monkeypatch):
+    from occlusion_cli import _kernels
     from occlusion_cli.track import observe
+
+    if not compiled:  # the numpy rule of an install without the kernels
+        monkeypatch.setattr(_kernels, "available", lambda: False)
+    elif not _kernels.available():
+        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(5)
     checked = found = 0
@@ -242,8 +249,15 @@ def _random_label_image(rng, h=30, w=40):
     return labels, depth, plane
 
 
-def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel(compiled, monkeypatch):
+    from occlusion_cli import _kernels
     from occlusion_cli.track import observe
+
+    if not compiled:  # the numpy rule of an install without the kernels
+        monkeypatch.setattr(_kernels, "available", lambda: False)
+    elif not _kernels.available():
+        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(8)
     blocked_some = 0
