@@ -20,7 +20,7 @@ import glob
 import hashlib
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -171,7 +171,7 @@ def discover_recordings(inputs: Sequence[str | os.PathLike[str]]) -> list[Record
 # them (1.6 GB/s here against blake2b's 0.8, about 1 ms of every VGA frame a batch reads);
 # catalogs written before hold blake2b hashes, which are still checked with blake2b. Model
 # files (small) keep blake2b, so configuration hashes, which include them, do not change.
-HASHES = {"blake2b": lambda: hashlib.blake2b(digest_size=32), "sha256": hashlib.sha256}
+HASHES: dict[str, Callable[[], Any]] = {"blake2b": lambda: hashlib.blake2b(digest_size=32), "sha256": hashlib.sha256}
 INPUT_HASH = "sha256"
 
 

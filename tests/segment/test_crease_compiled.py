@@ -77,7 +77,7 @@ def test_compiled_crease_reads_a_float32_frame_as_its_float64_copy(shared_data, 
     as64 = crease_regions(points, kept, shape, f_px, 0.01, 2.0, 100, compiled=True)
     as32 = crease_regions(cloud.points, kept, shape, f_px, 0.01, 2.0, 100, compiled=True)
     assert as64[0].max() >= 1
-    for a, b in zip(as32, as64):
+    for a, b in zip(as32, as64, strict=True):
         np.testing.assert_array_equal(a, b)
 
 
