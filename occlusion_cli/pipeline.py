@@ -95,9 +95,15 @@ def classify_frame(cloud: PointCloud, model: Any, segment_params: SegmentParams 
     ids, vectors = describe_segmentation(cloud, seg, model.descriptor)
     calibrated = hasattr(estimator, "prob_a_")
     if len(ids):
-        labels = np.array([str(v) for v in estimator.predict(vectors)], dtype=object)
-        if calibrated:
-            probabilities = np.asarray(estimator.predict_proba(vectors), dtype=np.float64)
+        both = getattr(estimator, "predict_with_proba", None) if calibrated else None
+        if both is not None:  # occlude's estimator: one evaluation of the kernel for both
+            predicted, probabilities = both(vectors)
+        else:
+            predicted = estimator.predict(vectors)
+            probabilities = estimator.predict_proba(vectors) if calibrated else None
+        labels = np.array([str(v) for v in predicted], dtype=object)
+        if probabilities is not None:
+            probabilities = np.asarray(probabilities, dtype=np.float64)
         else:
             probabilities = (labels[:, None] == np.array(classes, dtype=object)[None, :]).astype(np.float64)
     else:

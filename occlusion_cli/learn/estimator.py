@@ -377,7 +377,21 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
 
     def predict(self, X: Any) -> np.ndarray:
         """Class labels by libsvm's pairwise vote (ties -> the lower class index); shape (n,)."""
+        return self._voted(self.decision_ovo(X))
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """Class probabilities, shape (n, n_classes), columns in ``classes_`` order."""
+        self._check_probability()
+        return self._probabilities(self.decision_ovo(X))
+
+    def predict_with_proba(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` and :meth:`predict_proba` from one evaluation of the decision values
+        (the kernel against every support vector is the cost of both): the same two arrays."""
+        self._check_probability()
         dec = self.decision_ovo(X)
+        return self._voted(dec), self._probabilities(dec)
+
+    def _voted(self, dec: np.ndarray) -> np.ndarray:
         k = len(self.classes_)
         votes = np.zeros((len(dec), k), dtype=np.int64)
         for p, (i, j) in enumerate(class_pairs(k)):
@@ -385,14 +399,14 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
             votes[:, j] += dec[:, p] <= 0
         return self.classes_[np.argmax(votes, axis=1)]
 
-    def predict_proba(self, X: Any) -> np.ndarray:
-        """Class probabilities, shape (n, n_classes), columns in ``classes_`` order."""
+    def _check_probability(self) -> None:
         check_is_fitted(self, "support_vectors_")
         if not hasattr(self, "prob_a_"):
             from sklearn.exceptions import NotFittedError
 
             raise NotFittedError("this model was fitted with probability=False")
-        dec = self.decision_ovo(X)
+
+    def _probabilities(self, dec: np.ndarray) -> np.ndarray:
         r = np.clip(sigmoid_predict(dec, self.prob_a_, self.prob_b_), 1e-7, 1 - 1e-7)
         return pairwise_coupling(r, len(self.classes_))
 

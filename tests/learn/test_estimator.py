@@ -110,6 +110,21 @@ def test_probabilities_are_calibrated_rows_and_reproducible():
     assert P[np.arange(75), truth].mean() > 0.8
 
 
+def test_predict_with_proba_is_predict_and_predict_proba():
+    """One evaluation of the decision values for both (classify_frame's call): the same arrays."""
+    from sklearn.exceptions import NotFittedError
+
+    mats, y = spd_classes(20, 3, seed=6)
+    X = log_euclidean_vectors(mats)
+    model = LogEuclideanSVC(C=0.5, gamma=0.2, random_state=1).fit(X, y)
+    noisy = X + np.random.default_rng(2).normal(0, 0.5, X.shape)  # some votes and probabilities disagree
+    labels, probabilities = model.predict_with_proba(noisy)
+    assert np.array_equal(labels, model.predict(noisy))
+    assert np.array_equal(probabilities, model.predict_proba(noisy))
+    with pytest.raises(NotFittedError):
+        LogEuclideanSVC(C=0.5, gamma=0.2, probability=False).fit(X, y).predict_with_proba(X)
+
+
 def test_class_weight_shifts_the_boundary_toward_the_light_class():
     rng = np.random.default_rng(5)
     X = np.r_[rng.normal(0, 1, (60, 3)), rng.normal(1.0, 1, (60, 3))]
