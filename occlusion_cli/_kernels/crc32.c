@@ -115,7 +115,7 @@ static uint32_t folded(uint32_t reg, const uint8_t *buf, size_t n) {
 #endif
 
 uint32_t occ_crc32(const uint8_t *buf, size_t n, uint32_t crc, int allow_simd) {
-    if (!table_ready) make_table(); /* idempotent: a race writes the same values */
+    if (!table_ready) make_table(); /* a C caller; Python's calls made it under the GIL */
     uint32_t reg = ~crc;
 #if OCC_CLMUL
     if (allow_simd && n >= 64 && __builtin_cpu_supports("pclmul") && __builtin_cpu_supports("sse4.1")) {
@@ -138,6 +138,7 @@ PyObject *occ_py_crc32(PyObject *self, PyObject *args) {
     int simd = 1;
     if (!PyArg_ParseTuple(args, "y*|Ip:crc32", &view, &value, &simd)) return NULL;
     uint32_t out;
+    if (!table_ready) make_table(); /* under the GIL: threads never fill the table at once */
     if (view.len >= 65536) {
         Py_BEGIN_ALLOW_THREADS
         out = occ_crc32((const uint8_t *)view.buf, (size_t)view.len, value, simd);
