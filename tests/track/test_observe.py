@@ -22,6 +22,20 @@ from occlusion_cli.sim.scene import PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import XtionSensor, look_at
 from occlusion_cli.track.observe import cell_centres, cell_keys, neighbour_keys, observe_frame
 
+
+@pytest.fixture(params=["compiled", "numpy"])
+def view_rules(request, monkeypatch):
+    """The observation rules as the compiled kernels count them, and as numpy does (an install
+    without the kernels): both must equal the rules written out."""
+    from occlusion_cli import _kernels
+
+    if request.param == "numpy":
+        monkeypatch.setattr(_kernels, "available", lambda: False)
+    elif not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    return request.param
+
+
 SENSOR = XtionSensor(width=160, height=120, dropout=0.0)
 EYE = np.array([0.0, -1.6, 0.3])
 
@@ -150,15 +164,8 @@ def _pairs_brute_force(labels, depth, plane, centroids, radius, margin):
     return frozenset(out)
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_occluded_pairs_equal_the_rule_written_out(compiled, monkeypatch):
-    from occlusion_cli import _kernels
+def test_occluded_pairs_equal_the_rule_written_out(view_rules):
     from occlusion_cli.track import observe
-
-    if not compiled:  # the numpy rule of an install without the kernels
-        monkeypatch.setattr(_kernels, "available", lambda: False)
-    elif not _kernels.available():
-        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(5)
     checked = found = 0
@@ -249,15 +256,8 @@ def _random_label_image(rng, h=30, w=40):
     return labels, depth, plane
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel(compiled, monkeypatch):
-    from occlusion_cli import _kernels
+def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel(view_rules):
     from occlusion_cli.track import observe
-
-    if not compiled:  # the numpy rule of an install without the kernels
-        monkeypatch.setattr(_kernels, "available", lambda: False)
-    elif not _kernels.available():
-        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(8)
     blocked_some = 0
