@@ -66,3 +66,17 @@ def _descriptor_cache_in_tmp(tmp_path_factory, monkeypatch):
     """Commands cache described dataset files under $OCCLUDE_CACHE_DIR: one fresh folder per
     test, so no test writes to the home folder or sees another test's entries."""
     monkeypatch.setenv("OCCLUDE_CACHE_DIR", str(tmp_path_factory.mktemp("occlude-cache")))
+
+
+@pytest.fixture(params=["compiled", "fallback"])
+def kernel_path(request, monkeypatch):
+    """Run a test twice: with occlude's compiled kernels, and as an install without them runs
+    (``_kernels.available()`` False: the numpy or k-d tree fallback). Both must give the same
+    answers; the compiled case skips where the kernels are not built."""
+    from occlusion_cli import _kernels
+
+    if request.param == "fallback":
+        monkeypatch.setattr(_kernels, "available", lambda: False)
+    elif not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    return request.param

@@ -4,8 +4,8 @@
  * Plain C functions over contiguous arrays, called through ctypes by
  * occlusion_cli/_kernels/__init__.py, which checks every shape and dtype before the call. The
  * file is built as an extension module by the normal `pip install`, so that no run-time
- * compiler or JIT is needed; its only Python function is the LZF decoder of lzf.c. Everything
- * is single-threaded: one frame, one core.
+ * compiler or JIT is needed; its only Python functions are the LZF decoder (lzf.c) and the
+ * CRC-32 (crc32.c). Everything is single-threaded: one frame, one core.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -1249,7 +1249,7 @@ static PyMethodDef native_methods[] = {
 };
 
 static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",
-                                           "occlude's compiled kernels (called through ctypes) and LZF decoder.", -1,
+                                           "occlude's compiled kernels (called through ctypes), LZF decoder and CRC-32.", -1,
                                            native_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&native_module); }

@@ -22,20 +22,6 @@ from occlusion_cli.sim.scene import PlacedObject, Scene, yaw_pose
 from occlusion_cli.sim.sensor import XtionSensor, look_at
 from occlusion_cli.track.observe import cell_centres, cell_keys, neighbour_keys, observe_frame
 
-
-@pytest.fixture(params=["compiled", "numpy"])
-def view_rules(request, monkeypatch):
-    """The observation rules as the compiled kernels count them, and as numpy does (an install
-    without the kernels): both must equal the rules written out."""
-    from occlusion_cli import _kernels
-
-    if request.param == "numpy":
-        monkeypatch.setattr(_kernels, "available", lambda: False)
-    elif not _kernels.available():
-        pytest.skip("compiled kernels not built")
-    return request.param
-
-
 SENSOR = XtionSensor(width=160, height=120, dropout=0.0)
 EYE = np.array([0.0, -1.6, 0.3])
 
@@ -164,7 +150,7 @@ def _pairs_brute_force(labels, depth, plane, centroids, radius, margin):
     return frozenset(out)
 
 
-def test_occluded_pairs_equal_the_rule_written_out(view_rules):
+def test_occluded_pairs_equal_the_rule_written_out(kernel_path):
     from occlusion_cli.track import observe
 
     rng = np.random.default_rng(5)
@@ -201,13 +187,9 @@ def test_occluded_pairs_equal_the_rule_written_out(view_rules):
     assert checked == 30 and found > 5  # the cases exercise the rule
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_sensor_distance_is_numpys_norm_bit_for_bit(compiled, monkeypatch):
-    from occlusion_cli import _kernels
+def test_sensor_distance_is_numpys_norm_bit_for_bit(kernel_path):
     from occlusion_cli.track.observe import sensor_distance
 
-    if not compiled:  # the numpy fallback of an install without the kernels
-        monkeypatch.setattr(_kernels, "available", lambda: False)
     rng = np.random.default_rng(11)
     for dtype in (np.float32, np.float64):
         points = (rng.normal(0, 3, (5000, 3)) * rng.choice([1e-3, 1.0, 1e3], (5000, 1))).astype(dtype)
@@ -256,7 +238,7 @@ def _random_label_image(rng, h=30, w=40):
     return labels, depth, plane
 
 
-def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel(view_rules):
+def test_completeness_read_in_each_segments_box_equals_the_rule_pixel_by_pixel(kernel_path):
     from occlusion_cli.track import observe
 
     rng = np.random.default_rng(8)

@@ -201,12 +201,7 @@ def _point_links_every_pair(tracker: Tracker, o, frame_index: int) -> tuple[dict
     return linked, covers
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_links_screened_by_bounding_boxes_equal_every_pair_queried(compiled, monkeypatch):
-    from occlusion_cli import _kernels
-
-    if not compiled:  # the k-d tree fallback of an install without the kernels
-        monkeypatch.setattr(_kernels, "available", lambda: False)
+def test_links_screened_by_bounding_boxes_equal_every_pair_queried(kernel_path):
     rng = np.random.default_rng(4)
     match = TrackerParams().match_m
     checked = linked_pairs = 0
