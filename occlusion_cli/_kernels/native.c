@@ -728,7 +728,15 @@ DEFINE_BALL_NORMAL(f64, double)
 #if OCC_AVX2
 #include <immintrin.h>
 /* The four lanes' values at q, q + dq, q + 2 dq, q + 3 dq: one load for adjacent pixels. */
-#define LANES_PD(A, q) (dq == 1 ? _mm256_loadu_pd((A) + (q)) : _mm256_i64gather_pd((A) + (q), lanes, 8))
+/* Lanes two pixels apart (the first pixels of four adjacent 2 x 2 blocks): two loads of four  */
+/* neighbours and a shuffle of the even ones, [a0 a4 a2 a6] -> [a0 a2 a4 a6]. With gathers     */
+/* instead, the normals of near tabletop frames (whose blocks share) took 1.23-1.30 times as    */
+/* long. The double planes have room for the second load past the last pixel.                  */
+OCC_AVX2_TARGET static inline __m256d evens_pd(const double *a) {
+    return _mm256_permute4x64_pd(_mm256_unpacklo_pd(_mm256_loadu_pd(a), _mm256_loadu_pd(a + 4)), 0xD8);
+}
+#define LANES_PD(A, q) (dq == 1 ? _mm256_loadu_pd((A) + (q))                                      \
+                        : dq == 2 ? evens_pd((A) + (q)) : _mm256_i64gather_pd((A) + (q), lanes, 8))
 #define LANES_EPI32(A, q) (dq == 1 ? _mm_loadu_si128((const __m128i *)((A) + (q)))                 \
                                    : _mm_i32gather_epi32((const int *)((A) + (q)), lanes32, 4))
 #define GROUP4_MAX_COLS 160 /* lattice columns of a union window (max_half 64 at stride 1: 129) */
@@ -878,7 +886,7 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
     double *X = NULL, *Y = NULL, *Z = NULL; /* double planes for the four-centre kernel */        \
     int group4 = 0;                                                                                 \
     if (OCC_AVX2 && ball_vectors_on && k >= 4 && __builtin_cpu_supports("avx2")) {                  \
-        X = (double *)malloc(sizeof(double) * 3 * h * w);                                           \
+        X = (double *)malloc(sizeof(double) * (3 * h * w + 8)); /* + 8: evens_pd's last load */     \
         if (X) {                                                                                    \
             Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \
             /* only the rows a window of the wanted pixels can reach are read */                    \
