@@ -276,13 +276,14 @@ def fit_plane_lean(
         drawn += block
         triples = _distinct_triples(rng, len(sample), block)
         p0, p1, p2 = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
-        normals = np.cross(p1 - p0, p2 - p0)
-        norms = np.linalg.norm(normals, axis=1)
-        scale = np.maximum(np.linalg.norm(p1 - p0, axis=1) * np.linalg.norm(p2 - p0, axis=1), 1e-300)
+        e1, e2 = p1 - p0, p2 - p0
+        normals = _cross_rows(e1, e2)
+        norms = _row_norms(normals)
+        scale = np.maximum(_row_norms(e1) * _row_norms(e2), 1e-300)
         valid = norms > 1e-9 * scale
         if valid.any():
             normals = normals[valid] / norms[valid, None]
-            planes = np.c_[normals, -np.einsum("ij,ij->i", normals, p0[valid])]
+            planes = np.column_stack([normals, -np.einsum("ij,ij->i", normals, p0[valid])])
             counts = _kernels.plane_counts(sample, planes, distance_m)
             k = int(np.argmax(counts))
             if counts[k] > best_count:
@@ -341,14 +342,32 @@ def _lean_fixed_point(
 
 def _plane_from_moments(moments: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """Least-squares plane (4,) from inlier moments (count, sums, second-order sums about
-    ``shift``), as :func:`_refine` computes it from the points."""
-    n = moments[0]
+    ``shift``), as :func:`_refine` computes it from the points. Written out in Python floats
+    (the same operations as the scatter matrix minus n times the mean's outer product): a fit
+    calls this tens of times, and the array helpers cost more than the 3 x 3 eigenproblem."""
+    n = float(moments[0])
     mean = moments[1:4] / n
-    xx, xy, xz, yy, yz, zz = moments[4:10]
-    scatter = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]) - n * np.outer(mean, mean)
+    m0, m1, m2 = mean.tolist()
+    xx, xy, xz, yy, yz, zz = moments[4:10].tolist()
+    scatter = np.array([[xx - n * (m0 * m0), xy - n * (m0 * m1), xz - n * (m0 * m2)],
+                        [xy - n * (m1 * m0), yy - n * (m1 * m1), yz - n * (m1 * m2)],
+                        [xz - n * (m2 * m0), yz - n * (m2 * m1), zz - n * (m2 * m2)]])
     _, vectors = np.linalg.eigh(scatter)
     normal = vectors[:, 0]
-    return np.r_[normal, -normal @ (mean + shift)]
+    return np.append(normal, -normal @ (mean + shift))
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of (n, 3) rows, the same products and differences without its
+    axis juggling (a third of the time on a block of hypotheses)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)`` of (n, 3) rows: the root of the summed squares."""
+    return np.sqrt(np.add.reduce(a * a, axis=1))
 
 
 def _distinct_triples(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
