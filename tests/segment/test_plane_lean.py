@@ -75,3 +75,26 @@ def test_lean_plane_of_a_float32_frame_is_that_of_its_float64_copy(shared_data, 
         assert as32 is not None and as64 is not None
         np.testing.assert_array_equal(as32.coefficients, as64.coefficients)
         np.testing.assert_array_equal(as32.inliers, as64.inliers)
+
+
+def test_written_out_helpers_are_numpys_operations_bit_for_bit():
+    """The lean fit's cross products, row norms and moments' plane are written out for speed;
+    each must give exactly what numpy's helpers (and the formula they replaced) give, so the
+    planes, and every segmentation, are unchanged."""
+    from occlusion_cli.segment.filters import _cross_rows, _plane_from_moments, _row_norms
+
+    rng = np.random.default_rng(11)
+    a, b = rng.normal(0, 1, (500, 3)), rng.normal(0, 1e-3, (500, 3))
+    assert np.array_equal(_cross_rows(a, b), np.cross(a, b))
+    assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
+    for seed in range(20):
+        pts, _ = scene(seed)
+        shift = pts.mean(axis=0) + rng.normal(0, 1.0, 3)  # far from the mean: the subtraction cancels
+        d = pts[: 1000 + 300 * seed] - shift
+        moments = np.r_[len(d), d.sum(axis=0), [(d[:, i] * d[:, j]).sum() for i, j in
+                                                ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]]
+        n, mean = moments[0], moments[1:4] / moments[0]
+        xx, xy, xz, yy, yz, zz = moments[4:10]
+        scatter = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]) - n * np.outer(mean, mean)
+        normal = np.linalg.eigh(scatter)[1][:, 0]
+        assert np.array_equal(_plane_from_moments(moments, shift), np.r_[normal, -normal @ (mean + shift)])
