@@ -32,41 +32,56 @@ typedef int64_t i64;
 
 /* ---------------------------------------------------------------------------------------- */
 /* Smallest-eigenvalue eigenvector of a symmetric 3x3 matrix (a00 a01 a02 a11 a12 a22).      */
-/* The matrix is scaled by its largest entry; the eigenvalue comes from the trigonometric    */
-/* closed form, the vector from the largest cross product of two rows of A - lambda I (as    */
-/* PCL's eigen33). Returns 0 and writes n when defined, -1 for an all-zero matrix.           */
+/* The matrix is scaled by its largest entry; the eigenvalue comes from Newton's iteration   */
+/* on the characteristic polynomial (the trigonometric closed form where that stops short),  */
+/* the vector from the largest cross product of two rows of A - lambda I (as PCL's eigen33). */
+/* Returns 0 and writes n when defined, -1 for an all-zero matrix.                           */
 /* ---------------------------------------------------------------------------------------- */
-static int smallest_eigenvector(double a00, double a01, double a02, double a11, double a12,
-                                double a22, double *n, double *curvature) {
-    double scale = fabs(a00);
-    double v[5] = {a01, a02, a11, a12, a22};
-    for (int i = 0; i < 5; i++)
-        if (fabs(v[i]) > scale) scale = fabs(v[i]);
+/* The three steps, also used four matrices at a time (eig_newton4):                          */
+/* the matrix a (a00 a01 a02 a11 a12 a22) divided by its largest entry; -1 when that is 0 or   */
+/* not finite.                                                                                 */
+static inline int eig_scale(double *a) {
+    double scale = fabs(a[0]);
+    for (int i = 1; i < 6; i++)
+        if (fabs(a[i]) > scale) scale = fabs(a[i]);
     if (!(scale > 0.0) || !isfinite(scale)) return -1;
-    a00 /= scale; a01 /= scale; a02 /= scale; a11 /= scale; a12 /= scale; a22 /= scale;
+    for (int i = 0; i < 6; i++) a[i] /= scale;
+    return 0;
+}
+
+/* Newton on det(A - l I) from l = 0: the determinant is convex below the mean eigenvalue, so  */
+/* the iteration rises monotonically to the smallest eigenvalue, in a few steps when it is    */
+/* well below the others (a surface patch). Returns it, or -1 when the iteration stops short  */
+/* (eig_vector then takes the closed form).                                                   */
+static inline double eig_newton(const double *a) {
+    const double a00 = a[0], a01 = a[1], a02 = a[2], a11 = a[3], a12 = a[4], a22 = a[5];
+    double trace = a00 + a11 + a22;
+    double q = trace / 3.0;
+    double lambda = -1.0;
+    double c2 = trace;
+    double c1 = a00 * a11 - a01 * a01 + a00 * a22 - a02 * a02 + a11 * a22 - a12 * a12;
+    double c0 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
+    double l = 0.0;
+    for (int it = 0; it < 30; it++) {
+        double f = ((c2 - l) * l - c1) * l + c0;   /* det(A - l I) = -l^3 + c2 l^2 - c1 l + c0 */
+        double df = (2.0 * c2 - 3.0 * l) * l - c1;
+        if (!(df < 0)) break;
+        double step = f / df;
+        l -= step;
+        if (fabs(step) <= 1e-13 * (trace > 0 ? trace : 1.0)) { lambda = l; break; }
+    }
+    if (!(lambda >= -1e-12) || lambda > q) lambda = -1.0;
+    return lambda;
+}
+
+/* The eigenvector of the scaled matrix a for Newton's eigenvalue lambda (the closed form     */
+/* when it is -1), and the curvature when asked. Returns 0.                                    */
+static inline int eig_vector(const double *a, double lambda, double *n, double *curvature) {
+    const double a00 = a[0], a01 = a[1], a02 = a[2], a11 = a[3], a12 = a[4], a22 = a[5];
     double trace = a00 + a11 + a22;
     double q = trace / 3.0;
     double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
     double p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12);
-    double lambda = -1.0;
-    /* Newton on det(A - l I) from l = 0: the determinant is convex below the mean eigenvalue,
-       so the iteration rises monotonically to the smallest eigenvalue, in a few steps when it
-       is well below the others (a surface patch); the closed form below is the fallback. */
-    {
-        double c2 = trace;
-        double c1 = a00 * a11 - a01 * a01 + a00 * a22 - a02 * a02 + a11 * a22 - a12 * a12;
-        double c0 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
-        double l = 0.0;
-        for (int it = 0; it < 30; it++) {
-            double f = ((c2 - l) * l - c1) * l + c0;   /* det(A - l I) = -l^3 + c2 l^2 - c1 l + c0 */
-            double df = (2.0 * c2 - 3.0 * l) * l - c1;
-            if (!(df < 0)) break;
-            double step = f / df;
-            l -= step;
-            if (fabs(step) <= 1e-13 * (trace > 0 ? trace : 1.0)) { lambda = l; break; }
-        }
-        if (!(lambda >= -1e-12) || lambda > q) lambda = -1.0;
-    }
     if (lambda >= -1e-12) {
         /* converged */
     } else if (p2 <= 1e-30) {
@@ -126,6 +141,13 @@ static int smallest_eigenvector(double a00, double a01, double a02, double a11, 
     }
     if (curvature) *curvature = trace > 0 ? lambda / trace : 0.0;
     return 0;
+}
+
+static int smallest_eigenvector(double a00, double a01, double a02, double a11, double a12,
+                                double a22, double *n, double *curvature) {
+    double a[6] = {a00, a01, a02, a11, a12, a22};
+    if (eig_scale(a) != 0) return -1;
+    return eig_vector(a, eig_newton(a), n, curvature);
 }
 
 /* Exposed for tests: the normal of one covariance. */
@@ -663,14 +685,22 @@ static inline void ball_window(double cx, double cy, double cz, double fx, doubl
     }
 }
 
-/* The normal of the moments acc (count, sums, second sums about the centre) or -1.             */
-static inline int ball_normal_of(const double *acc, i64 min_count, double *nrm) {
+/* The covariance a (a00 a01 a02 a11 a12 a22) of the moments acc (count, sums, second sums     */
+/* about the centre), or -1 for fewer than min_count points.                                   */
+static inline int ball_cov_of(const double *acc, i64 min_count, double *a) {
     double cnt = acc[0];
     if (cnt < (double)min_count - 0.5) return -1;
     double mx = acc[1] / cnt, my = acc[2] / cnt, mz = acc[3] / cnt;
-    return smallest_eigenvector(acc[4]/cnt - mx*mx, acc[5]/cnt - mx*my, acc[6]/cnt - mx*mz,
-                                acc[7]/cnt - my*my, acc[8]/cnt - my*mz, acc[9]/cnt - mz*mz,
-                                nrm, NULL);
+    a[0] = acc[4]/cnt - mx*mx; a[1] = acc[5]/cnt - mx*my; a[2] = acc[6]/cnt - mx*mz;
+    a[3] = acc[7]/cnt - my*my; a[4] = acc[8]/cnt - my*mz; a[5] = acc[9]/cnt - mz*mz;
+    return 0;
+}
+
+/* The normal of the moments acc or -1. */
+static inline int ball_normal_of(const double *acc, i64 min_count, double *nrm) {
+    double a[6];
+    if (ball_cov_of(acc, min_count, a) != 0) return -1;
+    return smallest_eigenvector(a[0], a[1], a[2], a[3], a[4], a[5], nrm, NULL);
 }
 
 #define DEFINE_BALL_NORMAL(SUFFIX, T)                                                               \
@@ -727,6 +757,51 @@ DEFINE_BALL_NORMAL(f64, double)
 /* when the group does not qualify (the caller then takes each pixel alone).                   */
 #if OCC_AVX2
 #include <immintrin.h>
+/* eig_newton of four scaled matrices at once (a[t][j]: entry t of lane j), each lane's        */
+/* operations those of the one-matrix function and a lane frozen once it stops (converged, or  */
+/* the derivative not negative), so each lane's eigenvalue is eig_newton's bit for bit. The    */
+/* iteration's divisions wait on one another; four lanes share the wait (the eigenproblem was  */
+/* a quarter of the normals' time where the windows are small).                               */
+OCC_AVX2_TARGET static inline void eig_newton4(const double a[6][4], double *lambda) {
+    const __m256d a00 = _mm256_loadu_pd(a[0]), a01 = _mm256_loadu_pd(a[1]), a02 = _mm256_loadu_pd(a[2]);
+    const __m256d a11 = _mm256_loadu_pd(a[3]), a12 = _mm256_loadu_pd(a[4]), a22 = _mm256_loadu_pd(a[5]);
+    const __m256d trace = _mm256_add_pd(_mm256_add_pd(a00, a11), a22);
+    const __m256d q = _mm256_div_pd(trace, _mm256_set1_pd(3.0));
+    const __m256d c2 = trace;
+    __m256d c1 = _mm256_sub_pd(_mm256_mul_pd(a00, a11), _mm256_mul_pd(a01, a01));
+    c1 = _mm256_add_pd(c1, _mm256_mul_pd(a00, a22));
+    c1 = _mm256_sub_pd(c1, _mm256_mul_pd(a02, a02));
+    c1 = _mm256_add_pd(c1, _mm256_mul_pd(a11, a22));
+    c1 = _mm256_sub_pd(c1, _mm256_mul_pd(a12, a12));
+    const __m256d t0 = _mm256_mul_pd(a00, _mm256_sub_pd(_mm256_mul_pd(a11, a22), _mm256_mul_pd(a12, a12)));
+    const __m256d t1 = _mm256_mul_pd(a01, _mm256_sub_pd(_mm256_mul_pd(a01, a22), _mm256_mul_pd(a12, a02)));
+    const __m256d t2 = _mm256_mul_pd(a02, _mm256_sub_pd(_mm256_mul_pd(a01, a12), _mm256_mul_pd(a11, a02)));
+    const __m256d c0 = _mm256_add_pd(_mm256_sub_pd(t0, t1), t2);
+    const __m256d zero = _mm256_setzero_pd(), one = _mm256_set1_pd(1.0);
+    const __m256d tol = _mm256_mul_pd(_mm256_set1_pd(1e-13),
+                                      _mm256_blendv_pd(one, trace, _mm256_cmp_pd(trace, zero, _CMP_GT_OQ)));
+    const __m256d two = _mm256_set1_pd(2.0), three = _mm256_set1_pd(3.0);
+    const __m256d sign = _mm256_set1_pd(-0.0);
+    __m256d l = zero, lam = _mm256_set1_pd(-1.0), active = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    for (int it = 0; it < 30; it++) {
+        const __m256d f = _mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_sub_pd(c2, l), l), c1), l), c0);
+        const __m256d df = _mm256_sub_pd(_mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(two, c2), _mm256_mul_pd(three, l)), l), c1);
+        active = _mm256_and_pd(active, _mm256_cmp_pd(df, zero, _CMP_LT_OQ));
+        if (_mm256_movemask_pd(active) == 0) break;
+        const __m256d step = _mm256_div_pd(f, df);
+        l = _mm256_blendv_pd(l, _mm256_sub_pd(l, step), active);
+        const __m256d done = _mm256_and_pd(active, _mm256_cmp_pd(_mm256_andnot_pd(sign, step), tol, _CMP_LE_OQ));
+        lam = _mm256_blendv_pd(lam, l, done);
+        active = _mm256_andnot_pd(done, active);
+        if (_mm256_movemask_pd(active) == 0) break;
+    }
+    double Q[4];
+    _mm256_storeu_pd(lambda, lam);
+    _mm256_storeu_pd(Q, q);
+    for (int j = 0; j < 4; j++)
+        if (!(lambda[j] >= -1e-12) || lambda[j] > Q[j]) lambda[j] = -1.0;
+}
+
 /* The four lanes' values at q, q + dq, q + 2 dq, q + 3 dq: one load for adjacent pixels. */
 /* Lanes two pixels apart (the first pixels of four adjacent 2 x 2 blocks): two loads of four  */
 /* neighbours and a shuffle of the even ones, [a0 a4 a2 a6] -> [a0 a2 a4 a6]. With gathers     */
@@ -825,15 +900,29 @@ static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, 
     _mm256_storeu_pd(acc[3], a3); _mm256_storeu_pd(acc[4], a4); _mm256_storeu_pd(acc[5], a5);      \
     _mm256_storeu_pd(acc[6], a6); _mm256_storeu_pd(acc[7], a7); _mm256_storeu_pd(acc[8], a8);      \
     _mm256_storeu_pd(acc[9], a9);                                                                   \
+    /* each lane's covariance, scaled (as smallest_eigenvector does), its eigenvalue in the     */ \
+    /* four lanes, its vector alone; a lane too sparse at this stride is rescanned at stride 1  */ \
+    double cov[6][4], lambda[4];                                                                    \
+    int todo[4], any = 0;                                                                           \
     for (int j = 0; j < 4; j++) {                                                                   \
-        double lane[10];                                                                            \
+        double lane[10], a[6] = {1.0, 0.0, 0.0, 1.0, 0.0, 1.0};                                     \
         for (int t = 0; t < 10; t++) lane[t] = acc[t][j];                                           \
-        if (lane[0] < (double)min_count - 0.5 && stride > 1) /* too sparse: rescanned at stride 1 */ \
+        todo[j] = 0;                                                                                \
+        if (lane[0] < (double)min_count - 0.5 && stride > 1)                                        \
             ok[j] = ball_normal_##SUFFIX(xyz, h, w, label, p + j * dq, fx, fy, radius, min_count,   \
                                          max_half, sample_half, own_label, nrm + 3 * j);            \
+        else if (ball_cov_of(lane, min_count, a) != 0 || eig_scale(a) != 0)                         \
+            ok[j] = -1;                                                                             \
         else                                                                                        \
-            ok[j] = ball_normal_of(lane, min_count, nrm + 3 * j);                                   \
+            todo[j] = any = 1;                                                                      \
+        for (int t = 0; t < 6; t++) cov[t][j] = todo[j] ? a[t] : (t == 0 || t == 3 || t == 5);     \
     }                                                                                               \
+    if (any) eig_newton4((const double (*)[4])cov, lambda);                                         \
+    for (int j = 0; j < 4; j++)                                                                     \
+        if (todo[j]) {                                                                              \
+            const double a[6] = {cov[0][j], cov[1][j], cov[2][j], cov[3][j], cov[4][j], cov[5][j]}; \
+            ok[j] = eig_vector(a, lambda[j], nrm + 3 * j, NULL);                                    \
+        }                                                                                           \
     return 0;                                                                                       \
 }
 DEFINE_BALL_GROUP4(f32, float)
