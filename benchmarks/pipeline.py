@@ -15,7 +15,9 @@ Both start from a frame in memory (reading is timed apart) and do the same job:
   matrix log by eigh, scikit-learn ``SVC.predict``.
 
 The process keeps freed memory for reuse as the ``occlude`` command does
-(:func:`occlusion_cli.runtime.keep_freed_memory`; both sides share the process).
+(:func:`occlusion_cli.runtime.keep_freed_memory`; both sides share the process), and BLAS
+runs one thread, as in a batch worker (OpenBLAS starts a thread per CPU when numpy loads,
+before the pinning; the header line reports the pools).
 
 Frames: the PCL VGA frames, mOSD scenes, one simulated VGA frame (paper6, seed 0) and a lidar
 frame (unorganized: occlude takes its spatial-index path there). The two sides run
@@ -212,8 +214,11 @@ def pinning_check() -> dict[str, Any]:
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.random((300_000, 3))))
     w, c = time.perf_counter(), time.process_time()
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+    from threadpoolctl import threadpool_info
+
     return {"affinity": sorted(os.sched_getaffinity(0)), "open3d_cpu_per_wall": round((time.process_time() - c) / (time.perf_counter() - w), 2),
-            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "(unset)"), "open3d": o3d.__version__}
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "(unset)"), "open3d": o3d.__version__,
+            "blas_threads": {p.get("internal_api"): p.get("num_threads") for p in threadpool_info()}}
 
 
 def save_models(models: dict[str, Any], folder: Path) -> None:
@@ -274,6 +279,11 @@ def main() -> int:
     parser.add_argument("--model-dir", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.cpu})
+    # numpy is loaded already (above), and OpenBLAS started its thread pool for every CPU: one
+    # thread for BLAS (both sides), so that nothing runs on the other CPU
+    from occlusion_cli.batch.backends import limit_threads
+
+    limit_threads()
     from occlusion_cli.runtime import keep_freed_memory
 
     # as the occlude command does for itself (and each batch worker): both sides run with it
