@@ -119,13 +119,19 @@ def smallest_eigenvector(cov: np.ndarray) -> np.ndarray:
     return out
 
 
-def _points(points: np.ndarray, n: int | None = None) -> tuple[np.ndarray, str]:
-    """``points`` as C-contiguous (n, 3) float32 or float64 (as stored: no conversion of a
-    float32 cloud), and the kernel suffix for its type."""
+def stored_points(points: np.ndarray) -> np.ndarray:
+    """``points`` C-contiguous as the kernels read them: a float32 array as stored (they widen
+    it to double exactly, so it gives what its float64 copy gives; no frame-sized copy), any
+    other type as float64."""
     pts = np.asarray(points)
     if pts.dtype not in (np.float32, np.float64):
         pts = pts.astype(np.float64)
-    pts = np.ascontiguousarray(pts)
+    return np.ascontiguousarray(pts)
+
+
+def _points(points: np.ndarray, n: int | None = None) -> tuple[np.ndarray, str]:
+    """:func:`stored_points` of an (n, 3) array, checked, and the kernel suffix for its type."""
+    pts = stored_points(points)
     if pts.ndim != 2 or pts.shape[1] != 3 or (n is not None and len(pts) != n):
         raise ValueError(f"points must have shape ({n if n is not None else 'n'}, 3), got {pts.shape}")
     return pts, ("f32" if pts.dtype == np.float32 else "f64")

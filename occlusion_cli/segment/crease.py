@@ -241,10 +241,7 @@ def crease_regions(
 
         h, w = shape
         # float32 frames are read in place (the kernel reads the depths as double, exactly)
-        pts = np.asarray(points)
-        if pts.dtype != np.float32:
-            pts = np.asarray(pts, dtype=np.float64)
-        pts = np.ascontiguousarray(pts.reshape(h * w, 3))
+        pts = _kernels.stored_points(np.asarray(points).reshape(h * w, 3))
         return _kernels.crease_regions(pts, np.asarray(kept, dtype=bool).reshape(-1), shape,
                                        kernel_config(f_px, chord_m, seed_sigmas, min_size))
     return _crease_regions_numpy(points, kept, shape, f_px, chord_m, seed_sigmas, min_size)

@@ -244,7 +244,7 @@ def fit_plane_lean(
         )
     if hypotheses < 1:
         raise SegmentationError(f"plane hypotheses must be >= 1, got {hypotheses}")
-    pts = _kernel_points(points)
+    pts = _kernels.stored_points(points)
     flags = None if mask is None else np.ascontiguousarray(mask, dtype=np.uint8)
     m = len(pts) if flags is None else int(np.count_nonzero(flags))
     if m < 3:
@@ -313,21 +313,13 @@ def fit_plane_lean(
     return PlaneFit(coefficients=model, inliers=inliers.view(bool))
 
 
-def _kernel_points(points: np.ndarray) -> np.ndarray:
-    """``points`` C-contiguous as the plane kernels read them: a float32 frame as stored (they
-    read it as double, exactly, so it gives what its float64 copy gives), anything else as
-    float64."""
-    pts = np.asarray(points)
-    return np.ascontiguousarray(pts, dtype=np.float32 if pts.dtype == np.float32 else np.float64)
-
-
 def _lean_fixed_point(
     pts: np.ndarray, model: np.ndarray, distance_m: float, shift: np.ndarray, mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_refine_to_fixed_point` with one compiled pass per round; inliers as uint8."""
     from occlusion_cli import _kernels
 
-    pts = _kernel_points(pts)
+    pts = _kernels.stored_points(pts)
     inliers = np.zeros(len(pts), dtype=np.uint8)
     _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, mask)
     for _ in range(_REFINE_ROUNDS):
