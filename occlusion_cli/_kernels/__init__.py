@@ -44,7 +44,7 @@ _SIGNATURES = {
     "occ_range_mask_f64": (_I, [_P, _I, _D, _D, _P, _P]),
     "occ_sensor_distance_f32": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_sensor_distance_f64": (None, [_P, _I, _D, _D, _D, _P]),
-    "occ_count_near": (_I, [_P, _I, _P, _I, _D]),
+    "occ_count_near": (_I, [_P, _I, _P, _I, _D, _P, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
@@ -58,7 +58,8 @@ _SIGNATURES = {
     "occ_segment_moments_f32": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_segment_moments_f64": (None, [_P, _P, _P, _P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_outline_counts": (None, [_P, _I, _I, _P, _P, _P, _P, _I, _D, _I, _P, _P]),
-    "occ_gap_lines": (None, [_P, _I, _I, _P, _P, _I, _I, _P, _P, _D, _I, _P, _P]),
+    "occ_gap_lines_many": (None, [_P, _I, _I, _P, _P, _I, _P, _P, _P, _P, _P, _P]),
+    "occ_take_flagged": (_I, [_P, _I, _P, _I, _I, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -284,17 +285,24 @@ def sorted_by_x(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(pts[np.argsort(pts[:, 0], kind="stable")])
 
 
-def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float) -> int:
+def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float,
+               box: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """How many points of ``query`` (n, 3) have a point of ``reference_sorted`` (m, 3, from
     :func:`sorted_by_x`) nearer than ``radius``: the count of
-    ``cKDTree(reference).query(query, distance_upper_bound=radius)[0] < radius``."""
+    ``cKDTree(reference).query(query, distance_upper_bound=radius)[0] < radius``. With ``box``
+    (lo, hi: (3,) each), only the query points inside it (inclusive) are counted, as if
+    ``query`` had been cut to it first (without making that copy)."""
     q = _arr(query, np.float64, (len(query), 3), "query")
     ref = _arr(reference_sorted, np.float64, (len(reference_sorted), 3), "reference_sorted")
     if len(ref) > 1 and np.any(np.diff(ref[:, 0]) < 0):
         raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
     if not len(q) or not len(ref):
         return 0
-    return int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius)))
+    lo = hi = None
+    if box is not None:
+        lo, hi = (_arr(v, np.float64, (3,), name) for v, name in zip(box, ("box low", "box high"), strict=True))
+    return int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius),
+                                         None if lo is None else _ptr(lo), None if hi is None else _ptr(hi)))
 
 
 def _view_images(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -324,20 +332,39 @@ def outline_counts(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, ids
     return free, total
 
 
-def gap_lines(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, a: int, b: int, box_a: tuple[int, ...],
-              box_b: tuple[int, ...], threshold: float, by_columns: bool) -> tuple[int, int]:
-    """The rows (columns, ``by_columns``) with a gap between labels ``a`` and ``b``, and how
-    many gaps are at least half occluded (not floor, nearer than ``threshold``): the rule of
-    :func:`occlusion_cli.track.observe._gap_occluded`, read in the labels' boxes."""
+def gap_lines(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, pairs: np.ndarray, boxes: np.ndarray,
+                   thresholds: np.ndarray, by_columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For k requests at once (label pairs ``pairs`` (k, 2), their boxes ``boxes`` (k, 8: the
+    first label's box, then the second's), ``thresholds`` (k,), ``by_columns`` (k,) bool): the
+    rows (columns, ``by_columns``) with a gap between the two labels, and how many gaps are at
+    least half occluded (not floor, nearer than the threshold): the rule of
+    :func:`occlusion_cli.track.observe._gap_occluded`, read in the labels' boxes. Returns the
+    lines and the covered gaps, (k,) int64 each."""
     lab, dep, pl = _view_images(labels, depth, plane)
     h, w = labels.shape
-    boxes = np.array([box_a, box_b], dtype=np.int64)
-    if boxes[:, 0].min() < 0 or boxes[:, 1].max() >= h or boxes[:, 2].min() < 0 or boxes[:, 3].max() >= w:
+    k = len(pairs)
+    pr = _arr(pairs, np.int64, (k, 2), "pairs")
+    bx = _arr(boxes, np.int64, (k, 8), "boxes")
+    th = _arr(thresholds, np.float64, (k,), "thresholds")
+    cols = _arr(by_columns, np.int64, (k,), "by_columns")
+    if k and (bx[:, 0::4].min() < 0 or bx[:, 1::4].max() >= h or bx[:, 2::4].min() < 0 or bx[:, 3::4].max() >= w):
         raise ValueError("boxes must lie inside the image")
-    out = np.zeros(2, dtype=np.int64)
-    _library().occ_gap_lines(_ptr(lab), h, w, _ptr(dep), _ptr(pl), int(a), int(b), _ptr(boxes[0]), _ptr(boxes[1]),
-                             float(threshold), int(by_columns), _ptr(out), _ptr(out[1:]))
-    return int(out[0]), int(out[1])
+    lines, covered = np.zeros(k, dtype=np.int64), np.zeros(k, dtype=np.int64)
+    _library().occ_gap_lines_many(_ptr(lab), h, w, _ptr(dep), _ptr(pl), k, _ptr(pr), _ptr(bx), _ptr(th), _ptr(cols),
+                                  _ptr(lines), _ptr(covered))
+    return lines, covered
+
+
+def take_flagged(candidates: np.ndarray, flags: np.ndarray, need: int) -> np.ndarray:
+    """``candidates[flags[candidates] != 0][:need]`` (int64 indices into the uint8 or bool
+    ``flags``), without the mask and the copy: one pass that stops when ``need`` are found."""
+    c = _arr(candidates, np.int64, (len(candidates),), "candidates")
+    f = _arr(flags, np.uint8, (len(flags),), "flags")
+    out = np.empty(max(min(int(need), len(c)), 0), dtype=np.int64)
+    k = _library().occ_take_flagged(_ptr(c), len(c), _ptr(f), len(f), len(out), _ptr(out))
+    if k < 0:
+        raise ValueError("candidates must index flags")
+    return out[:k]
 
 
 def label_stats(

@@ -1085,12 +1085,16 @@ void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, dou
 /* distance below r*r, summed x, y, z, and its root below r), by a sweep over b's points in   */
 /* x within r of each point of a (a binary search, then a scan that stops at the first hit). */
 /* For the few hundred points of two views of one object this is several times a tree's     */
-/* build plus query.                                                                          */
-i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r) {
+/* build plus query. With a box (lo, hi: 3 doubles each) only the points of a inside it       */
+/* (inclusive) are queried: what a caller that first cuts a to the box would count.          */
+i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r, const double *lo, const double *hi) {
     const double r2 = r * r, reach = r * (1.0 + 1e-9);
     i64 near = 0;
     for (i64 i = 0; i < n; i++) {
         const double ax = a[3*i], ay = a[3*i+1], az = a[3*i+2];
+        /* outside the box lo..hi (inclusive, when given): not queried, so not counted */
+        if (lo && !(ax >= lo[0] && ay >= lo[1] && az >= lo[2] && ax <= hi[0] && ay <= hi[1] && az <= hi[2]))
+            continue;
         i64 lo = 0, hi = m;                                  /* first j with b_x >= ax - reach */
         while (lo < hi) {
             i64 mid = lo + (hi - lo) / 2;
@@ -1152,9 +1156,9 @@ void occ_outline_counts(const int32_t *labels, i64 h, i64 w, const double *depth
 /* gap of other pixels between them, and how many of those gaps are at least half covered by  */
 /* occluders: pixels not on the floor and nearer than threshold (so finite). Boxes as above;  */
 /* only the lines both boxes span can hold both. Writes lines[0] and covered[0].              */
-void occ_gap_lines(const int32_t *labels, i64 h, i64 w, const double *depth, const uint8_t *plane,
-                   i64 a, i64 b, const i64 *box_a, const i64 *box_b, double threshold, i64 by_columns,
-                   i64 *lines, i64 *covered) {
+static void gap_lines_one(const int32_t *labels, i64 h, i64 w, const double *depth, const uint8_t *plane,
+                          i64 a, i64 b, const i64 *box_a, const i64 *box_b, double threshold, i64 by_columns,
+                          i64 *lines, i64 *covered) {
     (void)h;
     /* along a line: index t in [lo_x, hi_x] of each box; the line index s in [lo_s, hi_s] */
     const int L = by_columns ? 2 : 0, X = by_columns ? 0 : 2;
@@ -1185,6 +1189,29 @@ void occ_gap_lines(const int32_t *labels, i64 h, i64 w, const double *depth, con
     }
     lines[0] = n_lines;
     covered[0] = n_covered;
+}
+
+/* The gap lines of k requests in one call (what the module calls): labels pair[2j] and      */
+/* pair[2j+1] in boxes[8j..8j+3] and boxes[8j+4..8j+7], threshold[j], by_columns[j]; writes   */
+/* lines[j] and covered[j].                                                                   */
+void occ_gap_lines_many(const int32_t *labels, i64 h, i64 w, const double *depth, const uint8_t *plane,
+                        i64 k, const i64 *pair, const i64 *boxes, const double *threshold,
+                        const i64 *by_columns, i64 *lines, i64 *covered) {
+    for (i64 j = 0; j < k; j++)
+        gap_lines_one(labels, h, w, depth, plane, pair[2 * j], pair[2 * j + 1], boxes + 8 * j, boxes + 8 * j + 4,
+                      threshold[j], by_columns[j], lines + j, covered + j);
+}
+
+/* The first (at most) need of the n candidates (indices into flags, m of them) whose flag is */
+/* set, in order, written to out; returns how many, or -1 for a candidate outside 0..m-1.     */
+i64 occ_take_flagged(const i64 *candidates, i64 n, const uint8_t *flags, i64 m, i64 need, i64 *out) {
+    i64 k = 0;
+    for (i64 i = 0; i < n && k < need; i++) {
+        const i64 c = candidates[i];
+        if (c < 0 || c >= m) return -1;
+        if (flags[c]) out[k++] = c;
+    }
+    return k;
 }
 
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */

@@ -6,8 +6,8 @@ pipeline can map every result back to the input points.
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -86,17 +86,32 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np
     return centroids, voxel_of_point
 
 
-@dataclasses.dataclass(frozen=True)
 class PlaneFit:
     """A fitted plane ``a x + b y + c z + d = 0`` with unit normal (a, b, c).
 
     ``coefficients``: (4,) float64, normal oriented towards the sensor origin (d > 0 when the
     origin is off the plane). ``inliers``: bool (M,) over the points it was fitted to: points
-    strictly closer than the distance threshold.
+    strictly closer than the distance threshold. A fitter may give, instead of the inliers,
+    ``find_inliers`` (no arguments -> the inliers), called when they are first asked for: the
+    support rule usually needs only the plane, and a pass over a VGA frame costs 0.6 ms.
     """
 
-    coefficients: np.ndarray
-    inliers: np.ndarray
+    __slots__ = ("coefficients", "_inliers", "_find_inliers")
+
+    def __init__(self, coefficients: np.ndarray, inliers: np.ndarray | None = None,
+                 find_inliers: Callable[[], np.ndarray] | None = None) -> None:
+        if (inliers is None) == (find_inliers is None):
+            raise ValueError("a PlaneFit needs either its inliers or find_inliers")
+        self.coefficients = coefficients
+        self._inliers = inliers
+        self._find_inliers = find_inliers
+
+    @property
+    def inliers(self) -> np.ndarray:
+        if self._inliers is None:
+            assert self._find_inliers is not None
+            self._inliers, self._find_inliers = self._find_inliers(), None
+        return self._inliers
 
     @property
     def inlier_count(self) -> int:
@@ -261,7 +276,8 @@ def fit_plane_lean(
         need = k
         while need > 0:
             candidates = rng.integers(0, len(pts), int(need * len(pts) / m) + 64)
-            candidates = candidates[flags[candidates].view(bool)][:need]
+            # candidates[flags[candidates].view(bool)][:need] in one compiled pass
+            candidates = _kernels.take_flagged(candidates, flags, need)
             picked.append(candidates)
             need -= len(candidates)
         return np.concatenate(picked)
@@ -304,8 +320,13 @@ def fit_plane_lean(
         inliers = np.zeros(len(pts), dtype=np.uint8)
         _, moments = _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags)
         if moments[0] >= 3:
-            model = _plane_from_moments(moments, shift)
-            _kernels.plane_inliers(pts, model, distance_m, inliers, shift, flags, moments=False)
+            refit = _plane_from_moments(moments, shift)
+
+            def find_inliers() -> np.ndarray:  # of the refitted plane, when asked for
+                _kernels.plane_inliers(pts, refit, distance_m, inliers, shift, flags, moments=False)
+                return inliers.view(bool)
+
+            return PlaneFit(coefficients=-refit if refit[3] < 0 else refit, find_inliers=find_inliers)
     else:
         model, inliers = _lean_fixed_point(pts, model, distance_m, shift, flags)
     if model[3] < 0:  # orient the normal towards the origin (the sensor)

@@ -136,7 +136,7 @@ def select_support_plane(
         if first is not None and rows is not None:
             inliers = np.zeros(len(points), dtype=bool)
             inliers[rows] = first.inliers
-            first = dataclasses.replace(first, inliers=inliers)
+            first = PlaneFit(first.coefficients, inliers)
     if first is None:
         return None
     dominant = _oriented(first.coefficients)

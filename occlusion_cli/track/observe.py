@@ -441,9 +441,16 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
         if need_extents:
             extents[i] = (_extent_per_line_in_box(mask, r0, c0, h, w), _extent_per_line_in_box(mask.T, c0, r0, w, h))
     out = set()
+    # Pairs whose centroids differ by more than the radius along an axis are farther apart
+    # than it (a sum of squares is never below one of its terms, the margin covers the
+    # rounding): skipped without their distance, which decides for the others.
+    centres = np.array([centroids[i] for i in ids], dtype=np.float64).reshape(len(ids), 3)
+    far = np.abs(centres[:, None, :] - centres[None, :, :]).max(axis=2, initial=0.0) > PAIR_RADIUS_M * (1 + 1e-9)
+    requests: list[tuple[int, int, int, float]] = []  # (a, b, orientation, threshold): read in one compiled call
     for x, a in enumerate(ids):
-        for b in ids[x + 1:]:
-            if np.linalg.norm(centroids[a] - centroids[b]) > PAIR_RADIUS_M:
+        for y in range(x + 1, len(ids)):
+            b = ids[y]
+            if far[x, y] or np.linalg.norm(centroids[a] - centroids[b]) > PAIR_RADIUS_M:
                 continue
             threshold = min(median[a], median[b]) - DEPTH_MARGIN_M
             # rows, then columns (the transposed views: no copies)
@@ -451,14 +458,20 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
                 if a in boxes and b in boxes and not _spans_meet(boxes[a], boxes[b], orientation):
                     continue  # no line holds both: no gap to read
                 if compiled and a in boxes and b in boxes:  # the same rule, read in the two boxes
-                    rows, covered = _kernels.gap_lines(labels, depth, plane, a, b, boxes[a], boxes[b], threshold,
-                                                       by_columns=orientation == 1)
-                else:
-                    rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], flat, dep,
-                                                  threshold)
+                    requests.append((a, b, orientation, threshold))
+                    continue
+                rows, covered = _gap_occluded(extents[a][orientation], extents[b][orientation], flat, dep, threshold)
                 if rows and covered >= 0.5 * rows:
                     out.add((a, b))
                     break
+    if requests:
+        lines, covered_lines = _kernels.gap_lines(
+            labels, depth, plane, np.array([(a, b) for a, b, _, _ in requests]),
+            np.array([(*boxes[a], *boxes[b]) for a, b, _, _ in requests]),
+            np.array([t for *_, t in requests]), np.array([o == 1 for _, _, o, _ in requests]))
+        for (a, b, _, _), rows, covered in zip(requests, lines.tolist(), covered_lines.tolist(), strict=True):
+            if rows and covered >= 0.5 * rows:
+                out.add((a, b))
     return frozenset(out)
 
 
@@ -469,10 +482,18 @@ def _spans_meet(a: Box, b: Box, orientation: int) -> bool:
 
 
 def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray) -> FrameView | None:
-    """A pinhole model (col = fx x / z + cx, row = fy y / z + cy) fitted to the organized cloud's
-    valid points; None when the cloud is not a pinhole image (residual over half a pixel)."""
+    """A pinhole model (col = fx x / z + cx, row = fy y / z + cy) of the organized cloud: the
+    camera segmentation fitted to the frame (kept with its sampled rows, so asking again costs
+    a comparison of them, not a fit), or when that strict fit (every sampled pixel within 0.05
+    px) fails, one fitted here to the valid points; None when the cloud is not a pinhole image
+    (residual over half a pixel)."""
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+
     assert cloud.shape is not None
     h, w = cloud.shape
+    camera = estimate_intrinsics(cloud.points, cloud.shape)
+    if camera is not None:
+        return FrameView(np.linalg.inv(to_world), camera.fx, camera.fy, camera.cx, camera.cy, depth.reshape(h, w))
     # the depth image (distance to the sensor) is finite exactly where all three coordinates
     # are: no frame-sized float64 copy of the points is needed to find the valid pixels
     valid = np.isfinite(depth.reshape(-1)) & (cloud.points[:, 2] > 0)

@@ -153,6 +153,9 @@ class Track:
     last_seen: int = -(10**9)  # the frame of those
     parent: int | None = None
     joined_into: int | None = None
+    # (views list, views gathered, the last of them, their heights): see _view_heights
+    _heights: tuple[list[TrackView], int, TrackView | None, np.ndarray, np.ndarray] | None = dataclasses.field(
+        default=None, init=False, repr=False)
 
     @property
     def frames_seen(self) -> int:
@@ -165,24 +168,66 @@ class Track:
 
     def centroid_xy(self, cell_m: float) -> np.ndarray:
         """(2,) count-weighted mean of the cell centres (metres)."""
+        return self._centre_of(*self._footprint(cell_m))
+
+    def _footprint(self, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The cells' centres (K, 2) and counts (K,)."""
         keys = np.fromiter(self.cells, dtype=np.int64, count=len(self.cells))
         counts = np.fromiter(self.cells.values(), dtype=np.float64, count=len(self.cells))
-        if len(keys) == 0:
+        return cell_centres(keys, cell_m), counts
+
+    @staticmethod
+    def _centre_of(centres: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        if len(centres) == 0:
             return np.full(2, np.nan)
-        return (cell_centres(keys, cell_m) * counts[:, None]).sum(axis=0) / counts.sum()
+        return (centres * counts[:, None]).sum(axis=0) / counts.sum()
 
     def centroid(self, cell_m: float) -> np.ndarray:
-        """(3,) footprint centroid, at the mean height of the observations' centroids."""
-        z = [v.observation.centroid[2] for v in self.views if v.role != "merge"] or \
-            [v.observation.centroid[2] for v in self.views]
-        return np.append(self.centroid_xy(cell_m), float(np.mean(z)) if z else 0.0)
+        """(3,) footprint centroid, at the mean height of the observations' centroids (of the
+        views other than merges, or of every view when all are merges)."""
+        return self._centroid(self.centroid_xy(cell_m))
 
     def radius(self, cell_m: float) -> float:
         """Largest distance from the footprint centroid to a cell centre (metres)."""
-        if not self.cells:
+        centres, counts = self._footprint(cell_m)
+        return self._radius(centres, self._centre_of(centres, counts))
+
+    def centroid_and_radius(self, cell_m: float) -> tuple[np.ndarray, float]:
+        """:meth:`centroid` and :meth:`radius`, the footprint read once."""
+        centres, counts = self._footprint(cell_m)
+        centre = self._centre_of(centres, counts)
+        return self._centroid(centre), self._radius(centres, centre)
+
+    def _centroid(self, centre_xy: np.ndarray) -> np.ndarray:
+        own, every = self._view_heights()
+        z = own if len(own) else every
+        return np.append(centre_xy, float(np.mean(z)) if len(z) else 0.0)
+
+    @staticmethod
+    def _radius(centres: np.ndarray, centre_xy: np.ndarray) -> float:
+        if len(centres) == 0:
             return 0.0
-        keys = np.fromiter(self.cells, dtype=np.int64, count=len(self.cells))
-        return float(np.max(np.linalg.norm(cell_centres(keys, cell_m) - self.centroid_xy(cell_m), axis=1)))
+        return float(np.max(np.linalg.norm(centres - centre_xy, axis=1)))
+
+    def _view_heights(self) -> tuple[np.ndarray, np.ndarray]:
+        """The heights (z) of the views' centroids: (those of the views other than merges, those
+        of every view), in view order. Gathered as views are added, so that a track unseen for
+        a while does not walk all its views again in every frame (a ten-minute recording
+        gives a track thousands). The tracker only appends views or replaces the list; a new
+        list, or one shortened or changed at its last gathered view, is gathered anew."""
+        cache = self._heights
+        views = self.views
+        if cache is None or cache[0] is not views or cache[1] > len(views) or (
+                cache[1] and views[cache[1] - 1] is not cache[2]):
+            cache = (views, 0, None, np.zeros(0), np.zeros(0))
+        _, done, _, own, every = cache
+        if done < len(views):
+            new = views[done:]
+            every = np.concatenate([every, np.array([v.observation.centroid[2] for v in new], dtype=np.float64)])
+            own = np.concatenate([own, np.array([v.observation.centroid[2] for v in new if v.role != "merge"],
+                                                dtype=np.float64)])
+        self._heights = (views, len(views), views[-1] if views else None, own, every)
+        return own, every
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,8 +248,8 @@ class Tracker:
         self.events: list[Event] = []
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
+        self._recent: tuple[list[Track], np.ndarray, np.ndarray] | None = None
         self._indexed: dict[int, object] = {}
-        self._bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
 
@@ -215,8 +260,8 @@ class Tracker:
         every track it covers)."""
         frame = frame_obs.frame
         obs = frame_obs.observations
-        self._indexed = {}  # the recent tracks' points indexed for _count_near, once per frame
-        self._bounds = {}  # and their points' bounding boxes
+        self._recent = None  # the recent tracks and their points' bounding boxes, once per frame
+        self._indexed = {}  # and their points indexed for _count_near
         self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
         links = self._divide_split_tracks(frame_obs, links)
@@ -299,8 +344,9 @@ class Tracker:
         by overlap with the points of the tracks seen in the last ``recent_frames`` frames,
         else by footprint cells, else by touching cells (see the module doc)."""
         p = self.params
-        recent = [t for t in self.tracks.values() if t.last_points is not None and t.status in ("tentative", "active")
-                  and frame - t.last_seen <= p.recent_frames]
+        if self._recent is None:  # the same for every observation of the frame
+            self._recent = self._recent_tracks(frame)
+        recent, recent_lo, recent_hi = self._recent
         linked: dict[int, float] = {}
         if recent:
             # Beyond this gap along any axis no two points are within match_m, whatever the
@@ -308,24 +354,17 @@ class Tracker:
             # within it of the other's bounding box are queried (the shares are unchanged).
             reach = p.match_m * (1 + 1e-9)
             o_lo, o_hi = o.points.min(axis=0), o.points.max(axis=0)
+            apart = np.any(o_lo - recent_hi > reach, axis=1) | np.any(recent_lo - o_hi > reach, axis=1)
             o_index = None
-            for t in recent:
+            for k in np.flatnonzero(~apart).tolist():
+                t, t_lo, t_hi = recent[k], recent_lo[k], recent_hi[k]
                 assert t.last_points is not None
-                if len(t.last_points) == 0:
-                    continue  # nothing to overlap (both shares would be 0 or undefined)
-                if t.track_id not in self._bounds:
-                    self._bounds[t.track_id] = (t.last_points.min(axis=0), t.last_points.max(axis=0))
-                t_lo, t_hi = self._bounds[t.track_id]
-                if np.any(o_lo - t_hi > reach) or np.any(t_lo - o_hi > reach):
-                    continue
                 if t.track_id not in self._indexed:
                     self._indexed[t.track_id] = _near_index(t.last_points)
                 if o_index is None:
                     o_index = _near_index(o.points)
-                o_near_box = o.points[_in_box(o.points, t_lo - reach, t_hi + reach)]
-                t_near_box = t.last_points[_in_box(t.last_points, o_lo - reach, o_hi + reach)]
-                near_o = _count_near(o_near_box, self._indexed[t.track_id], p.match_m)
-                near_t = _count_near(t_near_box, o_index, p.match_m)
+                near_o = _count_near(o.points, self._indexed[t.track_id], p.match_m, (t_lo - reach, t_hi + reach))
+                near_t = _count_near(t.last_points, o_index, p.match_m, (o_lo - reach, o_hi + reach))
                 share_of_o = near_o / len(o.points)
                 share_of_t = near_t / len(t.last_points)
                 if share_of_o >= p.link_share or share_of_t >= p.link_share:
@@ -341,6 +380,15 @@ class Tracker:
                         linked[owner] = share
             return linked
         return owned or self._fringe(o)
+
+    def _recent_tracks(self, frame: int) -> tuple[list[Track], np.ndarray, np.ndarray]:
+        """The tracks seen in the last ``recent_frames`` frames that have latest points, and
+        those points' bounding boxes: lows and highs (T, 3)."""
+        recent = [t for t in self.tracks.values() if t.last_points is not None and len(t.last_points)
+                  and t.status in ("tentative", "active") and frame - t.last_seen <= self.params.recent_frames]
+        lo = np.array([t.last_points.min(axis=0) for t in recent if t.last_points is not None]).reshape(-1, 3)
+        hi = np.array([t.last_points.max(axis=0) for t in recent if t.last_points is not None]).reshape(-1, 3)
+        return recent, lo, hi
 
     def _is_merge(self, o: Observation, linked: dict[int, float], best: int) -> bool:
         """``o`` covers several tracks: none accounts for ``alone_share`` of it, or besides the
@@ -550,7 +598,7 @@ class Tracker:
                     track.status = "active"
                 continue
             view = frame_obs.view
-            state = "outside" if view is None else view.status(track.centroid(p.cell_m), track.radius(p.cell_m))
+            state = "outside" if view is None else view.status(*track.centroid_and_radius(p.cell_m))
             if state != "absent":  # out of view, behind something, or there but not segmented alone
                 if track.status == "active":
                     track.status = "hidden"
@@ -595,13 +643,14 @@ def _near_index(points: np.ndarray) -> object:
     return cKDTree(points)
 
 
-def _count_near(query: np.ndarray, index: object, radius: float) -> int:
-    """How many points of ``query`` (n, 3) lie nearer than ``radius`` to a point of ``index``
-    (from :func:`_near_index`)."""
+def _count_near(query: np.ndarray, index: object, radius: float, box: tuple[np.ndarray, np.ndarray]) -> int:
+    """How many points of ``query`` (n, 3) inside ``box`` (lo, hi: (3,) each, inclusive) lie
+    nearer than ``radius`` to a point of ``index`` (from :func:`_near_index`)."""
     if isinstance(index, np.ndarray):
         from occlusion_cli import _kernels
 
-        return _kernels.count_near(query, index, radius)
+        return _kernels.count_near(query, index, radius, box)
+    query = query[_in_box(query, *box)]
     if not len(query):
         return 0
     return int(np.count_nonzero(index.query(query, distance_upper_bound=radius)[0] < radius))  # type: ignore[attr-defined]

@@ -84,3 +84,22 @@ def test_plane_inliers_read_float32_points_as_their_float64_copy(masked):
     np.testing.assert_array_equal(moments32, moments64)
     with pytest.raises(ValueError, match="float64 or float32"):
         _kernels.plane_inliers(pts.astype(np.float16), plane, 0.2, got, shift, m)
+
+
+def test_take_flagged_is_numpys_mask_and_cut():
+    # The lean fit draws its sample under the range mask by rejection: the candidates whose
+    # flag is set, the first `need` of them, in order (what numpy's mask and slice give).
+    rng = np.random.default_rng(17)
+    for n_flags, share, n, need in [(1000, 0.3, 500, 100), (1000, 0.3, 500, 10_000), (50, 0.0, 200, 5),
+                                    (50, 1.0, 200, 7), (307_200, 0.35, 85_000, 30_000), (10, 0.5, 0, 3),
+                                    (10, 0.5, 20, 0)]:
+        flags = (rng.random(n_flags) < share).astype(np.uint8)
+        candidates = rng.integers(0, n_flags, n)
+        want = candidates[flags[candidates].view(bool)][:need]
+        got = _kernels.take_flagged(candidates, flags, need)
+        assert got.dtype == np.int64 and np.array_equal(got, want)
+        assert np.array_equal(_kernels.take_flagged(candidates, flags.view(bool), need), want)  # a bool mask as is
+    with pytest.raises(ValueError, match="index flags"):
+        _kernels.take_flagged(np.array([0, 3, 10]), np.ones(10, dtype=np.uint8), 5)
+    with pytest.raises(ValueError, match="index flags"):
+        _kernels.take_flagged(np.array([-1]), np.ones(10, dtype=np.uint8), 5)

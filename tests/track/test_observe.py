@@ -278,3 +278,47 @@ def test_the_frames_depth_image_is_kept_with_its_observations(observed):
     want = np.linalg.norm(cloud.points.astype(np.float64) - sensor, axis=1).reshape(cloud.shape)
     assert np.array_equal(obs.depth, want, equal_nan=True)
     assert obs.view is not None and np.array_equal(obs.view.depth, want, equal_nan=True)
+
+
+def test_the_view_model_is_the_camera_segmentation_fitted_or_a_looser_fit(observed):
+    # The view reuses the strict pinhole fit of segmentation (every sampled pixel within 0.05
+    # px); a frame that misses it by a few tenths of a pixel still gets a view, fitted to its
+    # own points within half a pixel, and one that is no pinhole image gets none.
+    from occlusion_cli.features.grid_normals import estimate_intrinsics
+
+    cloud, seg, _owner, obs = observed
+    camera = estimate_intrinsics(cloud.points, cloud.shape)
+    assert camera is not None
+    assert (obs.view.fx, obs.view.fy, obs.view.cx, obs.view.cy) == (camera.fx, camera.fy, camera.cx, camera.cy)
+    rng = np.random.default_rng(9)
+    for shift_px, has_view in ((0.2, True), (2.0, False)):
+        points = cloud.points.astype(np.float64).copy()
+        points[:, 0] += rng.uniform(-shift_px, shift_px, len(points)) * points[:, 2] / SENSOR.fx
+        noisy = cloud.replace(points=points)
+        assert estimate_intrinsics(noisy.points, noisy.shape) is None  # not within 0.05 px
+        view = observe_frame(0, noisy, seg, cell_m=0.02).view
+        assert (view is not None) == has_view
+        if has_view:
+            assert view.fx == pytest.approx(SENSOR.fx, rel=1e-3) and view.status(np.array([0.55, -0.1, 0.08]), 0.07) == "present"
+
+
+def test_pairs_near_the_radius_are_decided_by_their_distance(kernel_path):
+    # Pairs whose centroids differ by more than PAIR_RADIUS_M along an axis are skipped before
+    # their distance is taken: pairs at the radius (along an axis and diagonally, a hair nearer
+    # or farther) must still be decided as the rule written out decides them.
+    from occlusion_cli.track import observe
+
+    r = observe.PAIR_RADIUS_M
+    labels = np.full((20, 30), -1)
+    labels[5:15, 2:10], labels[5:15, 20:28] = 0, 1
+    depth = np.full((20, 30), 1.5)
+    depth[3:17, 12:18] = 0.8  # an occluder between the two in every shared row
+    plane = np.zeros((20, 30), dtype=bool)
+    found = 0
+    for step in (np.nextafter(1.0, 0.0), 1.0, np.nextafter(1.0, 2.0), 1.0 + 1e-12, 1.0 + 2e-9):
+        for direction in (np.array([1.0, 0.0, 0.0]), np.array([0.6, 0.0, 0.8]), np.array([0.0, -1.0, 0.0])):
+            centroids = {0: np.array([0.1, 0.2, 1.5]), 1: np.array([0.1, 0.2, 1.5]) + r * step * direction}
+            got = observe._occluded_pairs(labels, depth, plane, centroids)
+            assert got == _pairs_brute_force(labels, depth, plane, centroids, r, observe.DEPTH_MARGIN_M)
+            found += len(got)
+    assert 0 < found < 15  # some at the radius are in, the farthest are out

@@ -219,7 +219,7 @@ def test_links_screened_by_bounding_boxes_equal_every_pair_queried(kernel_path):
         for gap in (match, match * (1 + 1e-12), match * (1 - 1e-12), match * (1 + 2e-9)):
             segments.append(np.repeat([outermost + [gap, 0.0, 0.0]], 5, axis=0))
         fo = frame(3, *segments)
-        tracker._indexed, tracker._bounds, tracker._covers = {}, {}, {}
+        tracker._indexed, tracker._recent, tracker._covers = {}, None, {}
         for o in fo.observations:
             want_links, want_covers = _point_links_every_pair(tracker, o, 3)
             got = tracker._links(o, 3)
@@ -265,3 +265,66 @@ def test_compiled_near_count_is_the_k_d_tree_query_count():
     assert shares[0.5] == shares[1.0 - 1e-9] == [1.0, 1.0] and shares[1.0 + 1e-9] == [0.0, 0.0]
     with pytest.raises(ValueError, match="sorted by x"):
         _kernels.count_near(lattice, lattice[::-1].copy(), r)
+
+
+def test_compiled_near_count_in_a_box_counts_what_the_cut_query_counts():
+    # count_near(query, ref, r, box) reads the query in place: the same count as the query cut
+    # to the box first (inclusive bounds, NaN rows never inside), with points exactly on each
+    # face of the box and a hair outside it.
+    from occlusion_cli import _kernels
+    from occlusion_cli.track.tracker import _in_box
+
+    rng = np.random.default_rng(12)
+    r = TrackerParams().match_m
+    counted = 0
+    for _ in range(60):
+        reference = rng.random((rng.integers(1, 300), 3)) * 0.1
+        query = reference[rng.integers(0, len(reference), 200)] + rng.normal(0, 0.01, (200, 3))
+        lo, hi = np.sort(rng.random((2, 3)) * 0.1, axis=0)
+        on_faces = np.repeat([(lo + hi) / 2], 12, axis=0)
+        for axis in range(3):
+            for k, bound in enumerate((lo[axis], hi[axis], np.nextafter(lo[axis], -1), np.nextafter(hi[axis], 1))):
+                on_faces[4 * axis + k, axis] = bound
+        query = np.vstack([query, on_faces, [[np.nan, 0.05, 0.05]]])
+        ref = _kernels.sorted_by_x(reference)
+        want = _kernels.count_near(query[_in_box(query, lo, hi)], ref, r)
+        assert _kernels.count_near(query, ref, r, (lo, hi)) == want
+        counted += want
+    assert counted > 500  # boxes that hold near points, not only empty ones
+
+
+def test_track_centroid_height_follows_its_views_as_they_are_added_and_replaced():
+    # The heights of a track's views are gathered as views are added (not walked again in every
+    # frame it is unseen): the centroid must stay numpy's mean of the views' heights, bit for
+    # bit, through appended views, merges, a replaced view list and one shortened in place.
+    from occlusion_cli.track.tracker import Track, TrackView
+
+    rng = np.random.default_rng(21)
+    cell = TrackerParams().cell_m
+    track = Track(0, 0, 0, cells={int(k): 1 for k in cell_keys(cylinder(0.0, 0.0), cell)})
+
+    def written_out() -> float:
+        z = [v.observation.centroid[2] for v in track.views if v.role != "merge"] or \
+            [v.observation.centroid[2] for v in track.views]
+        return float(np.mean(z)) if z else 0.0
+
+    def view(k: int, role: str) -> TrackView:
+        pts = cylinder(0.0, 0.0, seed=k) + [0.0, 0.0, rng.uniform(-0.05, 0.05)]
+        return TrackView(observation(k, 0, pts), role)
+
+    assert track.centroid(cell)[2] == written_out() == 0.0  # no view yet
+    for k in range(1, 60):
+        if k < 4:
+            track.views.append(view(k, "merge"))  # only merges: their heights count
+        else:
+            track.views.append(view(k, rng.choice(["alone", "split", "merge", "part"])))
+        if k == 30:
+            track.views = track.views[10:]  # replaced by a new list
+        if k == 45:
+            del track.views[5:]  # shortened in place
+        if k == 50:
+            del track.views[-3:]  # shortened in place and grown back before the next question
+            track.views += [view(100 + j, "alone") for j in range(3)]
+        centre, radius = track.centroid_and_radius(cell)
+        assert track.centroid(cell)[2] == centre[2] == written_out()
+        assert radius == track.radius(cell) > 0
