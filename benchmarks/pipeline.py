@@ -25,7 +25,7 @@ interleaved, run after run, so machine load hits both alike; medians of ``--runs
 (``time.process_time``, all threads) beside wall time. The ratio is Open3D / occlude (> 1:
 occlude is faster). Peak memory: each side in a child process of its own, ``ru_maxrss``.
 
-    python benchmarks/pipeline.py [--runs 7] [--cpu 0] [--data ../shared/data] [--no-exact]
+    python benchmarks/pipeline.py [--runs 7] [--cpu 0] [--data ../shared/data] [--exact-runs 0] [--frames a,b]
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ in any cloud frame whose origin is the sensor.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -127,11 +128,14 @@ class FrameView:
         row = int(round(self.fy * p[1] / p[2] + self.cy))
         if not (0 <= row < h and 0 <= col < w):
             return "outside"
-        window = self.depth[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2]
-        window = window[np.isfinite(window)]
+        window = sorted(v for v in self.depth[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2].ravel().tolist()
+                        if math.isfinite(v))
         if len(window) == 0:
             return "outside"
-        surface, distance = float(np.median(window)), float(np.linalg.norm(p))
+        # np.median of the (at most 9) values: the middle one, or the mean of the middle two
+        half = len(window) // 2
+        surface = window[half] if len(window) % 2 else (window[half - 1] + window[half]) / 2
+        distance = float(np.linalg.norm(p))
         if surface < distance - radius_m - DEPTH_MARGIN_M:
             return "occluded"
         if surface > distance + radius_m + DEPTH_MARGIN_M:
@@ -205,7 +209,8 @@ def observe_frame(
         else:
             index = np.flatnonzero(lab == info.id)
         pts = cloud.points[index].astype(np.float64)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not np.isfinite(pts).all():  # segmentation labels finite points only; a caller's labels may not
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) == 0:
             continue
         world = pts @ to_world[:3, :3].T + to_world[:3, 3]

@@ -153,6 +153,9 @@ class Track:
     last_seen: int = -(10**9)  # the frame of those
     parent: int | None = None
     joined_into: int | None = None
+    # (cell_m, the cells' items, their centres and counts): see _footprint
+    _footprint_of: tuple[float, list[tuple[int, int]], np.ndarray, np.ndarray] | None = dataclasses.field(
+        default=None, init=False, repr=False)
     # (views list, views gathered, the last of them, their heights): see _view_heights
     _heights: tuple[list[TrackView], int, TrackView | None, np.ndarray, np.ndarray] | None = dataclasses.field(
         default=None, init=False, repr=False)
@@ -171,10 +174,17 @@ class Track:
         return self._centre_of(*self._footprint(cell_m))
 
     def _footprint(self, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """The cells' centres (K, 2) and counts (K,)."""
-        keys = np.fromiter(self.cells, dtype=np.int64, count=len(self.cells))
-        counts = np.fromiter(self.cells.values(), dtype=np.float64, count=len(self.cells))
-        return cell_centres(keys, cell_m), counts
+        """The cells' centres (K, 2) and counts (K,), in the cells' order. Kept while the cells
+        (keys, counts and order) stay the same: a hidden track is looked for in every frame."""
+        items = list(self.cells.items())
+        cached = self._footprint_of
+        if cached is not None and cached[0] == cell_m and cached[1] == items:
+            return cached[2], cached[3]
+        keys = np.fromiter((k for k, _ in items), dtype=np.int64, count=len(items))
+        counts = np.fromiter((c for _, c in items), dtype=np.float64, count=len(items))
+        centres = cell_centres(keys, cell_m)
+        self._footprint_of = (cell_m, items, centres, counts)
+        return centres, counts
 
     @staticmethod
     def _centre_of(centres: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -521,8 +531,13 @@ class Tracker:
             if self._owner.get(key) == track.track_id:
                 self._owner[key] = children[g].track_id
         views, track.views = track.views, []
-        for view in views:
-            side = np.bincount(side_of(view.observation.cells), minlength=len(groups))
+        # every past view's cells sided at once (each cell's side is its own query), then
+        # counted per view: a long track has thousands of views
+        sizes = np.array([len(v.observation.cells) for v in views], dtype=np.int64)
+        all_cells = np.concatenate([v.observation.cells for v in views]) if views else np.zeros(0, np.int64)
+        view_of = np.repeat(np.arange(len(views)), sizes)
+        sides = np.bincount(view_of * len(groups) + side_of(all_cells), minlength=len(views) * len(groups))
+        for view, side in zip(views, sides.reshape(len(views), len(groups)), strict=True):
             g = int(np.argmax(side))
             if side[g] >= 0.7 * side.sum():
                 children[g].views.append(view)

@@ -322,3 +322,68 @@ def test_pairs_near_the_radius_are_decided_by_their_distance(kernel_path):
             assert got == _pairs_brute_force(labels, depth, plane, centroids, r, observe.DEPTH_MARGIN_M)
             found += len(got)
     assert 0 < found < 15  # some at the radius are in, the farthest are out
+
+
+def test_a_segments_points_that_are_not_finite_are_left_out(observed):
+    # Segmentation labels finite points only, but a caller's labels may cover points without
+    # a return: those are left out of the observation (its count, centroid and cells).
+    cloud, seg, _owner, obs = observed
+    target = obs.observations[0]
+    rows = np.flatnonzero(seg.labels == target.segment_id)
+    points = cloud.points.astype(np.float64).copy()
+    points[rows[::3], 1] = np.nan
+    damaged = observe_frame(7, cloud.replace(points=points), seg, cell_m=0.02)
+    got = next(o for o in damaged.observations if o.segment_id == target.segment_id)
+    finite = np.delete(rows, np.arange(0, len(rows), 3))
+    world = points[finite] @ cloud.world_pose[:3, :3].T + cloud.world_pose[:3, 3]
+    assert got.n_points == len(finite) == target.n_points - len(rows[::3])
+    assert np.array_equal(got.centroid, world.mean(axis=0)) and np.isfinite(got.points).all()
+    assert np.array_equal(got.cells, cell_keys(world, 0.02))
+
+
+def test_view_status_is_the_rule_written_out_with_numpys_median():
+    # FrameView.status takes the median of the (at most 3 x 3, finite) depths around the
+    # projected point in plain Python: the same answers as numpy's median, on a depth image
+    # with holes, at the image border, and with point distances right at the decision limits.
+    from occlusion_cli.track.observe import DEPTH_MARGIN_M, FrameView
+
+    rng = np.random.default_rng(31)
+    h, w = 30, 40
+    depth = rng.uniform(0.8, 3.0, (h, w)).round(3)  # ties: even-sized windows average equal values
+    depth[rng.random((h, w)) < 0.25] = np.nan
+    view = FrameView(np.eye(4), fx=35.0, fy=35.0, cx=19.5, cy=14.5, depth=depth)
+
+    def written_out(point, radius):
+        p = np.asarray(point, dtype=np.float64)
+        if p[2] <= 0:
+            return "outside"
+        col, row = int(round(35.0 * p[0] / p[2] + 19.5)), int(round(35.0 * p[1] / p[2] + 14.5))
+        if not (0 <= row < h and 0 <= col < w):
+            return "outside"
+        window = depth[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2]
+        window = window[np.isfinite(window)]
+        if len(window) == 0:
+            return "outside"
+        surface, distance = float(np.median(window)), float(np.linalg.norm(p))
+        if surface < distance - radius - DEPTH_MARGIN_M:
+            return "occluded"
+        if surface > distance + radius + DEPTH_MARGIN_M:
+            return "absent"
+        return "present"
+
+    seen = set()
+    for _ in range(3000):
+        row, col = rng.integers(-2, h + 2), rng.integers(-2, w + 2)
+        direction = np.array([(col - 19.5) / 35.0, (row - 14.5) / 35.0, 1.0])
+        direction /= np.linalg.norm(direction)
+        point = direction * rng.uniform(0.5, 3.5)
+        radius = rng.choice([0.0, 0.05, 0.1])
+        if rng.random() < 0.3:  # right at a limit: distance = the window's median -+ (radius + margin)
+            window = depth[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2]
+            window = window[np.isfinite(window)]
+            if len(window):
+                point = direction * (float(np.median(window)) + rng.choice([-1, 1]) * (radius + DEPTH_MARGIN_M))
+        want = written_out(point, radius)
+        assert view.status(point, radius) == want
+        seen.add(want)
+    assert seen == {"outside", "occluded", "absent", "present"}

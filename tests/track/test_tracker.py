@@ -328,3 +328,51 @@ def test_track_centroid_height_follows_its_views_as_they_are_added_and_replaced(
         centre, radius = track.centroid_and_radius(cell)
         assert track.centroid(cell)[2] == centre[2] == written_out()
         assert radius == track.radius(cell) > 0
+
+
+def test_divide_sends_each_past_view_where_most_of_its_cells_lie():
+    # _divide sides all past views' cells at once: each view must still go to the child that
+    # holds 0.7 of its cells (nearest piece within divide_reach_cells, else the established
+    # one), or stay with the main child as a merge view of its share, as a brute-force count
+    # of every view on its own says.
+    from occlusion_cli.track.observe import cell_centres
+    from occlusion_cli.track.tracker import TrackView
+
+    rng = np.random.default_rng(41)
+    p = TrackerParams()
+    outcomes = set()
+    for case in range(6):
+        tracker = Tracker(p)
+        pieces = [cylinder(x, 0.0, seed=case * 10 + i) for i, x in enumerate((0.0, 0.11, 0.3)[:2 + case % 2])]
+        track = tracker._new_track(0)
+        views = []
+        for k in range(40 + 30 * case):  # views of one piece, of several, and shifted ones
+            chosen = [pieces[i] for i in range(len(pieces)) if rng.random() < 0.6] or [pieces[0]]
+            pts = np.concatenate(chosen) + [rng.normal(0, 0.01), rng.normal(0, 0.01), 0.0]
+            views.append(TrackView(observation(k, 0, pts), "alone"))
+        views.append(TrackView(Observation(frame=99, stamp_ns=0, segment_id=0, n_points=0, centroid=np.zeros(3),
+                                           points=np.zeros((0, 3)), cells=np.zeros(0, np.int64), sensor=SENSOR),
+                               "alone"))  # a view without cells
+        track.views = list(views)
+        tracker._cover(track, np.unique(np.concatenate([v.observation.cells for v in views])))
+        groups = [[observation(200, i, piece)] for i, piece in enumerate(pieces)]
+        order = sorted(range(len(groups)), key=lambda i: -sum(track.cells.get(k, 0) for k in groups[i][0].cells.tolist()))
+        group_centres = [cell_centres(groups[i][0].cells, p.cell_m) for i in order]
+        children = [c for c, _ in tracker._divide(track, groups, 200)]
+        placed = {id(v.observation): (k, v) for k, child in enumerate(children) for v in child.views}
+        assert len(placed) == len(views)
+        for view in views:
+            centres = cell_centres(view.observation.cells, p.cell_m)
+            dist = np.stack([np.sqrt(((centres[:, None, :] - g[None, :, :]) ** 2).sum(axis=2)).min(axis=1) for g in group_centres]) \
+                if len(centres) else np.zeros((len(groups), 0))
+            side = np.argmin(dist, axis=0)
+            side[dist[side, np.arange(len(centres))] > p.divide_reach_cells * p.cell_m] = 0
+            counts = np.bincount(side, minlength=len(groups))
+            g = int(np.argmax(counts))
+            child, got = placed[id(view.observation)]
+            if counts[g] >= 0.7 * counts.sum():
+                assert (child, got.role) == (g, "alone")
+            else:
+                assert (child, got.role) == (0, "merge") and got.share == float(counts[0] / counts.sum())
+            outcomes.add((min(child, 1), got.role))
+    assert outcomes == {(0, "alone"), (1, "alone"), (0, "merge")}  # every way a view can go
