@@ -294,15 +294,14 @@ def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float,
     ``query`` had been cut to it first (without making that copy)."""
     q = _arr(query, np.float64, (len(query), 3), "query")
     ref = _arr(reference_sorted, np.float64, (len(reference_sorted), 3), "reference_sorted")
-    if len(ref) > 1 and np.any(np.diff(ref[:, 0]) < 0):
-        raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
-    if not len(q) or not len(ref):
-        return 0
     lo = hi = None
     if box is not None:
         lo, hi = (_arr(v, np.float64, (3,), name) for v, name in zip(box, ("box low", "box high"), strict=True))
-    return int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius),
+    near = int(_library().occ_count_near(_ptr(q), len(q), _ptr(ref), len(ref), float(radius),
                                          None if lo is None else _ptr(lo), None if hi is None else _ptr(hi)))
+    if near < 0:  # the kernel checks the order in its pass (numpy's check cost as much as the count)
+        raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
+    return near
 
 
 def _view_images(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1086,27 +1086,44 @@ void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, dou
 /* x within r of each point of a (a binary search, then a scan that stops at the first hit). */
 /* For the few hundred points of two views of one object this is several times a tree's     */
 /* build plus query. With a box (lo, hi: 3 doubles each) only the points of a inside it       */
-/* (inclusive) are queried: what a caller that first cuts a to the box would count.          */
-i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r, const double *lo, const double *hi) {
+/* (inclusive) are queried: what a caller that first cuts a to the box would count. Returns  */
+/* -1 when b is not sorted by x.                                                              */
+static inline int near_pair(double ax, double ay, double az, const double *q, double r, double r2) {
+    double dx = ax - q[0], dy = ay - q[1], dz = az - q[2];
+    double d2 = dx * dx;
+    d2 += dy * dy;
+    d2 += dz * dz;
+    return d2 < r2 && sqrt(d2) < r;
+}
+
+i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r, const double *box_lo,
+                   const double *box_hi) {
     const double r2 = r * r, reach = r * (1.0 + 1e-9);
+    for (i64 j = 1; j < m; j++)
+        if (b[3*j] < b[3*j - 3]) return -1;                 /* b must be sorted by x */
     i64 near = 0;
     for (i64 i = 0; i < n; i++) {
         const double ax = a[3*i], ay = a[3*i+1], az = a[3*i+2];
-        /* outside the box lo..hi (inclusive, when given): not queried, so not counted */
-        if (lo && !(ax >= lo[0] && ay >= lo[1] && az >= lo[2] && ax <= hi[0] && ay <= hi[1] && az <= hi[2]))
+        /* outside the box (inclusive, when given): not queried, so not counted */
+        if (box_lo && !(ax >= box_lo[0] && ay >= box_lo[1] && az >= box_lo[2] &&
+                        ax <= box_hi[0] && ay <= box_hi[1] && az <= box_hi[2]))
             continue;
-        i64 lo = 0, hi = m;                                  /* first j with b_x >= ax - reach */
+        i64 lo = 0, hi = m;                                  /* first j with b_x >= ax */
         while (lo < hi) {
             i64 mid = lo + (hi - lo) / 2;
-            if (b[3*mid] < ax - reach) lo = mid + 1; else hi = mid;
+            if (b[3*mid] < ax) lo = mid + 1; else hi = mid;
         }
-        for (i64 j = lo; j < m && b[3*j] <= ax + reach; j++) {
-            double dx = ax - b[3*j], dy = ay - b[3*j+1], dz = az - b[3*j+2];
-            double d2 = dx * dx;
-            d2 += dy * dy;
-            d2 += dz * dz;
-            if (d2 < r2 && sqrt(d2) < r) { near++; break; }
+        /* the points within reach of ax in x, nearest in x first, outward both ways (the same
+           points as a scan from ax - reach to ax + reach: whether one is near does not depend on
+           the order, and the near one of two overlapping views is usually at about the same x) */
+        i64 left = lo - 1, right = lo;
+        int hit = 0, open = 1;
+        while (!hit && open) {
+            open = 0;
+            if (right < m && b[3*right] <= ax + reach) { hit = near_pair(ax, ay, az, b + 3*right, r, r2); right++; open = 1; }
+            if (!hit && left >= 0 && b[3*left] >= ax - reach) { hit = near_pair(ax, ay, az, b + 3*left, r, r2); left--; open = 1; }
         }
+        near += hit;
     }
     return near;
 }
