@@ -73,7 +73,9 @@ class Observation:
     """One segment of one frame, in the world frame (metres).
 
     - ``frame``, ``stamp_ns``, ``segment_id``: where it comes from (the segmentation's label).
-    - ``n_points``: the segment's points; ``points``: (M, 3) up to :data:`KEEP_POINTS` of them.
+    - ``n_points``: the segment's points; ``points``: (M, 3) up to :data:`KEEP_POINTS` of them
+      (a track's views older than its latest ten hold copies without them:
+      :data:`~occlusion_cli.track.tracker.VIEW_POINTS_KEPT`).
     - ``centroid``: (3,) mean of all its points; ``cells``: (K,) ground-plane cell keys.
     - ``probabilities``: (k,) class probabilities (model order), None when not classified;
       ``label``: the predicted class name or None.

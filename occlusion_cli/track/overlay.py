@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from occlusion_cli.track.observe import cell_centres
+from occlusion_cli.track.tracker import VIEW_POINTS_KEPT
 
 if TYPE_CHECKING:
     from occlusion_cli.cloud import PointCloud
@@ -45,8 +46,8 @@ def track_overlays(fuser: RecordingTracker, cloud: PointCloud, world_frame: np.n
             continue
         centres = cell_centres(np.fromiter(track.cells, np.int64, len(track.cells)), cell)
         lo, hi = centres.min(axis=0) - cell / 2, centres.max(axis=0) + cell / 2
-        recent = [v.observation.points for v in track.views[-10:] if v.role != "merge"] or \
-                 [v.observation.points for v in track.views[-10:]]
+        latest = track.views[-VIEW_POINTS_KEPT:]  # the views that keep their points
+        recent = [v.observation.points for v in latest if v.role != "merge"] or [v.observation.points for v in latest]
         z = np.concatenate(recent)[:, 2]
         centre_world = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (z.min() + z.max()) / 2])
         s = summaries[track.track_id]

@@ -67,6 +67,12 @@ from occlusion_cli.track.observe import (
 )
 
 ROLES = ("alone", "split", "merge", "part")
+# A track keeps the points of its latest views only (what the next frames overlap, and what
+# the overlays draw); its older views keep everything else (class evidence, cells, centroid).
+# A view's points are 14 KB: a ten-minute recording's views held 1.5 GB of them.
+VIEW_POINTS_KEPT = 10
+_NO_POINTS = np.zeros((0, 3))
+_NO_POINTS.flags.writeable = False
 STATUSES = ("tentative", "active", "hidden", "ended", "joined")
 
 
@@ -140,7 +146,8 @@ class TrackView:
 
 @dataclasses.dataclass(eq=False)
 class Track:
-    """One object hypothesis (see the module doc). ``cells``: cell key -> times covered."""
+    """One object hypothesis (see the module doc). ``cells``: cell key -> times covered;
+    ``views`` in order, the latest :data:`VIEW_POINTS_KEPT` with their points."""
 
     track_id: int
     first_frame: int
@@ -153,6 +160,8 @@ class Track:
     last_seen: int = -(10**9)  # the frame of those
     parent: int | None = None
     joined_into: int | None = None
+    # (views list, how many of its first views have had their points dropped): see drop_old_points
+    _points_dropped: tuple[list[TrackView], int] | None = dataclasses.field(default=None, init=False, repr=False)
     # (cell_m, the cells' items, their centres and counts): see _footprint
     _footprint_of: tuple[float, list[tuple[int, int]], np.ndarray, np.ndarray] | None = dataclasses.field(
         default=None, init=False, repr=False)
@@ -218,6 +227,18 @@ class Track:
         if len(centres) == 0:
             return 0.0
         return float(np.max(np.linalg.norm(centres - centre_xy, axis=1)))
+
+    def drop_old_points(self, keep: int = VIEW_POINTS_KEPT) -> None:
+        """Drop the points of every view but the latest ``keep`` (their observations are
+        replaced by copies with no points; nothing else of a view changes)."""
+        views = self.views
+        done = self._points_dropped[1] if self._points_dropped is not None and self._points_dropped[0] is views else 0
+        stop = len(views) - keep
+        for k in range(done, stop):
+            view = views[k]
+            if len(view.observation.points):
+                views[k] = TrackView(dataclasses.replace(view.observation, points=_NO_POINTS), view.role, view.share)
+        self._points_dropped = (views, max(done, stop))
 
     def _view_heights(self) -> tuple[np.ndarray, np.ndarray]:
         """The heights (z) of the views' centroids: (those of the views other than merges, those
@@ -333,6 +354,8 @@ class Tracker:
             seen.add(t)
         self._count_apart(frame_obs, assigned)
         self._lifecycle(frame_obs, seen)
+        for track in self.tracks.values():
+            track.drop_old_points()
         return assigned
 
     def run(self, frames: Iterable[FrameObservations]) -> Tracker:

@@ -376,3 +376,35 @@ def test_divide_sends_each_past_view_where_most_of_its_cells_lie():
                 assert (child, got.role) == (0, "merge") and got.share == float(counts[0] / counts.sum())
             outcomes.add((min(child, 1), got.role))
     assert outcomes == {(0, "alone"), (1, "alone"), (0, "merge")}  # every way a view can go
+
+
+def test_a_track_keeps_the_points_of_its_latest_views_only(monkeypatch):
+    # Old views' points are dropped (a long recording held gigabytes of them); nothing the
+    # tracker decides depends on them: the same assignments, events and fused summaries as a
+    # tracker that keeps every point.
+    from occlusion_cli.track.fusion import summarize
+    from occlusion_cli.track.tracker import VIEW_POINTS_KEPT, Track
+
+    def frames():
+        for k in range(40):  # two cans, one hidden behind the other for a while, a box walking by
+            segments = [cylinder(0.0, 0.0, seed=k)]
+            if not 12 <= k < 20:
+                segments.append(cylinder(0.3, 0.05, seed=100 + k))
+            segments.append(box_face(-0.4 + 0.01 * k, -0.2 + 0.01 * k, y=0.3, seed=200 + k))
+            yield frame(k, *segments, probabilities=[[0.6, 0.3, 0.1]] * len(segments))
+
+    def run():
+        tracker = Tracker()
+        assigned = [sorted(tracker.update(f).items()) for f in frames()]
+        summaries = [summarize(t, ["can", "mug", "box"], CELL) for t in tracker.objects(include_tentative=True)]
+        return tracker, assigned, [repr(e) for e in tracker.events], [repr(s) for s in summaries]
+
+    dropped = run()
+    for track in dropped[0].tracks.values():
+        with_points = [len(v.observation.points) > 0 for v in track.views]
+        assert with_points == [False] * max(len(with_points) - VIEW_POINTS_KEPT, 0) + [True] * min(len(with_points), VIEW_POINTS_KEPT)
+    assert max(len(t.views) for t in dropped[0].tracks.values()) > 2 * VIEW_POINTS_KEPT  # some were dropped
+    monkeypatch.setattr(Track, "drop_old_points", lambda self, keep=VIEW_POINTS_KEPT: None)
+    kept = run()
+    assert all(len(v.observation.points) for t in kept[0].tracks.values() for v in t.views)
+    assert dropped[1:] == kept[1:]
