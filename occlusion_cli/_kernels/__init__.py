@@ -60,6 +60,7 @@ _SIGNATURES = {
     "occ_outline_counts": (None, [_P, _I, _I, _P, _P, _P, _P, _I, _D, _I, _P, _P]),
     "occ_gap_lines_many": (None, [_P, _I, _I, _P, _P, _I, _P, _P, _P, _P, _P, _P]),
     "occ_take_flagged": (_I, [_P, _I, _P, _I, _I, _P]),
+    "occ_cell_keys": (_I, [_P, _I, _I, _D, _I, _I, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -364,6 +365,20 @@ def take_flagged(candidates: np.ndarray, flags: np.ndarray, need: int) -> np.nda
     if k < 0:
         raise ValueError("candidates must index flags")
     return out[:k]
+
+
+def cell_keys(points: np.ndarray, cell_m: float, offset: int, stride: int) -> np.ndarray | None:
+    """The sorted unique ground-plane cell keys of ``points`` (n, 2 or more; x, y first):
+    ``np.unique((floor(x / cell_m) + offset) * stride + floor(y / cell_m) + offset)`` with
+    numpy's float64 division, floor and int64 cast; None where numpy must answer (a coordinate
+    not finite, or a cell index outside 0 .. stride - 1 after the offset)."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 2:
+        raise ValueError(f"points must have shape (n, 2 or more), got {pts.shape}")
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    keys = np.empty(len(pts), dtype=np.int64)
+    m = _library().occ_cell_keys(_ptr(pts), len(pts), pts.shape[1], float(cell_m), int(offset), int(stride), _ptr(keys))
+    return None if m < 0 else keys[:m]
 
 
 def label_stats(

@@ -1231,6 +1231,53 @@ i64 occ_take_flagged(const i64 *candidates, i64 n, const uint8_t *flags, i64 m, 
     return k;
 }
 
+/* Ground-plane cell keys of points (n rows of `cols` doubles, x and y first): the sorted    */
+/* unique values of (floor(x / cell) + offset) * stride + (floor(y / cell) + offset), what   */
+/* numpy's floor, int64 cast and unique give, written to keys (n). Marked in a bitmap of the  */
+/* cells' bounding box when it is small (it is for one object's footprint), else sorted.      */
+/* Returns the number of keys, or -1 (the caller falls back to numpy) for a coordinate that  */
+/* is not finite or a cell index outside 0 .. stride - 1 after the offset (where the keys'   */
+/* numeric order would not be the cells' (i, j) order).                                      */
+static int cmp_i64(const void *a, const void *b) {
+    const i64 x = *(const i64 *)a, y = *(const i64 *)b;
+    return (x > y) - (x < y);
+}
+
+i64 occ_cell_keys(const double *pts, i64 n, i64 cols, double cell, i64 offset, i64 stride, i64 *keys) {
+    if (n == 0) return 0;
+    i64 imin = 0, imax = 0, jmin = 0, jmax = 0;
+    for (i64 k = 0; k < n; k++) {
+        const double fi = floor(pts[k * cols] / cell), fj = floor(pts[k * cols + 1] / cell);
+        if (!(fi > -1e15 && fi < 1e15 && fj > -1e15 && fj < 1e15)) return -1;  /* NaN, inf, or far out */
+        const i64 i = (i64)fi + offset, j = (i64)fj + offset;
+        if (i < 0 || i >= stride || j < 0 || j >= stride) return -1;
+        if (k == 0 || i < imin) imin = i;
+        if (k == 0 || i > imax) imax = i;
+        if (k == 0 || j < jmin) jmin = j;
+        if (k == 0 || j > jmax) jmax = j;
+        keys[k] = i * stride + j;
+    }
+    const i64 ni = imax - imin + 1, nj = jmax - jmin + 1;
+    if (ni <= (8 * n + 4096) / nj) {                          /* ni * nj cells, no overflow */
+        uint8_t *seen = calloc((size_t)(ni * nj), 1);
+        if (!seen) return -1;
+        for (i64 k = 0; k < n; k++) {
+            const i64 i = keys[k] / stride, j = keys[k] % stride;
+            seen[(i - imin) * nj + (j - jmin)] = 1;
+        }
+        i64 m = 0;
+        for (i64 c = 0; c < ni * nj; c++)
+            if (seen[c]) keys[m++] = (imin + c / nj) * stride + (jmin + c % nj);
+        free(seen);
+        return m;
+    }
+    qsort(keys, (size_t)n, sizeof(i64), cmp_i64);
+    i64 m = 1;
+    for (i64 k = 1; k < n; k++)
+        if (keys[k] != keys[m - 1]) keys[m++] = keys[k];
+    return m;
+}
+
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
 #define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
 void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \

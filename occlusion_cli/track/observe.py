@@ -49,7 +49,15 @@ _STRIDE = 1 << 21
 
 
 def cell_keys(points_xy: np.ndarray, cell_m: float) -> np.ndarray:
-    """Sorted unique int64 keys of the ground-plane cells (side ``cell_m``) holding points (N, 2+)."""
+    """Sorted unique int64 keys of the ground-plane cells (side ``cell_m``) holding points (N, 2+).
+    One compiled pass when the kernels are built (the same keys: a bitmap of the footprint's
+    box instead of a sort), else numpy."""
+    from occlusion_cli import _kernels
+
+    if _kernels.available():
+        keys = _kernels.cell_keys(points_xy, cell_m, _OFFSET, _STRIDE)
+        if keys is not None:
+            return keys
     ij = np.floor(np.asarray(points_xy, dtype=np.float64)[:, :2] / cell_m).astype(np.int64) + _OFFSET
     return np.unique(ij[:, 0] * _STRIDE + ij[:, 1])
 

@@ -387,3 +387,45 @@ def test_view_status_is_the_rule_written_out_with_numpys_median():
         assert view.status(point, radius) == want
         seen.add(want)
     assert seen == {"outside", "occluded", "absent", "present"}
+
+
+def test_compiled_cell_keys_are_numpys_floor_cast_and_unique():
+    # The footprint's cells: one compiled pass (a bitmap of the cells' box, or a sort when the
+    # points spread far) must give numpy's keys exactly: points on cell edges (exact multiples
+    # of the cell and a hair either side), negative coordinates, spreads up to kilometres,
+    # float32 input; and numpy's answer where the kernel declines (NaN, out of the key range).
+    from occlusion_cli import _kernels
+    from occlusion_cli.track import observe
+
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+
+    def numpy_keys(points, cell):
+        ij = np.floor(np.asarray(points, dtype=np.float64)[:, :2] / cell).astype(np.int64) + observe._OFFSET
+        return np.unique(ij[:, 0] * observe._STRIDE + ij[:, 1])
+
+    rng = np.random.default_rng(23)
+    paths = set()
+    for case in range(200):
+        cell = rng.choice([0.02, 0.05, 0.013])
+        n = int(rng.integers(1, 3000))
+        spread = rng.choice([0.05, 0.5, 5.0, 3000.0])
+        pts = rng.uniform(-spread, spread, (n, 3)) + rng.uniform(-3, 3, 3)
+        if case % 3 == 0:  # on the cells' edges
+            edges = rng.integers(-40, 40, (n, 2)) * cell
+            pts[:, :2] = np.where(rng.random((n, 2)) < 0.3, edges,
+                                  np.where(rng.random((n, 2)) < 0.5, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)))
+        if case % 5 == 0:
+            pts = pts.astype(np.float32)
+        got = _kernels.cell_keys(pts, cell, observe._OFFSET, observe._STRIDE)
+        assert got is not None and np.array_equal(got, numpy_keys(pts, cell)), case
+        assert np.array_equal(observe.cell_keys(pts, cell), numpy_keys(pts, cell))
+        span = np.ptp(np.floor(np.asarray(pts, np.float64)[:, :2] / cell), axis=0) + 1
+        paths.add("bitmap" if span[0] * span[1] <= 8 * n + 4096 else "sort")
+    assert paths == {"bitmap", "sort"}
+    far = np.array([[0.0, 0.0], [1e5, 0.0]])  # beyond the keys' range at 2 cm: numpy answers
+    bad = np.array([[0.0, 0.0], [np.nan, 1.0]])
+    for pts in (far, bad):
+        assert _kernels.cell_keys(pts, 0.02, observe._OFFSET, observe._STRIDE) is None
+    assert np.array_equal(observe.cell_keys(far, 0.02), numpy_keys(far, 0.02))
+    assert len(_kernels.cell_keys(np.zeros((0, 3)), 0.02, observe._OFFSET, observe._STRIDE)) == 0
