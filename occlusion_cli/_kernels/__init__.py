@@ -61,6 +61,7 @@ _SIGNATURES = {
     "occ_gap_lines_many": (None, [_P, _I, _I, _P, _P, _I, _P, _P, _P, _P, _P, _P]),
     "occ_take_flagged": (_I, [_P, _I, _P, _I, _I, _P]),
     "occ_cell_keys": (_I, [_P, _I, _I, _D, _I, _I, _P]),
+    "occ_label_index": (_I, [_P, _I, _I, _I, _P, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
@@ -379,6 +380,27 @@ def cell_keys(points: np.ndarray, cell_m: float, offset: int, stride: int) -> np
     keys = np.empty(len(pts), dtype=np.int64)
     m = _library().occ_cell_keys(_ptr(pts), len(pts), pts.shape[1], float(cell_m), int(offset), int(stride), _ptr(keys))
     return None if m < 0 else keys[:m]
+
+
+def label_index(labels: np.ndarray, depth: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per label 0..k-1 of the (h, w) image ``labels`` (other values: none), in one pass: the
+    pixels' flat indices in raster order, label after label (``pixels``, with ``starts`` (k + 1)
+    offsets into it), the bounding boxes (k, 4: first and last row, first and last column; -1
+    for a label without pixels) and the median of ``depth`` (h, w) at each label's pixels (what
+    ``np.median`` gives; NaN when one is NaN or the label has none)."""
+    if labels.ndim != 2 or depth.shape != labels.shape:
+        raise ValueError(f"labels and depth must be (h, w) images of one shape, got {labels.shape}, {depth.shape}")
+    h, w = labels.shape
+    lab = _arr(labels.reshape(-1), np.int32, (h * w,), "labels")
+    dep = _arr(depth.reshape(-1), np.float64, (h * w,), "depth")
+    k = int(k)
+    starts, boxes = np.empty(k + 1, dtype=np.int64), np.empty((k, 4), dtype=np.int64)
+    pixels, medians = np.empty(h * w, dtype=np.int64), np.empty(k)
+    m = _library().occ_label_index(_ptr(lab), h, w, k, _ptr(dep), _ptr(starts), _ptr(boxes), _ptr(pixels),
+                                   _ptr(medians))
+    if m < 0:
+        raise MemoryError("label_index: no memory for its scratch buffers")
+    return starts, boxes, pixels[:m], medians
 
 
 def label_stats(

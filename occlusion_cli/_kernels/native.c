@@ -1278,6 +1278,87 @@ i64 occ_cell_keys(const double *pts, i64 n, i64 cols, double cell, i64 offset, i
     return m;
 }
 
+/* The pixels of each label 0..k-1 of the (h, w) int32 image (other values: no label): their  */
+/* flat indices in raster order, label after label (starts: k + 1 offsets into pixels), each  */
+/* label's bounding box (first and last row, first and last column; -1 when it has none), and */
+/* the median of depth at its pixels (NaN when one is NaN or it has none): np.median's value, */
+/* the middle one of an odd count, the mean of the middle two of an even one. Returns the     */
+/* number of labelled pixels, or -1 when the scratch memory could not be had.                 */
+static void swap_d(double *a, double *b) { double t = *a; *a = *b; *b = t; }
+
+/* the kth smallest of v[0..n-1] to v[kth], smaller ones before it (v is reordered) */
+static void select_kth(double *v, i64 n, i64 kth) {
+    i64 lo = 0, hi = n - 1;
+    while (hi > lo) {
+        const i64 mid = lo + (hi - lo) / 2;            /* median of three as the pivot */
+        if (v[mid] < v[lo]) swap_d(v + mid, v + lo);
+        if (v[hi] < v[lo]) swap_d(v + hi, v + lo);
+        if (v[hi] < v[mid]) swap_d(v + hi, v + mid);
+        const double pivot = v[mid];
+        i64 i = lo, j = hi;
+        while (i <= j) {
+            while (v[i] < pivot) i++;
+            while (v[j] > pivot) j--;
+            if (i <= j) { swap_d(v + i, v + j); i++; j--; }
+        }
+        if (kth <= j) hi = j;
+        else if (kth >= i) lo = i;
+        else return;
+    }
+}
+
+i64 occ_label_index(const int32_t *labels, i64 h, i64 w, i64 k, const double *depth, i64 *starts, i64 *boxes,
+                    i64 *pixels, double *medians) {
+    const i64 n = h * w;
+    for (i64 j = 0; j <= k; j++) starts[j] = 0;
+    for (i64 j = 0; j < k; j++) { boxes[4*j] = boxes[4*j + 2] = -1; boxes[4*j + 1] = boxes[4*j + 3] = -1; }
+    for (i64 p = 0; p < n; p++) {
+        const int32_t l = labels[p];
+        if (l >= 0 && l < k) starts[l + 1]++;
+    }
+    i64 largest = 0;
+    for (i64 j = 0; j < k; j++) {
+        if (starts[j + 1] > largest) largest = starts[j + 1];
+        starts[j + 1] += starts[j];
+    }
+    i64 *next = malloc((size_t)(k > 0 ? k : 1) * sizeof(i64));
+    double *scratch = malloc((size_t)(largest > 0 ? largest : 1) * sizeof(double));
+    if (!next || !scratch) { free(next); free(scratch); return -1; }
+    for (i64 j = 0; j < k; j++) next[j] = starts[j];
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c;
+            const int32_t l = labels[p];
+            if (l < 0 || l >= k) continue;
+            i64 *b = boxes + 4 * l;
+            if (b[0] < 0) { b[0] = r; b[2] = c; b[3] = c; }
+            b[1] = r;
+            if (c < b[2]) b[2] = c;
+            if (c > b[3]) b[3] = c;
+            pixels[next[l]++] = p;
+        }
+    for (i64 j = 0; j < k; j++) {
+        const i64 m = starts[j + 1] - starts[j];
+        medians[j] = NAN;
+        if (m == 0) continue;
+        int nan = 0;
+        for (i64 q = 0; q < m; q++) {
+            scratch[q] = depth[pixels[starts[j] + q]];
+            nan |= isnan(scratch[q]);
+        }
+        if (nan) continue;
+        const i64 half = m / 2;
+        select_kth(scratch, m, half);
+        if (m % 2) { medians[j] = scratch[half]; continue; }
+        double below = scratch[0];                     /* the largest of those before the kth */
+        for (i64 q = 1; q < half; q++) if (scratch[q] > below) below = scratch[q];
+        medians[j] = (below + scratch[half]) / 2.0;
+    }
+    free(next);
+    free(scratch);
+    return starts[k];
+}
+
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
 #define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
 void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \

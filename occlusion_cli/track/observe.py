@@ -197,16 +197,20 @@ def observe_frame(
     row_of = {} if ids is None else {int(i): k for k, i in enumerate(np.asarray(ids).tolist())}
     depth_image = label_image = None
     boxes: dict[int, Box] = {}
+    pixels_of: dict[int, np.ndarray] = {}
+    medians: dict[int, float] | None = None
     if cloud.shape is not None:
         depth_image = sensor_distance(cloud.points, sensor_cloud).reshape(cloud.shape)
         label_image = lab.reshape(cloud.shape)
-        boxes = label_boxes(label_image)
+        boxes, pixels_of, medians = _label_index(label_image, depth_image, [c.id for c in segmentation.clusters])
     completeness = (_completeness(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape), boxes=boxes)
                     if label_image is not None and depth_image is not None else {})
     observations = []
     labeled = labeled_ids = None
     for info in segmentation.clusters:
-        if info.id in boxes:  # an image's segment: its pixels in its bounding box, in raster order
+        if info.id in pixels_of:  # an image's segment: its pixels in raster order
+            index = pixels_of[info.id]
+        elif info.id in boxes:  # the same pixels, found in its bounding box
             assert label_image is not None and cloud.shape is not None  # boxes come from the image
             r0, r1, c0, c1 = boxes[info.id]
             rows, cols = np.nonzero(label_image[r0:r1 + 1, c0:c1 + 1] == info.id)
@@ -237,7 +241,7 @@ def observe_frame(
     view = None
     if label_image is not None and depth_image is not None:
         pairs = _occluded_pairs(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape),
-                                {o.segment_id: o.centroid for o in observations}, boxes=boxes)
+                                {o.segment_id: o.centroid for o in observations}, boxes=boxes, medians=medians)
         view = _fit_view(cloud, depth_image, to_world)
     return FrameObservations(int(frame), int(cloud.stamp_ns), sensor, observations, pairs, view, depth_image)
 
@@ -265,6 +269,25 @@ def sensor_distance(points: np.ndarray, sensor: np.ndarray) -> np.ndarray:
 
 Box = tuple[int, int, int, int]
 """First row, last row, first column, last column (inclusive) of a label's pixels."""
+
+
+def _label_index(labels: np.ndarray, depth: np.ndarray,
+                 ids: Sequence[int]) -> tuple[dict[int, Box], dict[int, np.ndarray], dict[int, float] | None]:
+    """The boxes of the labels of the (H, W) image ``labels``, and where the compiled kernels
+    are built, each label's pixels (flat indices, raster order) and median ``depth``, all in
+    one pass (labels 0 .. max(``ids``): the segments'); else :func:`label_boxes`, no pixels
+    and no medians (each is then found in its box)."""
+    from occlusion_cli import _kernels
+
+    k = max(ids, default=-1) + 1
+    if not (_kernels.available() and min(ids, default=0) >= 0 and 0 < k <= 4 * labels.size + 1024):
+        return label_boxes(labels), {}, None
+    starts, box_rows, pixels, median_values = _kernels.label_index(labels, depth, k)
+    present = np.flatnonzero(box_rows[:, 0] >= 0).tolist()
+    boxes = {i: (int(r0), int(r1), int(c0), int(c1)) for i, (r0, r1, c0, c1) in zip(present, box_rows[present].tolist(), strict=True)}
+    bounds = starts.tolist()
+    return (boxes, {i: pixels[bounds[i]:bounds[i + 1]] for i in present},
+            {i: m for i, m in zip(present, median_values[present].tolist(), strict=True)})
 
 
 def label_boxes(labels: np.ndarray) -> dict[int, Box]:
@@ -429,10 +452,12 @@ def _extent_per_line_in_box(mask: np.ndarray, first_line: int, first_column: int
 
 
 def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
-                    centroids: dict[int, np.ndarray], boxes: dict[int, Box] | None = None) -> frozenset[tuple[int, int]]:
+                    centroids: dict[int, np.ndarray], boxes: dict[int, Box] | None = None,
+                    medians: dict[int, float] | None = None) -> frozenset[tuple[int, int]]:
     """Pairs (a, b), a < b, of nearby segments with a nearer surface between them in most of the
     rows (or columns) where a gap separates them. ``boxes``: the labels' :func:`label_boxes`,
-    if known (each segment's mask is then made in its box only)."""
+    if known (each segment's mask is then made in its box only); ``medians``: each label's
+    median depth, if known (:func:`_label_index`)."""
     from occlusion_cli import _kernels
 
     ids = sorted(centroids)
@@ -451,6 +476,9 @@ def _occluded_pairs(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray,
             extents[i] = (_extent_per_line(mask), _extent_per_line(mask.T))
             continue
         r0, r1, c0, c1 = boxes[i]
+        if medians is not None and i in medians and not need_extents:
+            median[i] = medians[i]
+            continue
         mask = labels[r0:r1 + 1, c0:c1 + 1] == i
         median[i] = float(np.median(depth[r0:r1 + 1, c0:c1 + 1][mask]))  # the same values, so the same median
         if need_extents:

@@ -429,3 +429,52 @@ def test_compiled_cell_keys_are_numpys_floor_cast_and_unique():
         assert _kernels.cell_keys(pts, 0.02, observe._OFFSET, observe._STRIDE) is None
     assert np.array_equal(observe.cell_keys(far, 0.02), numpy_keys(far, 0.02))
     assert len(_kernels.cell_keys(np.zeros((0, 3)), 0.02, observe._OFFSET, observe._STRIDE)) == 0
+
+
+def test_compiled_label_index_is_each_labels_pixels_box_and_numpys_median():
+    # One pass for the frame's segments: each label's pixels in raster order, its box and the
+    # median depth there must be what label_boxes, a mask and np.median give (odd and even
+    # counts, ties, single pixels, labels without pixels, NaN depths, labels beyond k ignored).
+    from occlusion_cli import _kernels
+    from occlusion_cli.track.observe import label_boxes
+
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    rng = np.random.default_rng(29)
+    for case in range(60):
+        h, w = int(rng.integers(1, 40)), int(rng.integers(1, 50))
+        k = int(rng.integers(1, 8))
+        labels = rng.integers(-2, k + 2, (h, w)).astype(np.int32)  # k and k + 1: beyond k, ignored
+        depth = rng.choice([0.5, 1.0, 1.5, 2.0], (h, w)) if case % 2 else rng.uniform(0.5, 3.0, (h, w))
+        if case % 4 == 0:
+            depth[rng.random((h, w)) < 0.05] = np.nan
+        starts, boxes, pixels, medians = _kernels.label_index(labels, depth, k)
+        want_boxes = label_boxes(labels)
+        for i in range(k):
+            flat = np.flatnonzero(labels.reshape(-1) == i)
+            assert np.array_equal(pixels[starts[i]:starts[i + 1]], flat)
+            if len(flat) == 0:
+                assert tuple(boxes[i]) == (-1, -1, -1, -1) and np.isnan(medians[i])
+                continue
+            assert tuple(boxes[i]) == want_boxes[i]
+            want = float(np.median(depth.reshape(-1)[flat]))
+            assert (np.isnan(medians[i]) and np.isnan(want)) or medians[i] == want
+        assert starts[k] == len(pixels) == np.count_nonzero((labels >= 0) & (labels < k))
+
+
+def test_observations_are_the_same_without_the_compiled_kernels(observed, monkeypatch):
+    # An install without the kernels observes a frame with numpy alone (boxes and masks,
+    # np.median, np.unique, the pair rule per pair): every field must be the same.
+    from occlusion_cli import _kernels
+
+    cloud, seg, _owner, compiled = observed
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    monkeypatch.setattr(_kernels, "available", lambda: False)
+    plain = observe_frame(7, cloud, seg, cell_m=0.02)
+    assert plain.occluded_pairs == compiled.occluded_pairs and len(plain.observations) == len(compiled.observations)
+    assert np.array_equal(plain.depth, compiled.depth, equal_nan=True)
+    for a, b in zip(plain.observations, compiled.observations, strict=True):
+        assert (a.segment_id, a.n_points, a.completeness) == (b.segment_id, b.n_points, b.completeness)
+        for name in ("centroid", "points", "cells", "sensor"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
