@@ -334,7 +334,7 @@ def outline_counts(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, ids
 
 
 def gap_lines(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray, pairs: np.ndarray, boxes: np.ndarray,
-                   thresholds: np.ndarray, by_columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              thresholds: np.ndarray, by_columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For k requests at once (label pairs ``pairs`` (k, 2), their boxes ``boxes`` (k, 8: the
     first label's box, then the second's), ``thresholds`` (k,), ``by_columns`` (k,) bool): the
     rows (columns, ``by_columns``) with a gap between the two labels, and how many gaps are at
