@@ -13,7 +13,8 @@ compiled kernels built there, and both versions imported side by side.
   and ``--model`` name others), whose tables are compared byte for byte; then ``--pairs`` runs
   of both versions' chains side by side, frame by frame (read, classify, rows, tracking; the
   order swapped every frame), CPU ms a frame.
-- ``classify``: ``classify_frame`` on each of ``--frame`` (PCD files), CPU ms.
+- ``classify``: ``classify_frame`` on each of ``--frame`` (PCD files) with the default segmentation
+  parameters (the 0.8-3.5 m range crop; ``pipeline.py`` crops tabletop frames at 0-3.5 m), CPU ms.
 
     python benchmarks/ab_revisions.py [--baseline HEAD] [--pairs 6] [--cpu 0] [--frames 120]
     python benchmarks/ab_revisions.py classify --frame a.pcd --frame b.pcd [--model M]
