@@ -129,9 +129,11 @@ class RecordingTracker:
             if not tracks:
                 continue
             index_of = np.flatnonzero(seg.labels == seg_id)
-            if not np.isfinite(cloud.points[index_of]).all():  # its finite points (segmentation's are)
-                index_of = index_of[np.all(np.isfinite(cloud.points[index_of]), axis=1)]
-            world_xy = (cloud.points[index_of].astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
+            pts = cloud.points[index_of]
+            if not np.isfinite(pts).all():  # its finite points (segmentation's are)
+                finite = np.all(np.isfinite(pts), axis=1)
+                index_of, pts = index_of[finite], pts[finite]
+            world_xy = (pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
             dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))
                              .query(world_xy)[0] for t in tracks])
             nearest = np.argmin(dist, axis=0)

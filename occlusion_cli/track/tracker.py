@@ -206,13 +206,9 @@ class Track:
         views other than merges, or of every view when all are merges)."""
         return self._centroid(self.centroid_xy(cell_m))
 
-    def radius(self, cell_m: float) -> float:
-        """Largest distance from the footprint centroid to a cell centre (metres)."""
-        centres, counts = self._footprint(cell_m)
-        return self._radius(centres, self._centre_of(centres, counts))
-
     def centroid_and_radius(self, cell_m: float) -> tuple[np.ndarray, float]:
-        """:meth:`centroid` and :meth:`radius`, the footprint read once."""
+        """:meth:`centroid`, and the largest distance from the footprint centroid to a cell
+        centre (metres), the footprint read once."""
         centres, counts = self._footprint(cell_m)
         centre = self._centre_of(centres, counts)
         return self._centroid(centre), self._radius(centres, centre)

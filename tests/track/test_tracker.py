@@ -297,6 +297,7 @@ def test_track_centroid_height_follows_its_views_as_they_are_added_and_replaced(
     # The heights of a track's views are gathered as views are added (not walked again in every
     # frame it is unseen): the centroid must stay numpy's mean of the views' heights, bit for
     # bit, through appended views, merges, a replaced view list and one shortened in place.
+    from occlusion_cli.track.observe import cell_centres
     from occlusion_cli.track.tracker import Track, TrackView
 
     rng = np.random.default_rng(21)
@@ -327,7 +328,8 @@ def test_track_centroid_height_follows_its_views_as_they_are_added_and_replaced(
             track.views += [view(100 + j, "alone") for j in range(3)]
         centre, radius = track.centroid_and_radius(cell)
         assert track.centroid(cell)[2] == centre[2] == written_out()
-        assert radius == track.radius(cell) > 0
+        keys = np.fromiter(track.cells, dtype=np.int64, count=len(track.cells))
+        assert radius == float(np.max(np.linalg.norm(cell_centres(keys, cell) - centre[:2], axis=1))) > 0
 
 
 def test_divide_sends_each_past_view_where_most_of_its_cells_lie():
