@@ -85,6 +85,11 @@ class _Chain:
                                                     recording_mod.FusionSettings(), model=self.model)
         self.frames = iter(frames.iter_frames(recording))
         self.index = 0
+        # the segments' rows: dicts before revision 'batch: segments table kept as columns', columns after
+        self.segments = None
+        if not hasattr(self.chain, "_segment_rows"):
+            columns = importlib.import_module(f"{package}.batch.columns")
+            self.segments = columns.SegmentColumns(self.model.classes, self.model.descriptor.min_points)
 
     def step(self) -> float | None:
         """CPU seconds of the next frame, None at the end."""
@@ -93,8 +98,13 @@ class _Chain:
         if cloud is None:
             return None
         found = self.pipeline.classify_frame(cloud, self.model, self.params)
-        self.chain._segment_rows(self.index, cloud, found, self.model.descriptor.min_points)
-        self.fuser.add(self.index, cloud, found)
+        if self.segments is None:
+            self.chain._segment_rows(self.index, cloud, found, self.model.descriptor.min_points)
+            self.fuser.add(self.index, cloud, found)
+        else:
+            observed, assigned = self.fuser.add(self.index, cloud, found)
+            self.segments.add_frame(self.index, cloud, found,
+                                    {o.segment_id: o.completeness for o in observed.observations}, assigned)
         self.index += 1
         return time.process_time() - start
 

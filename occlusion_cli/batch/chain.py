@@ -40,7 +40,7 @@ import numpy as np
 
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import BatchError, ConfigError
-from occlusion_cli.pipeline import FrameClassification, classify_frame
+from occlusion_cli.pipeline import classify_frame
 from occlusion_cli.segment.params import SegmentParams
 
 DEFAULT_FUSION_RULE = "log"
@@ -215,41 +215,6 @@ def segment_params(options: Mapping[str, Any]) -> SegmentParams:
     return SegmentParams(**values)
 
 
-def _segment_rows(index: int, cloud: PointCloud, found: FrameClassification, min_points: int) -> list[dict[str, Any]]:
-    """The segments-table rows of one classified frame, in cluster order."""
-    prob_names = _prob_columns(found.classes)
-    row_of = {int(i): k for k, i in enumerate(found.ids)}
-    confidences = found.confidences
-    to_world = cloud.world_pose
-    rows = []
-    for info in found.segmentation.clusters:
-        centroid = np.asarray(info.centroid, dtype=np.float64)
-        position = centroid if to_world is None else to_world[:3, :3] @ centroid + to_world[:3, 3]
-        row: dict[str, Any] = {
-            "frame_index": index,
-            "segment_id": info.id,
-            "n_points": info.point_count,
-            "centroid_x_m": float(centroid[0]),
-            "centroid_y_m": float(centroid[1]),
-            "centroid_z_m": float(centroid[2]),
-            "position_x_m": float(position[0]),
-            "position_y_m": float(position[1]),
-            "position_z_m": float(position[2]),
-        }
-        k = row_of.get(info.id)
-        if k is None:
-            row["skipped"] = f"fewer than {min_points} points with valid features"
-        else:
-            row.update(
-                descriptor=[float(v) for v in found.vectors[k]],
-                label=str(found.labels[k]),
-                confidence=float(confidences[k]),
-                **{name: float(v) for name, v in zip(prob_names, found.probabilities[k], strict=True)},
-            )
-        rows.append(row)
-    return rows
-
-
 def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) -> Any:
     """Segment -> describe -> classify every frame of a recording
     (:func:`occlusion_cli.pipeline.classify_frame`), then fuse segments into objects.
@@ -258,6 +223,7 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     :class:`~occlusion_cli.segment.params.SegmentParams` fields), ``fusion_rule`` (``log`` or
     ``vote``). Returns :class:`~occlusion_cli.batch.tasks.RecordingTables`.
     """
+    from occlusion_cli.batch.columns import SegmentColumns
     from occlusion_cli.batch.tasks import RecordingTables
     from occlusion_cli.errors import InputError
     from occlusion_cli.track.recording import FusionSettings, RecordingTracker
@@ -268,31 +234,20 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
     classes = [str(c) for c in model.classes]
     fuser = RecordingTracker(classes, FusionSettings(rule=str(options.get("fusion_rule", DEFAULT_FUSION_RULE))), model=model)
     frame_rows: list[dict[str, Any]] = []
-    segment_rows: list[dict[str, Any]] = []
+    segments = SegmentColumns(classes, model.descriptor.min_points)
     position_frames: set[str] = set()
     annotated = _annotated_writer(context, classes) if options.get("write_mcap") else None
     aimer = None
     try:
         for index, cloud in frames:
             found = classify_frame(cloud, model, params)
-            rows = _segment_rows(index, cloud, found, model.descriptor.min_points)
             try:
                 observed, assigned = fuser.add(index, cloud, found)
             except InputError:  # frames with and without poses
                 raise BatchError(f"{context.recording.path}: frames are in different frames (some with world "
                                  "poses, some without); cannot fuse objects") from None
-            complete = {o.segment_id: o.completeness for o in observed.observations}
-            for row in rows:
-                links = assigned.get(int(row["segment_id"]), [])
-                c = complete.get(int(row["segment_id"]))
-                row["completeness"] = None if c is None or not np.isfinite(c) else float(c)
-                if links:
-                    row["track_role"] = links[0][1]
-                    if links[0][1] == "merge":
-                        row["merged_object_ids"] = [t for t, _ in links]
-                    else:
-                        row["object_id"] = links[0][0]
-            segment_rows += rows
+            segments.add_frame(index, cloud, found, {o.segment_id: o.completeness for o in observed.observations},
+                               assigned)
             position_frames.add("world" if cloud.world_pose is not None else (cloud.frame_id or "sensor"))
             frame_rows.append(frame_row(index, cloud, n_segments=len(found.segmentation.clusters),
                                         n_finite=found.segmentation.finite_count))
@@ -301,12 +256,12 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
 
                 if aimer is None:
                     aimer = recording_aimer(context.recording.path)
-                named = [r for r in rows if r.get("label") is not None]
+                ids = [int(i) for i in found.ids]
                 annotated.write_frame(
                     cloud,
                     found.segmentation.labels,
-                    segment_classes={int(r["segment_id"]): r["label"] for r in named},
-                    segment_scores={int(r["segment_id"]): r["confidence"] for r in named},
+                    segment_classes=dict(zip(ids, (str(label) for label in found.labels), strict=True)),
+                    segment_scores=dict(zip(ids, (float(c) for c in found.confidences), strict=True)),
                     **frame_overlays(fuser, aimer, cloud, found, assigned),
                 )
     except BaseException as exc:
@@ -319,16 +274,10 @@ def process_recording(frames: Iterable[tuple[int, PointCloud]], context: Any) ->
         # Mixed frames (some clouds with poses, some without) cannot be fused meaningfully.
         raise BatchError(f"{context.recording.path}: frames are in different frames ({', '.join(sorted(position_frames))}); cannot fuse objects")
     objects = fuser.objects(include_tentative=True)
-    kept = {o.track_id for o in objects}
-    for row in segment_rows:  # a segment of a track dropped as noise belongs to no object
-        if row.get("object_id") is not None and row["object_id"] not in kept:
-            row["object_id"] = None
-        if row.get("merged_object_ids"):
-            row["merged_object_ids"] = [t for t in row["merged_object_ids"] if t in kept]
     position_frame = next(iter(position_frames), "")
     return RecordingTables(
         frames=frames_table(frame_rows),
-        segments=_table(segment_rows, segments_schema(classes)),
+        segments=segments.table({o.track_id for o in objects}, segments_schema(classes)),
         objects=_table(objects_rows(objects, classes, position_frame), objects_schema(classes)),
     )
 
