@@ -325,27 +325,48 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         *gen_counter = 0;
         *layout = N;
     }
-    uint8_t *keep_full = (uint8_t *)take(&arena, N);
+    uint8_t *keep_box = (uint8_t *)take(&arena, N); /* the kept flags in their bounding box */
     int32_t *label = (int32_t *)take(&arena, 4 * N), *stack = (int32_t *)take(&arena, 4 * N);
     int32_t *order = (int32_t *)take(&arena, 4 * N);
 
-    /* kept components smaller than min_size are left out first */
-    i64 any = 0;
-    for (i64 p = 0; p < N; p++) {
-        regions[p] = -1;
-        keep_full[p] = kept[p] ? F_KEEP : 0;
-        label[p] = -1;
-        any |= keep_full[p];
+    /* regions: -1 everywhere (all bytes 0xff), then the working box is written at the end */
+    memset(regions, 0xff, sizeof(i64) * (size_t)N);
+    /* The kept pixels' bounding box: the passes before the working box read only inside it
+       (whole-image passes were a quarter of the kernel's time on a frame whose objects fill a
+       tenth of it). Components numbered in the box's raster order are the image's own, so
+       their sizes, the only thing read, are the same. */
+    i64 kr0 = H, kr1 = -1, kc0 = W, kc1 = -1;
+    for (i64 r = 0; r < H; r++) {
+        const uint8_t *row = kept + r * W;
+        i64 c = 0, e = W - 1;
+        while (c < W && !row[c]) c++;
+        if (c == W) continue;
+        while (!row[e]) e--;
+        if (kr0 == H) kr0 = r;
+        kr1 = r;
+        if (c < kc0) kc0 = c;
+        if (e > kc1) kc1 = e;
     }
-    if (min_size > 1 && any) {
-        int32_t n_comp = label4(keep_full, F_KEEP, H, W, label, 0, stack);
-        int32_t *size = order; /* scratch: n_comp <= N */
+    if (kr1 < 0) return 0;
+    const i64 kw = kc1 - kc0 + 1, kn = (kr1 - kr0 + 1) * kw;
+    for (i64 r = kr0; r <= kr1; r++) {
+        const uint8_t *row = kept + r * W + kc0;
+        uint8_t *out = keep_box + (r - kr0) * kw;
+        for (i64 c = 0; c < kw; c++) out[c] = row[c] ? F_KEEP : 0;
+    }
+    for (i64 q = 0; q < kn; q++) label[q] = -1;
+
+    /* kept components smaller than min_size are left out first */
+    i64 any = 1;
+    if (min_size > 1) {
+        int32_t n_comp = label4(keep_box, F_KEEP, kr1 - kr0 + 1, kw, label, 0, stack);
+        int32_t *size = order; /* scratch: n_comp <= kn */
         memset(size, 0, sizeof(int32_t) * (size_t)n_comp);
-        for (i64 p = 0; p < N; p++) if (label[p] >= 0) size[label[p]]++;
+        for (i64 q = 0; q < kn; q++) if (label[q] >= 0) size[label[q]]++;
         any = 0;
-        for (i64 p = 0; p < N; p++) {
-            keep_full[p] = (label[p] >= 0 && size[label[p]] >= min_size) ? F_KEEP : 0;
-            any |= keep_full[p];
+        for (i64 q = 0; q < kn; q++) {
+            keep_box[q] = (label[q] >= 0 && size[label[q]] >= min_size) ? F_KEEP : 0;
+            any |= keep_box[q];
         }
     }
     if (!any) return 0;
@@ -354,10 +375,10 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
        kept pixel's window and chord ends lie within 1.5 chords of it) */
     i64 rmin = H, rmax = -1, cmin = W, cmax = -1;
     int k_max = min_chord;
-    for (i64 r = 0; r < H; r++)
-        for (i64 c = 0; c < W; c++) {
+    for (i64 r = kr0; r <= kr1; r++)
+        for (i64 c = kc0; c <= kc1; c++) {
+            if (!keep_box[(r - kr0) * kw + (c - kc0)]) continue;
             const i64 p = r * W + c;
-            if (!keep_full[p]) continue;
             if (r < rmin) rmin = r;
             if (r > rmax) rmax = r;
             if (c < cmin) cmin = c;
@@ -386,13 +407,14 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
 
     for (i64 r = 0; r < h; r++) {
         const i64 row = (r + r0) * W + c0;
-        const uint8_t *krow = keep_full + (r + r0) * W + c0;
+        const i64 rk = r + r0 - kr0; /* the row in the kept box (the working box holds it) */
         for (i64 c = 0; c < w; c++) {
-            const i64 p = r * w + c;
+            const i64 p = r * w + c, ck = c + c0 - kc0;
             const double zd = depth_at(pts, pts_f32, row + c);
             const int fin = zd > 0 && isfinite(zd);
+            const uint8_t keep = (rk >= 0 && rk <= kr1 - kr0 && ck >= 0 && ck < kw) ? keep_box[rk * kw + ck] : 0;
             z32[p] = fin ? (float)zd : NAN;
-            flags[p] = (uint8_t)((fin ? F_FINITE : 0) | krow[c]);
+            flags[p] = (uint8_t)((fin ? F_FINITE : 0) | keep);
             label[p] = -1;
         }
     }

@@ -143,6 +143,21 @@ def test_compiled_crease_corner_cases():
     kept_damaged[zero] = True
     _assert_identical(damaged, kept_damaged, shape, f_px, min_size=1)
     _assert_identical(damaged, kept_damaged, shape, f_px, min_size=50)
+    # the kernel works inside the kept pixels' bounding box: kept pixels on the image's first
+    # and last rows and columns, a one-pixel-wide box, and specks far from the object (they
+    # widen the box, then are left out by the minimum size)
+    finite = np.isfinite(points[:, 2]).reshape(h, w)
+    edges = kept.reshape(h, w).copy()
+    edges[0, :] = edges[-1, :] = edges[:, 0] = edges[:, -1] = True
+    _assert_identical(points, (edges & finite).reshape(-1), shape, f_px, min_size=1)
+    _assert_identical(points, (edges & finite).reshape(-1), shape, f_px, min_size=50)
+    column = np.zeros((h, w), dtype=bool)
+    column[:, w // 2] = True
+    _assert_identical(points, (column & finite).reshape(-1), shape, f_px, min_size=1)
+    far = kept.reshape(h, w).copy()
+    far[0, 0] = far[h - 1, w - 1] = far[2, w - 3] = True
+    label, _, _ = _assert_identical(points, (far & finite).reshape(-1), shape, f_px, min_size=50)
+    assert label.reshape(h, w)[0, 0] == -1
 
 
 def test_segment_cloud_labels_do_not_depend_on_the_implementation(monkeypatch):
