@@ -65,6 +65,7 @@ _SIGNATURES = {
     "occ_crease_workspace_bytes": (_I, [_I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
+    "occ_pairwise_coupling": (_I, [_P, _I, _I, _P]),
 }
 
 
@@ -630,4 +631,18 @@ def crease_merge(label: np.ndarray, pairs: np.ndarray, medians: np.ndarray, merg
     if _library().occ_crease_merge(_ptr(lab), len(lab), n_regions, _ptr(pr), _ptr(md), len(pr),
                                    float(merge_sigmas), _ptr(out)) < 0:
         raise MemoryError("crease merge: out of memory")
+    return out
+
+
+def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
+    """libsvm's multiclass probabilities from pairwise ones (see native.c; the Python
+    reference is :func:`occlusion_cli.learn.estimator.pairwise_coupling_reference`): ``r``
+    (n, n_classes (n_classes - 1) / 2) float64, returns (n, n_classes)."""
+    k = int(n_classes)
+    if k < 2:
+        raise ValueError("pairwise coupling needs at least 2 classes")
+    rr = _arr(r, np.float64, (len(r), k * (k - 1) // 2), "r")
+    out = np.empty((len(rr), k))
+    if _library().occ_pairwise_coupling(_ptr(rr), len(rr), k, _ptr(out)) < 0:
+        raise MemoryError("pairwise coupling: out of memory")
     return out

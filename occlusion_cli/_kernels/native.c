@@ -1522,3 +1522,70 @@ static struct PyModuleDef native_module = {PyModuleDef_HEAD_INIT, "_native",
                                            native_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&native_module); }
+
+/* ---------------------------------------------------------------------------------------- */
+/* Class probabilities from pairwise ones: libsvm's multiclass_probability (Wu, Lin & Weng   */
+/* 2004, method 2), operation by operation and in its order (every sum sequential), for n    */
+/* samples of k classes. r (n, k (k - 1) / 2): P(i | i or j) for the pairs i < j in order     */
+/* (0,1), (0,2), .., (1,2), ..; out (n, k). Returns the number of samples that reached the   */
+/* iteration limit (max(100, k)), -1 when out of memory.                                     */
+/* ---------------------------------------------------------------------------------------- */
+i64 occ_pairwise_coupling(const double *r, i64 n, i64 k, double *out) {
+    double *R = (double *)malloc(sizeof(double) * (size_t)(2 * k * k + k));
+    if (!R) return -1;
+    double *Q = R + k * k, *Qp = Q + k * k;
+    const i64 n_pairs = k * (k - 1) / 2, max_iter = k > 100 ? k : 100;
+    const double eps = 0.005 / (double)k;
+    i64 limited = 0;
+    for (i64 s = 0; s < n; s++) {
+        const double *rs = r + s * n_pairs;
+        double *p = out + s * k;
+        i64 pair = 0;
+        for (i64 i = 0; i < k; i++) {
+            R[i * k + i] = 0.0;
+            for (i64 j = i + 1; j < k; j++, pair++) {
+                R[i * k + j] = rs[pair];
+                R[j * k + i] = 1.0 - rs[pair];
+            }
+        }
+        for (i64 t = 0; t < k; t++) {
+            p[t] = 1.0 / (double)k;
+            Q[t * k + t] = 0.0;
+            for (i64 j = 0; j < t; j++) {
+                Q[t * k + t] += R[j * k + t] * R[j * k + t];
+                Q[t * k + j] = Q[j * k + t];
+            }
+            for (i64 j = t + 1; j < k; j++) {
+                Q[t * k + t] += R[j * k + t] * R[j * k + t];
+                Q[t * k + j] = -R[j * k + t] * R[t * k + j];
+            }
+        }
+        i64 iter = 0;
+        for (; iter < max_iter; iter++) {
+            double pQp = 0.0;
+            for (i64 t = 0; t < k; t++) {
+                Qp[t] = 0.0;
+                for (i64 j = 0; j < k; j++) Qp[t] += Q[t * k + j] * p[j];
+                pQp += p[t] * Qp[t];
+            }
+            double max_error = 0.0;
+            for (i64 t = 0; t < k; t++) {
+                const double error = fabs(Qp[t] - pQp);
+                if (error > max_error) max_error = error;
+            }
+            if (max_error < eps) break;
+            for (i64 t = 0; t < k; t++) {
+                const double diff = (-Qp[t] + pQp) / Q[t * k + t];
+                p[t] += diff;
+                pQp = (pQp + diff * (diff * Q[t * k + t] + 2 * Qp[t])) / (1 + diff) / (1 + diff);
+                for (i64 j = 0; j < k; j++) {
+                    Qp[j] = (Qp[j] + diff * Q[t * k + j]) / (1 + diff);
+                    p[j] /= (1 + diff);
+                }
+            }
+        }
+        limited += iter >= max_iter;
+    }
+    free(R);
+    return limited;
+}

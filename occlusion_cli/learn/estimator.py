@@ -124,33 +124,58 @@ def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
 
     ``r``: shape (n, n_pairs), r[:, p] = P(class i | i or j) for pair p = (i, j) in
     :func:`class_pairs` order. Returns shape (n, n_classes), rows summing to 1.
+
+    libsvm's iteration with its sums in its order, compiled (occlusion_cli/_kernels/native.c;
+    the numpy version before it summed through BLAS, whose order depends on the build, so its
+    last bits did too), or :func:`pairwise_coupling_reference` (the same numbers, in Python)
+    when the kernels are not built.
     """
-    n = len(r)
+    from occlusion_cli import _kernels
+
+    r = np.asarray(r, dtype=np.float64)
+    if n_classes >= 2 and _kernels.available():
+        return _kernels.pairwise_coupling(r, n_classes)
+    return pairwise_coupling_reference(r, n_classes)
+
+
+def pairwise_coupling_reference(r: np.ndarray, n_classes: int) -> np.ndarray:
+    """:func:`pairwise_coupling` written out as libsvm's ``multiclass_probability`` (svm.cpp),
+    one float operation at a time in its order (Python floats are IEEE doubles, so the compiled
+    kernel gives the same bits)."""
     k = n_classes  # two classes go through the same iteration, as in libsvm
-    R = np.zeros((n, k, k))  # R[:, i, j] = P(i | i or j)
-    for pair, (i, j) in enumerate(class_pairs(k)):
-        R[:, i, j] = r[:, pair]
-        R[:, j, i] = 1.0 - r[:, pair]
-    RT = R.transpose(0, 2, 1)  # RT[:, t, j] = r_jt
-    Q = -RT * R  # Q[t, j] = -r_jt r_tj off the diagonal
-    idx = np.arange(k)
-    Q[:, idx, idx] = np.sum(RT**2, axis=2)  # Q[t, t] = sum_j r_jt^2 (R's diagonal is zero)
-    out = np.empty((n, k))
-    eps = 0.005 / k
-    for s in range(n):  # k is small; the loop mirrors libsvm's per-sample iteration
-        q = Q[s]
-        p = np.full(k, 1.0 / k)
+    pairs = class_pairs(k)
+    out = np.empty((len(r), k))
+    for s, row in enumerate(np.asarray(r, dtype=np.float64).tolist()):
+        R = [[0.0] * k for _ in range(k)]
+        for (i, j), value in zip(pairs, row, strict=True):
+            R[i][j] = value
+            R[j][i] = 1.0 - value
+        Q = [[0.0] * k for _ in range(k)]
+        for t in range(k):
+            for j in range(t):
+                Q[t][t] += R[j][t] * R[j][t]
+                Q[t][j] = Q[j][t]
+            for j in range(t + 1, k):
+                Q[t][t] += R[j][t] * R[j][t]
+                Q[t][j] = -R[j][t] * R[t][j]
+        p = [1.0 / k] * k
+        Qp = [0.0] * k
         for _ in range(max(100, k)):
-            qp = q @ p
-            pqp = float(p @ qp)
-            if np.max(np.abs(qp - pqp)) < eps:
+            pQp = 0.0
+            for t in range(k):
+                Qp[t] = 0.0
+                for j in range(k):
+                    Qp[t] += Q[t][j] * p[j]
+                pQp += p[t] * Qp[t]
+            if max(abs(Qp[t] - pQp) for t in range(k)) < 0.005 / k:
                 break
             for t in range(k):
-                diff = (-qp[t] + pqp) / q[t, t]
+                diff = (-Qp[t] + pQp) / Q[t][t]
                 p[t] += diff
-                pqp = (pqp + diff * (diff * q[t, t] + 2 * qp[t])) / (1 + diff) / (1 + diff)
-                qp = (qp + diff * q[t]) / (1 + diff)
-                p /= 1 + diff
+                pQp = (pQp + diff * (diff * Q[t][t] + 2 * Qp[t])) / (1 + diff) / (1 + diff)
+                for j in range(k):
+                    Qp[j] = (Qp[j] + diff * Q[t][j]) / (1 + diff)
+                    p[j] /= 1 + diff
         out[s] = p
     return out
 

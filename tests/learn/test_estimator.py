@@ -11,11 +11,13 @@ from pyriemann.geometry.distance import distance_logeuclid
 from sklearn.svm import SVC
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
+from occlusion_cli import _kernels
 from occlusion_cli.features.spd import expm_sym, log_euclidean_vectors, unvectorize
 from occlusion_cli.learn.estimator import (
     LogEuclideanSVC,
     grid_search,
     pairwise_coupling,
+    pairwise_coupling_reference,
     sigmoid_fit,
     sigmoid_predict,
 )
@@ -70,8 +72,9 @@ def test_numpy_decisions_match_libsvm(n_classes):
     assert (ours.predict(X_test) == ref.predict(X_test)).all()
 
 
+@pytest.mark.parametrize("coupling", [pairwise_coupling, pairwise_coupling_reference])
 @pytest.mark.parametrize("n_classes", [2, 4])
-def test_sigmoid_and_coupling_reproduce_libsvm_probabilities(n_classes):
+def test_sigmoid_and_coupling_reproduce_libsvm_probabilities(n_classes, coupling):
     """Given libsvm's own sigmoids (probA_, probB_), our coupling gives its probabilities."""
     X = log_euclidean_vectors(spd_classes(20, n_classes, seed=10 + n_classes)[0])
     y = np.repeat(np.arange(n_classes), 20)
@@ -85,7 +88,28 @@ def test_sigmoid_and_coupling_reproduce_libsvm_probabilities(n_classes):
     if n_classes == 2:
         dec = -dec  # scikit-learn flips the binary sign; libsvm's dec > 0 favours class 0
     r = np.clip(sigmoid_predict(dec, prob_a, prob_b), 1e-7, 1 - 1e-7)
-    assert np.allclose(pairwise_coupling(r, n_classes), expected, atol=1e-9)
+    assert np.allclose(coupling(r, n_classes), expected, atol=1e-9)
+
+
+@pytest.mark.skipif(not _kernels.available(), reason="compiled kernels not built")
+@pytest.mark.parametrize("n_classes", [2, 3, 6, 9])
+def test_compiled_coupling_is_libsvms_iteration_bit_for_bit(n_classes):
+    """The compiled coupling gives the bits of libsvm's loop written out in Python floats, on
+    pairwise probabilities anywhere in (0, 1), at the clip bounds, and on ones that disagree
+    (pairs that cannot all hold: the iteration's hardest case)."""
+    rng = np.random.default_rng(n_classes)
+    n_pairs = n_classes * (n_classes - 1) // 2
+    r = np.concatenate([
+        rng.uniform(0, 1, (200, n_pairs)),
+        rng.choice([1e-7, 1 - 1e-7, 0.5], (50, n_pairs)),
+        np.clip(rng.normal(0.5, 0.4, (50, n_pairs)), 1e-7, 1 - 1e-7),
+    ])
+    out = _kernels.pairwise_coupling(r, n_classes)
+    reference = pairwise_coupling_reference(r, n_classes)
+    assert out.tobytes() == reference.tobytes()
+    assert np.allclose(out.sum(axis=1), 1.0, atol=1e-9) and np.all(out >= 0)
+    with pytest.raises(ValueError, match="shape"):
+        _kernels.pairwise_coupling(r[:, :-1], n_classes)
 
 
 def test_sigmoid_fit_recovers_a_known_sigmoid():
