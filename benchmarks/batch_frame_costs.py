@@ -40,14 +40,15 @@ def _timed(owner: object, name: str, totals: dict[str, float], key: str) -> None
 
 
 def _instrument(totals: dict[str, float]) -> None:
-    from occlusion_cli.batch import chain, tasks
+    from occlusion_cli.batch import chain, columns, tasks
     from occlusion_cli.track import recording, tracker
 
     _timed(chain, "classify_frame", totals, "classify")
     _timed(recording, "observe_frame", totals, "track: observe")
     _timed(tracker.Tracker, "update", totals, "track: associate")
     _timed(recording.RecordingTracker, "_classify_merge_parts", totals, "track: merge parts")
-    _timed(chain, "_segment_rows", totals, "rows")
+    _timed(columns.SegmentColumns, "add_frame", totals, "rows")
+    _timed(columns.SegmentColumns, "table", totals, "rows")
     _timed(chain, "frame_row", totals, "rows")
     _timed(tasks, "_write_table", totals, "write")
     # reading: each step of the job's frame iterator (a PCD file or an MCAP's messages)

@@ -1068,9 +1068,11 @@ i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8
 }
 
 /* Distance of each point from the sensor, in double: ((x-sx)^2 + (y-sy)^2) + (z-sz)^2 under  */
-/* the root, the order numpy's column-at-a-time version sums in (NaN where a coordinate is). */
-#define DEFINE_SENSOR_DISTANCE(SUFFIX, T)                                                          \
-void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, double sz, double *out) { \
+/* the root, the order numpy's column-at-a-time version sums in (NaN where a coordinate is).  */
+/* The loop vectorises only with AVX2 (0.95 -> 0.39 ms for a VGA frame of float32 points);    */
+/* the root is correctly rounded in every lane, so both copies give the same numbers.         */
+#define DEFINE_SENSOR_DISTANCE_LOOP(NAME, ATTR, T)                                                 \
+ATTR static void NAME(const T *xyz, i64 n, double sx, double sy, double sz, double *out) {         \
     for (i64 i = 0; i < n; i++) {                                                                   \
         double dx = (double)xyz[3*i] - sx, dy = (double)xyz[3*i+1] - sy, dz = (double)xyz[3*i+2] - sz; \
         double total = dx * dx;                                                                     \
@@ -1078,6 +1080,21 @@ void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, dou
         total += dz * dz;                                                                           \
         out[i] = sqrt(total);                                                                       \
     }                                                                                               \
+}
+DEFINE_SENSOR_DISTANCE_LOOP(sensor_distance_f32, , float)
+DEFINE_SENSOR_DISTANCE_LOOP(sensor_distance_f64, , double)
+#if OCC_AVX2
+DEFINE_SENSOR_DISTANCE_LOOP(sensor_distance_f32_avx2, OCC_AVX2_TARGET, float)
+DEFINE_SENSOR_DISTANCE_LOOP(sensor_distance_f64_avx2, OCC_AVX2_TARGET, double)
+#define SENSOR_DISTANCE_AVX2(SUFFIX, ...)                                                          \
+    if (__builtin_cpu_supports("avx2")) { sensor_distance_##SUFFIX##_avx2(__VA_ARGS__); return; }
+#else
+#define SENSOR_DISTANCE_AVX2(SUFFIX, ...)
+#endif
+#define DEFINE_SENSOR_DISTANCE(SUFFIX, T)                                                          \
+void occ_sensor_distance_##SUFFIX(const T *xyz, i64 n, double sx, double sy, double sz, double *out) { \
+    SENSOR_DISTANCE_AVX2(SUFFIX, xyz, n, sx, sy, sz, out)                                           \
+    sensor_distance_##SUFFIX(xyz, n, sx, sy, sz, out);                                              \
 }
 
 /* How many points of a (n, 3) have a point of b (m, 3, sorted by x) nearer than r: the       */
