@@ -168,6 +168,9 @@ class Track:
     # (views list, views gathered, the last of them, their heights): see _view_heights
     _heights: tuple[list[TrackView], int, TrackView | None, np.ndarray, np.ndarray] | None = dataclasses.field(
         default=None, init=False, repr=False)
+    # (footprint centres, view heights (own, every), centroid, radius): see centroid_and_radius
+    _centroid_radius_of: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = dataclasses.field(
+        default=None, init=False, repr=False)
 
     @property
     def frames_seen(self) -> int:
@@ -208,10 +211,18 @@ class Track:
 
     def centroid_and_radius(self, cell_m: float) -> tuple[np.ndarray, float]:
         """:meth:`centroid`, and the largest distance from the footprint centroid to a cell
-        centre (metres), the footprint read once."""
+        centre (metres), the footprint read once. Kept while the footprint and the views'
+        heights stay the same (the very arrays: their caches make new ones on any change): a
+        hidden track is looked for in every frame, and recomputing cost more than the look."""
         centres, counts = self._footprint(cell_m)
+        heights = self._view_heights()
+        cached = self._centroid_radius_of
+        if cached is not None and cached[0] is centres and cached[1] is heights[0] and cached[2] is heights[1]:
+            return cached[3].copy(), cached[4]
         centre = self._centre_of(centres, counts)
-        return self._centroid(centre), self._radius(centres, centre)
+        centroid, radius = self._centroid(centre), self._radius(centres, centre)
+        self._centroid_radius_of = (centres, heights[0], heights[1], centroid, radius)
+        return centroid.copy(), radius
 
     def _centroid(self, centre_xy: np.ndarray) -> np.ndarray:
         own, every = self._view_heights()

@@ -326,10 +326,25 @@ def test_track_centroid_height_follows_its_views_as_they_are_added_and_replaced(
         if k == 50:
             del track.views[-3:]  # shortened in place and grown back before the next question
             track.views += [view(100 + j, "alone") for j in range(3)]
-        centre, radius = track.centroid_and_radius(cell)
-        assert track.centroid(cell)[2] == centre[2] == written_out()
-        keys = np.fromiter(track.cells, dtype=np.int64, count=len(track.cells))
-        assert radius == float(np.max(np.linalg.norm(cell_centres(keys, cell) - centre[:2], axis=1))) > 0
+        for ask in range(3):  # asked again with nothing changed: the kept answer, a copy
+            if ask == 2:  # the footprint changes with no new view (the answer is kept while both stay)
+                some = next(iter(track.cells))
+                if k % 4 == 0:
+                    track.cells[some + 1 + k] = 2  # a new cell
+                elif k % 4 == 1:
+                    track.cells[some] += 1  # a count
+                elif k % 4 == 2 and len(track.cells) > 3:
+                    track.cells.pop(some)
+                else:
+                    track.cells = dict(track.cells)  # replaced by an equal dict
+            centre, radius = track.centroid_and_radius(cell)
+            assert track.centroid(cell)[2] == centre[2] == written_out()
+            keys = np.fromiter(track.cells, dtype=np.int64, count=len(track.cells))
+            counts = np.fromiter(track.cells.values(), dtype=np.float64, count=len(track.cells))
+            centres = cell_centres(keys, cell)
+            assert np.array_equal(centre[:2], (centres * counts[:, None]).sum(axis=0) / counts.sum())
+            assert radius == float(np.max(np.linalg.norm(centres - centre[:2], axis=1))) > 0
+            centre[:] = np.nan  # a caller writing into its answer does not change the next one
 
 
 def test_divide_sends_each_past_view_where_most_of_its_cells_lie():
