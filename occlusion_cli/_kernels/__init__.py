@@ -36,6 +36,7 @@ _D = ctypes.c_double
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_set_ball_vectors": (ctypes.c_int, [ctypes.c_int]),
+    "occ_lzf_set_level": (ctypes.c_int, [ctypes.c_int]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_ball_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _I, _I, _I, _I, _I, _D, _P, _P]),
@@ -251,6 +252,15 @@ def set_ball_vectors(on: bool) -> bool:
     default), or only one at a time (the reference the four-pixel kernel is tested against).
     Process-wide; returns the previous setting."""
     return bool(_library().occ_set_ball_vectors(int(bool(on))))
+
+
+def set_lzf_level(level: int) -> int:
+    """Which fast loop the LZF decoder (lzf.c) takes: -1 the best the CPU has (the default:
+    SSSE3 on x86-64 CPUs that have it), 0 the plain one; they decode the same bytes, and tests
+    run both. Process-wide; returns the previous setting."""
+    if level not in (-1, 0):
+        raise ValueError("LZF level must be -1 or 0")
+    return int(_library().occ_lzf_set_level(int(level)))
 
 
 def range_mask(points: np.ndarray, min_z: float, max_z: float) -> np.ndarray:

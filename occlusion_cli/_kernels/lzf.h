@@ -17,5 +17,6 @@ enum {
 int occ_lzf_decode(const uint8_t *in, Py_ssize_t in_len, uint8_t *out, Py_ssize_t out_len,
                    Py_ssize_t *written, Py_ssize_t *bad_token);
 PyObject *occ_py_lzf_decompress(PyObject *self, PyObject *args);
+int occ_lzf_set_level(int level);
 
 #endif

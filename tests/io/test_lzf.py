@@ -6,12 +6,33 @@ from __future__ import annotations
 import lzf as clzf
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from occlusion_cli.io import lzf
 
 native = pytest.importorskip("occlusion_cli._kernels._native")
+
+
+def _cpu_has(flag: str) -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(flag in line.split() for line in f if line.startswith("flags"))
+    except OSError:
+        return False
+
+
+@pytest.fixture(params=[0, -1], ids=["plain", "ssse3"])
+def lzf_level(request):
+    """Each of the decoder's fast loops in turn (the same bytes, and the same errors, from each):
+    the SSSE3 one is skipped where the CPU lacks it (the decoder would take the plain one)."""
+    from occlusion_cli import _kernels
+
+    if request.param and not _cpu_has("ssse3"):
+        pytest.skip("the CPU lacks the instructions of this loop")
+    was = _kernels.set_lzf_level(request.param)
+    yield request.param
+    _kernels.set_lzf_level(was)
 
 # Byte strings with repetitions (so that back-references occur) and without.
 _data = st.one_of(
@@ -133,9 +154,9 @@ _long_data = st.lists(
 ).map(b"".join)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(_long_data)
-def test_compiled_decoder_matches_the_reference_on_long_streams(data):
+def test_compiled_decoder_matches_the_reference_on_long_streams(lzf_level, data):
     packed = clzf.compress(data, len(data) + len(data) // 32 + 16)
     assert native.lzf_decompress(packed, len(data)) == data
     assert lzf.decompress(packed, len(data)) == data
@@ -143,10 +164,10 @@ def test_compiled_decoder_matches_the_reference_on_long_streams(data):
     assert native.lzf_decompress(lzf.compress_py(data), len(data)) == data
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(_long_data, st.lists(st.tuples(st.integers(0, 1 << 30), st.integers(0, 255)), min_size=1, max_size=4),
        st.integers(-40, 40))
-def test_compiled_decoder_agrees_with_the_reference_on_corrupt_streams(data, flips, size_change):
+def test_compiled_decoder_agrees_with_the_reference_on_corrupt_streams(lzf_level, data, flips, size_change):
     # A damaged stream (bytes changed, the announced size wrong) is refused by both decoders,
     # or decodes to the same bytes in both: never a crash, never bytes the reference would not give.
     packed = bytearray(clzf.compress(data, len(data) + len(data) // 32 + 16))
@@ -163,7 +184,7 @@ def test_compiled_decoder_agrees_with_the_reference_on_corrupt_streams(data, fli
 
 
 @pytest.mark.parametrize("name", ["pcl/milk_color.pcd", "mosd/learn33.pcd"])
-def test_compiled_decoder_reads_real_pcd_blocks_as_python_lzf_does(shared_data, name):
+def test_compiled_decoder_reads_real_pcd_blocks_as_python_lzf_does(shared_data, name, lzf_level):
     raw = shared_data(name).read_bytes()
     marker = b"DATA binary_compressed\n"
     start = raw.index(marker) + len(marker)
@@ -177,7 +198,7 @@ def test_compiled_decoder_reads_real_pcd_blocks_as_python_lzf_does(shared_data, 
             native.lzf_decompress(block[:-cut], uncompressed)
 
 
-def test_compiled_decoder_names_a_reference_before_the_output():
+def test_compiled_decoder_names_a_reference_before_the_output(lzf_level):
     # a long valid prefix (the block loop runs), then a reference 8,000 bytes back from 600
     good = clzf.compress(bytes(range(200)) * 3, 700)
     bad = good + bytes([(1 << 5) | 0x1F, 0x3F]) + bytes([0]) * 40
