@@ -407,15 +407,24 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
 
     for (i64 r = 0; r < h; r++) {
         const i64 row = (r + r0) * W + c0;
-        const i64 rk = r + r0 - kr0; /* the row in the kept box (the working box holds it) */
         for (i64 c = 0; c < w; c++) {
-            const i64 p = r * w + c, ck = c + c0 - kc0;
+            const i64 p = r * w + c;
             const double zd = depth_at(pts, pts_f32, row + c);
             const int fin = zd > 0 && isfinite(zd);
-            const uint8_t keep = (rk >= 0 && rk <= kr1 - kr0 && ck >= 0 && ck < kw) ? keep_box[rk * kw + ck] : 0;
             z32[p] = fin ? (float)zd : NAN;
-            flags[p] = (uint8_t)((fin ? F_FINITE : 0) | keep);
+            flags[p] = (uint8_t)(fin ? F_FINITE : 0);
             label[p] = -1;
+        }
+    }
+    /* the kept flags, where the kept box overlaps the working box (small components left out
+       may lie outside the working box, which is padded around what stayed) */
+    {
+        const i64 ra = r0 > kr0 ? r0 : kr0, rb = r1 < kr1 ? r1 : kr1;
+        const i64 ca = c0 > kc0 ? c0 : kc0, cb = c1 < kc1 ? c1 : kc1;
+        for (i64 r = ra; r <= rb; r++) {
+            const uint8_t *krow = keep_box + (r - kr0) * kw + (ca - kc0);
+            uint8_t *frow = flags + (r - r0) * w + (ca - c0);
+            for (i64 c = 0; c <= cb - ca; c++) frow[c] |= krow[c];
         }
     }
     depth_images(z32, inv, zz, sig, n, nc);
