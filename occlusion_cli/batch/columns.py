@@ -104,6 +104,8 @@ class SegmentColumns:
         share of its outline in view (absent or not finite: null); ``assigned``: segment id ->
         its (track id, role) links, the first one deciding the role (a ``merge`` segment lists
         every track it covers and has no single object id)."""
+        if [str(c) for c in found.classes] != self.classes:  # labels and probabilities are coded by position
+            raise ValueError(f"a frame classified into {list(found.classes)}, the table's classes are {self.classes}")
         clusters = found.segmentation.clusters
         k = len(clusters)
         if not k:

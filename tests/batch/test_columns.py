@@ -40,7 +40,7 @@ def _frame(ids, described, rng, pose=None):
     probabilities = rng.dirichlet([1.0, 1.0], size=k)
     class_indices = np.argmax(probabilities, axis=1)
     found = SimpleNamespace(
-        segmentation=SimpleNamespace(clusters=clusters), ids=np.array(described, dtype=np.int64),
+        classes=tuple(CLASSES), segmentation=SimpleNamespace(clusters=clusters), ids=np.array(described, dtype=np.int64),
         vectors=rng.normal(size=(k, 4)), probabilities=probabilities, class_indices=class_indices,
         confidences=probabilities[np.arange(k), class_indices], labels=np.array(CLASSES)[class_indices])
     return SimpleNamespace(world_pose=pose), found
@@ -136,6 +136,13 @@ def test_segment_columns_give_the_row_by_row_table():
     assert [r["object_id"] for r in rows] == [5, None, 6, None, None, None]
     assert rows[3]["merged_object_ids"] == [5, 8] and rows[3]["track_role"] == "merge"
     assert np.isnan(rows[3]["descriptor"][1]) and rows[1]["descriptor"] is None
+
+
+def test_a_frame_of_other_classes_is_refused():
+    cloud, found = _frame([0], [0], np.random.default_rng(0))
+    found.classes = ("cylinder", "box")  # the same names in another order: codes would mislabel
+    with pytest.raises(ValueError, match="classes"):
+        SegmentColumns(CLASSES, min_points=50).add_frame(0, cloud, found, {}, {})
 
 
 def test_an_empty_recording_gives_an_empty_table():
