@@ -67,6 +67,7 @@ _SIGNATURES = {
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
     "occ_pairwise_coupling": (_I, [_P, _I, _I, _P]),
+    "occ_gather_xyz_rgb": (None, [_P, _I, _I, _I, _I, _I, _I, _P, _P, _P]),
 }
 
 
@@ -656,3 +657,26 @@ def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
     if _library().occ_pairwise_coupling(_ptr(rr), len(rr), k, _ptr(out)) < 0:
         raise MemoryError("pairwise coupling: out of memory")
     return out
+
+
+def gather_xyz_rgb(records: np.ndarray, x: int, y: int, z: int, rgb: int | None
+                   ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """From a C-contiguous structured array of little-endian records (a PointCloud2 blob): the
+    float32 coordinates at byte offsets ``x, y, z`` as (n, 3) float32, bit for bit, and, with
+    ``rgb`` (the offset of a packed little-endian 0xAARRGGBB colour), its (n, 3) uint8 R, G, B
+    and (n,) uint8 alpha; one pass (see native.c)."""
+    if not (isinstance(records, np.ndarray) and records.ndim == 1 and records.flags.c_contiguous):
+        raise ValueError("records must be a C-contiguous 1-D structured array")
+    n, step = len(records), records.dtype.itemsize
+    for offset in (x, y, z):
+        if not 0 <= offset <= step - 4:
+            raise ValueError(f"coordinate offset {offset} outside a {step}-byte record")
+    if rgb is not None and not 0 <= rgb <= step - 4:
+        raise ValueError(f"colour offset {rgb} outside a {step}-byte record")
+    xyz = np.empty((n, 3), dtype=np.float32)
+    colors = None if rgb is None else np.empty((n, 3), dtype=np.uint8)
+    alpha = None if rgb is None else np.empty(n, dtype=np.uint8)
+    _library().occ_gather_xyz_rgb(
+        records.ctypes.data, n, step, int(x), int(y), int(z), -1 if rgb is None else int(rgb), _ptr(xyz),
+        None if colors is None else _ptr(colors), None if alpha is None else _ptr(alpha))
+    return xyz, colors, alpha

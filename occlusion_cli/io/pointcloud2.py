@@ -23,7 +23,9 @@ Organized clouds (height > 1) keep their (height, width) shape.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -156,6 +158,26 @@ def pack_rgb(colors: np.ndarray, alpha: np.ndarray | None = None) -> np.ndarray:
     return (a << 24) | (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
 
 
+def _gathered(records: np.ndarray, layout: Any, names: set[str], is_bigendian: bool
+              ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, str | None] | None:
+    """The points (n, 3) float32, colours, alpha and the colour field's name of the common
+    layout (little-endian float32 x, y, z and at most one 4-byte packed colour, contiguous
+    records, on a little-endian machine) from one compiled pass, or None: the numpy path then
+    decodes (and refuses) what this does not take. The same bytes either way (tested)."""
+    from occlusion_cli import _kernels
+
+    if is_bigendian or sys.byteorder != "little" or not records.flags.c_contiguous or not _kernels.available():
+        return None
+    if any(layout[c][0] != np.dtype("<f4") for c in "xyz"):
+        return None
+    key = "rgb" if "rgb" in names else "rgba" if "rgba" in names else None
+    if key is not None and (layout[key][0].shape != () or layout[key][0].itemsize != 4):
+        return None
+    points, colors, alpha = _kernels.gather_xyz_rgb(
+        records, layout["x"][1], layout["y"][1], layout["z"][1], None if key is None else layout[key][1])
+    return points, colors, alpha, key
+
+
 def decode_points(
     fields: Sequence[PointField],
     data: bytes | bytearray | memoryview,
@@ -209,20 +231,25 @@ def decode_points(
     for c in "xyz":
         if layout[c][0].shape != ():
             raise PointCloudLayoutError(f"field {c!r} must have count 1")
-    coord_dtypes = {layout[c][0].base.newbyteorder("=") for c in "xyz"}
-    pdt = np.float32 if coord_dtypes == {np.dtype(np.float32)} else np.float64
-    points = np.empty((n, 3), dtype=pdt)
-    with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
-        for i, c in enumerate("xyz"):
-            points[:, i] = records[c]
-
     colors = None
     extra: dict[str, np.ndarray] = {}
     if {"rgb", "rgba"} <= names:
         # PointCloud holds one colour attribute (and the PCD reader refuses the same layout).
         raise PointCloudLayoutError("fields 'rgb' and 'rgba' both present: expected one packed colour")
+    gathered = _gathered(records, layout, names, is_bigendian)
+    if gathered is not None:  # the common layout, in one compiled pass: the same arrays
+        points, colors, alpha, key = gathered
+        if key == "rgba" and alpha is not None:
+            extra["alpha"] = alpha
+    else:
+        coord_dtypes = {layout[c][0].base.newbyteorder("=") for c in "xyz"}
+        pdt = np.float32 if coord_dtypes == {np.dtype(np.float32)} else np.float64
+        points = np.empty((n, 3), dtype=pdt)
+        with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
+            for i, c in enumerate("xyz"):
+                points[:, i] = records[c]
     for key in ("rgb", "rgba"):
-        if key not in names:
+        if key not in names or gathered is not None:
             continue
         base = layout[key][0]
         if base.shape != () or base.itemsize != 4:

@@ -215,3 +215,62 @@ def test_rgb_and_rgba_together_are_refused() -> None:
     blob = struct.pack("<fffII", 1.0, 2.0, 3.0, 0x00102030, 0x80405060)
     with pytest.raises(PointCloudLayoutError, match="'rgb' and 'rgba' both present"):
         decode_points(fields, blob, width=1, height=1, point_step=20)
+
+
+@pytest.mark.parametrize("colour", [None, "rgb", "rgba"])
+@pytest.mark.parametrize("row_pad", [0, 12])
+def test_compiled_gather_gives_numpys_arrays_bit_for_bit(colour, row_pad, monkeypatch) -> None:
+    """The common layout (little-endian float32 x, y, z, one packed colour) is decoded in one
+    compiled pass: the same points (NaN payloads and signalling NaNs bit for bit), colours,
+    alpha and other fields as the numpy path, with the coordinates in any order and at any
+    offset, padded records and padded rows."""
+    from occlusion_cli import _kernels
+    from occlusion_cli.io import pointcloud2
+
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    rng = np.random.default_rng(5 if colour is None else len(colour) + row_pad)
+    fields = [PointField("z", 0, FLOAT32), PointField("label", 4, UINT16), PointField("x", 8, FLOAT32),
+              PointField("y", 13, FLOAT32)]  # y not 4-aligned
+    if colour:
+        fields.append(PointField(colour, 20, FLOAT32 if colour == "rgb" else UINT32))
+    step, width, height = 28, 37, 5
+    n = width * height
+    data = bytearray(rng.integers(0, 256, (width * step + row_pad) * height, dtype=np.uint8).tobytes())
+    bits = [0x7FC00000, 0x7FA00001, 0xFFC01234, 0x00000001, 0x80000000]  # quiet, signalling NaN, denormal, -0
+    for i in range(0, n, 7):  # some coordinates with special bit patterns
+        rec = (i // width) * (width * step + row_pad) + (i % width) * step
+        struct.pack_into("<I", data, rec + 8, bits[i % len(bits)])
+    kw = dict(width=width, height=height, point_step=step, row_step=width * step + row_pad)
+    calls = []
+    real = _kernels.gather_xyz_rgb
+    monkeypatch.setattr(_kernels, "gather_xyz_rgb", lambda *a: calls.append(1) or real(*a))
+    fast = decode_points(fields, bytes(data), **kw)
+    assert calls, "the compiled path was not taken"
+    monkeypatch.setattr(pointcloud2, "_gathered", lambda *a: None)
+    slow = decode_points(fields, bytes(data), **kw)
+    assert fast.points.dtype == slow.points.dtype == np.float32
+    assert fast.points.tobytes() == slow.points.tobytes() and fast.points.flags.c_contiguous
+    if colour:
+        assert fast.colors.tobytes() == slow.colors.tobytes() and fast.colors.shape == (n, 3)
+    else:
+        assert fast.colors is None and slow.colors is None
+    assert sorted(fast.fields) == sorted(slow.fields)
+    for name in fast.fields:
+        assert fast.fields[name].tobytes() == slow.fields[name].tobytes(), name
+    assert fast.shape == slow.shape == (height, width)
+
+
+def test_layouts_the_compiled_gather_does_not_take_still_decode() -> None:
+    """float64 or big-endian coordinates decode through numpy; a colour of another size is
+    refused there as before."""
+    rec = struct.pack("<ddd", 1.0, 2.0, 3.0)
+    cloud = decode_points([PointField("x", 0, FLOAT64), PointField("y", 8, FLOAT64), PointField("z", 16, FLOAT64)],
+                          rec, width=1, height=1, point_step=24)
+    assert cloud.points.dtype == np.float64 and cloud.points.tolist() == [[1.0, 2.0, 3.0]]
+    xyz = [PointField("x", 0, FLOAT32), PointField("y", 4, FLOAT32), PointField("z", 8, FLOAT32)]
+    cloud = decode_points(xyz, struct.pack(">fff", 1.0, 2.0, 3.0), width=1, height=1, point_step=12,
+                          is_bigendian=True)
+    assert cloud.points.tolist() == [[1.0, 2.0, 3.0]]
+    with pytest.raises(PointCloudLayoutError, match="4-byte"):
+        decode_points([*xyz, PointField("rgb", 12, FLOAT64)], bytes(20), width=1, height=1, point_step=20)
