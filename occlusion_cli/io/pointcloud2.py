@@ -248,19 +248,19 @@ def decode_points(
         with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
             for i, c in enumerate("xyz"):
                 points[:, i] = records[c]
-    for key in ("rgb", "rgba"):
-        if key not in names or gathered is not None:
-            continue
-        base = layout[key][0]
-        if base.shape != () or base.itemsize != 4:
-            raise PointCloudLayoutError(f"field {key!r} must be one 4-byte value (packed colour)")
-        # Reinterpret the four bytes as an integer in the message's byte order: the float
-        # packing PCL uses is a bit pattern, not a number.
-        raw = np.ascontiguousarray(records[key])
-        packed = raw.view(raw.dtype.byteorder + "u4").astype(np.uint32)
-        colors, alpha = unpack_rgb(packed)
-        if key == "rgba":
-            extra["alpha"] = alpha
+        for key in ("rgb", "rgba"):
+            if key not in names:
+                continue
+            base = layout[key][0]
+            if base.shape != () or base.itemsize != 4:
+                raise PointCloudLayoutError(f"field {key!r} must be one 4-byte value (packed colour)")
+            # Reinterpret the four bytes as an integer in the message's byte order: the float
+            # packing PCL uses is a bit pattern, not a number.
+            raw = np.ascontiguousarray(records[key])
+            packed = raw.view(raw.dtype.byteorder + "u4").astype(np.uint32)
+            colors, alpha = unpack_rgb(packed)
+            if key == "rgba":
+                extra["alpha"] = alpha
     normals = None
     if {"normal_x", "normal_y", "normal_z"} <= names:
         common = np.result_type(*(layout[f"normal_{a}"][0].base for a in "xyz"))

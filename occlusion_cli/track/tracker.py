@@ -426,8 +426,9 @@ class Tracker:
         those points' bounding boxes: lows and highs (T, 3)."""
         recent = [t for t in self.tracks.values() if t.last_points is not None and len(t.last_points)
                   and t.status in ("tentative", "active") and frame - t.last_seen <= self.params.recent_frames]
-        lo = np.array([t.last_points.min(axis=0) for t in recent if t.last_points is not None]).reshape(-1, 3)
-        hi = np.array([t.last_points.max(axis=0) for t in recent if t.last_points is not None]).reshape(-1, 3)
+        points = [t.last_points for t in recent if t.last_points is not None]  # all of them (for mypy)
+        lo = np.array([p.min(axis=0) for p in points]).reshape(-1, 3)
+        hi = np.array([p.max(axis=0) for p in points]).reshape(-1, 3)
         return recent, lo, hi
 
     def _is_merge(self, o: Observation, linked: dict[int, float], best: int) -> bool:
