@@ -198,17 +198,15 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     plane_rule = None
     fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
     if params.remove_plane and params.plane_selection != "dominant":
-        # which plane is the support (segment/support.py); the dominant plane first, in place
-        # when the fitter can read the frame so
+        # which plane is the support (segment/support.py), fitted on a sample of the points;
+        # the lean fit reads that sample from the frame as stored, through the range mask
+        # (removed is then over the frame)
         if lean_in_place:
-            # the frame as stored, read through the range mask (removed is over the frame)
-            first = fit_plane_lean(work, params.plane_distance_m, params.plane_iterations,
-                                   params.seed, mask=in_range)
             support = select_support_plane(
                 cloud.points, params.plane_selection, params.plane_distance_m,
-                params.plane_iterations, params.seed, fit=fit_plane, first=first, mask=in_range,
+                params.plane_iterations, params.seed, fit=fit_plane, mask=in_range,
                 mask_rows=range_idx,
-            ) if first is not None else None
+            )
             if support is not None:
                 plane_coefficients, plane_mask, plane_rule = (
                     support.coefficients, support.removed, support.rule)

@@ -8,7 +8,8 @@ objects stand on, and if not, which other plane is. Two rules (``SegmentParams.p
   inliers (closer than ``plane_distance_m``) are removed.
 - ``support``: objects stand *on* the support, so (almost) nothing lies beneath it, while
   beneath a box top or a box side lie the table and the rest of the box. Planes are fitted one
-  after another (each on the points the earlier ones left, up to :data:`MAX_CANDIDATES`, with
+  after another on one random sample of :data:`SAMPLE` points (each on the sample's points the
+  earlier ones left, up to :data:`MAX_CANDIDATES`, with
   an inlier distance of :data:`NOISE_SIGMAS` sigma_z at the points' median depth, at most
   ``plane_distance_m``: a real plane's points lie within the depth noise of it, while a plane
   cut through a box top and a piece of table does not collect them), and
@@ -16,7 +17,8 @@ objects stand on, and if not, which other plane is. Two rules (``SegmentParams.p
   ``plane_distance_m``) whose far side holds at most :data:`MAX_BENEATH_FRACTION` of the other points
   (farther than ``plane_distance_m`` beyond it, seen from the sensor). When the objects cover
   most of the view the largest plane is often a box face; this rule still finds the table.
-  If no candidate qualifies, the dominant rule is used (and the result says so). Removed are
+  If no candidate qualifies, the dominant rule is used (and the result says so): the
+  sample's dominant plane, its inliers among all points. Removed are
   the points beneath the plane and those above it by less than the depth noise
   (:data:`NOISE_SIGMAS` sigma_z(z), at most ``plane_distance_m``): object parts just above the
   table (handles, rims, the bottom of a bowl) stay, and the table's own warp and the sensor's
@@ -41,8 +43,8 @@ __all__ = ["SELECTIONS", "SupportPlane", "select_support_plane"]
 
 # Candidate planes tried by the "support" rule, and the smallest share of the points one must
 # hold: enough for a table seen between boxes that fill the view (9-40 % of the points in the
-# crops of mOSD scenes the tests use), few enough to stay cheap (one fit per candidate, and
-# only when the dominant plane is not the support).
+# crops of mOSD scenes the tests use), few enough to stay cheap (one fit on the sample per
+# candidate, and only when the dominant plane is not the support).
 MAX_CANDIDATES = 6
 MIN_CANDIDATE_FRACTION = 0.03
 # A support has at most this share of the other points beneath it (sensor noise, the odd
@@ -57,6 +59,7 @@ NOISE_SIGMAS = 4.0
 # moves less than REFIT_TOLERANCE (normal components and offset in metres: 0.1 mm; 2-4 rounds).
 REFIT_ROUNDS = 10
 REFIT_TOLERANCE = 1e-4
+# The sample every plane of the support rule is fitted and judged on (module doc).
 SAMPLE = 30_000
 
 Fitter = Callable[[np.ndarray, float, int, int], "PlaneFit | None"]
@@ -107,45 +110,36 @@ def select_support_plane(
     seed: int,
     fit: Fitter = fit_plane_ransac,
     *,
-    first: PlaneFit | None = None,
     mask: np.ndarray | None = None,
     mask_rows: np.ndarray | None = None,
 ) -> SupportPlane | None:
     """The support plane of ``points`` ((M, 3) finite metres, float32 or float64, sensor at the
     origin) by the rule ``selection`` (module doc), or None when no plane can be fitted.
 
-    ``first``: the dominant plane of ``points`` if already fitted (inliers over the M points),
-    e.g. by a fitter that reads the frame in place; the points are then only copied when
-    another candidate must be fitted.
+    ``dominant``: the plane ``fit`` finds in all M points, and its inliers. ``support``: every
+    plane is fitted, and every share and refit measured, on one random sample of
+    :data:`SAMPLE` points (30,000 points estimate a share to +-0.3 % and fit a table as well as
+    300,000; fitting the candidates to all points cost a full fit each, up to
+    :data:`MAX_CANDIDATES` of them, for planes the rule then judged and refitted on the
+    sample); only the removal at the end is decided for every point.
 
     ``mask`` (N,) bool: ``points`` is a whole frame (N, 3) and the M points are those where
-    ``mask`` is set (the others may be NaN); ``first.inliers`` and the returned ``removed``
-    are then over all N points (never set outside the mask). Same plane and points as for
-    ``points[mask]``, without gathering them. ``mask_rows``: ``np.flatnonzero(mask)`` when the
-    caller has it already.
+    ``mask`` is set (the others may be NaN); the returned ``removed`` is then over all N
+    points (never set outside the mask). Same plane and points as for ``points[mask]``,
+    without gathering them. ``mask_rows``: ``np.flatnonzero(mask)`` when the caller has it
+    already.
     """
     if selection not in SELECTIONS:
         raise ValueError(f"unknown plane selection {selection!r} (choices: {', '.join(SELECTIONS)})")
-    # with a mask, the M points' rows of the frame (found when first needed)
-    rows = None if mask is None else mask_rows
-    if first is None:
-        if mask is not None and rows is None:
-            rows = np.flatnonzero(mask)
-        first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64), distance_m,
-                    iterations, seed)
-        if first is not None and rows is not None:
-            inliers = np.zeros(len(points), dtype=bool)
-            inliers[rows] = first.inliers
-            first = PlaneFit(first.coefficients, inliers)
-    if first is None:
-        return None
-    dominant = _oriented(first.coefficients)
+    # with a mask, the M points' rows of the frame
+    rows = None if mask is None else (np.flatnonzero(mask) if mask_rows is None else mask_rows)
     if selection == "dominant":
-        return SupportPlane(dominant, first.inliers.copy(), "dominant", 1)
-    # shares and refits on a fixed subsample (30,000 points estimate a share to +-0.3 %, and
-    # fit a table as well as 300,000); the removal at the end is decided for every point
-    if rows is None and mask is not None:
-        rows = np.flatnonzero(mask)
+        first = fit(np.asarray(points if rows is None else np.take(points, rows, axis=0), dtype=np.float64),
+                    distance_m, iterations, seed)
+        if first is None:
+            return None
+        return SupportPlane(_oriented(first.coefficients), _over_frame(first.inliers, len(points), rows),
+                            "dominant", 1)
     m = len(points) if rows is None else len(rows)
     rng = np.random.default_rng(seed)
     picked = rng.integers(0, m, SAMPLE) if m > SAMPLE else None
@@ -153,18 +147,21 @@ def select_support_plane(
         picked = rows if picked is None else rows[picked]
     # np.take: the same rows as fancy indexing, several times faster for (n, 3) rows
     sample = np.asarray(points if picked is None else np.take(points, picked, axis=0), dtype=np.float64)
+    first = fit(sample, distance_m, iterations, seed)
+    if first is None:
+        return None
+    dominant = _oriented(first.coefficients)
 
     chosen, rule, n_fits = None, "support", 1
     if beneath_fraction(sample, dominant, distance_m) <= MAX_BENEATH_FRACTION:
         chosen = dominant
     else:
-        # the points not yet taken, as rows of ``points``
-        left = np.flatnonzero(~first.inliers if mask is None else mask & ~first.inliers)
+        left = sample[~first.inliers]  # the sample's points not yet taken
         best_count = -1
         # candidates are real planes: their points lie within the depth noise of them
         near = min(distance_m, NOISE_SIGMAS * float(xtion.depth_sigma_m(np.median(np.maximum(sample[:, 2], 0.0)))))
         while n_fits < MAX_CANDIDATES and len(left) >= 3:
-            candidate = fit(np.asarray(np.take(points, left, axis=0), dtype=np.float64), near, iterations, seed + n_fits)
+            candidate = fit(left, near, iterations, seed + n_fits)
             n_fits += 1
             if candidate is None or candidate.inlier_count < 3:
                 break
@@ -178,11 +175,27 @@ def select_support_plane(
             ):
                 chosen, best_count = coefficients, count
             left = left[~candidate.inliers]
-        if chosen is None:  # fall back to the dominant rule, its inliers and nothing else
-            return SupportPlane(dominant, first.inliers.copy(),
+        if chosen is None:  # fall back to the dominant rule: its inliers among all points
+            return SupportPlane(dominant, _within(points, dominant, distance_m, mask),
                                 "dominant (no plane with nothing beneath)", n_fits)
     chosen = _refit_within_noise(sample, chosen, _margin(sample, distance_m))
     return SupportPlane(chosen, _removed(points, chosen, distance_m, mask), rule, n_fits)
+
+
+def _over_frame(selected: np.ndarray, n: int, rows: np.ndarray | None) -> np.ndarray:
+    """bool (n,): ``selected`` (over ``rows``, or over all n points when rows is None)."""
+    if rows is None:
+        return np.array(selected, dtype=bool)
+    out = np.zeros(n, dtype=bool)
+    out[rows] = selected
+    return out
+
+
+def _within(points: np.ndarray, plane: np.ndarray, distance_m: float, mask: np.ndarray | None) -> np.ndarray:
+    """bool (N,): the points closer than ``distance_m`` to ``plane`` (strict, as RANSAC's
+    inliers), in float64, never outside ``mask``."""
+    near = np.abs(heights(np.asarray(points, dtype=np.float64), plane)) < distance_m
+    return near if mask is None else near & mask
 
 
 def _removed(points: np.ndarray, plane: np.ndarray, distance_m: float, mask: np.ndarray | None) -> np.ndarray:

@@ -8,6 +8,7 @@ import pytest
 
 from occlusion_cli import xtion
 from occlusion_cli.segment import SegmentParams, segment_cloud
+from occlusion_cli.segment import support as support_module
 from occlusion_cli.segment.support import beneath_fraction, select_support_plane
 
 
@@ -46,6 +47,40 @@ def test_the_dominant_plane_is_the_box_face_the_support_rule_finds_the_table():
     margin = 4 * xtion.depth_sigma_m(1.2)
     high = (which == 2) & (points[:, 2] < 1.2 - margin - 0.004)
     assert not support.removed[high].any()
+
+
+def test_on_a_frame_larger_than_the_sample_the_table_is_found_and_removed_everywhere():
+    """The rule decides on its 30,000-point sample (the dominant plane, the candidates, the
+    refit) and removes over every point: the box-fills-the-view scene at twice the density."""
+    points, which = box_fills_the_view()
+    rng = np.random.default_rng(3)
+    dense = np.concatenate([points, points + rng.normal(0, 0.0015, points.shape),
+                            points + rng.normal(0, 0.0015, points.shape)])
+    dense_which = np.tile(which, 3)
+    assert len(dense) > support_module.SAMPLE
+    support = select_support_plane(dense, "support", 0.015, 200, 0)
+    assert support is not None and support.rule == "support" and support.candidates >= 2
+    np.testing.assert_allclose(support.coefficients, [0, 0, -1, 1.2], atol=0.01)
+    # every table point goes, though only a sample of them was fitted; the front face stays
+    assert support.removed[dense_which == 0].all() and not support.removed[dense_which == 1].any()
+
+
+def test_with_no_support_the_dominant_planes_inliers_go_among_all_points():
+    """A wall seen through a window: the wall is the dominant plane but a fifth of the points
+    lie beyond it, and the scatter beyond holds no plane. The fallback removes the dominant
+    plane's inliers (closer than plane_distance_m) among all points, sample or not."""
+    rng = np.random.default_rng(4)
+    wall = _grid((-1.0, -0.75, 2.0), (1.0, 0.75, 2.0), 0.01)
+    wall[:, 2] += rng.normal(0, 0.002, len(wall))
+    beyond = rng.uniform([-1.0, -0.75, 2.2], [1.0, 0.75, 3.2], (len(wall) // 4, 3))
+    points = np.concatenate([wall, beyond])
+    assert len(points) > support_module.SAMPLE
+    found = select_support_plane(points, "support", 0.015, 200, 0)
+    assert found is not None and found.rule == "dominant (no plane with nothing beneath)"
+    np.testing.assert_allclose(found.coefficients, [0, 0, -1, 2.0], atol=0.01)
+    heights = points @ found.coefficients[:3] + found.coefficients[3]
+    np.testing.assert_array_equal(found.removed, np.abs(heights) < 0.015)
+    assert found.removed[: len(wall)].mean() > 0.99 and not found.removed[len(wall):].any()
 
 
 def test_beneath_fraction_counts_the_far_side_only():
