@@ -72,38 +72,55 @@ def estimate_intrinsics(points: np.ndarray, shape: tuple[int, int]) -> Intrinsic
     if last is not None and last[0] == (h, w) and np.array_equal(last[1], sampled, equal_nan=True):
         return last[2]
     z = sampled[:, 2]
-    index = np.flatnonzero(np.isfinite(z) & (z > 0)) * stride
+    zvalid = np.isfinite(z) & (z > 0)
     from_sample = True  # whether the answer depends on the sampled rows only
-    if len(index) < _MIN_FIT_PIXELS:
+    if np.count_nonzero(zvalid) >= _MIN_FIT_PIXELS:
+        index = np.flatnonzero(zvalid)
+        sub = sampled[index]  # the sampled rows already in float64
+        index = index * stride
+    else:
         from_sample = stride == 1
         # a small object alone in its image (a training view of a mug: ~200 valid pixels) is
         # missed by the sparse sample; fit on all its pixels rather than fall back to radius
         z = pts[:, 2]
         index = np.flatnonzero(np.isfinite(z) & (z > 0))
+        sub = pts[index].astype(np.float64)
     if len(index) < 10:
         return None
-    sub = pts[index].astype(np.float64)
-    ok = np.all(np.isfinite(sub), axis=1)
+    ok = np.isfinite(sub).all(axis=1)
     index, sub = index[ok], sub[ok]
     if len(index) < 10:
         return None
     rows, cols = np.divmod(index, w)
     fitted = []
     for ratio, pixel in ((sub[:, 0] / sub[:, 2], cols), (sub[:, 1] / sub[:, 2], rows)):
-        design = np.stack([ratio, np.ones_like(ratio)], axis=1)
-        if np.ptp(ratio) <= 0:
+        line = _fit_line(ratio, pixel.astype(np.float64))
+        if line is None:
             return None
-        (f, c), *_ = np.linalg.lstsq(design, pixel.astype(np.float64), rcond=None)
-        if not (np.isfinite(f) and f > 0):
-            return None
-        if np.max(np.abs(design @ np.array([f, c]) - pixel)) > _PINHOLE_TOLERANCE_PX:
-            return None
-        fitted.append((float(f), float(c)))
+        fitted.append(line)
     (fx, cx), (fy, cy) = fitted
     camera = Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
     if from_sample:
         _last_fit = ((h, w), sampled, camera)
     return camera
+
+
+def _fit_line(ratio: np.ndarray, pixel: np.ndarray) -> tuple[float, float] | None:
+    """``pixel = f ratio + c`` by least squares, centred (two sums a parameter where a
+    general solver's SVD costs ten times as much), or None unless f > 0 and every pixel is
+    reproduced to ``_PINHOLE_TOLERANCE_PX``."""
+    ratio_mean, pixel_mean = float(ratio.mean()), float(pixel.mean())
+    centred = ratio - ratio_mean
+    spread = float(centred @ centred)
+    if not spread > 0:
+        return None
+    f = float(centred @ (pixel - pixel_mean)) / spread
+    c = pixel_mean - f * ratio_mean
+    if not (np.isfinite(f) and f > 0 and np.isfinite(c)):
+        return None
+    if float(np.max(np.abs(ratio * f + c - pixel))) > _PINHOLE_TOLERANCE_PX:
+        return None
+    return f, c
 
 
 # The last successful fit of estimate_intrinsics that read its sampled rows only: (shape,

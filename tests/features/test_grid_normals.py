@@ -44,6 +44,27 @@ def test_intrinsics_are_recovered_and_non_pinhole_clouds_refused():
     assert estimate_intrinsics(rng.normal(size=(H * W, 3)), (H, W)) is None
 
 
+def test_the_pinhole_line_fit_is_least_squares():
+    """The centred two-sum fit of each axis (pixel = f ratio + c) against numpy's
+    least-squares solver, on exact and on jittered pixels, and what it refuses."""
+    from occlusion_cli.features.grid_normals import _PINHOLE_TOLERANCE_PX, _fit_line
+
+    rng = np.random.default_rng(5)
+    ratio = rng.uniform(-0.6, 0.6, 4000)
+    for jitter in (0.0, 0.01):
+        pixel = 525.0 * ratio + 319.5 + rng.normal(0, jitter, len(ratio))
+        design = np.stack([ratio, np.ones_like(ratio)], axis=1)
+        reference = np.linalg.lstsq(design, pixel, rcond=None)[0]
+        found = _fit_line(ratio, pixel)
+        assert found is not None
+        np.testing.assert_allclose(found, reference, rtol=1e-12)
+    assert _fit_line(ratio, -525.0 * ratio + 319.5) is None  # f <= 0: no camera
+    assert _fit_line(np.full(10, 0.2), np.arange(10.0)) is None  # one ratio: no line
+    off = 525.0 * ratio + 319.5
+    off[7] += 2 * _PINHOLE_TOLERANCE_PX  # one pixel off its column: not a pinhole image
+    assert _fit_line(ratio, off) is None
+
+
 def test_intrinsics_asked_again_for_the_same_frame_are_the_same_and_never_stale():
     from occlusion_cli.features import grid_normals
 
