@@ -67,6 +67,7 @@ from occlusion_cli.features.normals import NormalParams, cloud_normals_at
 from occlusion_cli.features.spd import log_euclidean_vectors
 
 if TYPE_CHECKING:
+    from occlusion_cli.features.grid_normals import Intrinsics
     from occlusion_cli.segment.pipeline import Segmentation
 
 FEATURE_NAMES = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz")
@@ -390,6 +391,7 @@ def segment_moments(
     normals: np.ndarray | None = None,
     normal_support: np.ndarray | None = None,
     without_normals: bool = True,
+    camera: Intrinsics | None = None,
 ) -> SegmentMoments:
     """Moments of every labelled segment of one frame (see :class:`SegmentMoments`).
 
@@ -409,6 +411,9 @@ def segment_moments(
         False skips the moments without normals (their counts are then -1 and covariances NaN):
         only descriptors without normals read them, and the message that names a segment too
         small for a descriptor with normals, so a frame described to be classified saves a pass.
+    camera : Intrinsics, optional
+        The cloud's pinhole intrinsics when already fitted (``Segmentation.camera``), for the
+        grid normals; fitted when needed otherwise.
     """
     labels = _check_labels(cloud, labels)
     if normals is not None and np.shape(normals) != (len(cloud), 3):
@@ -432,7 +437,7 @@ def segment_moments(
             at = np.asarray(normals)[in_segment]
         else:
             support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
-            at = cloud_normals_at(cloud, normal_params, support, in_segment, labels)
+            at = cloud_normals_at(cloud, normal_params, support, in_segment, labels, camera=camera)
         counts[:, 1], covs[:, 1], max_abs[:, 1] = _scatter_moments(cloud, in_segment, at, compact, n_labels)
     return SegmentMoments(seg_ids, counts, covs, max_abs, normal_params, np.full(n_labels, has_colour))
 
@@ -654,6 +659,7 @@ def describe_moments(
     normals: np.ndarray | None = None,
     normal_support: np.ndarray | None = None,
     without_normals: bool = True,
+    camera: Intrinsics | None = None,
 ) -> SegmentMoments:
     """:func:`segment_moments` with what ``config`` needs: normals only when it uses them,
     colours checked first (no normals are computed for a descriptor that cannot be made)."""
@@ -661,7 +667,8 @@ def describe_moments(
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
     return segment_moments(cloud, labels, config.normals if config.uses_normals else None,
-                           normals=normals, normal_support=normal_support, without_normals=without_normals)
+                           normals=normals, normal_support=normal_support, without_normals=without_normals,
+                           camera=camera)
 
 
 def describe(
@@ -672,17 +679,19 @@ def describe(
     normals: np.ndarray | None = None,
     normal_support: np.ndarray | None = None,
     skip_small: bool = False,
+    camera: Intrinsics | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Descriptor vectors of every segment: :func:`segment_moments` then
     :func:`descriptors_from_moments`.
 
     Returns ``ids`` (n,) and ``vectors`` (n, ``config.vector_length``) — 45 numbers for all 9
-    features, always finite. See :func:`segment_covariances` for the arguments.
+    features, always finite. See :func:`segment_covariances` for the arguments (``camera``:
+    :func:`segment_moments`).
     """
     config = config or DescriptorConfig()
     # with skip_small and normals, nothing reads the moments without normals
     moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support,
-                               without_normals=not (skip_small and config.uses_normals))
+                               without_normals=not (skip_small and config.uses_normals), camera=camera)
     return descriptors_from_moments(moments, config, skip_small=skip_small)
 
 
@@ -697,4 +706,7 @@ def describe_segmentation(
 
     Returns ``ids`` (n,) int64 cluster ids and ``vectors`` (n, ``config.vector_length``).
     """
-    return describe(cloud, segmentation.labels, config, normal_support=segmentation.kept, skip_small=True)
+    # the camera segmentation fitted to this frame, not fitted again (checked against its shape)
+    camera = segmentation.camera if segmentation.shape == cloud.shape else None
+    return describe(cloud, segmentation.labels, config, normal_support=segmentation.kept, skip_small=True,
+                    camera=camera)

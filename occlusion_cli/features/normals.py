@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from occlusion_cli.features.normal_names import (
     GRID_METHODS,
     NORMAL_METHODS,
 )
+
+if TYPE_CHECKING:
+    from occlusion_cli.features.grid_normals import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -232,12 +235,15 @@ def cloud_normals_at(
     support: np.ndarray,
     index: np.ndarray,
     labels: np.ndarray | None = None,
+    *,
+    camera: Intrinsics | None = None,
 ) -> np.ndarray:
     """Normals (k, 3) at the points ``index`` (k,) only, as :func:`cloud_normals` computes them
     (the grid methods never touch the rest of the frame; the spatial-index methods estimate
-    over the whole support and return the rows of ``index``)."""
+    over the whole support and return the rows of ``index``). ``camera``: the cloud's pinhole
+    intrinsics when already fitted (``Segmentation.camera``), else they are fitted here."""
     viewpoint = cloud.sensor_pose[:3, 3]
-    intrinsics = _intrinsics(cloud) if params.uses_grid else None
+    intrinsics = (camera if camera is not None else _intrinsics(cloud)) if params.uses_grid else None
     if intrinsics is None or cloud.shape is None:
         return estimate_normals(cloud.points, _spatial(params), viewpoint, support)[index]
     if params.method in ("grid-radius", "grid-radius-segment"):

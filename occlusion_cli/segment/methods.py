@@ -98,6 +98,12 @@ class MethodInput:
         camera: Intrinsics | None = self._camera[0]
         return camera
 
+    def fitted_intrinsics(self) -> Intrinsics | None:
+        """What :meth:`intrinsics` found, without fitting: None when no method asked, or when
+        the image is no pinhole camera's."""
+        camera: Intrinsics | None = self._camera[0] if self._camera else None
+        return camera
+
 
 # A method: MethodInput -> int64 (M,) segment ids (-1 = none; -1 wherever not kept).
 MethodFunction = Callable[[MethodInput], "np.ndarray"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from occlusion_cli.segment.filters import (
 from occlusion_cli.segment.methods import AUTO, MethodInput, resolve_method, runnable
 from occlusion_cli.segment.params import SegmentParams
 from occlusion_cli.segment.support import select_support_plane
+
+if TYPE_CHECKING:
+    from occlusion_cli.features.grid_normals import Intrinsics
 
 __all__ = ["ClusterInfo", "SegmentParams", "Segmentation", "segment_cloud"]
 
@@ -74,6 +77,9 @@ class Segmentation:
       removed most of the finite points); the library does not print them.
     - ``finite_count``: how many input points are finite (counted by the range crop), None
       when a caller built the result without it.
+    - ``camera``: the pinhole intrinsics fitted to the organized cloud when the method used
+      the image grid (:func:`~occlusion_cli.features.grid_normals.estimate_intrinsics`), for
+      the later steps on the same frame (normals, the tracker's view); None otherwise.
     """
 
     labels: np.ndarray
@@ -88,6 +94,7 @@ class Segmentation:
     warnings: tuple[str, ...] = ()
     plane_rule: str | None = None
     finite_count: int | None = None
+    camera: Intrinsics | None = None
 
     @property
     def kept(self) -> np.ndarray:
@@ -281,6 +288,7 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
         warnings=tuple(warnings),
         plane_rule=plane_rule,
         finite_count=n_finite,
+        camera=method_input.fitted_intrinsics() if work_shape is not None else None,
     )
 
 

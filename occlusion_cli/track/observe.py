@@ -36,6 +36,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from occlusion_cli.cloud import PointCloud
+    from occlusion_cli.features.grid_normals import Intrinsics
     from occlusion_cli.segment.pipeline import Segmentation
 
 # Two surfaces nearer than this along a ray are one surface (the clustering tolerance's scale).
@@ -242,7 +243,7 @@ def observe_frame(
     if label_image is not None and depth_image is not None:
         pairs = _occluded_pairs(label_image, depth_image, segmentation.plane_mask.reshape(cloud.shape),
                                 {o.segment_id: o.centroid for o in observations}, boxes=boxes, medians=medians)
-        view = _fit_view(cloud, depth_image, to_world)
+        view = _fit_view(cloud, depth_image, to_world, segmentation.camera)
     return FrameObservations(int(frame), int(cloud.stamp_ns), sensor, observations, pairs, view, depth_image)
 
 
@@ -524,17 +525,19 @@ def _spans_meet(a: Box, b: Box, orientation: int) -> bool:
     return max(a[lo], b[lo]) <= min(a[hi], b[hi])
 
 
-def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray) -> FrameView | None:
+def _fit_view(cloud: PointCloud, depth: np.ndarray, to_world: np.ndarray,
+              camera: Intrinsics | None = None) -> FrameView | None:
     """A pinhole model (col = fx x / z + cx, row = fy y / z + cy) of the organized cloud: the
-    camera segmentation fitted to the frame (kept with its sampled rows, so asking again costs
-    a comparison of them, not a fit), or when that strict fit (every sampled pixel within 0.05
+    ``camera`` segmentation fitted to the frame (``Segmentation.camera``; when it has none,
+    the same strict fit made here), or when that strict fit (every sampled pixel within 0.05
     px) fails, one fitted here to the valid points; None when the cloud is not a pinhole image
     (residual over half a pixel)."""
     from occlusion_cli.features.grid_normals import estimate_intrinsics
 
     assert cloud.shape is not None
     h, w = cloud.shape
-    camera = estimate_intrinsics(cloud.points, cloud.shape)
+    if camera is None:
+        camera = estimate_intrinsics(cloud.points, cloud.shape)
     if camera is not None:
         return FrameView(np.linalg.inv(to_world), camera.fx, camera.fy, camera.cx, camera.cy, depth.reshape(h, w))
     # the depth image (distance to the sensor) is finite exactly where all three coordinates

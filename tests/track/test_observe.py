@@ -6,6 +6,8 @@ The scene is built so that the truth is known by construction: a wide box behind
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -288,7 +290,7 @@ def test_the_view_model_is_the_camera_segmentation_fitted_or_a_looser_fit(observ
 
     cloud, seg, _owner, obs = observed
     camera = estimate_intrinsics(cloud.points, cloud.shape)
-    assert camera is not None
+    assert camera is not None and seg.camera == camera  # the segmentation's, not fitted again
     assert (obs.view.fx, obs.view.fy, obs.view.cx, obs.view.cy) == (camera.fx, camera.fy, camera.cx, camera.cy)
     rng = np.random.default_rng(9)
     for shift_px, has_view in ((0.2, True), (2.0, False)):
@@ -296,7 +298,9 @@ def test_the_view_model_is_the_camera_segmentation_fitted_or_a_looser_fit(observ
         points[:, 0] += rng.uniform(-shift_px, shift_px, len(points)) * points[:, 2] / SENSOR.fx
         noisy = cloud.replace(points=points)
         assert estimate_intrinsics(noisy.points, noisy.shape) is None  # not within 0.05 px
-        view = observe_frame(0, noisy, seg, cell_m=0.02).view
+        noisy_seg = segment_cloud(noisy)  # no pinhole image: Euclidean clustering, no camera
+        assert noisy_seg.camera is None
+        view = observe_frame(0, noisy, noisy_seg, cell_m=0.02).view
         assert (view is not None) == has_view
         if has_view:
             assert view.fx == pytest.approx(SENSOR.fx, rel=1e-3) and view.status(np.array([0.55, -0.1, 0.08]), 0.07) == "present"
@@ -478,3 +482,24 @@ def test_observations_are_the_same_without_the_compiled_kernels(observed, monkey
         assert (a.segment_id, a.n_points, a.completeness) == (b.segment_id, b.n_points, b.completeness)
         for name in ("centroid", "points", "cells", "sensor"):
             assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_the_frames_camera_is_fitted_once_for_segments_normals_and_view(observed, monkeypatch):
+    # segmentation fits the pinhole camera, and the grid normals of the descriptors and the
+    # tracker's view take it from the Segmentation instead of asking again
+    from occlusion_cli.features import grid_normals
+    from occlusion_cli.features.covariance import DescriptorConfig, describe_segmentation
+
+    cloud = observed[0]
+    calls = []
+    fit = grid_normals.estimate_intrinsics
+    monkeypatch.setattr(grid_normals, "estimate_intrinsics", lambda *a: calls.append(1) or fit(*a))
+    seg = segment_cloud(cloud)
+    assert seg.method == "crease" and seg.camera is not None and len(calls) == 1
+    _, vectors = describe_segmentation(cloud, seg, DescriptorConfig())
+    obs = observe_frame(7, cloud, seg, cell_m=0.02)
+    assert len(calls) == 1 and len(vectors) and obs.view is not None and obs.view.fx == seg.camera.fx
+    # without the segmentation's camera the same normals and view are fitted
+    bare = dataclasses.replace(seg, camera=None)
+    np.testing.assert_array_equal(describe_segmentation(cloud, bare, DescriptorConfig())[1], vectors)
+    assert observe_frame(7, cloud, bare, cell_m=0.02).view.fx == obs.view.fx and len(calls) == 3
