@@ -22,6 +22,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from occlusion_cli.cloud import PointCloud
+    from occlusion_cli.features.grid_normals import Intrinsics
     from occlusion_cli.segment.params import SegmentParams
     from occlusion_cli.segment.pipeline import Segmentation
 
@@ -121,11 +122,13 @@ def classify_frame(cloud: PointCloud, model: Any, segment_params: SegmentParams 
     )
 
 
-def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_support: np.ndarray,
+                   camera: Intrinsics | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Describe and classify the point sets ``labels`` (N,) (ids >= 0, -1 = none) of ``cloud``
     as :func:`classify_frame` describes its segments (normals over ``normal_support``, the
     segmented cloud; sets with too few valid points left out). Used for the parts of a segment
-    that covers several tracked objects (:mod:`occlusion_cli.track.recording`).
+    that covers several tracked objects (:mod:`occlusion_cli.track.recording`). ``camera``:
+    the frame's pinhole intrinsics if fitted (``Segmentation.camera``).
 
     Returns ``ids`` (n,) and ``probabilities`` (n, k) in the model's class order (one-hot rows
     for a model without probabilities).
@@ -134,7 +137,8 @@ def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_sup
 
     estimator = model.estimator
     classes = [str(c) for c in estimator.classes_.tolist()]
-    ids, vectors = describe(cloud, labels, model.descriptor, normal_support=normal_support, skip_small=True)
+    ids, vectors = describe(cloud, labels, model.descriptor, normal_support=normal_support, skip_small=True,
+                            camera=camera)
     if len(ids) == 0:
         return np.asarray(ids), np.zeros((0, len(classes)))
     if hasattr(estimator, "prob_a_"):

@@ -145,7 +145,7 @@ class RecordingTracker:
                     owner.append(track.track_id)
         if not owner:
             return
-        ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept)
+        ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept, seg.camera)
         complete: dict[int, float] = {}
         if cloud.shape is not None:
             if depth is None:
