@@ -120,7 +120,7 @@ class RecordingTracker:
 
         p = self.settings.tracker
         seg = found.segmentation
-        parts = np.full(len(cloud), -1, dtype=np.int64)
+        part_rows: list[np.ndarray] = []  # each part's points (ascending indices of the cloud)
         owner: list[int] = []
         for seg_id, links in assigned.items():
             if not links or links[0][1] != "merge":
@@ -141,10 +141,13 @@ class RecordingTracker:
             for j, track in enumerate(tracks):
                 sel = near & (nearest == j)
                 if sel.any():
-                    parts[index_of[sel]] = len(owner)
+                    part_rows.append(index_of[sel])
                     owner.append(track.track_id)
         if not owner:
             return
+        parts = np.full(len(cloud), -1, dtype=np.int64)  # the part of every point, -1 = none
+        for part, rows in enumerate(part_rows):
+            parts[rows] = part
         ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept, seg.camera)
         complete: dict[int, float] = {}
         if cloud.shape is not None:
@@ -155,7 +158,7 @@ class RecordingTracker:
                                          cut_by_other_labels=True)
         sensor = to_world[:3, :3] @ np.asarray(cloud.sensor_pose, dtype=np.float64)[:3, 3] + to_world[:3, 3]
         for part, prob in zip(np.asarray(ids).tolist(), probabilities, strict=True):
-            pts = cloud.points[parts == part].astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3]
+            pts = cloud.points[part_rows[part]].astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3]
             keep = pts[np.linspace(0, len(pts) - 1, min(KEEP_POINTS, len(pts))).astype(np.int64)]
             obs = Observation(frame=index, stamp_ns=int(cloud.stamp_ns), segment_id=-1 - part, n_points=len(pts),
                               centroid=pts.mean(axis=0), points=keep, cells=cell_keys(pts, p.cell_m), sensor=sensor,
