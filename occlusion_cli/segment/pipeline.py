@@ -205,9 +205,8 @@ def segment_cloud(cloud: PointCloud, params: SegmentParams | None = None) -> Seg
     plane_rule = None
     fit_plane = fit_plane_lean if params.plane_method == "lean" else fit_plane_ransac
     if params.remove_plane and params.plane_selection != "dominant":
-        # which plane is the support (segment/support.py), fitted on a sample of the points;
-        # the lean fit reads that sample from the frame as stored, through the range mask
-        # (removed is then over the frame)
+        # which plane is the support (segment/support.py), fitted on a sample of the in-range
+        # points gathered from the frame as stored (removed is then over the frame)
         if lean_in_place:
             support = select_support_plane(
                 cloud.points, params.plane_selection, params.plane_distance_m,

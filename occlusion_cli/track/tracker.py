@@ -192,8 +192,9 @@ class Track:
         cached = self._footprint_of
         if cached is not None and cached[0] == cell_m and cached[1] == items:
             return cached[2], cached[3]
-        keys = np.fromiter((k for k, _ in items), dtype=np.int64, count=len(items))
-        counts = np.fromiter((c for _, c in items), dtype=np.float64, count=len(items))
+        # the dict's own iterators (the items' order), not generators over the items: half the time
+        keys = np.fromiter(self.cells.keys(), dtype=np.int64, count=len(items))
+        counts = np.fromiter(self.cells.values(), dtype=np.float64, count=len(items))
         centres = cell_centres(keys, cell_m)
         self._footprint_of = (cell_m, items, centres, counts)
         return centres, counts
