@@ -63,7 +63,7 @@ _SIGNATURES = {
     "occ_take_flagged": (_I, [_P, _I, _P, _I, _I, _P]),
     "occ_cell_keys": (_I, [_P, _I, _I, _D, _I, _I, _P]),
     "occ_label_index": (_I, [_P, _I, _I, _I, _P, _P, _P, _P, _P]),
-    "occ_crease_workspace_bytes": (_I, [_I]),
+    "occ_crease_workspace_bytes": (_I, [_I, _I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
     "occ_pairwise_coupling": (_I, [_P, _I, _I, _P]),
@@ -584,9 +584,9 @@ _workspaces = threading.local()
 
 
 def _workspace(n_bytes: int) -> np.ndarray:
-    """This thread's zero-initialised scratch buffer of at least ``n_bytes`` for the crease
-    kernel (kept between calls: allocating fresh pages for every frame cost more than the
-    kernel's work)."""
+    """This thread's scratch buffer of at least ``n_bytes`` for the crease kernel (kept between
+    calls: allocating fresh pages for every frame cost more than the kernel's work; the kernel
+    initialises what it reads)."""
     buf: np.ndarray | None = getattr(_workspaces, "crease", None)
     if buf is None or len(buf) < n_bytes:
         buf = np.zeros(n_bytes, dtype=np.uint8)
@@ -618,7 +618,7 @@ def crease_regions(
     medians = np.empty(cap, dtype=np.float32)
     n_pairs = ctypes.c_int64(0)
     lib = _library()
-    ws = _workspace(lib.occ_crease_workspace_bytes(h * w))
+    ws = _workspace(lib.occ_crease_workspace_bytes(h, w))
     n_regions = lib.occ_crease_regions(
         _ptr(points), int(points.dtype == np.float32), h, w, _ptr(keep), _ptr(cfg), _ptr(ws), len(ws), _ptr(label), _ptr(pairs),
         _ptr(medians), cap, ctypes.addressof(n_pairs),

@@ -22,8 +22,9 @@
  *    in the same direction of the same round).
  *
  * numpy evaluates the concavity at every valid pixel of a per-chord box; only kept pixels are
- * ever read, so here it is computed only there (with lazily cached depths-behind-chord and
- * column sums), which is where the time goes.
+ * ever read, so here it is computed only there, for the four directions at once (with lazily
+ * cached depths-behind-chord and column sums, four lanes per pixel), which is where the time
+ * goes.
  */
 #include <math.h>
 #include <stdint.h>
@@ -74,149 +75,226 @@ static inline int chord_px(float z, float sigma, float chord_m, float chord_sigm
 /* Pixel flags of the working image. */
 enum { F_FINITE = 1, F_KEEP = 2, F_CONT_R = 4, F_CONT_D = 8, F_STEP = 16, F_MARK = 32 };
 
+/* A run of set pixels in one row (columns c0..c1) and its union-find parent (a run of the same
+ * component that comes earlier in raster order, or itself) and component number. */
+typedef struct {
+    int32_t r, c0, c1, parent, id;
+} Span;
+
+/* The number of spans label4 may need for an (h, w) image: at most ceil(w / 2) per row. */
+static inline i64 label4_spans(i64 h, i64 w) { return h * ((w + 1) / 2) + 1; }
+
+static int32_t span_root(Span *s, int32_t a) {
+    while (s[a].parent != a) { s[a].parent = s[s[a].parent].parent; a = s[a].parent; }
+    return a;
+}
+
 /* 4-connected components of the pixels of (h, w) with `bit` set in flags, numbered first,
- * first + 1, ... in raster order of their first pixel, written to out[] (which must be < 0
- * there); `stack` holds h*w. Returns the number of components. */
-static int32_t label4(const uint8_t *flags, uint8_t bit, i64 h, i64 w, int32_t *out, int32_t first,
-                      int32_t *stack) {
-    int32_t next = first;
-    for (i64 p = 0; p < h * w; p++) {
-        if (!(flags[p] & bit) || out[p] >= 0) continue;
-        i64 top = 0;
-        stack[top++] = (int32_t)p;
-        out[p] = next;
-        while (top) {
-            const i64 q = stack[--top];
-            const i64 r = q / w, c = q - r * w;
-            const i64 nb[4] = {c + 1 < w ? q + 1 : -1, c > 0 ? q - 1 : -1, r + 1 < h ? q + w : -1, r > 0 ? q - w : -1};
-            for (int j = 0; j < 4; j++) {
-                const i64 s = nb[j];
-                if (s >= 0 && (flags[s] & bit) && out[s] < 0) { out[s] = next; stack[top++] = (int32_t)s; }
-            }
+ * first + 1, ... in raster order of their first pixel (as scipy.ndimage.label), found on runs
+ * of set pixels joined where runs of neighbouring rows overlap (a few thousand runs instead of
+ * every pixel's four neighbours). `spans` holds label4_spans(h, w); on return its first *n_spans
+ * entries are the runs in raster order, each with its component's number. Returns the number of
+ * components. */
+static int32_t components4(const uint8_t *flags, uint8_t bit, i64 h, i64 w, int32_t first, Span *spans,
+                           int32_t *n_spans) {
+    int32_t ns = 0, prev = 0; /* spans of the row above: prev .. row_first - 1 */
+    for (i64 r = 0; r < h; r++) {
+        const uint8_t *row = flags + r * w;
+        const int32_t row_first = ns;
+        for (i64 c = 0; c < w;) {
+            while (c < w && !(row[c] & bit)) c++;
+            if (c == w) break;
+            const i64 c0 = c;
+            while (c < w && (row[c] & bit)) c++;
+            spans[ns] = (Span){(int32_t)r, (int32_t)c0, (int32_t)(c - 1), ns, -1};
+            ns++;
         }
-        next++;
+        /* join with the overlapping runs of the row above (the earlier root wins, so a
+           component's root is its first run) */
+        for (int32_t i = prev, j = row_first; i < row_first && j < ns;) {
+            if (spans[i].c0 <= spans[j].c1 && spans[j].c0 <= spans[i].c1) {
+                const int32_t a = span_root(spans, i), b = span_root(spans, j);
+                if (a < b) spans[b].parent = a;
+                else if (b < a) spans[a].parent = b;
+            }
+            if (spans[i].c1 < spans[j].c1) i++;
+            else j++;
+        }
+        prev = row_first;
     }
+    int32_t next = first;
+    for (int32_t i = 0; i < ns; i++) {
+        const int32_t root = span_root(spans, i); /* <= i: numbered already, unless it is i */
+        spans[i].id = root == i ? next++ : spans[root].id;
+    }
+    *n_spans = ns;
     return next - first;
+}
+
+/* components4, written to out[] (h * w; untouched where the bit is not set). */
+static int32_t label4(const uint8_t *flags, uint8_t bit, i64 h, i64 w, int32_t *out, int32_t first,
+                      Span *spans) {
+    int32_t ns;
+    const int32_t n = components4(flags, bit, h, w, first, spans, &ns);
+    for (int32_t i = 0; i < ns; i++) {
+        int32_t *o = out + (i64)spans[i].r * w;
+        for (i64 c = spans[i].c0; c <= spans[i].c1; c++) o[c] = spans[i].id;
+    }
+    return n;
 }
 
 /* np.fmax: the larger, ignoring a NaN (libm's fmaxf is a call). */
 static inline float fmax_nan(float a, float b) { return (a > b || b != b) ? a : b; }
 
 /* The working image (the kept pixels' bounding box, widened) and the lazily filled caches of
- * one chord length k and direction: depth behind the chord at a pixel, and column sums of it
- * over the window's rows (with their means, as uniform_filter's first pass stores them). */
+ * one chord length k, for the four directions at once (lane d for direction d: one lookup
+ * serves all four). A group's pixels are visited in raster order and the window of the pixel
+ * at row r reads rows r - half - 1 .. r + half only, so the caches hold only those rows: the
+ * depths behind the chord in a ring of `ring` (a power of two > win) rows, tagged with the
+ * row they hold, and the column sums over the window's rows (with their means, as
+ * uniform_filter's first pass stores them, and their counts of finite values) of the current
+ * row, tagged with the row they are for; both stay in cache, where image-sized ones did not. */
 typedef struct {
     i64 h, w;
     const float *z, *zz, *inv, *sig;
     float slant_f, noise_f;
-    /* the current (k, direction) */
-    int32_t gen;
-    int win, half, sy, sx;
+    /* the current k */
+    int win, half;
+    i64 ring_mask;
+    i64 sy[4], sx[4], off[4]; /* per direction: the chord end's row and column step, and offset */
     float kf;
     double wd;
-    int32_t *d_gen, *c_gen;
-    float *d_val, *c_mean, *c_frac;
-    float frac[65]; /* (float)(n / win) for n = 0..win: uniform_filter's first pass of a 0/1 image */
-    double *c_sum;
-    int32_t *c_cnt;
+    int32_t *d_row;  /* (ring, w): the row whose values the slot holds, -1 none */
+    float *d_val;    /* (ring, w, 4) */
+    int32_t *c_row;  /* (w): the row the column's sums are for, -2 none */
+    double *c_sum;   /* (w, 4) */
+    float *c_mean;   /* (w, 4) */
+    uint8_t *c_cnt;  /* (w, 4) */
+    double frac[65]; /* (double)(float)(n / win) for n = 0..win: uniform_filter's first pass of a 0/1 image */
 } Ctx;
 
-/* Depth behind the chord at pixel (r, c) (NaN where a point or a chord end is missing, or
- * across a depth step): crease.concavity_maps before the window mean. zz = 1 / (1 / z), as
- * numpy reads a chord end's depth back from the inverse-depth image. */
-static inline float behind_at(Ctx *x, i64 r, i64 c) {
+/* Depth behind the chord at pixel (r, c) along each direction (NaN where the point or a chord
+ * end is missing, or across a depth step): crease.concavity_maps before the window mean.
+ * zz = 1 / (1 / z), as numpy reads a chord end's depth back from the inverse-depth image. */
+static inline const float *behind_at(Ctx *x, i64 r, i64 c) {
+    const i64 slot = (r & x->ring_mask) * x->w + c;
+    float *out = x->d_val + 4 * slot;
+    if (x->d_row[slot] == r) return out;
+    x->d_row[slot] = (int32_t)r;
     const i64 q = r * x->w + c;
-    if (x->d_gen[q] == x->gen) return x->d_val[q];
-    float out = NAN;
     const float z = x->z[q];
-    i64 ra = r + x->sy, ca = c + x->sx, rb = r - x->sy, cb = c - x->sx;
-    if (z == z && ra >= 0 && ra < x->h && ca >= 0 && ca < x->w && rb >= 0 && rb < x->h && cb >= 0 && cb < x->w) {
-        const i64 qa = ra * x->w + ca, qb = rb * x->w + cb;
-        const float limit = x->kf * (x->slant_f * z) + x->noise_f * x->sig[q];
-        const int across = (fabsf(x->zz[qa] - z) > limit) | (fabsf(x->zz[qb] - z) > limit);
-        const float d = z - 2.0f / (x->inv[qa] + x->inv[qb]);
-        out = across ? NAN : d;
+    if (z != z) {
+        out[0] = out[1] = out[2] = out[3] = NAN;
+        return out;
     }
-    x->d_gen[q] = x->gen;
-    x->d_val[q] = out;
+    const float limit = x->kf * (x->slant_f * z) + x->noise_f * x->sig[q];
+    for (int d = 0; d < 4; d++) {
+        const i64 sy = x->sy[d], sx = x->sx[d], ax = sx < 0 ? -sx : sx;
+        float v = NAN;
+        if (r - sy >= 0 && r + sy < x->h && c - ax >= 0 && c + ax < x->w) {
+            const i64 qa = q + x->off[d], qb = q - x->off[d];
+            const int across = (fabsf(x->zz[qa] - z) > limit) | (fabsf(x->zz[qb] - z) > limit);
+            const float dz = z - 2.0f / (x->inv[qa] + x->inv[qb]);
+            v = across ? NAN : dz;
+        }
+        out[d] = v;
+    }
     return out;
 }
 
-/* Column c's window over rows r - half .. r + half (outside the image: nothing): the sum and
- * count of its finite depths behind the chord, from the row above when that is cached (exact
- * in double), and their means over the window as float (uniform_filter's first pass). */
+/* Column c's window over rows r - half .. r + half (outside the image: nothing), per
+ * direction: the sum and count of its finite depths behind the chord, from the row above when
+ * that was the last computed (exact in double: the depths behind are multiples of 2^-25 m
+ * below 8 m, so the order of the sums does not matter), and their means over the window as
+ * float (uniform_filter's first pass). */
 static inline void column_at(Ctx *x, i64 r, i64 c) {
-    const i64 q = r * x->w + c;
-    if (x->c_gen[q] == x->gen) return;
-    double s = 0.0;
-    int32_t n = 0;
-    if (r > 0 && x->c_gen[q - x->w] == x->gen) {
-        s = x->c_sum[q - x->w];
-        n = x->c_cnt[q - x->w];
+    if (x->c_row[c] == r) return;
+    double *s = x->c_sum + 4 * c;
+    uint8_t *n = x->c_cnt + 4 * c;
+    if (r > 0 && x->c_row[c] == r - 1) {
         const i64 out_r = r - x->half - 1, in_r = r + x->half;
         if (out_r >= 0) {
-            float v = behind_at(x, out_r, c);
-            if (v == v) { s -= (double)v; n--; }
+            const float *v = behind_at(x, out_r, c);
+            for (int d = 0; d < 4; d++) if (v[d] == v[d]) { s[d] -= (double)v[d]; n[d]--; }
         }
         if (in_r < x->h) {
-            float v = behind_at(x, in_r, c);
-            if (v == v) { s += (double)v; n++; }
+            const float *v = behind_at(x, in_r, c);
+            for (int d = 0; d < 4; d++) if (v[d] == v[d]) { s[d] += (double)v[d]; n[d]++; }
         }
     } else {
+        for (int d = 0; d < 4; d++) { s[d] = 0.0; n[d] = 0; }
         const i64 lo = r - x->half < 0 ? 0 : r - x->half, hi = r + x->half >= x->h ? x->h - 1 : r + x->half;
         for (i64 rr = lo; rr <= hi; rr++) {
-            float v = behind_at(x, rr, c);
-            if (v == v) { s += (double)v; n++; }
+            const float *v = behind_at(x, rr, c);
+            for (int d = 0; d < 4; d++) if (v[d] == v[d]) { s[d] += (double)v[d]; n[d]++; }
         }
     }
-    x->c_gen[q] = x->gen;
-    x->c_sum[q] = s;
-    x->c_cnt[q] = n;
-    x->c_mean[q] = (float)(s / x->wd);
-    x->c_frac[q] = x->frac[n];
+    x->c_row[c] = (int32_t)r;
+    for (int d = 0; d < 4; d++) x->c_mean[4 * c + d] = (float)(s[d] / x->wd);
 }
 
-/* The window mean at pixel (r, c) (scipy's uniform_filter of the finite values over that of
- * their indicator: two passes, each a double sum over the window divided by its length and
- * stored as float), NaN where the pixel's own value is not finite. `run` carries the second
- * pass's sums from the pixel to the left when `run->valid` (as scipy's running sum moves along
- * a row: adding and dropping float values is exact in double here). */
+/* The window means at pixel (r, c) along the four directions (scipy's uniform_filter of the
+ * finite values over that of their indicator: two passes, each a double sum over the window
+ * divided by its length and stored as float), NaN where the pixel's own value is not finite.
+ * `run` carries each direction's second-pass sums from the pixel to the left where that
+ * direction was computed there (as scipy's running sum moves along a row: adding and dropping
+ * float values is exact in double here). */
 typedef struct {
-    int valid;
+    int valid[4];
     i64 r, c;
-    double total, count;
+    double total[4], count[4];
 } Run;
 
-static inline double column_mean_at(Ctx *x, i64 r, i64 c, double *frac) {
-    if (c < 0 || c >= x->w) { *frac = 0.0; return 0.0; }
-    column_at(x, r, c);
-    *frac = (double)x->c_frac[r * x->w + c];
-    return (double)x->c_mean[r * x->w + c];
-}
-
-static float window_mean(Ctx *x, i64 r, i64 c, Run *run) {
-    const float own = behind_at(x, r, c);
-    if (own != own) { run->valid = 0; return NAN; }
-    if (x->win <= 1) return own;
-    if (run->valid && run->r == r && run->c == c - 1) {
-        double f_in, f_out;
-        const double m_in = column_mean_at(x, r, c + x->half, &f_in);
-        const double m_out = column_mean_at(x, r, c - x->half - 1, &f_out);
-        run->total += m_in - m_out;
-        run->count += f_in - f_out;
-    } else {
-        double total = 0.0, count = 0.0, frac;
-        for (i64 cc = c - x->half; cc <= c + x->half; cc++) {
-            total += column_mean_at(x, r, cc, &frac);
-            count += frac;
-        }
-        run->total = total;
-        run->count = count;
-    }
-    run->valid = 1;
+static inline void window_means(Ctx *x, i64 r, i64 c, Run *run, float *m) {
+    const float *ownp = behind_at(x, r, c);
+    const float own[4] = {ownp[0], ownp[1], ownp[2], ownp[3]};
+    const int adjacent = run->r == r && run->c == c - 1;
     run->r = r;
     run->c = c;
-    return (float)(run->total / x->wd) / (float)(run->count / x->wd);
+    if (x->win <= 1) {
+        for (int d = 0; d < 4; d++) m[d] = own[d];
+        return;
+    }
+    int inc[4], full[4], any_inc = 0, any_full = 0;
+    for (int d = 0; d < 4; d++) {
+        const int ok = own[d] == own[d];
+        inc[d] = ok && adjacent && run->valid[d];
+        full[d] = ok && !inc[d];
+        any_inc |= inc[d];
+        any_full |= full[d];
+    }
+    if (any_inc) {
+        const i64 ci = c + x->half, co = c - x->half - 1;
+        const float *mi = NULL, *mo = NULL;
+        const uint8_t *ni = NULL, *no = NULL;
+        if (ci < x->w) { column_at(x, r, ci); mi = x->c_mean + 4 * ci; ni = x->c_cnt + 4 * ci; }
+        if (co >= 0) { column_at(x, r, co); mo = x->c_mean + 4 * co; no = x->c_cnt + 4 * co; }
+        for (int d = 0; d < 4; d++) {
+            if (!inc[d]) continue;
+            const double m_in = mi ? (double)mi[d] : 0.0, f_in = mi ? x->frac[ni[d]] : 0.0;
+            const double m_out = mo ? (double)mo[d] : 0.0, f_out = mo ? x->frac[no[d]] : 0.0;
+            run->total[d] += m_in - m_out;
+            run->count[d] += f_in - f_out;
+        }
+    }
+    if (any_full) {
+        double total[4] = {0.0, 0.0, 0.0, 0.0}, count[4] = {0.0, 0.0, 0.0, 0.0};
+        const i64 lo = c - x->half < 0 ? 0 : c - x->half, hi = c + x->half >= x->w ? x->w - 1 : c + x->half;
+        /* columns outside the image add 0.0, which changes no sum: they are skipped */
+        for (i64 cc = lo; cc <= hi; cc++) {
+            column_at(x, r, cc);
+            const float *mc = x->c_mean + 4 * cc;
+            const uint8_t *nc = x->c_cnt + 4 * cc;
+            for (int d = 0; d < 4; d++) { total[d] += (double)mc[d]; count[d] += x->frac[nc[d]]; }
+        }
+        for (int d = 0; d < 4; d++)
+            if (full[d]) { run->total[d] = total[d]; run->count[d] = count[d]; }
+    }
+    for (int d = 0; d < 4; d++) {
+        if (own[d] != own[d]) { run->valid[d] = 0; m[d] = NAN; continue; }
+        run->valid[d] = 1;
+        m[d] = (float)(run->total[d] / x->wd) / (float)(run->count[d] / x->wd);
+    }
 }
 
 /* The depth (z) of image pixel p of a float32 or float64 (h*w, 3) point array, as double. */
@@ -270,13 +348,20 @@ static void depth_images(const float *restrict z32, float *restrict inv, float *
 
 /* ---------------------------------------------------------------------------------------- */
 /* Workspace: the caller keeps one buffer per thread and passes it to every call (fresh pages */
-/* cost more than the method itself on a VGA frame). Its header holds the generation counter */
-/* of the caches and the image size it was laid out for; it must be zero-filled when new.    */
+/* cost more than the method itself on a VGA frame). Per pixel: the kept box's flags (1),     */
+/* labels (4), components' runs (10), chords (1) and pixel order (4), and the working box's */
+/* flags and chords (2), depth images (16) and concavity maps (16); per column: step 2's ring  */
+/* of at most 64 rows (win <= 63) of four depths behind (16) and their row tags (4), and one   */
+/* row of column sums (32), means (16), counts (4) and tags (4); and up to 15 bytes of        */
+/* alignment for each of the 18 arrays (the kernel checks that they fit).                    */
 /* ---------------------------------------------------------------------------------------- */
-#define WS_HEADER 64
-#define WS_PER_PIXEL (3 + 4 * 3 + 4 * 4 + 4 * 4 + 4 * 7 + 8)
+#define WS_PER_PIXEL (1 + 4 + 10 + 1 + 4 + 2 + 16 + 16)
+#define WS_RING_ROWS 64
+#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4)
 
-i64 occ_crease_workspace_bytes(i64 n) { return WS_HEADER + WS_PER_PIXEL * n + 64 * 16; }
+i64 occ_crease_workspace_bytes(i64 h, i64 w) {
+    return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 18;
+}
 
 typedef struct {
     char *next;
@@ -293,7 +378,7 @@ static void *take(Arena *a, i64 bytes) {
 /* pts (h*w, 3) metres (NaN where invalid), float32 when pts_f32 else float64 (only the depths */
 /* are read, as double: a float32 depth converts exactly, so both give the same result),     */
 /* kept (h*w) uint8, cfg (CF_COUNT), ws a                                                    */
-/* workspace of occ_crease_workspace_bytes(h*w). Writes regions (h*w) int64 (-1 outside the   */
+/* workspace of occ_crease_workspace_bytes(h, w). Writes regions (h*w) int64 (-1 outside the */
 /* kept pixels), up to `cap` adjacent region pairs (a < b, ascending) with their border       */
 /* medians; *n_pairs = how many. Returns the number of regions, -1 when out of memory, -2     */
 /* when more than `cap` pairs.                                                                */
@@ -311,23 +396,15 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     const float nc[5] = {(float)cfg[CF_NOISE_A], (float)cfg[CF_NOISE_B], (float)cfg[CF_NOISE_Z0],
                          (float)cfg[CF_DISP_STEP], (float)cfg[CF_FX_BASELINE]};
     *n_pairs = 0;
-    if (ws_bytes < occ_crease_workspace_bytes(N) || max_chord > 64) return -1;
+    if (ws_bytes < occ_crease_workspace_bytes(H, W) || max_chord > 64) return -1;
 
-    /* the caches' generations: one per (chord, direction), increasing over calls, so stale
-       entries never match; restarted (caches zeroed) when the layout changes or near overflow */
-    int32_t *gen_counter = (int32_t *)ws;
-    i64 *layout = (i64 *)(ws + 8);
-    Arena arena = {ws + WS_HEADER};
-    int32_t *d_gen = (int32_t *)take(&arena, 4 * N), *c_gen = (int32_t *)take(&arena, 4 * N);
-    if (*layout != N || *gen_counter > (1 << 30)) {
-        memset(d_gen, 0, 4 * N);
-        memset(c_gen, 0, 4 * N);
-        *gen_counter = 0;
-        *layout = N;
-    }
+    Arena arena = {ws};
     uint8_t *keep_box = (uint8_t *)take(&arena, N); /* the kept flags in their bounding box */
-    int32_t *label = (int32_t *)take(&arena, 4 * N), *stack = (int32_t *)take(&arena, 4 * N);
+    int32_t *label = (int32_t *)take(&arena, 4 * N);
+    Span *spans = (Span *)take(&arena, (i64)sizeof(Span) * label4_spans(H, W));
+    uint8_t *kchord = (uint8_t *)take(&arena, N); /* chord length of each kept pixel of the kept box */
     int32_t *order = (int32_t *)take(&arena, 4 * N);
+    if (arena.next - ws > ws_bytes) return -1;
 
     /* regions: -1 everywhere (all bytes 0xff), then the working box is written at the end */
     memset(regions, 0xff, sizeof(i64) * (size_t)N);
@@ -348,25 +425,24 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         if (e > kc1) kc1 = e;
     }
     if (kr1 < 0) return 0;
-    const i64 kw = kc1 - kc0 + 1, kn = (kr1 - kr0 + 1) * kw;
+    const i64 kw = kc1 - kc0 + 1;
     for (i64 r = kr0; r <= kr1; r++) {
         const uint8_t *row = kept + r * W + kc0;
         uint8_t *out = keep_box + (r - kr0) * kw;
         for (i64 c = 0; c < kw; c++) out[c] = row[c] ? F_KEEP : 0;
     }
-    for (i64 q = 0; q < kn; q++) label[q] = -1;
-
     /* kept components smaller than min_size are left out first */
     i64 any = 1;
     if (min_size > 1) {
-        int32_t n_comp = label4(keep_box, F_KEEP, kr1 - kr0 + 1, kw, label, 0, stack);
-        int32_t *size = order; /* scratch: n_comp <= kn */
+        int32_t n_spans;
+        const int32_t n_comp = components4(keep_box, F_KEEP, kr1 - kr0 + 1, kw, 0, spans, &n_spans);
+        int32_t *size = order; /* scratch: n_comp <= the kept pixels */
         memset(size, 0, sizeof(int32_t) * (size_t)n_comp);
-        for (i64 q = 0; q < kn; q++) if (label[q] >= 0) size[label[q]]++;
+        for (int32_t i = 0; i < n_spans; i++) size[spans[i].id] += spans[i].c1 - spans[i].c0 + 1;
         any = 0;
-        for (i64 q = 0; q < kn; q++) {
-            keep_box[q] = (label[q] >= 0 && size[label[q]] >= min_size) ? F_KEEP : 0;
-            any |= keep_box[q];
+        for (int32_t i = 0; i < n_spans; i++) {
+            if (size[spans[i].id] >= min_size) { any = 1; continue; }
+            memset(keep_box + (i64)spans[i].r * kw + spans[i].c0, 0, (size_t)(spans[i].c1 - spans[i].c0 + 1));
         }
     }
     if (!any) return 0;
@@ -384,9 +460,11 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
             if (c < cmin) cmin = c;
             if (c > cmax) cmax = c;
             const double zd = depth_at(pts, pts_f32, p);
+            kchord[(r - kr0) * kw + (c - kc0)] = 0;
             if (zd > 0 && isfinite(zd)) {
                 const float z = (float)zd;
                 const int k = chord_px(z, depth_sigma(z, nc), chord_m, chord_sigmas, f32, min_chord, max_chord);
+                kchord[(r - kr0) * kw + (c - kc0)] = (uint8_t)k;
                 if (k > k_max) k_max = k;
             }
         }
@@ -399,10 +477,14 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     float *z32 = (float *)take(&arena, 4 * n), *zz = (float *)take(&arena, 4 * n);
     float *inv = (float *)take(&arena, 4 * n), *sig = (float *)take(&arena, 4 * n);
     float *maps = (float *)take(&arena, 16 * n);
-    float *d_val = (float *)take(&arena, 4 * n), *c_mean = (float *)take(&arena, 4 * n);
-    float *c_frac = (float *)take(&arena, 4 * n);
-    int32_t *c_cnt = (int32_t *)take(&arena, 4 * n);
-    double *c_sum = (double *)take(&arena, 8 * n);
+    /* step 2's caches: a ring of rows, and one row of columns */
+    int32_t *d_row = (int32_t *)take(&arena, 4 * WS_RING_ROWS * w);
+    float *d_val = (float *)take(&arena, 16 * WS_RING_ROWS * w);
+    int32_t *c_row = (int32_t *)take(&arena, 4 * w);
+    double *c_sum = (double *)take(&arena, 32 * w);
+    float *c_mean = (float *)take(&arena, 16 * w);
+    uint8_t *c_cnt = (uint8_t *)take(&arena, 4 * w);
+    if (arena.next - ws > ws_bytes) return -1;
     /* the generation arrays are laid out for the whole image; the box uses a prefix */
 
     for (i64 r = 0; r < h; r++) {
@@ -454,15 +536,19 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
 
     /* 2. creases: the concavity along the four directions at the kept pixels, grouped by chord */
     i64 k_count[65] = {0};
-    for (i64 p = 0; p < n; p++) {
-        chord[p] = 0;
-        if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
-            chord[p] = (uint8_t)chord_px(z32[p], sig[p], chord_m, chord_sigmas, f32, min_chord, max_chord);
-            k_count[chord[p]]++;
-        } else if (flags[p] & F_KEEP) {
-            for (int d = 0; d < 4; d++) maps[4 * p + d] = NAN;
+    /* (the chords of the kept pixels were found with the working box; z32 and sig hold the
+       same floats) */
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c;
+            chord[p] = 0;
+            if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
+                chord[p] = kchord[(r + r0 - kr0) * kw + (c + c0 - kc0)];
+                k_count[chord[p]]++;
+            } else if (flags[p] & F_KEEP) {
+                for (int d = 0; d < 4; d++) maps[4 * p + d] = NAN;
+            }
         }
-    }
     {
         i64 start[65];
         i64 acc = 0;
@@ -474,7 +560,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     memset(&x, 0, sizeof x);
     x.h = h; x.w = w; x.z = z32; x.zz = zz; x.inv = inv; x.sig = sig;
     x.slant_f = (float)(tan_slant / f); x.noise_f = step_noise;
-    x.d_gen = d_gen; x.c_gen = c_gen; x.d_val = d_val; x.c_mean = c_mean; x.c_frac = c_frac;
+    x.d_row = d_row; x.d_val = d_val; x.c_row = c_row; x.c_mean = c_mean;
     x.c_sum = c_sum; x.c_cnt = c_cnt;
     static const int dirs[4][2] = {{0, 1}, {1, 0}, {1, 1}, {1, -1}};
     i64 at = 0;
@@ -486,19 +572,26 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         x.win = 2 * ((k + 1) / 2) - 1;
         x.half = x.win / 2;
         x.wd = (double)x.win;
-        for (int j = 0; j <= x.win; j++) x.frac[j] = (float)((double)j / x.wd);
+        for (int j = 0; j <= x.win; j++) x.frac[j] = (double)(float)((double)j / x.wd);
         for (int d = 0; d < 4; d++) {
             const int st = (dirs[d][0] == 0 || dirs[d][1] == 0) ? k : diag;
-            x.gen = ++*gen_counter;
-            x.sy = dirs[d][0] * st;
-            x.sx = dirs[d][1] * st;
-            Run run = {0, 0, 0, 0.0, 0.0};
-            i64 r = 0, row_start = 0; /* p's row, found by stepping: a group's pixels ascend */
-            for (i64 i = at; i < at + k_count[k]; i++) {
-                const i64 p = order[i];
-                while (p >= row_start + w) { r++; row_start += w; }
-                maps[4 * p + d] = window_mean(&x, r, p - row_start, &run);
-            }
+            x.sy[d] = dirs[d][0] * st;
+            x.sx[d] = dirs[d][1] * st;
+            x.off[d] = x.sy[d] * w + x.sx[d];
+        }
+        i64 ring = 1;
+        while (ring <= x.win) ring *= 2;
+        x.ring_mask = ring - 1;
+        for (i64 j = 0; j < ring * w; j++) d_row[j] = -1;
+        for (i64 j = 0; j < w; j++) c_row[j] = -2;
+        Run run;
+        memset(&run, 0, sizeof run);
+        run.r = -1;
+        i64 r = 0, row_start = 0; /* p's row, found by stepping: a group's pixels ascend */
+        for (i64 i = at; i < at + k_count[k]; i++) {
+            const i64 p = order[i];
+            while (p >= row_start + w) { r++; row_start += w; }
+            window_means(&x, r, p - row_start, &run, maps + 4 * p);
         }
         at += k_count[k];
     }
@@ -511,7 +604,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         const int creased = worst > seed_sigmas * sig[p];
         if (!creased && !(flags[p] & F_STEP)) flags[p] |= F_MARK;
     }
-    const int32_t n_seeds = label4(flags, F_MARK, h, w, label, 0, stack);
+    const int32_t n_seeds = label4(flags, F_MARK, h, w, label, 0, spans);
 
     /* 4. growth through continuous neighbours, in the order numpy's rounds see the pixels */
     int32_t *todo = order;
@@ -547,7 +640,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         flags[p] &= (uint8_t)~F_MARK;
         if ((flags[p] & F_KEEP) && label[p] < 0) flags[p] |= F_MARK;
     }
-    const i64 n_regions = n_seeds + label4(flags, F_MARK, h, w, label, n_seeds, stack);
+    const i64 n_regions = n_seeds + label4(flags, F_MARK, h, w, label, n_seeds, spans);
 
     /* 5. border statistics: per pixel pair across two regions, the concavity in sigma */
     i64 nb = 0;
@@ -561,24 +654,27 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     Border *border = (Border *)malloc(sizeof(Border) * (size_t)(nb + 1));
     if (!border) return -1;
     nb = 0;
-    for (int pass = 0; pass < 2; pass++)
-        for (i64 r = 0; r < h; r++)
-            for (i64 c = 0; c < w; c++) {
-                const i64 p = r * w + c;
-                if (label[p] < 0) continue;
+    /* (one pass for both neighbours: the medians depend only on each pair's set of ratios) */
+    for (i64 r = 0; r < h; r++)
+        for (i64 c = 0; c < w; c++) {
+            const i64 p = r * w + c, lp = label[p];
+            if (lp < 0) continue;
+            for (int dir = 0; dir < 2; dir++) { /* 0: right (horizontal chord), 1: lower (vertical) */
                 i64 q;
-                if (pass == 0) { if (c + 1 >= w) continue; q = p + 1; }
+                if (dir == 0) { if (c + 1 >= w) continue; q = p + 1; }
                 else { if (r + 1 >= h) continue; q = p + w; }
-                if (label[q] < 0 || label[q] == label[p]) continue;
+                const i64 lq = label[q];
+                if (lq < 0 || lq == lp) continue;
                 const float s = 0.5f * (sig[p] + sig[q]);
-                float ratio = fmax_nan(maps[4 * p + pass], maps[4 * q + pass]) / s;
+                float ratio = fmax_nan(maps[4 * p + dir], maps[4 * q + dir]) / s;
                 if (!isfinite(ratio)) ratio = 0.0f; /* no chord (near holes): no evidence */
-                if (!(flags[p] & (pass == 0 ? F_CONT_R : F_CONT_D))) ratio = INFINITY;
-                const i64 a = label[p] < label[q] ? label[p] : label[q], b = label[p] < label[q] ? label[q] : label[p];
+                if (!(flags[p] & (dir == 0 ? F_CONT_R : F_CONT_D))) ratio = INFINITY;
+                const i64 a = lp < lq ? lp : lq, b = lp < lq ? lq : lp;
                 border[nb].key = a * n_regions + b;
                 border[nb].r = ratio;
                 nb++;
             }
+        }
     qsort(border, (size_t)nb, sizeof(Border), border_cmp);
     i64 np_ = 0, result = n_regions;
     for (i64 i = 0; i < nb;) {

@@ -160,6 +160,34 @@ def test_compiled_crease_corner_cases():
     assert label.reshape(h, w)[0, 0] == -1
 
 
+def test_compiled_crease_components_of_awkward_masks():
+    """The kernel finds connected components on runs of pixels joined across rows: masks whose
+    components join only late in raster order (combs joined at the bottom, a spiral), a
+    checkerboard (no two pixels 4-connected) and random speckle give scipy's components,
+    numbered alike, with and without the minimum size."""
+    cloud, _ = render([("box", (-0.1, -0.1, 0.0), (0.1, 0.1, 0.1))])
+    points, kept, shape, f_px = _inputs(cloud, min_range_m=0.0, min_cluster_size=50)
+    h, w = shape
+    finite = np.isfinite(points[:, 2]).reshape(h, w)
+    rows, cols = np.nonzero(kept.reshape(h, w))
+    r0, r1, c0, c1 = rows.min(), rows.max(), cols.min(), cols.max()
+    comb = np.zeros((h, w), dtype=bool)
+    comb[r0:r1, c0:c1:3] = True  # teeth one pixel wide, two apart
+    comb[r1, c0:c1] = True  # joined only on the last row
+    comb[r0, c0 + 1 : c1 : 6] = True  # and bridges on the first row between every other pair
+    spiral = np.zeros((h, w), dtype=bool)
+    top, bottom, left, right = r0, r1, c0, c1
+    while bottom - top > 4 and right - left > 4:
+        spiral[top, left:right] = spiral[top:bottom, right] = spiral[bottom, left + 2 : right + 1] = True
+        spiral[top + 2 : bottom + 1, left] = True
+        top, bottom, left, right = top + 2, bottom - 2, left + 2, right - 2
+    checker = (np.add.outer(np.arange(h), np.arange(w)) % 2 == 0) & kept.reshape(h, w)
+    speckle = np.random.default_rng(3).random((h, w)) < 0.55
+    for mask in (comb, spiral, checker, speckle & kept.reshape(h, w), speckle):
+        for min_size in (1, 4, 50):
+            _assert_identical(points, (mask & finite).reshape(-1), shape, f_px, min_size=min_size)
+
+
 def test_segment_cloud_labels_do_not_depend_on_the_implementation(monkeypatch):
     """The whole pipeline (crease method, support plane) gives the same labels with the numpy
     implementation when the compiled one is not built."""
