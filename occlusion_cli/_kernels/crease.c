@@ -72,6 +72,36 @@ static inline int chord_px(float z, float sigma, float chord_m, float chord_sigm
     return (int)k;
 }
 
+/* chord_px without branches (for loops that vectorise), on a positive depth: rintf(x) of
+ * 0 <= x < 2^23 is (x + 2^23) - 2^23 in round-to-nearest-even, and x is first capped at
+ * max_chord + 1, which changes no clamped result. */
+static inline float chord_px_flat(float z, float sigma, float chord_m, float chord_sigmas, float f,
+                                  float min_chord, float max_chord) {
+    const float length0 = chord_sigmas * sigma;
+    const float length = length0 >= chord_m ? length0 : chord_m;
+    float x = (length * f) / z;
+    x = x < max_chord + 1.0f ? x : max_chord + 1.0f;
+    float k = (x + 8388608.0f) - 8388608.0f;
+    k = k < min_chord ? min_chord : k;
+    return k > max_chord ? max_chord : k;
+}
+
+/* All ones where z is NaN, selected on the bits, and z with a NaN replaced by 1: a float
+ * compare-and-choose would be a branch to GCC (it may trap), and the loops that use these
+ * would not vectorise. */
+static inline uint32_t nan_mask(float z) {
+    uint32_t bits;
+    memcpy(&bits, &z, 4);
+    return (bits & 0x7fffffffu) > 0x7f800000u ? 0xffffffffu : 0u;
+}
+static inline float one_where(float z, uint32_t mask) {
+    uint32_t bits;
+    memcpy(&bits, &z, 4);
+    bits = (bits & ~mask) | (0x3f800000u & mask);
+    memcpy(&z, &bits, 4);
+    return z;
+}
+
 /* Pixel flags of the working image. */
 enum { F_FINITE = 1, F_KEEP = 2, F_CONT_R = 4, F_CONT_D = 8, F_STEP = 16, F_MARK = 32 };
 
@@ -318,46 +348,65 @@ static i64 uf_root(i64 *parent, i64 a) {
     return a;
 }
 
-/* The inverse depth, the depth read back from it and the depth noise of every pixel of the box
- * (NaN stays NaN: numpy's where(finite, ..., nan); the noise of a NaN pixel is that of 1 m, as
- * numpy computes it). Restrict pointers and no branches, so the loop vectorises: division and
- * square root are correctly rounded in every lane, so the values are the scalar loop's. */
+/* The inverse depth, the depth read back from it, the depth noise and the chord length of
+ * every pixel of the box (NaN stays NaN: numpy's where(finite, ..., nan); the noise and chord
+ * of a NaN pixel are those of 1 m, as numpy computes the noise; only finite pixels' chords are
+ * read). Restrict pointers and no branches, so the loop vectorises: division and square root
+ * are correctly rounded in every lane, so the values are the scalar loop's. */
 static void depth_images(const float *restrict z32, float *restrict inv, float *restrict zz,
-                         float *restrict sig, i64 n, const float *nc) {
+                         float *restrict sig, uint8_t *restrict chord, i64 n, const float *nc,
+                         float chord_m, float chord_sigmas, float f, int min_chord, int max_chord) {
     const float a = nc[0], b = nc[1], z0 = nc[2], s = nc[3], d = nc[4];
+    const float lo = (float)min_chord, hi = (float)max_chord;
     for (i64 p = 0; p < n; p++) {
         const float z = z32[p];
         const float q = 1.0f / z;
         inv[p] = q;
         zz[p] = 1.0f / q;
-        /* zs = z, or 1 where z is NaN, selected on the bits: a compare-and-choose here would be
-           a branch to GCC (it may trap), and the loop would not vectorise */
-        uint32_t bits, one = 0x3f800000u;
-        memcpy(&bits, &z, 4);
-        const uint32_t is_nan = (bits & 0x7fffffffu) > 0x7f800000u ? 0xffffffffu : 0u;
-        bits = (bits & ~is_nan) | (one & is_nan);
-        float zs;
-        memcpy(&zs, &bits, 4);
+        const float zs = one_where(z, nan_mask(z));
         /* depth_sigma(zs, nc), operation by operation */
         const float t = zs - z0;
         const float axial = a + b * (t * t);
         const float step = ((zs * zs) * s) / d;
-        sig[p] = sqrtf(axial * axial + (step * step) / 12.0f);
+        const float sg = sqrtf(axial * axial + (step * step) / 12.0f);
+        sig[p] = sg;
+        chord[p] = (uint8_t)(int)chord_px_flat(zs, sg, chord_m, chord_sigmas, f, lo, hi);
     }
+}
+
+/* The longest chord of the n pixels from image pixel p0 on (one run of a row; at least
+ * min_chord), their depths first copied to zbuf (n floats, NaN where not positive and finite:
+ * those do not count) so that the chord loop vectorises. */
+static int run_max_chord(const void *pts, i64 pts_f32, i64 p0, i64 n, float *restrict zbuf, const float *nc,
+                         float chord_m, float chord_sigmas, float f, int min_chord, int max_chord) {
+    for (i64 i = 0; i < n; i++) {
+        const double zd = depth_at(pts, pts_f32, p0 + i);
+        zbuf[i] = zd > 0 && isfinite(zd) ? (float)zd : NAN;
+    }
+    const float lo = (float)min_chord, hi = (float)max_chord;
+    int32_t most = min_chord;
+    for (i64 i = 0; i < n; i++) {
+        const uint32_t is_nan = nan_mask(zbuf[i]);
+        const float zs = one_where(zbuf[i], is_nan);
+        const int32_t k = (int32_t)chord_px_flat(zs, depth_sigma(zs, nc), chord_m, chord_sigmas, f, lo, hi);
+        const int32_t kk = (int32_t)(((uint32_t)k & ~is_nan) | ((uint32_t)min_chord & is_nan));
+        most = kk > most ? kk : most;
+    }
+    return most;
 }
 
 /* ---------------------------------------------------------------------------------------- */
 /* Workspace: the caller keeps one buffer per thread and passes it to every call (fresh pages */
 /* cost more than the method itself on a VGA frame). Per pixel: the kept box's flags (1),     */
-/* labels (4), components' runs (10), chords (1) and pixel order (4), and the working box's */
-/* flags and chords (2), depth images (16) and concavity maps (16); per column: step 2's ring  */
-/* of at most 64 rows (win <= 63) of four depths behind (16) and their row tags (4), and one   */
-/* row of column sums (32), means (16), counts (4) and tags (4); and up to 15 bytes of        */
-/* alignment for each of the 18 arrays (the kernel checks that they fit).                    */
+/* labels (4), components' runs (10) and pixel order (4), and the working box's flags and     */
+/* chords (2), depth images (16) and concavity maps (16); per column: step 2's ring of at     */
+/* most 64 rows (win <= 63) of four depths behind (16) and their row tags (4), one row of     */
+/* column sums (32), means (16), counts (4) and tags (4), and one run's depths (4); and up to */
+/* 15 bytes of alignment for each of the 18 arrays (the kernel checks that they fit).        */
 /* ---------------------------------------------------------------------------------------- */
-#define WS_PER_PIXEL (1 + 4 + 10 + 1 + 4 + 2 + 16 + 16)
+#define WS_PER_PIXEL (1 + 4 + 10 + 4 + 2 + 16 + 16)
 #define WS_RING_ROWS 64
-#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4)
+#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4 + 4)
 
 i64 occ_crease_workspace_bytes(i64 h, i64 w) {
     return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 18;
@@ -402,8 +451,8 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     uint8_t *keep_box = (uint8_t *)take(&arena, N); /* the kept flags in their bounding box */
     int32_t *label = (int32_t *)take(&arena, 4 * N);
     Span *spans = (Span *)take(&arena, (i64)sizeof(Span) * label4_spans(H, W));
-    uint8_t *kchord = (uint8_t *)take(&arena, N); /* chord length of each kept pixel of the kept box */
     int32_t *order = (int32_t *)take(&arena, 4 * N);
+    float *zbuf = (float *)take(&arena, 4 * W); /* the depths of one run */
     if (arena.next - ws > ws_bytes) return -1;
 
     /* regions: -1 everywhere (all bytes 0xff), then the working box is written at the end */
@@ -431,43 +480,36 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         uint8_t *out = keep_box + (r - kr0) * kw;
         for (i64 c = 0; c < kw; c++) out[c] = row[c] ? F_KEEP : 0;
     }
-    /* kept components smaller than min_size are left out first */
-    i64 any = 1;
-    if (min_size > 1) {
+    /* kept components smaller than min_size are left out first; the bounding box of what
+       stays (in the image), and its longest chord */
+    i64 rmin = H, rmax = -1, cmin = W, cmax = -1;
+    int k_max = min_chord;
+    {
         int32_t n_spans;
         const int32_t n_comp = components4(keep_box, F_KEEP, kr1 - kr0 + 1, kw, 0, spans, &n_spans);
         int32_t *size = order; /* scratch: n_comp <= the kept pixels */
         memset(size, 0, sizeof(int32_t) * (size_t)n_comp);
         for (int32_t i = 0; i < n_spans; i++) size[spans[i].id] += spans[i].c1 - spans[i].c0 + 1;
-        any = 0;
         for (int32_t i = 0; i < n_spans; i++) {
-            if (size[spans[i].id] >= min_size) { any = 1; continue; }
-            memset(keep_box + (i64)spans[i].r * kw + spans[i].c0, 0, (size_t)(spans[i].c1 - spans[i].c0 + 1));
-        }
-    }
-    if (!any) return 0;
-
-    /* the working box: the kept pixels' bounding box, widened by twice the longest chord (a
-       kept pixel's window and chord ends lie within 1.5 chords of it) */
-    i64 rmin = H, rmax = -1, cmin = W, cmax = -1;
-    int k_max = min_chord;
-    for (i64 r = kr0; r <= kr1; r++)
-        for (i64 c = kc0; c <= kc1; c++) {
-            if (!keep_box[(r - kr0) * kw + (c - kc0)]) continue;
-            const i64 p = r * W + c;
+            const Span *sp = spans + i;
+            const i64 r = kr0 + sp->r, ca = kc0 + sp->c0, cb = kc0 + sp->c1;
+            if (size[sp->id] < min_size) {
+                memset(keep_box + (i64)sp->r * kw + sp->c0, 0, (size_t)(cb - ca + 1));
+                continue;
+            }
             if (r < rmin) rmin = r;
             if (r > rmax) rmax = r;
-            if (c < cmin) cmin = c;
-            if (c > cmax) cmax = c;
-            const double zd = depth_at(pts, pts_f32, p);
-            kchord[(r - kr0) * kw + (c - kc0)] = 0;
-            if (zd > 0 && isfinite(zd)) {
-                const float z = (float)zd;
-                const int k = chord_px(z, depth_sigma(z, nc), chord_m, chord_sigmas, f32, min_chord, max_chord);
-                kchord[(r - kr0) * kw + (c - kc0)] = (uint8_t)k;
-                if (k > k_max) k_max = k;
-            }
+            if (ca < cmin) cmin = ca;
+            if (cb > cmax) cmax = cb;
+            const int k = run_max_chord(pts, pts_f32, r * W + ca, cb - ca + 1, zbuf, nc, chord_m, chord_sigmas,
+                                        f32, min_chord, max_chord);
+            if (k > k_max) k_max = k;
         }
+    }
+    if (rmax < 0) return 0;
+
+    /* the working box: that box widened by twice the longest chord (a kept pixel's window and
+       chord ends lie within 1.5 chords of it) */
     const i64 pad = 2 * (i64)k_max + 1;
     const i64 r0 = rmin - pad < 0 ? 0 : rmin - pad, r1 = rmax + pad >= H ? H - 1 : rmax + pad;
     const i64 c0 = cmin - pad < 0 ? 0 : cmin - pad, c1 = cmax + pad >= W ? W - 1 : cmax + pad;
@@ -485,7 +527,6 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     float *c_mean = (float *)take(&arena, 16 * w);
     uint8_t *c_cnt = (uint8_t *)take(&arena, 4 * w);
     if (arena.next - ws > ws_bytes) return -1;
-    /* the generation arrays are laid out for the whole image; the box uses a prefix */
 
     for (i64 r = 0; r < h; r++) {
         const i64 row = (r + r0) * W + c0;
@@ -509,7 +550,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
             for (i64 c = 0; c <= cb - ca; c++) frow[c] |= krow[c];
         }
     }
-    depth_images(z32, inv, zz, sig, n, nc);
+    depth_images(z32, inv, zz, sig, chord, n, nc, chord_m, chord_sigmas, f32, min_chord, max_chord);
 
     /* 1. continuity of right / lower neighbours among kept pixels (float64, as numpy), and the
        pixels at a step */
@@ -536,19 +577,15 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
 
     /* 2. creases: the concavity along the four directions at the kept pixels, grouped by chord */
     i64 k_count[65] = {0};
-    /* (the chords of the kept pixels were found with the working box; z32 and sig hold the
-       same floats) */
-    for (i64 r = 0; r < h; r++)
-        for (i64 c = 0; c < w; c++) {
-            const i64 p = r * w + c;
-            chord[p] = 0;
-            if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
-                chord[p] = kchord[(r + r0 - kr0) * kw + (c + c0 - kc0)];
-                k_count[chord[p]]++;
-            } else if (flags[p] & F_KEEP) {
-                for (int d = 0; d < 4; d++) maps[4 * p + d] = NAN;
-            }
+    for (i64 p = 0; p < n; p++) {
+        if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
+            k_count[chord[p]]++;
+            continue;
         }
+        chord[p] = 0; /* (depth_images gave every pixel one) */
+        if (flags[p] & F_KEEP)
+            for (int d = 0; d < 4; d++) maps[4 * p + d] = NAN;
+    }
     {
         i64 start[65];
         i64 acc = 0;
