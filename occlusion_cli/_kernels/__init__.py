@@ -36,6 +36,7 @@ _D = ctypes.c_double
 _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_set_ball_vectors": (ctypes.c_int, [ctypes.c_int]),
+    "occ_set_crease_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_lzf_set_level": (ctypes.c_int, [ctypes.c_int]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
@@ -253,6 +254,13 @@ def set_ball_vectors(on: bool) -> bool:
     default), or only one at a time (the reference the four-pixel kernel is tested against).
     Process-wide; returns the previous setting."""
     return bool(_library().occ_set_ball_vectors(int(bool(on))))
+
+
+def set_crease_vectors(on: bool) -> bool:
+    """Let :func:`crease_regions` compute the four chord directions in the lanes of one vector
+    where the CPU has AVX2 (the default), or in a scalar loop (the reference the vector copy is
+    tested against). Process-wide; returns the previous setting."""
+    return bool(_library().occ_set_crease_vectors(int(bool(on))))
 
 
 def set_lzf_level(level: int) -> int:

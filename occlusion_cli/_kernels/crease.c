@@ -33,6 +33,16 @@
 
 typedef int64_t i64;
 
+/* On x86-64 step 2 (the window means) has a copy that computes the four directions in the
+ * lanes of AVX2 vectors, chosen at run time when the CPU has it; each lane's arithmetic is
+ * IEEE's, as the scalar loop's, so both give the same results (tested). */
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define OCC_AVX2 1
+#define OCC_AVX2_TARGET __attribute__((target("avx2")))
+#else
+#define OCC_AVX2 0
+#endif
+
 /* Layout of the configuration array (doubles) filled by occlusion_cli/_kernels/__init__.py. */
 enum {
     CF_F_PX,         /* focal length, pixels */
@@ -190,7 +200,7 @@ typedef struct {
     float slant_f, noise_f;
     /* the current k */
     int win, half;
-    i64 ring_mask;
+    i64 k, ring_mask;
     i64 sy[4], sx[4], off[4]; /* per direction: the chord end's row and column step, and offset */
     float kf;
     double wd;
@@ -200,6 +210,7 @@ typedef struct {
     double *c_sum;   /* (w, 4) */
     float *c_mean;   /* (w, 4) */
     uint8_t *c_cnt;  /* (w, 4) */
+    double *c_n, *c_frac; /* (w, 4), the four-lane copy's: counts, and (double)(float)(count / win) */
     double frac[65]; /* (double)(float)(n / win) for n = 0..win: uniform_filter's first pass of a 0/1 image */
 } Ctx;
 
@@ -327,6 +338,192 @@ static inline void window_means(Ctx *x, i64 r, i64 c, Run *run, float *m) {
     }
 }
 
+/* The window means of one chord's pixels order[from..to) (ascending), into maps (4 a pixel). */
+static void group_means(Ctx *x, const int32_t *order, i64 from, i64 to, float *maps) {
+    Run run;
+    memset(&run, 0, sizeof run);
+    run.r = -1;
+    i64 r = 0, row_start = 0; /* p's row, found by stepping: a group's pixels ascend */
+    for (i64 i = from; i < to; i++) {
+        const i64 p = order[i];
+        while (p >= row_start + x->w) { r++; row_start += x->w; }
+        window_means(x, r, p - row_start, &run, maps + 4 * p);
+    }
+}
+
+#if OCC_AVX2
+/* The same, the four directions in the lanes of one vector (GCC's and Clang's vector
+ * extensions, compiled for AVX2). The caches are the scalar loop's arrays (four floats or
+ * doubles a pixel or column), read as vectors; counts are kept as doubles (exact), and their
+ * fractions of the window are stored beside them instead of looked up. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi" /* 32-byte vectors passed between static functions */
+#endif
+typedef float v4f __attribute__((vector_size(16), aligned(4), may_alias));
+typedef double v4d __attribute__((vector_size(32), aligned(8), may_alias));
+typedef int32_t v4i __attribute__((vector_size(16), aligned(4), may_alias));
+typedef int64_t v4l __attribute__((vector_size(32), aligned(8), may_alias));
+
+OCC_AVX2_TARGET static inline int any4(v4i m) { return (m[0] | m[1] | m[2] | m[3]) != 0; }
+/* a where m (all ones), else b */
+OCC_AVX2_TARGET static inline v4f pick4f(v4i m, v4f a, v4f b) { return (v4f)(((v4i)a & m) | ((v4i)b & ~m)); }
+OCC_AVX2_TARGET static inline v4d pick4d(v4i m, v4d a, v4d b) {
+    const v4l ml = __builtin_convertvector(m, v4l); /* -1 stays -1 */
+    return (v4d)(((v4l)a & ml) | ((v4l)b & ~ml));
+}
+/* v as doubles where finite, +0.0 elsewhere (a +0.0 changes no sum here: none is -0.0) */
+OCC_AVX2_TARGET static inline v4d finite_or_zero(v4f v, v4i finite) {
+    return (v4d)((v4l)__builtin_convertvector(v, v4d) & __builtin_convertvector(finite, v4l));
+}
+OCC_AVX2_TARGET static inline v4d one_or_zero(v4i finite) {
+    const v4d one = {1.0, 1.0, 1.0, 1.0};
+    return (v4d)((v4l)one & __builtin_convertvector(finite, v4l));
+}
+
+OCC_AVX2_TARGET static inline v4f behind_at4(Ctx *x, i64 r, i64 c) {
+    const i64 slot = (r & x->ring_mask) * x->w + c;
+    v4f *cached = (v4f *)(x->d_val + 4 * slot);
+    if (x->d_row[slot] == r) return *cached;
+    x->d_row[slot] = (int32_t)r;
+    const i64 q = r * x->w + c;
+    const float z = x->z[q];
+    v4f out = {NAN, NAN, NAN, NAN};
+    if (z == z) {
+        const float limit = x->kf * (x->slant_f * z) + x->noise_f * x->sig[q];
+        if (r >= x->k && r + x->k < x->h && c >= x->k && c + x->k < x->w) {
+            /* every chord end inside the image (no step is longer than k) */
+            const i64 o0 = x->off[0], o1 = x->off[1], o2 = x->off[2], o3 = x->off[3];
+            const float *zz = x->zz + q, *inv = x->inv + q;
+            const v4f za = {zz[o0], zz[o1], zz[o2], zz[o3]}, zb = {zz[-o0], zz[-o1], zz[-o2], zz[-o3]};
+            const v4f ia = {inv[o0], inv[o1], inv[o2], inv[o3]}, ib = {inv[-o0], inv[-o1], inv[-o2], inv[-o3]};
+            const v4f zv = {z, z, z, z}, lim = {limit, limit, limit, limit}, two = {2.0f, 2.0f, 2.0f, 2.0f};
+            const v4i abs_bits = {0x7fffffff, 0x7fffffff, 0x7fffffff, 0x7fffffff};
+            const v4i across = ((v4f)((v4i)(za - zv) & abs_bits) > lim) | ((v4f)((v4i)(zb - zv) & abs_bits) > lim);
+            out = pick4f(across, out, zv - two / (ia + ib));
+        } else {
+            for (int d = 0; d < 4; d++) {
+                const i64 sy = x->sy[d], sx = x->sx[d], ax = sx < 0 ? -sx : sx;
+                if (r - sy >= 0 && r + sy < x->h && c - ax >= 0 && c + ax < x->w) {
+                    const i64 qa = q + x->off[d], qb = q - x->off[d];
+                    const int across = (fabsf(x->zz[qa] - z) > limit) | (fabsf(x->zz[qb] - z) > limit);
+                    const float dz = z - 2.0f / (x->inv[qa] + x->inv[qb]);
+                    out[d] = across ? NAN : dz;
+                }
+            }
+        }
+    }
+    *cached = out;
+    return out;
+}
+
+OCC_AVX2_TARGET static inline void column_at4(Ctx *x, i64 r, i64 c) {
+    if (x->c_row[c] == r) return;
+    v4d *sum = (v4d *)(x->c_sum + 4 * c), *cnt = (v4d *)(x->c_n + 4 * c);
+    v4d s = {0.0, 0.0, 0.0, 0.0}, n = {0.0, 0.0, 0.0, 0.0};
+    if (r > 0 && x->c_row[c] == r - 1) {
+        s = *sum;
+        n = *cnt;
+        const i64 out_r = r - x->half - 1, in_r = r + x->half;
+        if (out_r >= 0) {
+            const v4f v = behind_at4(x, out_r, c);
+            const v4i ok = v == v;
+            s -= finite_or_zero(v, ok);
+            n -= one_or_zero(ok);
+        }
+        if (in_r < x->h) {
+            const v4f v = behind_at4(x, in_r, c);
+            const v4i ok = v == v;
+            s += finite_or_zero(v, ok);
+            n += one_or_zero(ok);
+        }
+    } else {
+        const i64 lo = r - x->half < 0 ? 0 : r - x->half, hi = r + x->half >= x->h ? x->h - 1 : r + x->half;
+        for (i64 rr = lo; rr <= hi; rr++) {
+            const v4f v = behind_at4(x, rr, c);
+            const v4i ok = v == v;
+            s += finite_or_zero(v, ok);
+            n += one_or_zero(ok);
+        }
+    }
+    const v4d wd = {x->wd, x->wd, x->wd, x->wd};
+    x->c_row[c] = (int32_t)r;
+    *sum = s;
+    *cnt = n;
+    *(v4f *)(x->c_mean + 4 * c) = __builtin_convertvector(s / wd, v4f);
+    *(v4d *)(x->c_frac + 4 * c) = __builtin_convertvector(__builtin_convertvector(n / wd, v4f), v4d);
+}
+
+typedef struct {
+    v4i valid;
+    i64 r, c;
+    v4d total, count;
+} Run4;
+
+OCC_AVX2_TARGET static inline void window_means4(Ctx *x, i64 r, i64 c, Run4 *run, float *m) {
+    const v4f own = behind_at4(x, r, c);
+    const int adjacent = run->r == r && run->c == c - 1;
+    run->r = r;
+    run->c = c;
+    if (x->win <= 1) {
+        memcpy(m, &own, sizeof own);
+        return;
+    }
+    const v4i ok = own == own, zero = {0, 0, 0, 0};
+    const v4i inc = ok & (adjacent ? run->valid : zero), full = ok & ~inc;
+    if (any4(inc)) {
+        const i64 ci = c + x->half, co = c - x->half - 1;
+        const v4d none = {0.0, 0.0, 0.0, 0.0};
+        v4d m_in = none, f_in = none, m_out = none, f_out = none;
+        if (ci < x->w) {
+            column_at4(x, r, ci);
+            m_in = __builtin_convertvector(*(const v4f *)(x->c_mean + 4 * ci), v4d);
+            f_in = *(const v4d *)(x->c_frac + 4 * ci);
+        }
+        if (co >= 0) {
+            column_at4(x, r, co);
+            m_out = __builtin_convertvector(*(const v4f *)(x->c_mean + 4 * co), v4d);
+            f_out = *(const v4d *)(x->c_frac + 4 * co);
+        }
+        run->total = pick4d(inc, run->total + (m_in - m_out), run->total);
+        run->count = pick4d(inc, run->count + (f_in - f_out), run->count);
+    }
+    if (any4(full)) {
+        v4d total = {0.0, 0.0, 0.0, 0.0}, count = {0.0, 0.0, 0.0, 0.0};
+        const i64 lo = c - x->half < 0 ? 0 : c - x->half, hi = c + x->half >= x->w ? x->w - 1 : c + x->half;
+        for (i64 cc = lo; cc <= hi; cc++) { /* columns outside the image add 0.0: skipped */
+            column_at4(x, r, cc);
+            total += __builtin_convertvector(*(const v4f *)(x->c_mean + 4 * cc), v4d);
+            count += *(const v4d *)(x->c_frac + 4 * cc);
+        }
+        run->total = pick4d(full, total, run->total);
+        run->count = pick4d(full, count, run->count);
+    }
+    run->valid = ok;
+    const v4d wd = {x->wd, x->wd, x->wd, x->wd};
+    const v4f mean = __builtin_convertvector(run->total / wd, v4f) / __builtin_convertvector(run->count / wd, v4f);
+    const v4f nan4 = {NAN, NAN, NAN, NAN};
+    const v4f out = pick4f(ok, mean, nan4);
+    memcpy(m, &out, sizeof out);
+}
+
+OCC_AVX2_TARGET static void group_means4(Ctx *x, const int32_t *order, i64 from, i64 to, float *maps) {
+    Run4 run;
+    memset(&run, 0, sizeof run);
+    run.r = -1;
+    i64 r = 0, row_start = 0;
+    for (i64 i = from; i < to; i++) {
+        const i64 p = order[i];
+        while (p >= row_start + x->w) { r++; row_start += x->w; }
+        window_means4(x, r, p - row_start, &run, maps + 4 * p);
+    }
+}
+#endif
+
+/* Whether step 2 may take the four-lane copy (on by default; tests turn it off to compare it
+ * with the scalar loop). */
+static int crease_vectors_on = 1;
+int occ_set_crease_vectors(int on) { int was = crease_vectors_on; crease_vectors_on = on != 0; return was; }
+
 /* The depth (z) of image pixel p of a float32 or float64 (h*w, 3) point array, as double. */
 static inline double depth_at(const void *pts, i64 f32, i64 p) {
     return f32 ? (double)((const float *)pts)[3 * p + 2] : ((const double *)pts)[3 * p + 2];
@@ -401,15 +598,16 @@ static int run_max_chord(const void *pts, i64 pts_f32, i64 p0, i64 n, float *res
 /* labels (4), components' runs (10) and pixel order (4), and the working box's flags and     */
 /* chords (2), depth images (16) and concavity maps (16); per column: step 2's ring of at     */
 /* most 64 rows (win <= 63) of four depths behind (16) and their row tags (4), one row of     */
-/* column sums (32), means (16), counts (4) and tags (4), and one run's depths (4); and up to */
-/* 15 bytes of alignment for each of the 18 arrays (the kernel checks that they fit).        */
+/* column sums (32), means (16), counts (4 and, for the four-lane copy, 32), count fractions */
+/* (32) and tags (4), and one run's depths (4); and up to 15 bytes of alignment for each of   */
+/* the 20 arrays (the kernel checks that they fit).                                           */
 /* ---------------------------------------------------------------------------------------- */
 #define WS_PER_PIXEL (1 + 4 + 10 + 4 + 2 + 16 + 16)
 #define WS_RING_ROWS 64
-#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4 + 4)
+#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4 + 4 + 2 * 32)
 
 i64 occ_crease_workspace_bytes(i64 h, i64 w) {
-    return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 18;
+    return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 20;
 }
 
 typedef struct {
@@ -526,6 +724,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     double *c_sum = (double *)take(&arena, 32 * w);
     float *c_mean = (float *)take(&arena, 16 * w);
     uint8_t *c_cnt = (uint8_t *)take(&arena, 4 * w);
+    double *c_n = (double *)take(&arena, 32 * w), *c_frac = (double *)take(&arena, 32 * w);
     if (arena.next - ws > ws_bytes) return -1;
 
     for (i64 r = 0; r < h; r++) {
@@ -598,7 +797,10 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     x.h = h; x.w = w; x.z = z32; x.zz = zz; x.inv = inv; x.sig = sig;
     x.slant_f = (float)(tan_slant / f); x.noise_f = step_noise;
     x.d_row = d_row; x.d_val = d_val; x.c_row = c_row; x.c_mean = c_mean;
-    x.c_sum = c_sum; x.c_cnt = c_cnt;
+    x.c_sum = c_sum; x.c_cnt = c_cnt; x.c_n = c_n; x.c_frac = c_frac;
+#if OCC_AVX2
+    const int vectors = crease_vectors_on && __builtin_cpu_supports("avx2");
+#endif
     static const int dirs[4][2] = {{0, 1}, {1, 0}, {1, 1}, {1, -1}};
     i64 at = 0;
     for (int k = 1; k <= 64; k++) {
@@ -606,6 +808,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         int diag = (int)floor((double)k / sqrt(2.0) + 0.5); /* round(k / sqrt 2): never a tie */
         if (diag < 1) diag = 1;
         x.kf = (float)k;
+        x.k = k;
         x.win = 2 * ((k + 1) / 2) - 1;
         x.half = x.win / 2;
         x.wd = (double)x.win;
@@ -621,15 +824,11 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
         x.ring_mask = ring - 1;
         for (i64 j = 0; j < ring * w; j++) d_row[j] = -1;
         for (i64 j = 0; j < w; j++) c_row[j] = -2;
-        Run run;
-        memset(&run, 0, sizeof run);
-        run.r = -1;
-        i64 r = 0, row_start = 0; /* p's row, found by stepping: a group's pixels ascend */
-        for (i64 i = at; i < at + k_count[k]; i++) {
-            const i64 p = order[i];
-            while (p >= row_start + w) { r++; row_start += w; }
-            window_means(&x, r, p - row_start, &run, maps + 4 * p);
-        }
+#if OCC_AVX2
+        if (vectors) group_means4(&x, order, at, at + k_count[k], maps);
+        else
+#endif
+            group_means(&x, order, at, at + k_count[k], maps);
         at += k_count[k];
     }
 

@@ -188,6 +188,48 @@ def test_compiled_crease_components_of_awkward_masks():
             _assert_identical(points, (mask & finite).reshape(-1), shape, f_px, min_size=min_size)
 
 
+def _scalar_and_vector(points, kept, shape, f_px, chord=0.01, seed=2.0, min_size=100):
+    """The compiled regions with step 2 in four-lane vectors (the default where the CPU has
+    AVX2) and in the scalar loop: bit for bit the same."""
+    vector = crease_regions(points, kept, shape, f_px, chord, seed, min_size, compiled=True)
+    was = _kernels.set_crease_vectors(False)
+    try:
+        scalar = crease_regions(points, kept, shape, f_px, chord, seed, min_size, compiled=True)
+    finally:
+        _kernels.set_crease_vectors(was)
+    for a, b in zip(vector, scalar, strict=True):
+        np.testing.assert_array_equal(a, b)
+    return vector
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mosd/learn5.pcd", "mosd/learn38.pcd", "pcl/milk_cartoon_all_small_clorox.pcd",
+                                  "pcl/office1.pcd"])
+def test_crease_vector_copy_equals_the_scalar_loop_on_real_frames(shared_data, name):
+    cloud = read_pcd(shared_data(name))
+    points, kept, shape, f_px = _inputs(cloud, min_range_m=0.0)
+    label, pairs, _ = _scalar_and_vector(points, kept, shape, f_px)
+    assert label.max() >= 1 and len(pairs) >= 1
+
+
+def test_crease_vector_copy_equals_the_scalar_loop_at_every_chord_and_edge():
+    """Chords of 1 to 24 pixels (a window of one pixel, chords clipped to the limits), kept
+    pixels on the image's borders (chord ends outside it: the vector copy's per-lane path) and
+    holes (missing chord ends and own values in some lanes only)."""
+    cloud, _ = render([("box", (-0.1, -0.1, 0.0), (0.1, 0.1, 0.1)), ("cylinder", (0.15, 0.0), 0.04, 0.15)])
+    points, kept, shape, f_px = _inputs(cloud, min_range_m=0.0, min_cluster_size=50)
+    h, w = shape
+    finite = np.isfinite(points[:, 2]).reshape(h, w)
+    edges = kept.reshape(h, w).copy()
+    edges[:3, :] = edges[-3:, :] = edges[:, :3] = edges[:, -3:] = True
+    damaged = points.copy()
+    damaged[np.random.default_rng(9).integers(0, h * w, 1500)] = np.nan
+    for chord in (0.001, 0.004, 0.01, 0.03, 0.2):
+        _scalar_and_vector(points, kept, shape, f_px, chord=chord, min_size=1)
+        _scalar_and_vector(points, (edges & finite).reshape(-1), shape, f_px, chord=chord, min_size=1)
+        _scalar_and_vector(damaged, kept & np.isfinite(damaged[:, 2]), shape, f_px, chord=chord, min_size=1)
+
+
 def test_segment_cloud_labels_do_not_depend_on_the_implementation(monkeypatch):
     """The whole pipeline (crease method, support plane) gives the same labels with the numpy
     implementation when the compiled one is not built."""
