@@ -313,14 +313,20 @@ class CloudReader:
 
     # ---- poses -----------------------------------------------------------------------
 
-    def load_poses(self) -> None:
-        """First pass: read tf, tf_static, odometry and twist messages (all of the file)."""
+    def load_poses(self, clouds_follow: bool = False) -> None:
+        """First pass: read tf, tf_static, odometry and twist messages (all of the file).
+
+        ``clouds_follow``: the cloud pass comes next and reads every chunk that holds a cloud
+        whole (no time window), stopping at damage (not ``skip_bad``); the source may then
+        read less of those chunks here, and their integrity is checked by that pass."""
         if self._poses_loaded:
             return
         self._poses_loaded = True
 
         decoder_of: dict[int, Any] = {}
-        for raw in self.source.iter_messages(self._first_pass_wanted, None, None, self._bad_pose):
+        checked_later = clouds_follow and not self.skip_bad and self.start_ns is None and self.end_ns is None
+        for raw in self.source.iter_messages(self._first_pass_wanted, None, None, self._bad_pose,
+                                             whole_later=self._selected if checked_later else None):
             if self._first_pass_other(raw):
                 continue
             ch, schema = raw.channel, raw.schema
@@ -369,7 +375,7 @@ class CloudReader:
     def messages(self) -> Iterator[CloudMessage]:
         """Decoded clouds of the selected topics, in log-time order."""
         if self.read_poses:
-            self.load_poses()
+            self.load_poses(clouds_follow=True)
         decoder_of: dict[int, Any] = {}
         kept: dict[int, int] = defaultdict(int)
         seen_topics: set[str] = set()

@@ -126,7 +126,9 @@ class MessageSource(Protocol):
     ``channels()`` is None when the channels are only known by reading (a file without an
     index); ``iter_messages`` yields wanted channels' messages in log-time order within
     ``[start_ns, end_ns)`` (None: unbounded), numbering each channel's messages from the start
-    of the recording, and hands damage to ``on_bad``.
+    of the recording, and hands damage to ``on_bad``. ``whole_later`` is a hint: the caller
+    reads the messages of those channels afterwards; a source may then read less of the data
+    that holds them in this pass (MCAP: see McapContainer.iter_messages), the same messages.
     """
 
     name: str
@@ -139,6 +141,6 @@ class MessageSource(Protocol):
     def start_time_ns(self) -> int | None: ...
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]: ...
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]: ...
 
     def close(self) -> None: ...

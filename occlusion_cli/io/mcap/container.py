@@ -117,19 +117,25 @@ def decompress_chunk(chunk: rec.ChunkHeader, *, max_bytes: int = MAX_CHUNK_BYTES
     return out
 
 
-def _zstd(data: memoryview, claimed: int) -> memoryview:
+def _zstd_reader(data: memoryview, claimed: int) -> Any:
     import zstandard
 
     # A frame cannot need a window larger than its content; refusing larger windows keeps a
     # corrupt header from allocating the decoder's default 128 MiB.
     window = max(1 << 23, 1 << max(claimed - 1, 1).bit_length())
+    return zstandard.ZstdDecompressor(max_window_size=min(window, 1 << 31)).stream_reader(data)
+
+
+def _zstd(data: memoryview, claimed: int) -> memoryview:
+    import zstandard
+
     # Decompressed into one buffer of the claim plus one byte (a chunk expanding beyond its
     # claim is caught there): read() in pieces is 3-4x slower on an 8 MB point-cloud chunk.
     # Uninitialised (np.empty, not bytearray's zero fill): only the bytes written are returned.
     view = np.empty(claimed + 1, dtype=np.uint8).data
     total = 0
     try:
-        reader = zstandard.ZstdDecompressor(max_window_size=min(window, 1 << 31)).stream_reader(data)
+        reader = _zstd_reader(data, claimed)
         with reader:
             while total <= claimed:
                 n = reader.readinto(view[total:])
@@ -141,6 +147,45 @@ def _zstd(data: memoryview, claimed: int) -> memoryview:
     if total > claimed:
         raise ValueError(f"zstd data expands beyond the claimed {claimed} bytes")
     return view[:total].toreadonly()  # read-only, as bytes were: decoded arrays must not write into the chunk
+
+
+def decompress_chunk_prefix(chunk: rec.ChunkHeader, last_record: int, *, max_bytes: int = MAX_CHUNK_BYTES,
+                            max_ratio: int = MAX_CHUNK_RATIO) -> memoryview | None:
+    """The records of a zstd chunk up to the end of the record that starts at byte
+    ``last_record`` of its uncompressed records (the last message a caller wants, from the
+    chunk's message indexes), decompressed no further. Its CRC covers the whole chunk and is
+    not checked: the caller leaves that to a pass that reads the chunk whole. None when this
+    does not apply (not zstd, the offset beyond the claim); ValueError for broken data."""
+    claimed = chunk.uncompressed_size
+    limit = min(max_bytes, max_ratio * len(chunk.records) + RATIO_SLACK_BYTES)
+    if chunk.compression != "zstd" or claimed > limit or not 0 <= last_record <= claimed - rec.RECORD_PREFIX:
+        return None
+    import zstandard
+
+    view = np.empty(claimed, dtype=np.uint8).data
+
+    def fill(total: int, upto: int) -> int:
+        while total < upto:
+            n = reader.readinto(view[total:upto])
+            if not n:
+                break
+            total += n
+        return total
+
+    try:
+        reader = _zstd_reader(chunk.records, claimed)
+        with reader:
+            head = last_record + rec.RECORD_PREFIX
+            if fill(0, head) < head:
+                raise ValueError("zstd data ends before the last wanted message")
+            end = head + struct.unpack_from("<Q", view, last_record + 1)[0]
+            if end > claimed:
+                return None  # the whole chunk's reading reports it
+            if fill(head, end) < end:
+                raise ValueError("zstd data ends inside the last wanted message")
+    except zstandard.ZstdError as exc:
+        raise ValueError(f"zstd decompression failed: {exc}") from None
+    return view[:end].toreadonly()
 
 
 def _lz4(data: memoryview, claimed: int) -> bytes:
@@ -507,12 +552,19 @@ class McapContainer:
     # ---- messages ---------------------------------------------------------------------
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
         """Messages of wanted channels in [start_ns, end_ns) log time, in log-time order (see
         the module doc). ``on_bad`` is called for damage (it raises, or records and returns to
-        go on with the next chunk)."""
+        go on with the next chunk).
+
+        ``whole_later``: the caller reads every chunk that holds a message of these channels
+        again, whole, and has its CRC checked then. Such a zstd chunk is decompressed here only
+        up to the end of its last wanted message (from its message indexes), and its CRC is
+        left to that reading: a pose pass before the clouds decompressed every cloud chunk
+        twice (a cloud, the chunk's bulk, usually comes last in its chunk). The same messages
+        either way."""
         if self.summary is not None and self.summary.chunks:
-            yield from self._iter_indexed(wanted, start_ns, end_ns, on_bad)
+            yield from self._iter_indexed(wanted, start_ns, end_ns, on_bad, whole_later)
         else:
             yield from self._iter_linear(wanted, start_ns, end_ns, on_bad)
 
@@ -581,10 +633,11 @@ class McapContainer:
             heapq.heappush(heap, (lt, offset, pos, next(seq), cursor))
 
     def _iter_indexed(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
+                      on_bad: ProblemHandler, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
         s = self.summary
         assert s is not None
         known = _Channels(wanted, s.schemas, s.channels)
+        later = None if whole_later is None else _Channels(whole_later, s.schemas, s.channels)
         heap: list[Any] = []
         seq = itertools.count()
         for ref in sorted(s.chunks, key=lambda c: (c.start_ns, c.offset)):
@@ -605,12 +658,35 @@ class McapContainer:
                     raise ValueError(f"no chunk record at byte {ref.offset}")
                 header = rec.parse_chunk(body)
                 base = ref.offset + rec.RECORD_PREFIX + (len(body) - len(header.records))
+                if later is not None and any(later.want.get(cid, False) for cid in ref.message_index_offsets):
+                    last = self._last_message_offset(ref, ids)
+                    prefix = None if last is None else decompress_chunk_prefix(
+                        header, last, max_bytes=self.max_chunk_bytes, max_ratio=self.max_chunk_ratio)
+                    if prefix is not None:
+                        return _cursor_of_records(prefix, base, known, on_bad)
                 return self._load(header, base, known, on_bad)
             except (ValueError, struct.error, OSError) as exc:
                 on_bad(self._corrupt_chunk(ref, ids, known, exc))
                 return None
 
         yield from self._merge(heap, known, start_ns, end_ns, on_bad, load)
+
+    def _last_message_offset(self, ref: rec.ChunkIndex, ids: list[int]) -> int | None:
+        """Where in the chunk's uncompressed records the last message of channels ``ids``
+        starts (its MessageIndex records), or None when they cannot be read."""
+        last = -1
+        try:
+            for cid in ids:
+                op, body = self.read_record_at(ref.message_index_offsets[cid])
+                if op != rec.OP_MESSAGE_INDEX:
+                    return None
+                index_cid, offset = rec.message_index_last_offset(body)
+                if index_cid != cid:
+                    return None
+                last = max(last, offset)
+        except (ValueError, struct.error, OSError):
+            return None
+        return last if last >= 0 else None
 
     def _corrupt_chunk(self, ref: rec.ChunkIndex, ids: list[int], known: _Channels, exc: Exception) -> Problem:
         """The report of an unreadable indexed chunk; advances the counters past it."""

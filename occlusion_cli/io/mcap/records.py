@@ -13,6 +13,8 @@ import dataclasses
 import struct
 from collections.abc import Iterator
 
+import numpy as np
+
 from occlusion_cli.io.messages import Channel, Schema
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -146,6 +148,16 @@ def message_index_count(body: memoryview) -> tuple[int, int]:
     if 6 + nbytes > len(body) or nbytes % 16:
         raise ValueError("message index entries do not fit the record")
     return cid, nbytes // 16
+
+
+def message_index_last_offset(body: memoryview) -> tuple[int, int]:
+    """(channel id, the largest message offset, -1 for none) of a MessageIndex record body:
+    its entries are (log time, offset into the chunk's uncompressed records) pairs."""
+    cid, n = message_index_count(body)
+    if not n:
+        return cid, -1
+    entries = np.frombuffer(body, dtype="<u8", count=2 * n, offset=6)
+    return cid, int(entries[1::2].max())
 
 
 @dataclasses.dataclass(frozen=True)

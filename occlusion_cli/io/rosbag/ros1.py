@@ -181,7 +181,7 @@ class Ros1BagContainer:
                                 key=lambda e: (e.time, e.chunk_pos, e.offset)))
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
         from rosbags.rosbag1.reader import IndexData
 
         streams = []

@@ -135,8 +135,8 @@ class Rosbag2Container:
         return self._impl.start_time_ns
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
-        return self._impl.iter_messages(wanted, start_ns, end_ns, on_bad)
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
+        return self._impl.iter_messages(wanted, start_ns, end_ns, on_bad, whole_later=whole_later)
 
 
 # --------------------------------------------------------------------------------------------
@@ -199,7 +199,7 @@ class _McapFiles:
         return self._start if self._complete else None
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
         from occlusion_cli.io.mcap.container import McapContainer
 
         offsets: dict[int, int] = {}  # unified channel -> messages in the files before
@@ -214,8 +214,10 @@ class _McapFiles:
 
             seen: dict[int, int] = {}
             with McapContainer(file) as c:
+                later = None if whole_later is None else (
+                    lambda ch, sc: whole_later(self._channels[self._unify(ch, sc)], sc))
                 for raw in c.iter_messages(lambda ch, sc: wanted(self._channels[self._unify(ch, sc)], sc),
-                                           start_ns, end_ns, local_bad):
+                                           start_ns, end_ns, local_bad, whole_later=later):
                     uid = self._unify(raw.channel, raw.schema)
                     seen[uid] = max(seen.get(uid, 0), raw.index + 1)
                     yield RawMessage(self._channels[uid], self._schemas.get(uid), base.get(uid, 0) + raw.index,
@@ -300,7 +302,7 @@ class _RosbagsFiles:
         return {int(t): int(n) for t, n in rows}
 
     def iter_messages(self, wanted: ChannelFilter, start_ns: int | None, end_ns: int | None,
-                      on_bad: ProblemHandler) -> Iterator[RawMessage]:
+                      on_bad: ProblemHandler, *, whole_later: ChannelFilter | None = None) -> Iterator[RawMessage]:
         offsets: dict[int, int] = {}
         for file, storage in zip(self.files, self._storages, strict=False):
             local = {}
