@@ -288,7 +288,13 @@ def main() -> int:
 
     # as the occlude command does for itself (and each batch worker): both sides run with it
     keep_freed_memory()
-    frames = [f for f in args.frames.split(",") if f.startswith("sim:") or (args.data / f).exists()]
+    asked = [f for f in args.frames.split(",") if f]
+    frames = [f for f in asked if f.startswith("sim:") or (args.data / f).exists()]
+    missing = [f for f in asked if f not in frames]
+    if missing and not args.memory_child:
+        print(f"not under {args.data}, skipped: {', '.join(missing)} (names as in --frames' default)", file=sys.stderr)
+    if not frames:
+        parser.error(f"no frame to measure (--frames names paths under --data, e.g. {FRAMES[0]})")
     if args.memory_child:
         memory_child(args.memory_child, args.data, frames, args.model_dir)
         return 0
