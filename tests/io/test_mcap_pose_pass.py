@@ -123,3 +123,22 @@ def test_prefix_of_a_chunk(recording):
             assert bytes(mc.decompress_chunk_prefix(header, starts[k])) == whole[:end]
         assert mc.decompress_chunk_prefix(header, len(whole)) is None
         assert mc.decompress_chunk_prefix(header, -1) is None
+
+
+def test_a_message_index_that_misses_the_records_reads_the_chunk_whole(recording, monkeypatch):
+    """An index that does not fit the records (damage the CRC does not see: the chunk itself
+    is intact) costs nothing: pointing beyond the chunk, or at a prefix that ends inside a
+    record, the chunk is then decompressed whole, and the poses are the same."""
+    good, _ = _read(recording)
+    real_offset, real_prefix = mc.McapContainer._last_message_offset, mc.decompress_chunk_prefix
+    monkeypatch.setattr(mc.McapContainer, "_last_message_offset",
+                        lambda self, ref, ids: None if (at := real_offset(self, ref, ids)) is None else at + 3)
+    beyond, reader = _read(recording)
+    assert reader.pose_problems == []
+    monkeypatch.setattr(mc.McapContainer, "_last_message_offset", real_offset)
+    monkeypatch.setattr(mc, "decompress_chunk_prefix", lambda *a, **k: None if (p := real_prefix(*a, **k)) is None else p[:-5])
+    cut, reader = _read(recording)
+    assert reader.pose_problems == []
+    for (_, a), (_, b), (_, c) in zip(good, beyond, cut, strict=True):
+        np.testing.assert_array_equal(a.world_pose, b.world_pose)
+        np.testing.assert_array_equal(a.world_pose, c.world_pose)

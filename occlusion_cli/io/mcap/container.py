@@ -663,7 +663,10 @@ class McapContainer:
                     prefix = None if last is None else decompress_chunk_prefix(
                         header, last, max_bytes=self.max_chunk_bytes, max_ratio=self.max_chunk_ratio)
                     if prefix is not None:
-                        return _cursor_of_records(prefix, base, known, on_bad)
+                        try:
+                            return _cursor_of_records(prefix, base, known, on_bad)
+                        except (ValueError, struct.error):
+                            pass  # an index that does not fit the records: read the chunk whole
                 return self._load(header, base, known, on_bad)
             except (ValueError, struct.error, OSError) as exc:
                 on_bad(self._corrupt_chunk(ref, ids, known, exc))
