@@ -6,7 +6,7 @@ setup(
     ext_modules=[
         Extension(
             "occlusion_cli._kernels._native",
-            depends=["occlusion_cli/_kernels/lzf.h", "occlusion_cli/_kernels/crc32.h"],
+            depends=["occlusion_cli/_kernels/lzf.h", "occlusion_cli/_kernels/crc32.h", "occlusion_cli/_kernels/avx2.h"],
             sources=["occlusion_cli/_kernels/native.c", "occlusion_cli/_kernels/crease.c",
                      "occlusion_cli/_kernels/lzf.c", "occlusion_cli/_kernels/crc32.c"],
             # -ffp-contract=off: no fused multiply-adds, so float arithmetic matches numpy's

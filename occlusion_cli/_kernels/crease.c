@@ -31,17 +31,11 @@
 #include <stdlib.h>
 #include <string.h>
 
-typedef int64_t i64;
+/* step 2 (the window means) has a copy that computes the four directions in the lanes of AVX2
+ * vectors; each lane's arithmetic is IEEE's, as the scalar loop's */
+#include "avx2.h"
 
-/* On x86-64 step 2 (the window means) has a copy that computes the four directions in the
- * lanes of AVX2 vectors, chosen at run time when the CPU has it; each lane's arithmetic is
- * IEEE's, as the scalar loop's, so both give the same results (tested). */
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define OCC_AVX2 1
-#define OCC_AVX2_TARGET __attribute__((target("avx2")))
-#else
-#define OCC_AVX2 0
-#endif
+typedef int64_t i64;
 
 /* Layout of the configuration array (doubles) filled by occlusion_cli/_kernels/__init__.py. */
 enum {

@@ -15,20 +15,11 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "avx2.h"
 #include "crc32.h"
 #include "lzf.h"
 
 typedef int64_t i64;
-
-/* On x86-64 a loop that vectorises only with AVX2 is also compiled for it and chosen at run
- * time when the CPU has it. Neither copy fuses multiply-adds (-ffp-contract=off) or reorders
- * a sum, so both give the same results. */
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define OCC_AVX2 1
-#define OCC_AVX2_TARGET __attribute__((target("avx2")))
-#else
-#define OCC_AVX2 0
-#endif
 
 /* ---------------------------------------------------------------------------------------- */
 /* Smallest-eigenvalue eigenvector of a symmetric 3x3 matrix (a00 a01 a02 a11 a12 a22).      */

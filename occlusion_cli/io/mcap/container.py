@@ -674,21 +674,32 @@ class McapContainer:
 
         yield from self._merge(heap, known, start_ns, end_ns, on_bad, load)
 
-    def _last_message_offset(self, ref: rec.ChunkIndex, ids: list[int]) -> int | None:
-        """Where in the chunk's uncompressed records the last message of channels ``ids``
-        starts (its MessageIndex records), or None when they cannot be read."""
-        last = -1
+    def _message_indexes(self, ref: rec.ChunkIndex, ids: list[int], parse: Callable[[memoryview], tuple[int, int]]
+                         ) -> dict[int, int] | None:
+        """``parse`` (``(channel id, value)`` of a MessageIndex body) of the chunk's MessageIndex
+        record of each channel in ``ids``: {channel: value}, or None when one cannot be read
+        or belongs to another channel."""
+        out: dict[int, int] = {}
         try:
             for cid in ids:
                 op, body = self.read_record_at(ref.message_index_offsets[cid])
                 if op != rec.OP_MESSAGE_INDEX:
                     return None
-                index_cid, offset = rec.message_index_last_offset(body)
+                index_cid, value = parse(body)
                 if index_cid != cid:
                     return None
-                last = max(last, offset)
+                out[cid] = value
         except (ValueError, struct.error, OSError):
             return None
+        return out
+
+    def _last_message_offset(self, ref: rec.ChunkIndex, ids: list[int]) -> int | None:
+        """Where in the chunk's uncompressed records the last message of channels ``ids``
+        starts (its MessageIndex records), or None when they cannot be read."""
+        offsets = self._message_indexes(ref, ids, rec.message_index_last_offset)
+        if not offsets:
+            return None
+        last = max(offsets.values())
         return last if last >= 0 else None
 
     def _corrupt_chunk(self, ref: rec.ChunkIndex, ids: list[int], known: _Channels, exc: Exception) -> Problem:
@@ -711,17 +722,8 @@ class McapContainer:
         can only be counted by reading it)."""
         if not ids:
             return False
-        counts: dict[int, int] = {}
-        try:
-            for cid in ids:
-                op, body = self.read_record_at(ref.message_index_offsets[cid])
-                if op != rec.OP_MESSAGE_INDEX:
-                    return False
-                index_cid, n = rec.message_index_count(body)
-                if index_cid != cid:
-                    return False
-                counts[cid] = n
-        except (ValueError, struct.error, OSError):
+        counts = self._message_indexes(ref, ids, rec.message_index_count)
+        if counts is None:
             return False
         for cid, n in counts.items():
             counters[cid] += n
