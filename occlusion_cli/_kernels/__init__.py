@@ -37,6 +37,7 @@ _SIGNATURES = {
     "occ_smallest_eigenvector": (ctypes.c_int, [_P, _P]),
     "occ_set_ball_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_set_crease_vectors": (ctypes.c_int, [ctypes.c_int]),
+    "occ_set_moment_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_lzf_set_level": (ctypes.c_int, [ctypes.c_int]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
@@ -254,6 +255,13 @@ def set_ball_vectors(on: bool) -> bool:
     default), or only one at a time (the reference the four-pixel kernel is tested against).
     Process-wide; returns the previous setting."""
     return bool(_library().occ_set_ball_vectors(int(bool(on))))
+
+
+def set_moment_vectors(on: bool) -> bool:
+    """Let :func:`segment_moments` sum a point's products in vectors of four where the CPU has
+    AVX2 (the default), or in the scalar loop (the reference the vector pass is tested
+    against). Process-wide; returns the previous setting."""
+    return bool(_library().occ_set_moment_vectors(int(bool(on))))
 
 
 def set_crease_vectors(on: bool) -> bool:

@@ -676,6 +676,65 @@ static inline void ball_window(double cx, double cy, double cz, double fx, doubl
     }
 }
 
+/* Which pixels of a window can hold a point of the ball: those whose ray passes within reach of  */
+/* its centre c. A point q of the ball lies within `radius` of c, and a pixel's ray passes within */
+/* the point's offset from its own pixel's ray of q; so the rays within radius + slack of c hold  */
+/* every ball point whose pixel is off its pinhole ray (and c off its own) by less than           */
+/* BALL_REACH_SLACK_PX pixels together (the intrinsics fit accepts 0.05). Along a lattice row    */
+/* those rays are one interval of columns (a quadratic in the normalized image coordinate u =   */
+/* x / z, with the rows' and columns' rays u_c + du / fx, v_c + dv / fy relative to the centre's */
+/* own), so a row scans that interval only instead of the whole window: on a surface seen       */
+/* square on, about two thirds of the window's lattice points. The skipped points lie outside    */
+/* the ball and added +0.0 to every sum, so the sums and normals are bit for bit the same.      */
+#define BALL_REACH_SLACK_PX 1.0
+typedef struct { double uy, inv_fy, d2, d1, d0, m1, m0, e; int whole; } ball_reach;
+
+/* The ray (u, v, 1) passes within reach R of c when (u cx + k)^2 >= (|c|^2 - R^2)(u^2 + v^2 + 1) */
+/* with k = v cy + cz: along a row (v fixed) a quadratic a u^2 + 2 B u + C >= 0 whose leading     */
+/* a = R^2 - cy^2 - cz^2 < 0, so an interval; with B = cx k, C = k^2 - (|c|^2 - R^2)(v^2 + 1),  */
+/* its discriminant D = B^2 - a C is quadratic in v (d2 v^2 + d1 v + d0) and its ends, in pixels */
+/* from the centre's column, are middle -+ e sqrt(D) with e = fx / a and middle = m1 v + m0.     */
+/* Rounding moves the ends by ~1e-12 px, far inside the slack.                                    */
+static inline void ball_reach_of(double cx, double cy, double cz, double fx, double fy, double radius,
+                                 ball_reach *b) {
+    const double ux = cx / cz, uy = cy / cz, f = fx < fy ? fx : fy;
+    /* a pixel's offset at depth z (at most cz + radius) is about z (1 + u^2 + v^2) / f metres */
+    const double reach = radius + BALL_REACH_SLACK_PX * (cz + radius) * (1.0 + ux * ux + uy * uy) / f;
+    const double r2 = reach * reach, c2m = cx * cx + cy * cy + cz * cz - r2, a = r2 - cy * cy - cz * cz;
+    const double b1 = cx * cy, b0 = cx * cz, e = fx / a;
+    b->uy = uy; b->inv_fy = 1.0 / fy;
+    b->d2 = b1 * b1 - a * (cy * cy - c2m);
+    b->d1 = 2.0 * (b1 * b0 - a * cy * cz);
+    b->d0 = b0 * b0 - a * (cz * cz - c2m);
+    b->m1 = -e * b1; b->m0 = -(e * b0 + fx * ux); b->e = e;
+    b->whole = !(a < 0) || !(c2m > 0); /* the centre that near the camera: no bound */
+}
+
+/* The column offsets [*lo, *hi] (pixels from the centre's column, unrounded) of the row dv     */
+/* pixels from the centre's whose rays pass within reach of it; 0 when none does.              */
+static inline int ball_row_span(const ball_reach *b, i64 dv, double *lo, double *hi) {
+    if (b->whole) { *lo = -INFINITY; *hi = INFINITY; return 1; }
+    const double v = b->uy + (double)dv * b->inv_fy, D = (b->d2 * v + b->d1) * v + b->d0;
+    if (!(D >= 0)) return 0;
+    const double half = b->e * sqrt(D), middle = b->m1 * v + b->m0; /* half <= 0 */
+    *lo = middle + half;
+    *hi = middle - half;
+    return 1;
+}
+
+/* The lattice offsets first..last (multiples of stride from lo_off) of [lo_off, hi_off] that   */
+/* lie in the span [lo, hi]; 0 when none.                                                        */
+static inline int span_lattice(double lo, double hi, i64 lo_off, i64 hi_off, i64 stride, i64 *first,
+                               i64 *last) {
+    if (!(lo <= hi) || lo > (double)hi_off || hi < (double)lo_off) return 0; /* also NaN */
+    i64 a = lo_off, z = hi_off;
+    if (lo > (double)lo_off) a = lo_off + (i64)ceil((lo - (double)lo_off) / (double)stride) * stride;
+    if (hi < (double)hi_off) z = (i64)floor(hi);
+    if (a > z) return 0;
+    *first = a; *last = z;
+    return 1;
+}
+
 /* The covariance a (a00 a01 a02 a11 a12 a22) of the moments acc (count, sums, second sums     */
 /* about the centre), or -1 for fewer than min_count points.                                   */
 static inline int ball_cov_of(const double *acc, i64 min_count, double *a) {
@@ -705,6 +764,8 @@ static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label
     i64 ku, kv, stride;                                                                             \
     ball_window(cx, cy, cz, fx, fy, radius, max_half, sample_half, &ku, &kv, &stride);              \
     const i64 row = p / w, col = p % w;                                                             \
+    ball_reach reach;                                                                               \
+    ball_reach_of(cx, cy, cz, fx, fy, radius, &reach);                                              \
     double acc[10];                                                                                 \
     for (;;) {                                                                                      \
         for (int t = 0; t < 10; t++) acc[t] = 0.0;                                                  \
@@ -716,7 +777,11 @@ static int ball_normal_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *label
         for (i64 rr = ra; rr <= rb; rr += stride) {                                                 \
             const int32_t *lrow = label + rr * w;                                                   \
             const T *prow = xyz + 3 * rr * w;                                                       \
-            for (i64 cc = ca; cc <= cb; cc += stride) {                                             \
+            double lo, hi;                                                                          \
+            i64 first, last;                                                                        \
+            if (!ball_row_span(&reach, rr - row, &lo, &hi)                                          \
+                || !span_lattice(lo, hi, ca - col, cb - col, stride, &first, &last)) continue;      \
+            for (i64 cc = col + first; cc <= col + last; cc += stride) {                            \
                 if (own_label ? lrow[cc] != lp : lrow[cc] < 0) continue;                            \
                 const T *q = prow + 3 * cc;                                                         \
                 double x = (double)q[0] - cx, y = (double)q[1] - cy, z = (double)q[2] - cz;         \
@@ -812,6 +877,111 @@ OCC_AVX2_TARGET static inline __m256d lane_window_mask(i64 offset, const i64 *lo
         -(i64)(offset >= lo[3] && offset <= hi[3]), -(i64)(offset >= lo[2] && offset <= hi[2]),
         -(i64)(offset >= lo[1] && offset <= hi[1]), -(i64)(offset >= lo[0] && offset <= hi[0])));
 }
+/* ball_row_span of four centres (lanes j: the pixels p + j dq of X, Y, Z) at once, for the     */
+/* n_rows lattice rows lo_r, lo_r + stride, ...: per row, the lattice columns first..last       */
+/* (indexes from the window's first column lo_c, n_cols in all) where a ray passes within reach */
+/* of some lane's centre; last < first when none does. first and last have room for n_rows      */
+/* rounded up to 4: four rows at a time, the lanes' minima and maxima taken for four rows       */
+/* together.                                                                                     */
+OCC_AVX2_TARGET static void ball_spans4(const double *X, const double *Y, const double *Z, i64 p, i64 dq,
+                                        double fx, double fy, double radius, i64 lo_r, i64 stride,
+                                        i64 n_rows, i64 lo_c, i64 n_cols, int32_t *first, int32_t *last) {
+    ball_reach R[4];
+    for (int j = 0; j < 4; j++) ball_reach_of(X[p + j * dq], Y[p + j * dq], Z[p + j * dq], fx, fy, radius, &R[j]);
+#define REACH4(f) _mm256_set_pd(R[3].f, R[2].f, R[1].f, R[0].f)
+    const __m256d uy = REACH4(uy), d2 = REACH4(d2), d1 = REACH4(d1), d0 = REACH4(d0);
+    const __m256d m1 = REACH4(m1), m0 = REACH4(m0), e = REACH4(e);
+#undef REACH4
+    const __m256d whole = _mm256_castsi256_pd(_mm256_set_epi64x(-(i64)R[3].whole, -(i64)R[2].whole,
+                                                                -(i64)R[1].whole, -(i64)R[0].whole));
+    const __m256d zero = _mm256_setzero_pd(), inf = _mm256_set1_pd(INFINITY), ninf = _mm256_set1_pd(-INFINITY);
+    const double inv_fy = 1.0 / fy;
+    const __m256d vlo_c = _mm256_set1_pd((double)lo_c), vinv_s = _mm256_set1_pd(1.0 / (double)stride);
+    const __m256d top_first = _mm256_set1_pd((double)n_cols), top_last = _mm256_set1_pd((double)(n_cols - 1));
+    const __m256d minus_one = _mm256_set1_pd(-1.0);
+    for (i64 i = 0; i < n_rows; i += 4) {
+        __m256d lo[4], hi[4];
+        for (int t = 0; t < 4; t++) {
+            const __m256d v = _mm256_add_pd(uy, _mm256_set1_pd((double)(lo_r + (i + t) * stride) * inv_fy));
+            const __m256d D = _mm256_add_pd(_mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(d2, v), d1), v), d0);
+            const __m256d valid = _mm256_cmp_pd(D, zero, _CMP_GE_OQ);
+            const __m256d half = _mm256_mul_pd(e, _mm256_sqrt_pd(_mm256_max_pd(D, zero))); /* <= 0 */
+            const __m256d middle = _mm256_add_pd(_mm256_mul_pd(m1, v), m0);
+            lo[t] = _mm256_blendv_pd(_mm256_blendv_pd(inf, _mm256_add_pd(middle, half), valid), ninf, whole);
+            hi[t] = _mm256_blendv_pd(_mm256_blendv_pd(ninf, _mm256_sub_pd(middle, half), valid), inf, whole);
+        }
+        /* per row the minimum of lo over the lanes, of four rows at once: [r0 r1 r2 r3] */
+        const __m256d l01 = _mm256_min_pd(_mm256_unpacklo_pd(lo[0], lo[1]), _mm256_unpackhi_pd(lo[0], lo[1]));
+        const __m256d l23 = _mm256_min_pd(_mm256_unpacklo_pd(lo[2], lo[3]), _mm256_unpackhi_pd(lo[2], lo[3]));
+        const __m256d L = _mm256_min_pd(_mm256_permute2f128_pd(l01, l23, 0x20), _mm256_permute2f128_pd(l01, l23, 0x31));
+        const __m256d h01 = _mm256_max_pd(_mm256_unpacklo_pd(hi[0], hi[1]), _mm256_unpackhi_pd(hi[0], hi[1]));
+        const __m256d h23 = _mm256_max_pd(_mm256_unpacklo_pd(hi[2], hi[3]), _mm256_unpackhi_pd(hi[2], hi[3]));
+        const __m256d H = _mm256_max_pd(_mm256_permute2f128_pd(h01, h23, 0x20), _mm256_permute2f128_pd(h01, h23, 0x31));
+        /* lattice indexes: first = ceil of (L - lo_c) / stride within [0, n_cols], last = floor */
+        /* of (H - lo_c) / stride within [-1, n_cols - 1] */
+        const __m256d fl = _mm256_min_pd(_mm256_max_pd(_mm256_mul_pd(_mm256_sub_pd(L, vlo_c), vinv_s), zero), top_first);
+        const __m256d fh = _mm256_min_pd(_mm256_max_pd(_mm256_mul_pd(_mm256_sub_pd(H, vlo_c), vinv_s), minus_one), top_last);
+        _mm_storeu_si128((__m128i *)(first + i), _mm256_cvtpd_epi32(_mm256_round_pd(fl, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC)));
+        _mm_storeu_si128((__m128i *)(last + i), _mm256_cvtpd_epi32(_mm256_round_pd(fh, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC)));
+    }
+}
+
+/* The four lanes' sums over the lattice rows (ball_group4): lane j reads pixel q + j dq. A     */
+/* function of its own so that the common cases, adjacent pixels (dq 1) or blocks (dq 2) with  */
+/* one window for all four lanes and no segment test, compile without the tests of the others  */
+/* in the loop (DQ, UNIFORM, OWN constants; DQ 0: dq at run time). The count is summed as an   */
+/* integer: the same number as the scalar loop's sum of ones, which is exact below 2^53.      */
+OCC_AVX2_TARGET static inline __attribute__((always_inline)) void ball_lattice4(
+        const double *X, const double *Y, const double *Z, const int32_t *label, i64 w, i64 p,
+        i64 row, i64 ra, i64 ca, i64 stride, i64 n_rows, const int32_t *first_col,
+        const int32_t *last_col, const i64 *lo_r, const i64 *hi_r, const __m256d *col_in,
+        double radius, const int DQ, i64 dq_rt, const int UNIFORM, const int OWN, double acc[10][4]) {
+    const i64 dq = DQ ? DQ : dq_rt;
+    const __m256i lanes = _mm256_set_epi64x(3 * dq, 2 * dq, dq, 0);
+    const __m128i lanes32 = _mm_set_epi32((int)(3 * dq), (int)(2 * dq), (int)dq, 0);
+    const __m256d cx = LANES_PD(X, p), cy = LANES_PD(Y, p), cz = LANES_PD(Z, p);
+    const __m256d r2 = _mm256_set1_pd(radius * radius);
+    const __m128i lp = LANES_EPI32(label, p);
+    __m256i a0 = _mm256_setzero_si256();
+    __m256d a1 = _mm256_setzero_pd(), a2 = a1, a3 = a1, a4 = a1, a5 = a1, a6 = a1, a7 = a1, a8 = a1, a9 = a1;
+    for (i64 i = 0, rr = ra; i < n_rows; i++, rr += stride) {
+        if (last_col[i] < first_col[i]) continue;
+        const __m256d row_in = UNIFORM ? _mm256_setzero_pd() : lane_window_mask(rr - row, lo_r, hi_r);
+        i64 t = first_col[i];
+        for (i64 q = rr * w + ca + t * stride, qe = rr * w + ca + last_col[i] * stride; q <= qe;
+             q += stride, t++) {
+            const __m256d x = _mm256_sub_pd(LANES_PD(X, q), cx);
+            const __m256d y = _mm256_sub_pd(LANES_PD(Y, q), cy);
+            const __m256d z = _mm256_sub_pd(LANES_PD(Z, q), cz);
+            const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)),
+                                             _mm256_mul_pd(z, z));
+            __m256d m = _mm256_cmp_pd(d2, r2, _CMP_LT_OQ); /* false for NaN: off the support */
+            if (!UNIFORM) m = _mm256_and_pd(m, _mm256_and_pd(row_in, col_in[t]));
+            if (OWN) {
+                const __m128i l = LANES_EPI32(label, q);
+                m = _mm256_and_pd(m, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_cmpeq_epi32(l, lp))));
+            }
+            const __m256d mx = _mm256_and_pd(m, x), my = _mm256_and_pd(m, y), mz = _mm256_and_pd(m, z);
+            a0 = _mm256_sub_epi64(a0, _mm256_castpd_si256(m)); /* all-ones lanes are -1 */
+            a1 = _mm256_add_pd(a1, mx);
+            a2 = _mm256_add_pd(a2, my);
+            a3 = _mm256_add_pd(a3, mz);
+            a4 = _mm256_add_pd(a4, _mm256_mul_pd(mx, mx));
+            a5 = _mm256_add_pd(a5, _mm256_mul_pd(mx, my));
+            a6 = _mm256_add_pd(a6, _mm256_mul_pd(mx, mz));
+            a7 = _mm256_add_pd(a7, _mm256_mul_pd(my, my));
+            a8 = _mm256_add_pd(a8, _mm256_mul_pd(my, mz));
+            a9 = _mm256_add_pd(a9, _mm256_mul_pd(mz, mz));
+        }
+    }
+    int64_t count[4];
+    _mm256_storeu_si256((__m256i *)count, a0);
+    for (int j = 0; j < 4; j++) acc[0][j] = (double)count[j];
+    _mm256_storeu_pd(acc[1], a1); _mm256_storeu_pd(acc[2], a2); _mm256_storeu_pd(acc[3], a3);
+    _mm256_storeu_pd(acc[4], a4); _mm256_storeu_pd(acc[5], a5); _mm256_storeu_pd(acc[6], a6);
+    _mm256_storeu_pd(acc[7], a7); _mm256_storeu_pd(acc[8], a8); _mm256_storeu_pd(acc[9], a9);
+}
+
 #define DEFINE_BALL_GROUP4(SUFFIX, T)                                                               \
 OCC_AVX2_TARGET                                                                                     \
 static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, const double *Z,    \
@@ -820,8 +990,6 @@ static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, 
                                 i64 own_label, i64 dq, double *nrm, int *ok) {                      \
     const i64 row = p / w, col = p % w;                                                             \
     if (col + 3 * dq >= w) return -1;                                                               \
-    const __m256i lanes = _mm256_set_epi64x(3 * dq, 2 * dq, dq, 0);                                 \
-    const __m128i lanes32 = _mm_set_epi32((int)(3 * dq), (int)(2 * dq), (int)dq, 0);                \
     /* each lane's lattice offsets from its centre: rows lo_r..hi_r, columns lo_c..hi_c, all    */ \
     /* multiples of the one stride; the loop runs over their union (usually all the same) and   */ \
     /* masks each lane to its own window                                                        */ \
@@ -852,45 +1020,20 @@ static int ball_group4_##SUFFIX(const T *xyz, const double *X, const double *Y, 
     __m256d col_in[GROUP4_MAX_COLS];                                                                \
     if (!uniform)                                                                                   \
         for (i64 t = 0; t < n_cols; t++) col_in[t] = lane_window_mask(LC + t * stride, lo_c, hi_c); \
-    const __m256d cx = LANES_PD(X, p), cy = LANES_PD(Y, p), cz = LANES_PD(Z, p);                    \
-    const __m256d r2 = _mm256_set1_pd(radius * radius), one = _mm256_set1_pd(1.0);                  \
-    const __m128i lp = LANES_EPI32(label, p);                                                       \
-    __m256d a0 = _mm256_setzero_pd(), a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0,         \
-            a7 = a0, a8 = a0, a9 = a0;                                                              \
-    for (i64 rr = ra; rr <= row + HR; rr += stride) {                                               \
-        const __m256d row_in = uniform ? one : lane_window_mask(rr - row, lo_r, hi_r);              \
-        i64 t = 0;                                                                                  \
-        for (i64 q = rr * w + ca, qe = rr * w + col + HC; q <= qe; q += stride, t++) {              \
-            /* lane j reads pixel q + j dq */                                                       \
-            const __m256d x = _mm256_sub_pd(LANES_PD(X, q), cx);                                    \
-            const __m256d y = _mm256_sub_pd(LANES_PD(Y, q), cy);                                    \
-            const __m256d z = _mm256_sub_pd(LANES_PD(Z, q), cz);                                    \
-            const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), \
-                                             _mm256_mul_pd(z, z));                                  \
-            __m256d m = _mm256_cmp_pd(d2, r2, _CMP_LT_OQ); /* false for NaN: off the support */     \
-            if (!uniform) m = _mm256_and_pd(m, _mm256_and_pd(row_in, col_in[t]));                   \
-            if (own_label) {                                                                        \
-                const __m128i l = LANES_EPI32(label, q);                                            \
-                m = _mm256_and_pd(m, _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_cmpeq_epi32(l, lp)))); \
-            }                                                                                       \
-            const __m256d mx = _mm256_and_pd(m, x), my = _mm256_and_pd(m, y), mz = _mm256_and_pd(m, z); \
-            a0 = _mm256_add_pd(a0, _mm256_and_pd(m, one));                                          \
-            a1 = _mm256_add_pd(a1, mx);                                                             \
-            a2 = _mm256_add_pd(a2, my);                                                             \
-            a3 = _mm256_add_pd(a3, mz);                                                             \
-            a4 = _mm256_add_pd(a4, _mm256_mul_pd(mx, mx));                                          \
-            a5 = _mm256_add_pd(a5, _mm256_mul_pd(mx, my));                                          \
-            a6 = _mm256_add_pd(a6, _mm256_mul_pd(mx, mz));                                          \
-            a7 = _mm256_add_pd(a7, _mm256_mul_pd(my, my));                                          \
-            a8 = _mm256_add_pd(a8, _mm256_mul_pd(my, mz));                                          \
-            a9 = _mm256_add_pd(a9, _mm256_mul_pd(mz, mz));                                          \
-        }                                                                                           \
-    }                                                                                               \
+    const i64 n_rows = (HR - LR) / stride + 1;                                                      \
+    if (n_rows > GROUP4_MAX_COLS) return -1;                                                        \
+    int32_t first_col[GROUP4_MAX_COLS + 4], last_col[GROUP4_MAX_COLS + 4];                          \
+    ball_spans4(X, Y, Z, p, dq, fx, fy, radius, LR, stride, n_rows, LC, n_cols, first_col, last_col); \
     double acc[10][4];                                                                              \
-    _mm256_storeu_pd(acc[0], a0); _mm256_storeu_pd(acc[1], a1); _mm256_storeu_pd(acc[2], a2);      \
-    _mm256_storeu_pd(acc[3], a3); _mm256_storeu_pd(acc[4], a4); _mm256_storeu_pd(acc[5], a5);      \
-    _mm256_storeu_pd(acc[6], a6); _mm256_storeu_pd(acc[7], a7); _mm256_storeu_pd(acc[8], a8);      \
-    _mm256_storeu_pd(acc[9], a9);                                                                   \
+    if (uniform && !own_label && dq == 1)                                                           \
+        ball_lattice4(X, Y, Z, label, w, p, row, ra, ca, stride, n_rows, first_col, last_col, lo_r, \
+                      hi_r, col_in, radius, 1, dq, 1, 0, acc);                                      \
+    else if (uniform && !own_label && dq == 2)                                                      \
+        ball_lattice4(X, Y, Z, label, w, p, row, ra, ca, stride, n_rows, first_col, last_col, lo_r, \
+                      hi_r, col_in, radius, 2, dq, 1, 0, acc);                                      \
+    else                                                                                            \
+        ball_lattice4(X, Y, Z, label, w, p, row, ra, ca, stride, n_rows, first_col, last_col, lo_r, \
+                      hi_r, col_in, radius, 0, dq, uniform, own_label != 0, acc);                   \
     /* each lane's covariance, scaled (as smallest_eigenvector does), its eigenvalue in the     */ \
     /* four lanes, its vector alone; a lane too sparse at this stride is rescanned at stride 1  */ \
     double cov[6][4], lambda[4];                                                                    \
@@ -940,9 +1083,11 @@ int occ_set_ball_vectors(int on) { int was = ball_vectors_on; ball_vectors_on = 
 /* their own normal go four at a time where the CPU allows.                                    */
 #define DEFINE_BALL_NORMALS_AT(SUFFIX, T)                                                           \
 static inline i64 block_source_##SUFFIX(const T *xyz, i64 w, const int32_t *label,                  \
-                                        const int32_t *segment, i64 p, i64 step, double span_per_z,  \
-                                        double share_within_m) {                                       \
-    const i64 row = p / w, col = p % w, q = (row - row % step) * w + (col - col % step);            \
+                                        const int32_t *segment, i64 p, i64 row, i64 col, i64 step,   \
+                                        int shift, double span_per_z, double share_within_m) {       \
+    /* (row, col) of p; shift: log2 step for a power of two (the default 2), else -1 */             \
+    const i64 q = shift >= 0 ? ((row >> shift) << shift) * w + ((col >> shift) << shift)          \
+                             : (row - row % step) * w + (col - col % step);                         \
     if (label[q] < 0 || (segment != NULL && segment[q] != segment[p])) return -1;                   \
     if (share_within_m >= 0 && !(span_per_z * (double)xyz[3*q+2] <= share_within_m)) return -1;          \
     return q;                                                                                       \
@@ -954,6 +1099,8 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
                                  double share_within_m, const double *viewpoint, double *out) {        \
     const i64 step = centre_step > 1 ? centre_step : 1;                                             \
     const i64 lh = (h + step - 1) / step, lw = (w + step - 1) / step;                               \
+    int shift = -1; /* divisions by the step as shifts where it is a power of two */                \
+    for (int t = 0; t < 62; t++) if (((i64)1 << t) == step) shift = t;                              \
     /* metres between a block's first pixel and its far corner, per metre of depth */               \
     const double span_per_z = (double)(step - 1) * sqrt(1.0 / (fx * fx) + 1.0 / (fy * fy));         \
     double *cache = NULL;                                                                           \
@@ -970,12 +1117,12 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
         if (X) {                                                                                    \
             Y = X + h * w; Z = Y + h * w; group4 = 1;                                               \
             /* only the rows a window of the wanted pixels can reach are read */                    \
-            i64 r0 = h, r1 = -1;                                                                    \
-            for (i64 i = 0; i < k; i++) {                                                           \
-                const i64 r = index[i] / w;                                                         \
-                if (r < r0) r0 = r;                                                                 \
-                if (r > r1) r1 = r;                                                                 \
+            i64 q0 = index[0], q1 = index[0]; /* the rows of the first and last pixel */           \
+            for (i64 i = 1; i < k; i++) {                                                           \
+                if (index[i] < q0) q0 = index[i];                                                   \
+                if (index[i] > q1) q1 = index[i];                                                   \
             }                                                                                       \
+            i64 r0 = q0 / w, r1 = q1 / w;                                                           \
             r0 = r0 - max_half < 0 ? 0 : r0 - max_half;                                             \
             r1 = r1 + max_half > h - 1 ? h - 1 : r1 + max_half;                                     \
             for (i64 q = r0 * w; q < (r1 + 1) * w; q++) {                                           \
@@ -986,27 +1133,27 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
         }                                                                                           \
     }                                                                                               \
     for (i64 i = 0; i < k; i++) {                                                                   \
-        const i64 p = index[i];                                                                     \
+        const i64 p = index[i], row = p / w, col = p - row * w;                                     \
         double nrm[12];                                                                             \
         int ok[4] = {-1, -1, -1, -1}, lanes = 1;                                                    \
-        const i64 src = step > 1 ? block_source_##SUFFIX(xyz, w, label, segment, p, step, span_per_z, share_within_m) : -1; \
+        const i64 src = step > 1 ? block_source_##SUFFIX(xyz, w, label, segment, p, row, col, step, shift, span_per_z, share_within_m) : -1; \
         if (src < 0 && group4 && i + 3 < k && index[i+1] == p + 1 && index[i+2] == p + 2           \
-            && index[i+3] == p + 3                                                                  \
-            && (step == 1 || (block_source_##SUFFIX(xyz, w, label, segment, p + 1, step, span_per_z, share_within_m) < 0 \
-                              && block_source_##SUFFIX(xyz, w, label, segment, p + 2, step, span_per_z, share_within_m) < 0 \
-                              && block_source_##SUFFIX(xyz, w, label, segment, p + 3, step, span_per_z, share_within_m) < 0)) \
+            && index[i+3] == p + 3 && col + 3 < w                                                   \
+            && (step == 1 || (block_source_##SUFFIX(xyz, w, label, segment, p + 1, row, col + 1, step, shift, span_per_z, share_within_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 2, row, col + 2, step, shift, span_per_z, share_within_m) < 0 \
+                              && block_source_##SUFFIX(xyz, w, label, segment, p + 3, row, col + 3, step, shift, span_per_z, share_within_m) < 0)) \
             && BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, p, fx, fy, radius, min_count,         \
                            max_half, sample_half, own_label, 1, nrm, ok) == 0) {                    \
             lanes = 4;                                                                              \
         } else if (src >= 0) {                                                                      \
-            const i64 b = ((p / w) / step) * lw + (p % w) / step;                                   \
+            const i64 b = shift >= 0 ? (row >> shift) * lw + (col >> shift) : (row / step) * lw + col / step; \
             /* this block and the next three of its row, when their normals come from their     */  \
             /* first pixels for this row's pixels too: computed together, cached for later      */  \
-            if (state[b] == 0 && group4 && (p % w) + 3 * step < w                                  \
+            if (state[b] == 0 && group4 && col + 3 * step < w                                      \
                 && state[b+1] == 0 && state[b+2] == 0 && state[b+3] == 0                            \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + step, step, span_per_z, share_within_m) == src + step \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + 2 * step, step, span_per_z, share_within_m) == src + 2 * step \
-                && block_source_##SUFFIX(xyz, w, label, segment, p + 3 * step, step, span_per_z, share_within_m) == src + 3 * step) { \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + step, row, col + step, step, shift, span_per_z, share_within_m) == src + step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 2 * step, row, col + 2 * step, step, shift, span_per_z, share_within_m) == src + 2 * step \
+                && block_source_##SUFFIX(xyz, w, label, segment, p + 3 * step, row, col + 3 * step, step, shift, span_per_z, share_within_m) == src + 3 * step) { \
                 double bn[12];                                                                      \
                 int bok[4];                                                                         \
                 if (BALL_GROUP4(SUFFIX, xyz, X, Y, Z, h, w, label, src, fx, fy, radius, min_count,  \
@@ -1390,7 +1537,20 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
 
 /* The body, inlined once for each combination of colours and normals so that the feature    */
 /* count is a constant and the loops over the features unroll (the same sums, in order).      */
+/* The features f of row r ([x y z (r g b) (nx ny nz)]); 0 when one is not finite. */
 #define SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                            \
+static inline __attribute__((always_inline)) int segment_features_##SUFFIX(                      \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 r, double *f,   \
+        const int has_rgb, const int has_nrm) {                                                     \
+    const i64 i = index[r], d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                          \
+    i64 c = 0;                                                                                      \
+    f[c++] = (double)xyz[3*i]; f[c++] = (double)xyz[3*i+1]; f[c++] = (double)xyz[3*i+2];            \
+    if (has_rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }                   \
+    if (has_nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }                   \
+    int ok = 1;                                                                                     \
+    for (i64 a = 0; a < d; a++) ok &= isfinite(f[a]) != 0;                                          \
+    return ok;                                                                                      \
+}                                                                                                   \
 static inline __attribute__((always_inline)) void segment_moments_body_##SUFFIX(                  \
         const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
         const i64 *labels, i64 L, i64 *count, double *mean, double *scatter, double *max_abs,      \
@@ -1401,13 +1561,7 @@ static inline __attribute__((always_inline)) void segment_moments_body_##SUFFIX(
         for (i64 r = 0; r < k; r++) {                                                               \
             i64 l = labels[r];                                                                      \
             if (l < 0 || l >= L) continue;                                                          \
-            i64 i = index[r], c = 0;                                                                \
-            f[c++] = (double)xyz[3*i]; f[c++] = (double)xyz[3*i+1]; f[c++] = (double)xyz[3*i+2];    \
-            if (has_rgb) { f[c++] = rgb[3*i]; f[c++] = rgb[3*i+1]; f[c++] = rgb[3*i+2]; }           \
-            if (has_nrm) { f[c++] = nrm[3*r]; f[c++] = nrm[3*r+1]; f[c++] = nrm[3*r+2]; }           \
-            int ok = 1;                                                                             \
-            for (i64 a = 0; a < d; a++) ok &= isfinite(f[a]) != 0;                                  \
-            if (!ok) continue;                                                                      \
+            if (!segment_features_##SUFFIX(xyz, rgb, nrm, index, r, f, has_rgb, has_nrm)) continue; \
             if (pass == 0) {                                                                        \
                 count[l]++;                                                                         \
                 for (i64 a = 0; a < d; a++) mean[l * d + a] += f[a];                                \
@@ -1427,7 +1581,112 @@ static inline __attribute__((always_inline)) void segment_moments_body_##SUFFIX(
                 if (count[l])                                                                       \
                     for (i64 a = 0; a < d; a++) mean[l * d + a] /= (double)count[l];                \
     }                                                                                               \
+}                                                                                                   \
+SEGMENT_SCATTER4(SUFFIX, T)
+
+/* The scatter pass with AVX2: row a of a point's products, g[a] g[b] for b = a..d-1, in vectors */
+/* of four (g padded with zeros to 12), each summed into its own vector of sums per label (15   */
+/* vectors for d = 9 instead of 45 scalar sums). Every sum still adds its own products in row   */
+/* order, as the scalar loop, so the scatter is the same bit for bit (tested); the scalar loop   */
+/* compiled for SSE2 ran its variable-length rows two at a time.                                */
+static int moment_vectors_on = 1;
+int occ_set_moment_vectors(int on) { int was = moment_vectors_on; moment_vectors_on = on != 0; return was; }
+#if OCC_AVX2
+#define SCATTER4_VECTORS(d) ((d) == 9 ? 15 : (d) == 6 ? 8 : 3)
+#define SEGMENT_SCATTER4(SUFFIX, T)                                                                \
+/* The means pass with AVX2: the features' sums in vectors of four per label (sums: 12 L       */ \
+/* doubles, zero), the largest |x|, |y|, |z| in one more (maxes: 4 L, zero); each sum adds its  */ \
+/* feature in row order, as the scalar loop, and a maximum of finite values is order-free.     */ \
+OCC_AVX2_TARGET static inline __attribute__((always_inline)) void segment_means4_body_##SUFFIX(   \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, i64 *count, double *sums, double *maxes, const int has_rgb,      \
+        const int has_nrm) {                                                                        \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                                        \
+    double f[12] = {0};                                                                             \
+    const __m256d sign = _mm256_set1_pd(-0.0);                                                      \
+    for (i64 r = 0; r < k; r++) {                                                                   \
+        const i64 l = labels[r];                                                                    \
+        if (l < 0 || l >= L) continue;                                                              \
+        if (!segment_features_##SUFFIX(xyz, rgb, nrm, index, r, f, has_rgb, has_nrm)) continue;     \
+        count[l]++;                                                                                 \
+        double *acc = sums + 12 * l;                                                                \
+        for (i64 a = 0; a < d; a += 4)                                                              \
+            _mm256_storeu_pd(acc + a, _mm256_add_pd(_mm256_loadu_pd(acc + a), _mm256_loadu_pd(f + a))); \
+        /* lanes 0-2: |x| |y| |z|; lane 3 (a colour, a normal or the padding) is not read */        \
+        double *m = maxes + 4 * l;                                                                  \
+        _mm256_storeu_pd(m, _mm256_max_pd(_mm256_andnot_pd(sign, _mm256_loadu_pd(f)), _mm256_loadu_pd(m))); \
+    }                                                                                               \
+}                                                                                                   \
+OCC_AVX2_TARGET static void segment_means4_##SUFFIX(                                               \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, i64 *count, double *mean, double *max_abs, double *work) {       \
+    const int has_rgb = rgb != NULL, has_nrm = nrm != NULL;                                         \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                                        \
+    double *sums = work, *maxes = work + 12 * L;                                                    \
+    if (has_rgb && has_nrm)                                                                         \
+        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 1, 1); \
+    else if (has_rgb)                                                                               \
+        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 1, 0); \
+    else if (has_nrm)                                                                               \
+        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 0, 1); \
+    else                                                                                            \
+        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 0, 0); \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        for (i64 a = 0; a < d; a++) mean[l * d + a] = count[l] ? sums[12 * l + a] / (double)count[l] : 0.0; \
+        for (int a = 0; a < 3; a++) max_abs[3 * l + a] = maxes[4 * l + a];                          \
+    }                                                                                               \
+}                                                                                                   \
+OCC_AVX2_TARGET static inline __attribute__((always_inline)) void segment_scatter4_body_##SUFFIX( \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, const double *mean, double *sums, const int has_rgb,             \
+        const int has_nrm) {                                                                        \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0), nv = SCATTER4_VECTORS(d);             \
+    double f[9], g[12] = {0};                                                                       \
+    for (i64 r = 0; r < k; r++) {                                                                   \
+        const i64 l = labels[r];                                                                    \
+        if (l < 0 || l >= L) continue;                                                              \
+        if (!segment_features_##SUFFIX(xyz, rgb, nrm, index, r, f, has_rgb, has_nrm)) continue;     \
+        for (i64 a = 0; a < d; a++) g[a] = f[a] - mean[l * d + a];                                  \
+        double *acc = sums + 4 * nv * l;                                                            \
+        for (i64 a = 0; a < d; a++) {                                                               \
+            const __m256d ga = _mm256_set1_pd(g[a]);                                                \
+            for (i64 b = a; b < d; b += 4, acc += 4)                                                \
+                _mm256_storeu_pd(acc, _mm256_add_pd(_mm256_loadu_pd(acc),                          \
+                                                    _mm256_mul_pd(ga, _mm256_loadu_pd(g + b))));   \
+        }                                                                                           \
+    }                                                                                               \
+}                                                                                                   \
+/* sums: 4 SCATTER4_VECTORS(d) L zeros */                                                          \
+OCC_AVX2_TARGET static void segment_scatter4_##SUFFIX(                                             \
+        const T *xyz, const uint8_t *rgb, const double *nrm, const i64 *index, i64 k,              \
+        const i64 *labels, i64 L, const double *mean, double *sums, double *scatter) {             \
+    const int has_rgb = rgb != NULL, has_nrm = nrm != NULL;                                         \
+    const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0), nv = SCATTER4_VECTORS(d);             \
+    if (has_rgb && has_nrm)                                                                         \
+        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 1, 1);      \
+    else if (has_rgb)                                                                               \
+        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 1, 0);      \
+    else if (has_nrm)                                                                               \
+        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 0, 1);      \
+    else                                                                                            \
+        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 0, 0);      \
+    /* the upper triangle out of the vectors, in the same row order */                              \
+    for (i64 l = 0; l < L; l++) {                                                                   \
+        const double *acc = sums + 4 * nv * l;                                                      \
+        double *s = scatter + l * d * d;                                                            \
+        for (i64 a = 0; a < d; a++)                                                                 \
+            for (i64 b = a; b < d; b += 4, acc += 4)                                                \
+                for (i64 j = 0; j < 4 && b + j < d; j++) s[a * d + b + j] = acc[j];                 \
+    }                                                                                               \
 }
+#define SCATTER4(SUFFIX, ...) segment_scatter4_##SUFFIX(__VA_ARGS__)
+#define MEANS4(SUFFIX, ...) segment_means4_##SUFFIX(__VA_ARGS__)
+#else
+#define SCATTER4_VECTORS(d) 1
+#define SEGMENT_SCATTER4(SUFFIX, T)
+#define SCATTER4(SUFFIX, ...) ((void)0)
+#define MEANS4(SUFFIX, ...) ((void)0)
+#endif
 
 /* Per-segment moments of the descriptor features straight from the frame: for the rows k of  */
 /* index (k points of the cloud), the features f = [x y z (r g b) (nx ny nz)] (colours when   */
@@ -1446,7 +1705,18 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
     memset(mean, 0, sizeof(double) * L * d);                                                        \
     memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
     memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
-    if (rgb && nrm)                                                                                 \
+    /* the means (and with the scalar loop the scatter) here; the AVX2 scatter pass after */      \
+    /* the AVX2 passes' vectors of sums: the scatter's, then the means' and maxima's; none     */  \
+    /* (no AVX2, switched off, out of memory): the scalar loop */                                   \
+    double *sums = NULL;                                                                            \
+    const i64 n_scatter = 4 * SCATTER4_VECTORS(d) * L;                                              \
+    if (OCC_AVX2 && moment_vectors_on && L > 0 && __builtin_cpu_supports("avx2"))                   \
+        sums = (double *)calloc((size_t)(n_scatter + 16 * L), sizeof(double));                      \
+    if (sums) {                                                                                     \
+        MEANS4(SUFFIX, xyz, rgb, nrm, index, k, labels, L, count, mean, max_abs, sums + n_scatter); \
+        SCATTER4(SUFFIX, xyz, rgb, nrm, index, k, labels, L, mean, sums, scatter);                  \
+        free(sums);                                                                                 \
+    } else if (rgb && nrm)                                                                          \
         segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 1); \
     else if (rgb)                                                                                   \
         segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 0); \

@@ -37,10 +37,19 @@ def _numpy_moments(features: np.ndarray, labels: np.ndarray, n_labels: int):
     return count, mean, scatter, max_abs
 
 
+@pytest.fixture(params=[True, False], ids=["vectors", "scalar"])
+def moment_vectors(request):
+    """Both passes of the kernel: sums in AVX2 vectors of four (the default where the CPU has
+    it) and the scalar loop; each must reproduce label_scatter bit for bit."""
+    was = _kernels.set_moment_vectors(request.param)
+    yield request.param
+    _kernels.set_moment_vectors(was)
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("with_colours", [True, False])
 @pytest.mark.parametrize("with_normals", [True, False])
-def test_moments_equal_numpy_and_the_gathered_label_scatter(dtype, with_colours, with_normals):
+def test_moments_equal_numpy_and_the_gathered_label_scatter(dtype, with_colours, with_normals, moment_vectors):
     rng = np.random.default_rng(7)
     n, n_labels = 5000, 6
     points, colors = _frame(rng, n, dtype)
@@ -81,3 +90,28 @@ def test_bad_shapes_are_refused():
         _kernels.segment_moments(points, None, np.zeros((3, 3)), np.array([0, 1]), np.array([0, 0]), 1)
     with pytest.raises(ValueError, match="colors"):
         _kernels.segment_moments(points, np.zeros((9, 3), np.uint8), None, np.array([0]), np.array([0]), 1)
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("frame", ["pcl/frame_20121214T142255.814212.pcd", "mosd/learn33.pcd"])
+def test_moments_of_a_real_frame_are_the_gathered_label_scatter(shared_data, frame, moment_vectors):
+    """A real frame's segments with their grid normals (as describe computes them): the moments
+    read in place are label_scatter of the gathered features, bit for bit, in both passes."""
+    from occlusion_cli.features.normals import NormalParams, cloud_normals_at
+    from occlusion_cli.io.pcd import read_pcd
+    from occlusion_cli.segment import SegmentParams, segment_cloud
+
+    cloud = read_pcd(shared_data(frame))
+    seg = segment_cloud(cloud, SegmentParams(min_range_m=0.0, max_range_m=3.5))
+    index = np.flatnonzero(seg.labels >= 0)
+    normals = cloud_normals_at(cloud, NormalParams(method="grid-radius"), seg.kept, index, seg.labels)
+    normals[::97] = np.nan  # rows the kernel must leave out (a real frame's segments have few)
+    ids, labels = np.unique(seg.labels[index], return_inverse=True)
+    assert len(ids) >= 3
+    features = np.concatenate([cloud.points[index].astype(np.float64), cloud.colors[index].astype(np.float64),
+                               normals], axis=1)
+    count, mean, scatter, _ = _kernels.segment_moments(cloud.points, cloud.colors, normals, index, labels, len(ids))
+    ref_count, ref_mean, ref_scatter = _kernels.label_scatter(features, labels, len(ids))
+    np.testing.assert_array_equal(count, ref_count)
+    np.testing.assert_array_equal(mean, ref_mean)
+    np.testing.assert_array_equal(scatter, ref_scatter)
