@@ -64,6 +64,7 @@ _SIGNATURES = {
     "occ_gap_lines_many": (None, [_P, _I, _I, _P, _P, _I, _P, _P, _P, _P, _P, _P]),
     "occ_take_flagged": (_I, [_P, _I, _P, _I, _I, _P]),
     "occ_cell_keys": (_I, [_P, _I, _I, _D, _I, _I, _P]),
+    "occ_order_labels": (_I, [_P, _I, _I, _I, _P]),
     "occ_label_index": (_I, [_P, _I, _I, _I, _P, _P, _P, _P, _P]),
     "occ_crease_workspace_bytes": (_I, [_I, _I]),
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
@@ -408,6 +409,20 @@ def cell_keys(points: np.ndarray, cell_m: float, offset: int, stride: int) -> np
     keys = np.empty(len(pts), dtype=np.int64)
     m = _library().occ_cell_keys(_ptr(pts), len(pts), pts.shape[1], float(cell_m), int(offset), int(stride), _ptr(keys))
     return None if m < 0 else keys[:m]
+
+
+def order_labels(components: np.ndarray, min_size: int, max_size: int | None) -> np.ndarray | None:
+    """``components`` (n,) int64 ids (negative = none) renumbered by size, largest first, ties
+    by the smallest point index, sizes outside [min_size, max_size] as -1: int32 (n,), as
+    ``segment.euclidean.order_labels`` numbers them; None when the ids are too large for its
+    tables (the caller sorts them instead)."""
+    comp = _arr(components, np.int64, (len(components),), "components")
+    out = np.empty(len(comp), dtype=np.int32)
+    kept = _library().occ_order_labels(_ptr(comp), len(comp), int(min_size), -1 if max_size is None else int(max_size),
+                                       _ptr(out))
+    if kept == -1:
+        raise MemoryError("order_labels: no memory for its tables")
+    return None if kept == -2 else out
 
 
 def label_index(labels: np.ndarray, depth: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

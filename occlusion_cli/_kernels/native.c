@@ -1514,6 +1514,63 @@ i64 occ_label_index(const int32_t *labels, i64 h, i64 w, i64 k, const double *de
     return starts[k];
 }
 
+/* Components (n) int64 ids (>= 0; negative = none) renumbered by size, largest first, ties by */
+/* the smallest point index, sizes outside [min_size, max_size] (max_size < 0: no limit) as -1, */
+/* into out (n) int32: what segment/euclidean.py's order_labels computes with numpy, in two     */
+/* passes over the points (the sizes and first points into tables indexed by id, grown as ids  */
+/* come; then each point's new number from a table, -1 at index 0 for no component). Returns   */
+/* the number of numbered components, -2 when an id is too large for a table (beyond          */
+/* 4 n + 1024: the caller sorts instead), or -1 when out of memory.                            */
+typedef struct { i64 size, first, id; } component_rank;
+static int cmp_component_rank(const void *a, const void *b) {
+    const component_rank *x = (const component_rank *)a, *y = (const component_rank *)b;
+    if (x->size != y->size) return x->size > y->size ? -1 : 1; /* larger first */
+    return (x->first > y->first) - (x->first < y->first);
+}
+i64 occ_order_labels(const int64_t *comp, i64 n, i64 min_size, i64 max_size, int32_t *out) {
+    const i64 limit = 4 * n + 1024;
+    i64 cap = 1024, top = -1, kept = -1;
+    i64 *count = (i64 *)calloc((size_t)cap, sizeof(i64)), *first = (i64 *)malloc((size_t)cap * sizeof(i64));
+    int32_t *new_id = NULL;
+    component_rank *ranks = NULL;
+    if (!count || !first) goto done;
+    for (i64 i = 0; i < n; i++) {
+        const int64_t c = comp[i];
+        if (c < 0) continue;
+        if (c >= cap) {
+            if (c >= limit) { kept = -2; goto done; }
+            i64 grown = cap;
+            while (grown <= c) grown *= 2;
+            i64 *more = (i64 *)realloc(count, (size_t)grown * sizeof(i64));
+            if (!more) goto done;
+            count = more;
+            memset(count + cap, 0, (size_t)(grown - cap) * sizeof(i64));
+            more = (i64 *)realloc(first, (size_t)grown * sizeof(i64));
+            if (!more) goto done;
+            first = more;
+            cap = grown;
+        }
+        if (c > top) top = c;
+        if (count[c]++ == 0) first[c] = i;
+    }
+    new_id = (int32_t *)malloc((size_t)(top + 2) * sizeof(int32_t));
+    ranks = (component_rank *)malloc((size_t)(top + 1 > 0 ? top + 1 : 1) * sizeof(component_rank));
+    if (!new_id || !ranks) goto done;
+    kept = 0;
+    for (i64 c = 0; c <= top; c++)
+        if (count[c] > 0 && count[c] >= min_size && (max_size < 0 || count[c] <= max_size)) {
+            ranks[kept].size = count[c]; ranks[kept].first = first[c]; ranks[kept].id = c;
+            kept++;
+        }
+    qsort(ranks, (size_t)kept, sizeof(component_rank), cmp_component_rank);
+    for (i64 c = 0; c <= top + 1; c++) new_id[c] = -1;
+    for (i64 r = 0; r < kept; r++) new_id[ranks[r].id + 1] = (int32_t)r;
+    for (i64 i = 0; i < n; i++) out[i] = new_id[comp[i] < 0 ? 0 : comp[i] + 1];
+done:
+    free(count); free(first); free(new_id); free(ranks);
+    return kept;
+}
+
 /* Per-label point count, coordinate sums, minima and maxima (labels int32, -1 = none).      */
 #define DEFINE_LABEL_STATS(SUFFIX, T)                                                              \
 void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L, i64 *count,      \
@@ -1705,7 +1762,6 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
     memset(mean, 0, sizeof(double) * L * d);                                                        \
     memset(scatter, 0, sizeof(double) * L * d * d);                                                 \
     memset(max_abs, 0, sizeof(double) * L * 3);                                                     \
-    /* the means (and with the scalar loop the scatter) here; the AVX2 scatter pass after */      \
     /* the AVX2 passes' vectors of sums: the scatter's, then the means' and maxima's; none     */  \
     /* (no AVX2, switched off, out of memory): the scalar loop */                                   \
     double *sums = NULL;                                                                            \

@@ -40,6 +40,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from occlusion_cli import _kernels
 from occlusion_cli.errors import SegmentationError
 from occlusion_cli.segment.methods import MethodInput
 
@@ -359,6 +360,12 @@ def order_labels(
     int32 (M,).
     """
     comp = np.asarray(components, dtype=np.int64)
+    if comp.ndim == 1 and _kernels.available():
+        # the same numbering in three compiled passes (a VGA frame's 307,200 ids: a millisecond
+        # of numpy passes and a scattered minimum)
+        numbered = _kernels.order_labels(comp, min_size, max_size)
+        if numbered is not None:
+            return numbered
     labels = np.full(len(comp), -1, dtype=np.int32)
     valid = comp >= 0
     if not valid.any():

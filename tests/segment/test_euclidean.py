@@ -174,11 +174,19 @@ def test_far_outlier_stays_alone_and_numpy_stays_quiet():
         assert labels[-1] not in set(labels[:-1].tolist())  # alone, in its own cluster
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["kernel", "numpy"])
 @pytest.mark.parametrize("sparse_ids", [False, True])
-def test_order_labels_numbers_by_size_then_first_point(sparse_ids):
+def test_order_labels_numbers_by_size_then_first_point(sparse_ids, compiled, monkeypatch):
     """Against a plain count: largest first, ties by the smallest point index, sizes outside
-    the limits dropped; with small component ids (a table) and huge ones (a sort)."""
+    the limits dropped; with small component ids (tables: the compiled kernel's, or numpy's
+    without it) and huge ones (a sort)."""
+    from occlusion_cli import _kernels
     from occlusion_cli.segment.euclidean import order_labels
+
+    if not compiled:
+        monkeypatch.setattr(_kernels, "available", lambda: False)
+    elif not _kernels.available():
+        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(12)
     comp = rng.integers(-1, 40, 20000)
@@ -199,3 +207,10 @@ def test_order_labels_numbers_by_size_then_first_point(sparse_ids):
     got = order_labels(comp, 2, 600)
     assert got.dtype == np.int32
     np.testing.assert_array_equal(got, want)
+    # no upper limit, every size kept; and nothing to number
+    every = sorted({int(v) for v in comp[comp >= 0]}, key=lambda v: (-(comp == v).sum(), int(np.argmax(comp == v))))
+    want_all = np.full(len(comp), -1, dtype=np.int32)
+    for new_id, value in enumerate(every):
+        want_all[comp == value] = new_id
+    np.testing.assert_array_equal(order_labels(comp, 1, None), want_all)
+    np.testing.assert_array_equal(order_labels(np.full(5, -1), 1, None), np.full(5, -1, dtype=np.int32))
