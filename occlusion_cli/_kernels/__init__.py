@@ -259,9 +259,9 @@ def set_ball_vectors(on: bool) -> bool:
 
 
 def set_moment_vectors(on: bool) -> bool:
-    """Let :func:`segment_moments` sum a point's products in vectors of four where the CPU has
-    AVX2 (the default), or in the scalar loop (the reference the vector pass is tested
-    against). Process-wide; returns the previous setting."""
+    """Let :func:`segment_moments` and :func:`plane_inliers` sum a point's products in vectors
+    of four where the CPU has AVX2 (the default), or in the scalar loops (the references the
+    vector passes are tested against). Process-wide; returns the previous setting."""
     return bool(_library().occ_set_moment_vectors(int(bool(on))))
 
 
@@ -548,6 +548,8 @@ def plane_refit_sums(
     pl = _arr(plane, np.float64, (4,), "plane")
     centroid, scatter = np.empty(3), np.empty((3, 3))
     count = _library().occ_plane_refit_sums(_ptr(pts), len(pts), _ptr(pl), _ptr(mg), _ptr(centroid), _ptr(scatter))
+    if count < 0:
+        raise MemoryError("plane refit: out of memory")
     return int(count), centroid, scatter
 
 

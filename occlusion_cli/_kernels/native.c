@@ -18,8 +18,16 @@
 #include "avx2.h"
 #include "crc32.h"
 #include "lzf.h"
+#if OCC_AVX2
+#include <immintrin.h>
+#endif
 
 typedef int64_t i64;
+
+/* Whether sums of moments (the plane inliers', the descriptors') may take their AVX2 copies
+ * (on by default; tests turn it off to compare them with the scalar loops). */
+static int moment_vectors_on = 1;
+int occ_set_moment_vectors(int on) { int was = moment_vectors_on; moment_vectors_on = on != 0; return was; }
 
 /* ---------------------------------------------------------------------------------------- */
 /* Smallest-eigenvalue eigenvector of a symmetric 3x3 matrix (a00 a01 a02 a11 a12 a22).      */
@@ -329,6 +337,35 @@ DEFINE_INLIER_FLAGS(inlier_flags_avx2_f64, OCC_AVX2_TARGET, double)
 DEFINE_INLIER_FLAGS(inlier_flags_avx2_f32, OCC_AVX2_TARGET, float)
 #endif
 
+/* The inlier sums of a block with AVX2 (plane_inliers): a point as [x y z 1] (the shifted    */
+/* coordinates; 1 = 0 - (-1), exactly), its products [xx xy xz yy] and [yz zz] from permutes of  */
+/* it, three vector sums where the scalar loop keeps ten. Each sum adds the same terms in the   */
+/* same order, so the moments are the same bit for bit (tested). sums: 12 doubles, carried     */
+/* from block to block.                                                                         */
+#if OCC_AVX2
+#define DEFINE_INLIER_SUMS4(SUFFIX, T)                                                             \
+OCC_AVX2_TARGET static void inlier_sums4_##SUFFIX(const T *pts, const int32_t *at, int32_t n_in,   \
+                                                  const double *shift, double *sums) {              \
+    const __m256d origin = _mm256_set_pd(-1.0, shift[2], shift[1], shift[0]);                     \
+    __m256d s1 = _mm256_loadu_pd(sums), s2 = _mm256_loadu_pd(sums + 4), s3 = _mm256_loadu_pd(sums + 8); \
+    for (int32_t r = 0; r < n_in; r++) {                                                            \
+        const T *q = pts + 3 * at[r];                                                               \
+        const __m256d v = _mm256_sub_pd(_mm256_set_pd(0.0, (double)q[2], (double)q[1], (double)q[0]), origin); \
+        s1 = _mm256_add_pd(s1, v);                                                                  \
+        s2 = _mm256_add_pd(s2, _mm256_mul_pd(_mm256_permute4x64_pd(v, 0x40),   /* x x x y */       \
+                                             _mm256_permute4x64_pd(v, 0x64))); /* x y z y */       \
+        s3 = _mm256_add_pd(s3, _mm256_mul_pd(_mm256_permute4x64_pd(v, 0xF9),   /* y z 1 1 */       \
+                                             _mm256_permute4x64_pd(v, 0xFA))); /* z z 1 1 */       \
+    }                                                                                               \
+    _mm256_storeu_pd(sums, s1); _mm256_storeu_pd(sums + 4, s2); _mm256_storeu_pd(sums + 8, s3);    \
+}
+DEFINE_INLIER_SUMS4(f64, double)
+DEFINE_INLIER_SUMS4(f32, float)
+#define INLIER_SUMS4(SUFFIX, ...) inlier_sums4_##SUFFIX(__VA_ARGS__)
+#else
+#define INLIER_SUMS4(SUFFIX, ...) ((void)0)
+#endif
+
 #define DEFINE_PLANE_INLIERS(SUFFIX, T)                                                             \
 i64 occ_plane_inliers_##SUFFIX(const T *pts, i64 m, const uint8_t *mask, const double *plane, double dist, \
                       const double *shift, uint8_t *inliers, double *mom) {                         \
@@ -344,6 +381,8 @@ i64 occ_plane_inliers_##SUFFIX(const T *pts, i64 m, const uint8_t *mask, const d
     i64 changed = 0;                                                                                \
     double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0, m4 = 0.0, m5 = 0.0, m6 = 0.0, m7 = 0.0, m8 = 0.0, m9 = 0.0; \
     const double sx = shift[0], sy = shift[1], sz = shift[2];                                       \
+    const int vectors = OCC_AVX2 && moment_vectors_on && __builtin_cpu_supports("avx2");            \
+    double sums4[12] = {0.0};                                                                       \
     for (i64 lo = 0; lo < m; lo += BLOCK) {                                                         \
         const i64 hi = lo + BLOCK < m ? lo + BLOCK : m;                                             \
         changed += flags(pts, lo, hi, mask, plane, dist, inliers);                                  \
@@ -352,12 +391,20 @@ i64 occ_plane_inliers_##SUFFIX(const T *pts, i64 m, const uint8_t *mask, const d
             at[n_in] = (int32_t)(i - lo);                                                           \
             n_in += inliers[i];                                                                     \
         }                                                                                           \
+        if (vectors) {                                                                              \
+            INLIER_SUMS4(SUFFIX, pts + 3 * lo, at, n_in, shift, sums4);                             \
+            continue;                                                                               \
+        }                                                                                           \
         for (int32_t r = 0; r < n_in; r++) {                                                        \
             const T *q = pts + 3 * (lo + at[r]);                                                    \
             double x = (double)q[0] - sx, y = (double)q[1] - sy, z = (double)q[2] - sz;             \
             m0 += 1.0; m1 += x; m2 += y; m3 += z;                                                   \
             m4 += x * x; m5 += x * y; m6 += x * z; m7 += y * y; m8 += y * z; m9 += z * z;           \
         }                                                                                           \
+    }                                                                                               \
+    if (vectors) { /* sums4: [x y z 1], [xx xy xz yy], [yz zz - -] */                              \
+        m0 = sums4[3]; m1 = sums4[0]; m2 = sums4[1]; m3 = sums4[2];                                 \
+        m4 = sums4[4]; m5 = sums4[5]; m6 = sums4[6]; m7 = sums4[7]; m8 = sums4[8]; m9 = sums4[9];    \
     }                                                                                               \
     mom[0] = m0; mom[1] = m1; mom[2] = m2; mom[3] = m3; mom[4] = m4;                                \
     mom[5] = m5; mom[6] = m6; mom[7] = m7; mom[8] = m8; mom[9] = m9;                                \
@@ -418,30 +465,44 @@ void occ_label_scatter(const double *feats, i64 n, i64 d, const i64 *labels, i64
 /* Least-squares sums of the points (m, 3) within margin (m) of a plane (|x a + y b + z c + d|  */
 /* < margin[i], the distance summed left to right as numpy's heights()): the centroid (3) (a  */
 /* running sum per coordinate, divided once) and the scatter about it (3, 3), two passes for  */
-/* exact centring. Returns the number of points within the margin.                           */
-i64 occ_plane_refit_sums(const double *pts, i64 m, const double *plane, const double *margin,
-                         double *centroid, double *scatter) {
-    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
-    i64 count = 0;
+/* exact centring. Returns the number of points within the margin (-1: out of memory). The   */
+/* points within are listed first by a loop without branches (whether a random sample's     */
+/* point lies within is a coin toss, and a mispredicted branch per point was most of the     */
+/* time), then summed in order: the same sums as one loop with a test per point.             */
+static void refit_sums_over(const double *pts, const i64 *at, i64 count, double *centroid, double *scatter) {
     double sx = 0.0, sy = 0.0, sz = 0.0;
-    for (i64 i = 0; i < m; i++) {
-        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
-        if (fabs(e) < margin[i]) { count++; sx += pts[3 * i]; sy += pts[3 * i + 1]; sz += pts[3 * i + 2]; }
+    for (i64 r = 0; r < count; r++) {
+        const double *q = pts + 3 * at[r];
+        sx += q[0]; sy += q[1]; sz += q[2];
     }
     for (int k = 0; k < 9; k++) scatter[k] = 0.0;
-    if (count == 0) { centroid[0] = centroid[1] = centroid[2] = NAN; return 0; }
+    if (count == 0) { centroid[0] = centroid[1] = centroid[2] = NAN; return; }
     const double mx = sx / (double)count, my = sy / (double)count, mz = sz / (double)count;
     centroid[0] = mx; centroid[1] = my; centroid[2] = mz;
     double xx = 0.0, xy = 0.0, xz = 0.0, yy = 0.0, yz = 0.0, zz = 0.0;
-    for (i64 i = 0; i < m; i++) {
-        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
-        if (!(fabs(e) < margin[i])) continue;
-        double x = pts[3 * i] - mx, y = pts[3 * i + 1] - my, z = pts[3 * i + 2] - mz;
+    for (i64 r = 0; r < count; r++) {
+        const double *q = pts + 3 * at[r];
+        double x = q[0] - mx, y = q[1] - my, z = q[2] - mz;
         xx += x * x; xy += x * y; xz += x * z; yy += y * y; yz += y * z; zz += z * z;
     }
     scatter[0] = xx; scatter[1] = xy; scatter[2] = xz;
     scatter[3] = xy; scatter[4] = yy; scatter[5] = yz;
     scatter[6] = xz; scatter[7] = yz; scatter[8] = zz;
+}
+
+i64 occ_plane_refit_sums(const double *pts, i64 m, const double *plane, const double *margin,
+                         double *centroid, double *scatter) {
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
+    i64 *at = (i64 *)malloc((size_t)(m > 0 ? m : 1) * sizeof(i64));
+    if (!at) return -1;
+    i64 count = 0;
+    for (i64 i = 0; i < m; i++) {
+        double e = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;
+        at[count] = i; /* kept only where within: the next point overwrites it otherwise */
+        count += fabs(e) < margin[i];
+    }
+    refit_sums_over(pts, at, count, centroid, scatter);
+    free(at);
     return count;
 }
 
@@ -812,7 +873,6 @@ DEFINE_BALL_NORMAL(f64, double)
 /* function's (tested). Writes nrm[3*j] and ok[j] for each lane and returns 0, or returns -1    */
 /* when the group does not qualify (the caller then takes each pixel alone).                   */
 #if OCC_AVX2
-#include <immintrin.h>
 /* eig_newton of four scaled matrices at once (a[t][j]: entry t of lane j), each lane's        */
 /* operations those of the one-matrix function and a lane frozen once it stops (converged, or  */
 /* the derivative not negative), so each lane's eigenvalue is eig_newton's bit for bit. The    */
@@ -1646,8 +1706,6 @@ SEGMENT_SCATTER4(SUFFIX, T)
 /* vectors for d = 9 instead of 45 scalar sums). Every sum still adds its own products in row   */
 /* order, as the scalar loop, so the scatter is the same bit for bit (tested); the scalar loop   */
 /* compiled for SSE2 ran its variable-length rows two at a time.                                */
-static int moment_vectors_on = 1;
-int occ_set_moment_vectors(int on) { int was = moment_vectors_on; moment_vectors_on = on != 0; return was; }
 #if OCC_AVX2
 #define SCATTER4_VECTORS(d) ((d) == 9 ? 15 : (d) == 6 ? 8 : 3)
 #define SEGMENT_SCATTER4(SUFFIX, T)                                                                \

@@ -98,6 +98,16 @@ def test_refit_sums_are_the_inliers_centroid_and_scatter():
     np.testing.assert_allclose(centroid, inliers.mean(axis=0), rtol=1e-13)
     centred = inliers - inliers.mean(axis=0)
     np.testing.assert_allclose(scatter, centred.T @ centred, rtol=1e-10)
+    # and exactly the sums of one loop in point order (the kernel lists the inliers first)
+    total = np.zeros(3)
+    for q in inliers:
+        total += q
+    mean = total / count
+    np.testing.assert_array_equal(centroid, mean)
+    products = np.zeros(6)
+    for x, y, z in inliers - mean:
+        products += [x * x, x * y, x * z, y * y, y * z, z * z]
+    np.testing.assert_array_equal(scatter.ravel()[[0, 1, 2, 4, 5, 8]], products)
     assert _kernels.plane_refit_sums(pts, PLANE, np.zeros(len(pts)))[0] == 0
 
 
