@@ -10,6 +10,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <limits.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -1576,11 +1577,11 @@ i64 occ_label_index(const int32_t *labels, i64 h, i64 w, i64 k, const double *de
 
 /* Components (n) int64 ids (>= 0; negative = none) renumbered by size, largest first, ties by */
 /* the smallest point index, sizes outside [min_size, max_size] (max_size < 0: no limit) as -1, */
-/* into out (n) int32: what segment/euclidean.py's order_labels computes with numpy, in two     */
-/* passes over the points (the sizes and first points into tables indexed by id, grown as ids  */
-/* come; then each point's new number from a table, -1 at index 0 for no component). Returns   */
-/* the number of numbered components, -2 when an id is too large for a table (beyond          */
-/* 4 n + 1024: the caller sorts instead), or -1 when out of memory.                            */
+/* into out (n) int32: what segment/euclidean.py's order_labels computes with numpy. One pass   */
+/* over the points writes -1 or the old id and lists the points with one, counting sizes and   */
+/* first points in tables indexed by id (grown as ids come); the listed points then get their  */
+/* new number. Returns the number of numbered components, -2 when an id is too large for a     */
+/* table (beyond 4 n + 1024: the caller sorts instead), or -1 when out of memory.              */
 typedef struct { i64 size, first, id; } component_rank;
 static int cmp_component_rank(const void *a, const void *b) {
     const component_rank *x = (const component_rank *)a, *y = (const component_rank *)b;
@@ -1588,15 +1589,17 @@ static int cmp_component_rank(const void *a, const void *b) {
     return (x->first > y->first) - (x->first < y->first);
 }
 i64 occ_order_labels(const int64_t *comp, i64 n, i64 min_size, i64 max_size, int32_t *out) {
-    const i64 limit = 4 * n + 1024;
-    i64 cap = 1024, top = -1, kept = -1;
+    if (n > INT32_MAX) return -2; /* points listed as int32 */
+    const i64 limit = 4 * n + 1024 < INT32_MAX ? 4 * n + 1024 : INT32_MAX;
+    i64 cap = 1024, top = -1, kept = -1, n_listed = 0;
     i64 *count = (i64 *)calloc((size_t)cap, sizeof(i64)), *first = (i64 *)malloc((size_t)cap * sizeof(i64));
+    int32_t *listed = (int32_t *)malloc((size_t)(n > 0 ? n : 1) * sizeof(int32_t)); /* touched as used */
     int32_t *new_id = NULL;
     component_rank *ranks = NULL;
-    if (!count || !first) goto done;
+    if (!count || !first || !listed) goto done;
     for (i64 i = 0; i < n; i++) {
         const int64_t c = comp[i];
-        if (c < 0) continue;
+        if (c < 0) { out[i] = -1; continue; }
         if (c >= cap) {
             if (c >= limit) { kept = -2; goto done; }
             i64 grown = cap;
@@ -1612,8 +1615,10 @@ i64 occ_order_labels(const int64_t *comp, i64 n, i64 min_size, i64 max_size, int
         }
         if (c > top) top = c;
         if (count[c]++ == 0) first[c] = i;
+        out[i] = (int32_t)c;
+        listed[n_listed++] = (int32_t)i;
     }
-    new_id = (int32_t *)malloc((size_t)(top + 2) * sizeof(int32_t));
+    new_id = (int32_t *)malloc((size_t)(top + 1 > 0 ? top + 1 : 1) * sizeof(int32_t));
     ranks = (component_rank *)malloc((size_t)(top + 1 > 0 ? top + 1 : 1) * sizeof(component_rank));
     if (!new_id || !ranks) goto done;
     kept = 0;
@@ -1623,11 +1628,11 @@ i64 occ_order_labels(const int64_t *comp, i64 n, i64 min_size, i64 max_size, int
             kept++;
         }
     qsort(ranks, (size_t)kept, sizeof(component_rank), cmp_component_rank);
-    for (i64 c = 0; c <= top + 1; c++) new_id[c] = -1;
-    for (i64 r = 0; r < kept; r++) new_id[ranks[r].id + 1] = (int32_t)r;
-    for (i64 i = 0; i < n; i++) out[i] = new_id[comp[i] < 0 ? 0 : comp[i] + 1];
+    for (i64 c = 0; c <= top; c++) new_id[c] = -1;
+    for (i64 r = 0; r < kept; r++) new_id[ranks[r].id] = (int32_t)r;
+    for (i64 r = 0; r < n_listed; r++) out[listed[r]] = new_id[out[listed[r]]];
 done:
-    free(count); free(first); free(new_id); free(ranks);
+    free(count); free(first); free(listed); free(new_id); free(ranks);
     return kept;
 }
 
