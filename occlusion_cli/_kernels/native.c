@@ -1253,15 +1253,35 @@ int occ_ball_normals_at_##SUFFIX(const T *xyz, i64 h, i64 w, const int32_t *labe
 /* Range crop: out[i] = 1 when the point is finite and zmin <= z <= zmax (PCL's PassThrough,  */
 /* both limits inclusive). Returns the number kept; *n_finite (unless NULL) = the number of    */
 /* finite points (the crop's warning and the batch's frame rows need it: no second pass).     */
-#define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
-i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out, i64 *n_finite) { \
+/* The loop tests without branches (finite: |v| < inf, false for NaN), so that it vectorises, */
+/* with AVX2 where the CPU has it.                                                             */
+#define DEFINE_RANGE_MASK_LOOP(NAME, ATTR, T)                                                      \
+ATTR static i64 NAME(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out, i64 *n_finite) { \
     i64 kept = 0, finite = 0;                                                                       \
     for (i64 i = 0; i < n; i++) {                                                                   \
         double x = (double)xyz[3*i], y = (double)xyz[3*i+1], z = (double)xyz[3*i+2];                \
-        uint8_t fin = isfinite(x) && isfinite(y) && isfinite(z);                                    \
-        uint8_t in = fin && z >= zmin && z <= zmax;                                                 \
-        out[i] = in; kept += in; finite += fin;                                                     \
+        int fin = (fabs(x) < INFINITY) & (fabs(y) < INFINITY) & (fabs(z) < INFINITY);              \
+        int in = fin & (z >= zmin) & (z <= zmax);                                                   \
+        out[i] = (uint8_t)in; kept += in; finite += fin;                                            \
     }                                                                                               \
+    *n_finite = finite;                                                                             \
+    return kept;                                                                                    \
+}
+DEFINE_RANGE_MASK_LOOP(range_mask_f32, , float)
+DEFINE_RANGE_MASK_LOOP(range_mask_f64, , double)
+#if OCC_AVX2
+DEFINE_RANGE_MASK_LOOP(range_mask_f32_avx2, OCC_AVX2_TARGET, float)
+DEFINE_RANGE_MASK_LOOP(range_mask_f64_avx2, OCC_AVX2_TARGET, double)
+#define RANGE_MASK_AVX2(SUFFIX, ...)                                                               \
+    if (__builtin_cpu_supports("avx2")) kept = range_mask_##SUFFIX##_avx2(__VA_ARGS__); else
+#else
+#define RANGE_MASK_AVX2(SUFFIX, ...)
+#endif
+#define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
+i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out, i64 *n_finite) { \
+    i64 kept, finite = 0;                                                                           \
+    RANGE_MASK_AVX2(SUFFIX, xyz, n, zmin, zmax, out, &finite)                                       \
+    kept = range_mask_##SUFFIX(xyz, n, zmin, zmax, out, &finite);                                   \
     if (n_finite) *n_finite = finite;                                                               \
     return kept;                                                                                    \
 }
