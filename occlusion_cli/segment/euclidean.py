@@ -361,8 +361,8 @@ def order_labels(
     """
     comp = np.asarray(components, dtype=np.int64)
     if comp.ndim == 1 and _kernels.available():
-        # the same numbering in three compiled passes (a VGA frame's 307,200 ids: a millisecond
-        # of numpy passes and a scattered minimum)
+        # the same numbering compiled: one pass over the points, one over those with an id
+        # (a VGA frame's 307,200 ids cost numpy's passes and scattered minimum up to a ms)
         numbered = _kernels.order_labels(comp, min_size, max_size)
         if numbered is not None:
             return numbered
