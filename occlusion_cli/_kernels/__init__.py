@@ -418,8 +418,9 @@ def order_labels(components: np.ndarray, min_size: int, max_size: int | None) ->
     tables (the caller sorts them instead)."""
     comp = _arr(components, np.int64, (len(components),), "components")
     out = np.empty(len(comp), dtype=np.int32)
-    kept = _library().occ_order_labels(_ptr(comp), len(comp), int(min_size), -1 if max_size is None else int(max_size),
-                                       _ptr(out))
+    # the kernel reads a negative max_size as no limit; a negative limit keeps no size (>= 1)
+    limit = -1 if max_size is None else max(int(max_size), 0)
+    kept = _library().occ_order_labels(_ptr(comp), len(comp), int(min_size), limit, _ptr(out))
     if kept == -1:
         raise MemoryError("order_labels: no memory for its tables")
     return None if kept == -2 else out

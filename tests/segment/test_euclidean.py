@@ -214,3 +214,6 @@ def test_order_labels_numbers_by_size_then_first_point(sparse_ids, compiled, mon
         want_all[comp == value] = new_id
     np.testing.assert_array_equal(order_labels(comp, 1, None), want_all)
     np.testing.assert_array_equal(order_labels(np.full(5, -1), 1, None), np.full(5, -1, dtype=np.int32))
+    # limits that keep nothing
+    np.testing.assert_array_equal(order_labels(comp, 2, 0), np.full(len(comp), -1, dtype=np.int32))
+    np.testing.assert_array_equal(order_labels(comp, 2, -5), np.full(len(comp), -1, dtype=np.int32))
