@@ -80,3 +80,17 @@ def kernel_path(request, monkeypatch):
     elif not _kernels.available():
         pytest.skip("compiled kernels not built")
     return request.param
+
+
+@pytest.fixture(params=[True, False], ids=["vectors", "scalar"])
+def moment_vectors(request):
+    """Run a test with both copies of the compiled moment sums (the descriptors' and the plane
+    inliers'): AVX2 vectors (the default where the CPU has them) and the scalar loops. Each
+    must give the same sums bit for bit."""
+    from occlusion_cli import _kernels
+
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    was = _kernels.set_moment_vectors(request.param)
+    yield request.param
+    _kernels.set_moment_vectors(was)

@@ -1272,16 +1272,16 @@ DEFINE_RANGE_MASK_LOOP(range_mask_f64, , double)
 #if OCC_AVX2
 DEFINE_RANGE_MASK_LOOP(range_mask_f32_avx2, OCC_AVX2_TARGET, float)
 DEFINE_RANGE_MASK_LOOP(range_mask_f64_avx2, OCC_AVX2_TARGET, double)
-#define RANGE_MASK_AVX2(SUFFIX, ...)                                                               \
-    if (__builtin_cpu_supports("avx2")) kept = range_mask_##SUFFIX##_avx2(__VA_ARGS__); else
+#define RANGE_MASK_AVX2(SUFFIX) range_mask_##SUFFIX##_avx2
 #else
-#define RANGE_MASK_AVX2(SUFFIX, ...)
+#define RANGE_MASK_AVX2(SUFFIX) range_mask_##SUFFIX
 #endif
 #define DEFINE_RANGE_MASK(SUFFIX, T)                                                               \
 i64 occ_range_mask_##SUFFIX(const T *xyz, i64 n, double zmin, double zmax, uint8_t *out, i64 *n_finite) { \
-    i64 kept, finite = 0;                                                                           \
-    RANGE_MASK_AVX2(SUFFIX, xyz, n, zmin, zmax, out, &finite)                                       \
-    kept = range_mask_##SUFFIX(xyz, n, zmin, zmax, out, &finite);                                   \
+    i64 (*loop)(const T *, i64, double, double, uint8_t *, i64 *) = range_mask_##SUFFIX;          \
+    if (OCC_AVX2 && __builtin_cpu_supports("avx2")) loop = RANGE_MASK_AVX2(SUFFIX);                 \
+    i64 finite = 0;                                                                                 \
+    const i64 kept = loop(xyz, n, zmin, zmax, out, &finite);                                        \
     if (n_finite) *n_finite = finite;                                                               \
     return kept;                                                                                    \
 }
@@ -1679,6 +1679,16 @@ void occ_label_stats_##SUFFIX(const T *xyz, i64 n, const int32_t *labels, i64 L,
 
 /* The body, inlined once for each combination of colours and normals so that the feature    */
 /* count is a constant and the loops over the features unroll (the same sums, in order).      */
+/* BODY(args..., has_rgb, has_nrm) with the two flags as constants, so that each feature set   */
+/* compiles its own loop (d known, the rows unrolled).                                          */
+#define BY_FEATURE_SET(rgb, nrm, BODY, ...)                                                        \
+    do {                                                                                            \
+        if ((rgb) && (nrm)) BODY(__VA_ARGS__, 1, 1);                                                \
+        else if (rgb) BODY(__VA_ARGS__, 1, 0);                                                      \
+        else if (nrm) BODY(__VA_ARGS__, 0, 1);                                                      \
+        else BODY(__VA_ARGS__, 0, 0);                                                               \
+    } while (0)
+
 /* The features f of row r ([x y z (r g b) (nx ny nz)]); 0 when one is not finite. */
 #define SEGMENT_MOMENTS_BODY(SUFFIX, T)                                                            \
 static inline __attribute__((always_inline)) int segment_features_##SUFFIX(                      \
@@ -1763,14 +1773,8 @@ OCC_AVX2_TARGET static void segment_means4_##SUFFIX(                            
     const int has_rgb = rgb != NULL, has_nrm = nrm != NULL;                                         \
     const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0);                                        \
     double *sums = work, *maxes = work + 12 * L;                                                    \
-    if (has_rgb && has_nrm)                                                                         \
-        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 1, 1); \
-    else if (has_rgb)                                                                               \
-        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 1, 0); \
-    else if (has_nrm)                                                                               \
-        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 0, 1); \
-    else                                                                                            \
-        segment_means4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, sums, maxes, 0, 0); \
+    BY_FEATURE_SET(has_rgb, has_nrm, segment_means4_body_##SUFFIX, xyz, rgb, nrm, index, k, labels, L, \
+                   count, sums, maxes);                                                             \
     for (i64 l = 0; l < L; l++) {                                                                   \
         for (i64 a = 0; a < d; a++) mean[l * d + a] = count[l] ? sums[12 * l + a] / (double)count[l] : 0.0; \
         for (int a = 0; a < 3; a++) max_abs[3 * l + a] = maxes[4 * l + a];                          \
@@ -1802,14 +1806,8 @@ OCC_AVX2_TARGET static void segment_scatter4_##SUFFIX(                          
         const i64 *labels, i64 L, const double *mean, double *sums, double *scatter) {             \
     const int has_rgb = rgb != NULL, has_nrm = nrm != NULL;                                         \
     const i64 d = 3 + (has_rgb ? 3 : 0) + (has_nrm ? 3 : 0), nv = SCATTER4_VECTORS(d);             \
-    if (has_rgb && has_nrm)                                                                         \
-        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 1, 1);      \
-    else if (has_rgb)                                                                               \
-        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 1, 0);      \
-    else if (has_nrm)                                                                               \
-        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 0, 1);      \
-    else                                                                                            \
-        segment_scatter4_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, mean, sums, 0, 0);      \
+    BY_FEATURE_SET(has_rgb, has_nrm, segment_scatter4_body_##SUFFIX, xyz, rgb, nrm, index, k, labels, L, \
+                   mean, sums);                                                                     \
     /* the upper triangle out of the vectors, in the same row order */                              \
     for (i64 l = 0; l < L; l++) {                                                                   \
         const double *acc = sums + 4 * nv * l;                                                      \
@@ -1855,14 +1853,9 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
         MEANS4(SUFFIX, xyz, rgb, nrm, index, k, labels, L, count, mean, max_abs, sums + n_scatter); \
         SCATTER4(SUFFIX, xyz, rgb, nrm, index, k, labels, L, mean, sums, scatter);                  \
         free(sums);                                                                                 \
-    } else if (rgb && nrm)                                                                          \
-        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 1); \
-    else if (rgb)                                                                                   \
-        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 1, 0); \
-    else if (nrm)                                                                                   \
-        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 1); \
-    else                                                                                            \
-        segment_moments_body_##SUFFIX(xyz, rgb, nrm, index, k, labels, L, count, mean, scatter, max_abs, 0, 0); \
+    } else                                                                                          \
+        BY_FEATURE_SET(rgb != NULL, nrm != NULL, segment_moments_body_##SUFFIX, xyz, rgb, nrm, index, k, \
+                       labels, L, count, mean, scatter, max_abs);                                   \
     for (i64 l = 0; l < L; l++) {                                                                   \
         double *s = scatter + l * d * d;                                                            \
         for (i64 a = 0; a < d; a++)                                                                 \

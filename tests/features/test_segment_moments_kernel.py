@@ -37,15 +37,6 @@ def _numpy_moments(features: np.ndarray, labels: np.ndarray, n_labels: int):
     return count, mean, scatter, max_abs
 
 
-@pytest.fixture(params=[True, False], ids=["vectors", "scalar"])
-def moment_vectors(request):
-    """Both passes of the kernel: sums in AVX2 vectors of four (the default where the CPU has
-    it) and the scalar loop; each must reproduce label_scatter bit for bit."""
-    was = _kernels.set_moment_vectors(request.param)
-    yield request.param
-    _kernels.set_moment_vectors(was)
-
-
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("with_colours", [True, False])
 @pytest.mark.parametrize("with_normals", [True, False])

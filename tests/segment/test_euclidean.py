@@ -174,19 +174,12 @@ def test_far_outlier_stays_alone_and_numpy_stays_quiet():
         assert labels[-1] not in set(labels[:-1].tolist())  # alone, in its own cluster
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["kernel", "numpy"])
 @pytest.mark.parametrize("sparse_ids", [False, True])
-def test_order_labels_numbers_by_size_then_first_point(sparse_ids, compiled, monkeypatch):
+def test_order_labels_numbers_by_size_then_first_point(sparse_ids, kernel_path):
     """Against a plain count: largest first, ties by the smallest point index, sizes outside
     the limits dropped; with small component ids (tables: the compiled kernel's, or numpy's
     without it) and huge ones (a sort)."""
-    from occlusion_cli import _kernels
     from occlusion_cli.segment.euclidean import order_labels
-
-    if not compiled:
-        monkeypatch.setattr(_kernels, "available", lambda: False)
-    elif not _kernels.available():
-        pytest.skip("compiled kernels not built")
 
     rng = np.random.default_rng(12)
     comp = rng.integers(-1, 40, 20000)

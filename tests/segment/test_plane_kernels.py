@@ -28,15 +28,6 @@ def test_plane_counts_are_the_numpy_counts(m, k):
     np.testing.assert_array_equal(_kernels.plane_counts(pts, planes, 0.1), want)
 
 
-@pytest.fixture(params=[True, False], ids=["vectors", "scalar"])
-def moment_vectors(request):
-    """Both copies of the inlier sums: AVX2 vectors (the default where the CPU has them) and
-    the scalar loop; each must be the sequential accumulation bit for bit."""
-    was = _kernels.set_moment_vectors(request.param)
-    yield request.param
-    _kernels.set_moment_vectors(was)
-
-
 @pytest.mark.parametrize("m", [0, 5, 2048, 2049, 3 * 2048 + 17])
 @pytest.mark.parametrize("masked", [False, True])
 def test_plane_inliers_flags_changes_and_moments(m, masked, moment_vectors):
