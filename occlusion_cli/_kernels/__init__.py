@@ -38,6 +38,7 @@ _SIGNATURES = {
     "occ_set_ball_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_set_crease_vectors": (ctypes.c_int, [ctypes.c_int]),
     "occ_set_moment_vectors": (ctypes.c_int, [ctypes.c_int]),
+    "occ_set_plane_screen": (ctypes.c_int, [ctypes.c_int]),
     "occ_lzf_set_level": (ctypes.c_int, [ctypes.c_int]),
     "occ_grid_normals_at_f32": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
     "occ_grid_normals_at_f64": (ctypes.c_int, [_P, _I, _I, _P, _P, _P, _I, _D, _D, _D, _D, _I, _I, _P, _P]),
@@ -54,6 +55,7 @@ _SIGNATURES = {
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
     "occ_plane_inliers_f64": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_plane_inliers_f32": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
+    "occ_plane_sides": (None, [_P, _I, _P, _D, _D, _P]),
     "occ_label_scatter": (None, [_P, _I, _I, _P, _I, _P, _P, _P]),
     "occ_plane_refit_sums": (_I, [_P, _I, _P, _P, _P, _P]),
     "occ_support_removed_f32": (_I, [_P, _I, _P, _P, _D, _D, _P, _P]),
@@ -263,6 +265,14 @@ def set_moment_vectors(on: bool) -> bool:
     of four where the CPU has AVX2 (the default), or in the scalar loops (the references the
     vector passes are tested against). Process-wide; returns the previous setting."""
     return bool(_library().occ_set_moment_vectors(int(bool(on))))
+
+
+def set_plane_screen(on: bool) -> bool:
+    """Let :func:`plane_counts` screen the points in float32 where the CPU has AVX2 (the
+    default: a hypothesis with a point near the distance is counted again in double, so the
+    counts are the same), or count every hypothesis in double (the reference it is tested
+    against). Process-wide; returns the previous setting."""
+    return bool(_library().occ_set_plane_screen(int(bool(on))))
 
 
 def set_crease_vectors(on: bool) -> bool:
@@ -519,6 +529,18 @@ def plane_inliers(
         _ptr(sh), _ptr(inliers), _ptr(mom) if moments else None,
     )
     return int(changed), mom
+
+
+def plane_sides(points: np.ndarray, plane: np.ndarray, near_m: float, distance_m: float) -> tuple[int, int, int]:
+    """The support rule's counts for ``plane`` (4,) over ``points`` (m, 3) float64, in one
+    pass: (|h| < ``near_m``, |h| >= ``distance_m``, h <= -``distance_m``), h the height of
+    :func:`occlusion_cli.segment.support.heights` (the same arithmetic); NaN rows in none."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    pl = _arr(plane, np.float64, (4,), "plane")
+    out = np.empty(3, dtype=np.int64)
+    _library().occ_plane_sides(_ptr(pts), len(pts), _ptr(pl), float(near_m), float(distance_m), _ptr(out))
+    near, off, beneath = out.tolist()
+    return near, off, beneath
 
 
 def label_scatter(

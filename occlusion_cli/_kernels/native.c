@@ -278,8 +278,83 @@ DEFINE_PLANE_COUNTS(plane_counts_soa, )
 DEFINE_PLANE_COUNTS(plane_counts_soa_avx2, OCC_AVX2_TARGET)
 #endif
 
+/* The counts screened in float32, eight points to a vector (AVX2): a point whose float32
+ * distance is clearly inside (or outside) dist is so in double too, and a hypothesis with a
+ * point in between is counted again in double, so every count is that of the double loop.
+ * Why it holds: the float32 value differs from the exact one by at most gamma_6 = 6u/(1-6u)
+ * (u = 2^-24: the point, the coefficient, the product and three additions each round once)
+ * times S = |a| max|x| + |b| max|y| + |c| max|z| + |d|, and the double value (the one the
+ * scalar loop compares) by at most 4 * 2^-53 * S; the margin is 16 u S plus 2 u dist (dist -
+ * margin and dist + margin themselves rounded to float32) plus 1e-30 (underflow). Returns
+ * -1 when a point's coordinates are beyond 1e18 in magnitude or not finite (the caller counts
+ * in double). */
+#if OCC_AVX2
+OCC_AVX2_TARGET static int plane_counts_screened_avx2(const double *xs, const double *ys, const double *zs, i64 m,
+                                                      const double *planes, i64 k, double dist, i64 *counts,
+                                                      float *buffer) {
+    double mx = 0.0, my = 0.0, mz = 0.0;
+    for (i64 i = 0; i < m; i++) { /* a NaN fails the comparison below */
+        double ax = fabs(xs[i]), ay = fabs(ys[i]), az = fabs(zs[i]);
+        mx = ax > mx ? ax : mx; my = ay > my ? ay : my; mz = az > mz ? az : mz;
+        if (!(ax <= 1e18 && ay <= 1e18 && az <= 1e18)) return -1;
+    }
+    const i64 m8 = m & ~(i64)7;
+    float *fx = buffer, *fy = buffer + m8, *fz = buffer + 2 * m8;
+    for (i64 i = 0; i < m8; i++) { fx[i] = (float)xs[i]; fy[i] = (float)ys[i]; fz[i] = (float)zs[i]; }
+    const double u = 0x1p-24;
+    const __m256 sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+    for (i64 j = 0; j < k; j++) {
+        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
+        const double margin = 16.0 * u * (fabs(a) * mx + fabs(b) * my + fabs(c) * mz + fabs(d)) + 2.0 * u * dist + 1e-30;
+        const __m256 va = _mm256_set1_ps((float)a), vb = _mm256_set1_ps((float)b), vc = _mm256_set1_ps((float)c),
+                     vd = _mm256_set1_ps((float)d);
+        const __m256 lo = _mm256_set1_ps((float)(dist - margin)), hi = _mm256_set1_ps((float)(dist + margin));
+        /* points surely inside (|e| < lo) and possibly inside (|e| < hi): those in between are in
+         * doubt. (A NaN distance, from NaN coefficients, is in neither, as in double.) */
+        __m256i inside = _mm256_setzero_si256(), within = _mm256_setzero_si256();
+        /* int32 lanes: at most 2^28 points a chunk keeps each lane's count below 2^31 */
+        i64 cnt = 0, doubt = 0;
+        for (i64 lo_i = 0; lo_i < m8; lo_i += (i64)1 << 28) {
+            const i64 hi_i = lo_i + ((i64)1 << 28) < m8 ? lo_i + ((i64)1 << 28) : m8;
+            for (i64 i = lo_i; i < hi_i; i += 8) {
+                __m256 e = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(va, _mm256_loadu_ps(fx + i)),
+                                                                     _mm256_mul_ps(vb, _mm256_loadu_ps(fy + i))),
+                                                       _mm256_mul_ps(vc, _mm256_loadu_ps(fz + i))),
+                                         vd);
+                e = _mm256_and_ps(e, sign);
+                inside = _mm256_sub_epi32(inside, _mm256_castps_si256(_mm256_cmp_ps(e, lo, _CMP_LT_OQ)));
+                within = _mm256_sub_epi32(within, _mm256_castps_si256(_mm256_cmp_ps(e, hi, _CMP_LT_OQ)));
+            }
+            int32_t lanes[8], wider[8];
+            _mm256_storeu_si256((__m256i *)lanes, inside);
+            _mm256_storeu_si256((__m256i *)wider, within);
+            for (int l = 0; l < 8; l++) { cnt += lanes[l]; doubt += wider[l] - lanes[l]; }
+            inside = _mm256_setzero_si256(); within = _mm256_setzero_si256();
+        }
+        if (doubt) { /* a point near dist: the double loop decides */
+            cnt = 0;
+            for (i64 i = 0; i < m8; i++) {
+                double e = a * xs[i] + b * ys[i] + c * zs[i] + d;
+                cnt += (e < dist) & (e > -dist);
+            }
+        }
+        for (i64 i = m8; i < m; i++) {
+            double e = a * xs[i] + b * ys[i] + c * zs[i] + d;
+            cnt += (e < dist) & (e > -dist);
+        }
+        counts[j] = cnt;
+    }
+    return 0;
+}
+#endif
+
+/* Whether plane_counts may screen in float32 (on by default; tests compare it with the double loop). */
+static int plane_screen_on = 1;
+int occ_set_plane_screen(int on) { int was = plane_screen_on; plane_screen_on = on != 0; return was; }
+
 void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, double dist, i64 *counts) {
-    double *xs = (double *)malloc(sizeof(double) * 3 * (size_t)(m > 0 ? m : 1));
+    /* the points as three double arrays, and room for them in float32 */
+    double *xs = (double *)malloc(sizeof(double) * 3 * (size_t)(m > 0 ? m : 1) + sizeof(float) * 3 * (size_t)(m > 0 ? m : 1));
     if (!xs) { /* out of memory: the points where they are */
         for (i64 j = 0; j < k; j++) {
             const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3];
@@ -295,8 +370,11 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
     double *ys = xs + m, *zs = ys + m;
     for (i64 i = 0; i < m; i++) { xs[i] = pts[3 * i]; ys[i] = pts[3 * i + 1]; zs[i] = pts[3 * i + 2]; }
 #if OCC_AVX2
-    if (__builtin_cpu_supports("avx2")) plane_counts_soa_avx2(xs, ys, zs, m, planes, k, dist, counts);
-    else
+    if (__builtin_cpu_supports("avx2")) {
+        if (!(plane_screen_on && isfinite(dist) &&
+              plane_counts_screened_avx2(xs, ys, zs, m, planes, k, dist, counts, (float *)(xs + 3 * m)) == 0))
+            plane_counts_soa_avx2(xs, ys, zs, m, planes, k, dist, counts);
+    } else
 #endif
     plane_counts_soa(xs, ys, zs, m, planes, k, dist, counts);
     free(xs);
@@ -419,6 +497,34 @@ i64 occ_plane_inliers_##SUFFIX(const T *pts, i64 m, const uint8_t *mask, const d
 #endif
 DEFINE_PLANE_INLIERS(f64, double)
 DEFINE_PLANE_INLIERS(f32, float)
+
+/* The support rule's three counts of one plane over the points (m, 3) double: heights h (as
+ * support.heights: ((x a + y b) + z c) + d) with |h| < near, |h| >= dist, and h <= -dist
+ * (beneath it, seen from the sensor); NaN rows count in none. A loop without branches. */
+#define DEFINE_PLANE_SIDES(NAME, ATTR)                                                              \
+ATTR static void NAME(const double *pts, i64 m, const double *plane, double near, double dist, i64 *out) { \
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];                            \
+    i64 n_near = 0, n_off = 0, n_beneath = 0;                                                       \
+    for (i64 i = 0; i < m; i++) {                                                                   \
+        const double h = pts[3 * i] * a + pts[3 * i + 1] * b + pts[3 * i + 2] * c + d;              \
+        const double ah = fabs(h);                                                                  \
+        n_near += ah < near;                                                                        \
+        n_off += ah >= dist;                                                                        \
+        n_beneath += h <= -dist;                                                                    \
+    }                                                                                               \
+    out[0] = n_near; out[1] = n_off; out[2] = n_beneath;                                            \
+}
+DEFINE_PLANE_SIDES(plane_sides_scalar, )
+#if OCC_AVX2
+DEFINE_PLANE_SIDES(plane_sides_avx2, OCC_AVX2_TARGET)
+#endif
+
+void occ_plane_sides(const double *pts, i64 m, const double *plane, double near, double dist, i64 *out) {
+#if OCC_AVX2
+    if (__builtin_cpu_supports("avx2")) { plane_sides_avx2(pts, m, plane, near, dist, out); return; }
+#endif
+    plane_sides_scalar(pts, m, plane, near, dist, out);
+}
 
 /* ---------------------------------------------------------------------------------------- */
 /* Per-label mean and covariance sums of d-dimensional features, rows with a non-finite     */

@@ -96,10 +96,20 @@ def heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
 def beneath_fraction(points: np.ndarray, coefficients: np.ndarray, distance_m: float) -> float:
     """Share of the points not within ``distance_m`` of the plane that lie farther than
     ``distance_m`` beyond it, seen from the sensor at the origin (``points`` (M, 3))."""
-    height = heights(points, coefficients)
-    off = np.abs(height) >= distance_m
-    n_off = int(np.count_nonzero(off))
-    return float(np.count_nonzero(height <= -distance_m)) / n_off if n_off else 0.0
+    return _judged(points, coefficients, 0.0, distance_m)[1]
+
+
+def _judged(points: np.ndarray, coefficients: np.ndarray, near_m: float, distance_m: float) -> tuple[int, float]:
+    """(how many of ``points`` lie within ``near_m`` of the plane, :func:`beneath_fraction`):
+    one compiled pass over float64 points when the kernels are built (the same heights)."""
+    if _kernels.available() and points.dtype == np.float64:
+        n_near, n_off, n_beneath = _kernels.plane_sides(points, coefficients, near_m, distance_m)
+    else:
+        height = heights(points, coefficients)
+        n_near = int(np.count_nonzero(np.abs(height) < near_m))
+        n_off = int(np.count_nonzero(np.abs(height) >= distance_m))
+        n_beneath = int(np.count_nonzero(height <= -distance_m))
+    return n_near, float(n_beneath) / n_off if n_off else 0.0
 
 
 def select_support_plane(
@@ -167,11 +177,11 @@ def select_support_plane(
                 break
             coefficients = _oriented(candidate.coefficients)
             # its support among all points (earlier planes took some of the table with them)
-            count = int(np.count_nonzero(np.abs(heights(sample, coefficients)) < near))
+            count, beneath = _judged(sample, coefficients, near, distance_m)
             if (
                 count > best_count
                 and count >= MIN_CANDIDATE_FRACTION * len(sample)
-                and beneath_fraction(sample, coefficients, distance_m) <= MAX_BENEATH_FRACTION
+                and beneath <= MAX_BENEATH_FRACTION
             ):
                 chosen, best_count = coefficients, count
             left = left[~candidate.inliers]
@@ -194,6 +204,12 @@ def _over_frame(selected: np.ndarray, n: int, rows: np.ndarray | None) -> np.nda
 def _within(points: np.ndarray, plane: np.ndarray, distance_m: float, mask: np.ndarray | None) -> np.ndarray:
     """bool (N,): the points closer than ``distance_m`` to ``plane`` (strict, as RANSAC's
     inliers), in float64, never outside ``mask``."""
+    if _kernels.available() and points.dtype in (np.float32, np.float64) and points.flags.c_contiguous:
+        # the same float64 heights in one compiled pass, without a float64 copy of the frame
+        within = np.zeros(len(points), dtype=np.uint8)
+        _kernels.plane_inliers(points, plane, distance_m, within, np.zeros(3),
+                               None if mask is None else np.ascontiguousarray(mask).view(np.uint8), moments=False)
+        return within.view(bool)
     near = np.abs(heights(np.asarray(points, dtype=np.float64), plane)) < distance_m
     return near if mask is None else near & mask
 

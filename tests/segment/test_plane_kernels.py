@@ -28,6 +28,72 @@ def test_plane_counts_are_the_numpy_counts(m, k):
     np.testing.assert_array_equal(_kernels.plane_counts(pts, planes, 0.1), want)
 
 
+@pytest.fixture(params=[True, False], ids=["screened", "double"])
+def plane_screen(request):
+    """Both ways of counting: screened in float32 (the default where the CPU has AVX2) and
+    every hypothesis in double (the reference)."""
+    was = _kernels.set_plane_screen(request.param)
+    yield request.param
+    _kernels.set_plane_screen(was)
+
+
+def _double_counts(pts: np.ndarray, planes: np.ndarray, distance: float) -> np.ndarray:
+    """The counts with the kernel's double arithmetic, term by term in its order (a matrix
+    product could fuse or reorder them and move a point that lies on the boundary)."""
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    e = x[:, None] * planes[:, 0] + y[:, None] * planes[:, 1] + z[:, None] * planes[:, 2] + planes[:, 3]
+    return ((e < distance) & (e > -distance)).sum(axis=0)
+
+
+@pytest.mark.parametrize("m", [0, 1, 7, 8, 9, 4999, 5000])
+def test_plane_counts_on_the_boundary_are_those_of_the_double_loop(m, plane_screen):
+    # points a few ulps to a few micrometres either side of +-dist from their plane, where a
+    # float32 distance cannot decide, mixed with points far inside and outside
+    rng = np.random.default_rng(m)
+    planes = _planes(rng, 40)
+    dist = 0.015
+    pts = rng.uniform(-3.0, 3.0, (m, 3)).astype(np.float32).astype(np.float64)
+    on = rng.random(m) < 0.5
+    for j in (0, 1, 2):
+        n, d = planes[j, :3], planes[j, 3]
+        # move the chosen points to height +-dist (+ a tiny offset) over plane j
+        height = np.where(rng.random(m) < 0.5, -1.0, 1.0) * dist + rng.choice([0.0, 1e-12, -1e-12, 3e-7, -3e-7, 2e-6], m)
+        pick = on & (rng.random(m) < 0.6)
+        pts[pick] = pts[pick] - np.outer(pts[pick] @ n + d - height[pick], n)
+    planes[1] = planes[1].astype(np.float32)  # coefficients exact in float32, too
+    np.testing.assert_array_equal(_kernels.plane_counts(pts, planes, dist), _double_counts(pts, planes, dist))
+
+
+@pytest.mark.parametrize("far", [1e20, np.inf, np.nan])
+def test_plane_counts_with_points_float32_cannot_hold(far, plane_screen):
+    rng = np.random.default_rng(5)
+    pts = rng.normal(0, 0.5, (100, 3))
+    pts[17, 1] = far
+    planes = _planes(rng, 9)
+    with np.errstate(invalid="ignore"):
+        want = _double_counts(pts, planes, 0.1)
+    np.testing.assert_array_equal(_kernels.plane_counts(pts, planes, 0.1), want)
+
+
+def test_plane_counts_of_lean_hypotheses_on_a_real_frame(plane_screen, shared_data):
+    # a block of the lean RANSAC's own hypotheses (3 points of the frame each) on a sample of
+    # a real frame's points: many planes pass through the table, so points near +-dist abound
+    from occlusion_cli.io.pcd import read_pcd
+
+    cloud = read_pcd(shared_data("pcl/milk_cartoon_all_small_clorox.pcd"))
+    pts = cloud.points[np.isfinite(cloud.points).all(axis=1)].astype(np.float64)
+    rng = np.random.default_rng(0)
+    sample = pts[rng.integers(0, len(pts), 5000)]
+    triples = sample[rng.integers(0, 5000, (200, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    keep = np.linalg.norm(normals, axis=1) > 1e-9
+    normals = normals[keep] / np.linalg.norm(normals[keep], axis=1, keepdims=True)
+    planes = np.c_[normals, -np.einsum("ij,ij->i", normals, triples[keep, 0])]
+    got = _kernels.plane_counts(sample, planes, 0.015)
+    np.testing.assert_array_equal(got, _double_counts(sample, planes, 0.015))
+    assert got.max() > 1000  # the table was among them
+
+
 @pytest.mark.parametrize("m", [0, 5, 2048, 2049, 3 * 2048 + 17])
 @pytest.mark.parametrize("masked", [False, True])
 def test_plane_inliers_flags_changes_and_moments(m, masked, moment_vectors):
@@ -103,3 +169,22 @@ def test_take_flagged_is_numpys_mask_and_cut():
         _kernels.take_flagged(np.array([0, 3, 10]), np.ones(10, dtype=np.uint8), 5)
     with pytest.raises(ValueError, match="index flags"):
         _kernels.take_flagged(np.array([-1]), np.ones(10, dtype=np.uint8), 5)
+
+
+def test_plane_sides_are_the_support_rules_counts():
+    # heights as support.heights computes them; points on both boundaries, NaN rows in none
+    from occlusion_cli.segment.support import heights
+
+    rng = np.random.default_rng(3)
+    plane = _planes(rng, 1)[0]
+    pts = rng.uniform(-2.0, 2.0, (3001, 3))
+    on = rng.random(len(pts)) < 0.3
+    target = rng.choice([0.015, -0.015, 0.005, -0.005], len(pts))
+    pts[on] -= np.outer(heights(pts[on], plane) - target[on], plane[:3])
+    pts[::97] = np.nan
+    with np.errstate(invalid="ignore"):
+        h = heights(pts, plane)
+        want = (int(np.count_nonzero(np.abs(h) < 0.005)), int(np.count_nonzero(np.abs(h) >= 0.015)),
+                int(np.count_nonzero(h <= -0.015)))
+    assert _kernels.plane_sides(pts, plane, 0.005, 0.015) == want
+    assert _kernels.plane_sides(pts[:0], plane, 0.005, 0.015) == (0, 0, 0)

@@ -162,3 +162,31 @@ def test_support_finds_the_table_in_crops_where_objects_fill_the_view(shared_dat
                 else:
                     wrong_dominant += not is_table
     assert wrong_dominant >= 10  # the test scenes are ones where the old rule fails
+
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_compiled_passes_count_what_numpy_counts(dtype):
+    """The support rule's compiled passes against its numpy formulas: a candidate's count and
+    share beneath (on the float64 sample), the fallback's inliers (on a frame with NaN rows
+    outside its mask, read as double)."""
+    if not support_module._kernels.available():
+        pytest.skip("compiled kernels not built")
+    rng = np.random.default_rng(4)
+    wall = _grid((-1.0, -0.75, 2.0), (1.0, 0.75, 2.0), 0.01)
+    wall[:, 2] += rng.normal(0, 0.004, len(wall))
+    points = np.concatenate([wall, rng.uniform([-1.0, -0.75, 1.0], [1.0, 0.75, 3.2], (len(wall) // 4, 3))])
+    plane = np.array([0.01, -0.02, -1.0, 2.0]) / np.linalg.norm([0.01, -0.02, -1.0])
+    height = support_module.heights(points, plane)
+    count, beneath = support_module._judged(points, plane, 0.006, 0.015)
+    assert count == np.count_nonzero(np.abs(height) < 0.006)
+    off = np.abs(height) >= 0.015
+    assert beneath == np.count_nonzero(height <= -0.015) / np.count_nonzero(off) == beneath_fraction(points, plane, 0.015)
+    frame = points.astype(dtype)
+    mask = rng.random(len(frame)) < 0.9
+    frame[~mask] = np.nan
+    within = support_module._within(frame, plane, 0.015, mask)
+    with np.errstate(invalid="ignore"):
+        want = (np.abs(support_module.heights(frame.astype(np.float64), plane)) < 0.015) & mask
+    np.testing.assert_array_equal(within, want)
+    assert within.sum() > 0.5 * len(wall)
