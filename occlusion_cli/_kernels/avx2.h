@@ -8,6 +8,13 @@
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define OCC_AVX2 1
 #define OCC_AVX2_TARGET __attribute__((target("avx2")))
+/* The same, for a loop that vectorises only if its conditionals may be evaluated in every lane
+ * (GCC's -fno-trapping-math: floating-point exceptions are not trapped, the values are the same). */
+#if defined(__clang__)
+#define OCC_AVX2_SELECT_TARGET OCC_AVX2_TARGET
+#else
+#define OCC_AVX2_SELECT_TARGET __attribute__((target("avx2"), optimize("no-trapping-math")))
+#endif
 #else
 #define OCC_AVX2 0
 #endif

@@ -1976,35 +1976,61 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
 /* summed left to right), the margin in the points' own type T (noise = a, b, z0 of the axial */
 /* model, the quantisation step per z^2 and its divisor, as xtion.depth_sigma_m). Only points */
 /* with mask set (all when mask is NULL) can be removed. out (n) uint8; returns the count.    */
-#define DEFINE_SUPPORT_REMOVED(SUFFIX, T, SQRT)                                                       \
-i64 occ_support_removed_##SUFFIX(const T *xyz, i64 n, const uint8_t *mask, const double *plane,    \
-                                 double distance, double sigmas, const double *noise, uint8_t *out) { \
+/* The loop has no branch, so that it vectorises (eight float32 points to an AVX2 vector):   */
+/* every point's margin is computed, the same operations in the same order as when only the  */
+/* points just above computed theirs (square root and division are correctly rounded in every */
+/* lane), and the decision is (h < 0) | (h < distance & h < margin), as the branches decided. */
+/* Point i's decision (0 or 1), an expression over the loop's constants. */
+#define SUPPORT_REMOVED_POINT(T, SQRT) __extension__({                                              \
+        float h = (float)xyz[3*i] * pa + (float)xyz[3*i+1] * pb;                                    \
+        h = h + (float)xyz[3*i+2] * pc;                                                             \
+        h = h + pd;                                                                                 \
+        T z = xyz[3*i+2] > (T)0 ? xyz[3*i+2] : (T)0;                                                \
+        T t = z - nz0;                                                                              \
+        T axial = na + nb * (t * t);                                                                \
+        T q = (z * z) * step / divisor;                                                             \
+        T sigma = SQRT(axial * axial + (q * q) / twelve);                                          \
+        T margin = k * sigma;                                                                       \
+        margin = margin > dist ? dist : margin;                                                     \
+        (uint8_t)((h < 0.0f) | ((h < dist32) & ((T)h < margin)));                                  \
+    })
+#define DEFINE_SUPPORT_REMOVED_LOOP(NAME, ATTR, T, SQRT)                                           \
+ATTR static i64 NAME(const T *xyz, i64 n, const uint8_t *mask, const double *plane,               \
+                     double distance, double sigmas, const double *noise, uint8_t *out) {           \
     const float pa = (float)plane[0], pb = (float)plane[1], pc = (float)plane[2], pd = (float)plane[3]; \
     const float dist32 = (float)distance;                                                           \
     const T na = (T)noise[0], nb = (T)noise[1], nz0 = (T)noise[2], step = (T)noise[3];              \
     const T divisor = (T)noise[4], twelve = (T)12.0, k = (T)sigmas, dist = (T)distance;            \
     i64 removed = 0;                                                                                \
-    for (i64 i = 0; i < n; i++) {                                                                   \
-        uint8_t r = 0;                                                                              \
-        if (!mask || mask[i]) {                                                                     \
-            float h = (float)xyz[3*i] * pa + (float)xyz[3*i+1] * pb;                                \
-            h = h + (float)xyz[3*i+2] * pc;                                                         \
-            h = h + pd;                                                                             \
-            if (h < 0.0f) r = 1;                                                                    \
-            else if (h < dist32) {                                                                  \
-                T z = xyz[3*i+2] > (T)0 ? xyz[3*i+2] : (T)0;                                        \
-                T t = z - nz0;                                                                      \
-                T axial = na + nb * (t * t);                                                        \
-                T q = (z * z) * step / divisor;                                                     \
-                T sigma = SQRT(axial * axial + (q * q) / twelve);                                  \
-                T margin = k * sigma;                                                               \
-                if (margin > dist) margin = dist;                                                   \
-                r = (T)h < margin;                                                                  \
-            }                                                                                       \
+    if (mask) {                                                                                     \
+        for (i64 i = 0; i < n; i++) {                                                               \
+            const uint8_t r = SUPPORT_REMOVED_POINT(T, SQRT) & (uint8_t)(mask[i] != 0);            \
+            out[i] = r; removed += r;                                                               \
         }                                                                                           \
-        out[i] = r; removed += r;                                                                   \
+    } else {                                                                                        \
+        for (i64 i = 0; i < n; i++) {                                                               \
+            const uint8_t r = SUPPORT_REMOVED_POINT(T, SQRT);                                       \
+            out[i] = r; removed += r;                                                               \
+        }                                                                                           \
     }                                                                                               \
     return removed;                                                                                 \
+}
+DEFINE_SUPPORT_REMOVED_LOOP(support_removed_f32, , float, sqrtf)
+DEFINE_SUPPORT_REMOVED_LOOP(support_removed_f64, , double, sqrt)
+#if OCC_AVX2
+DEFINE_SUPPORT_REMOVED_LOOP(support_removed_f32_avx2, OCC_AVX2_SELECT_TARGET, float, sqrtf)
+DEFINE_SUPPORT_REMOVED_LOOP(support_removed_f64_avx2, OCC_AVX2_SELECT_TARGET, double, sqrt)
+#define SUPPORT_REMOVED_AVX2(SUFFIX) support_removed_##SUFFIX##_avx2
+#else
+#define SUPPORT_REMOVED_AVX2(SUFFIX) support_removed_##SUFFIX
+#endif
+#define DEFINE_SUPPORT_REMOVED(SUFFIX, T)                                                           \
+i64 occ_support_removed_##SUFFIX(const T *xyz, i64 n, const uint8_t *mask, const double *plane,    \
+                                 double distance, double sigmas, const double *noise, uint8_t *out) { \
+    i64 (*loop)(const T *, i64, const uint8_t *, const double *, double, double, const double *, uint8_t *) = \
+        support_removed_##SUFFIX;                                                                   \
+    if (OCC_AVX2 && __builtin_cpu_supports("avx2")) loop = SUPPORT_REMOVED_AVX2(SUFFIX);            \
+    return loop(xyz, n, mask, plane, distance, sigmas, noise, out);                                 \
 }
 
 DEFINE_GRID_NORMALS_AT(f32, float)
@@ -2019,8 +2045,8 @@ DEFINE_LABEL_STATS(f32, float)
 DEFINE_LABEL_STATS(f64, double)
 DEFINE_SEGMENT_MOMENTS(f32, float)
 DEFINE_SEGMENT_MOMENTS(f64, double)
-DEFINE_SUPPORT_REMOVED(f32, float, sqrtf)
-DEFINE_SUPPORT_REMOVED(f64, double, sqrt)
+DEFINE_SUPPORT_REMOVED(f32, float)
+DEFINE_SUPPORT_REMOVED(f64, double)
 
 /* The module's Python functions are the LZF decoder (lzf.c: it returns a bytes object) and the
  * CRC-32 of the MCAP reader (crc32.c), both releasing the GIL; the kernels above have no
