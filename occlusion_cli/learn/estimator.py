@@ -381,8 +381,20 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
     def decision_ovo(self, X: Any) -> np.ndarray:
         """Pairwise decision values, shape (n, n_pairs); > 0 favours the first class of the pair."""
         check_is_fitted(self, "support_vectors_")
-        X = self._weighted(validate_data(self, X, dtype=np.float64, reset=False))
+        X = self._weighted(self._validated(X))
         return _ovo_decision(X, self.support_vectors_, self.n_support_, self.dual_coef_, self.intercept_, self.gamma_)
+
+    def _validated(self, X: Any) -> np.ndarray:
+        """``validate_data(self, X, dtype=np.float64, reset=False)``. A float64 array that
+        passes its checks (2-D, a sample or more, the fitted number of features, all finite,
+        no feature names on either side) is returned as it is, as validate_data returns it,
+        without the cost of scikit-learn's machinery (a third of a frame's prediction); any
+        other input goes through validate_data, which converts it or raises."""
+        if (type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[0] >= 1
+                and X.shape[1] == self.n_features_in_ and not hasattr(self, "feature_names_in_")
+                and np.isfinite(X).all()):
+            return X
+        return validate_data(self, X, dtype=np.float64, reset=False)
 
     def decision_function(self, X: Any) -> np.ndarray:
         """scikit-learn's convention: shape (n,) for two classes (> 0 means ``classes_[1]``),
@@ -417,11 +429,13 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         return self._voted(dec), self._probabilities(dec)
 
     def _voted(self, dec: np.ndarray) -> np.ndarray:
+        """libsvm's vote: pair (i, j) goes to i where its decision is > 0, else to j; the most
+        votes win, ties to the lower class index (argmax). Counted for all pairs at once."""
         k = len(self.classes_)
+        pairs = np.array(class_pairs(k), dtype=np.int64).reshape(-1, 2)
         votes = np.zeros((len(dec), k), dtype=np.int64)
-        for p, (i, j) in enumerate(class_pairs(k)):
-            votes[:, i] += dec[:, p] > 0
-            votes[:, j] += dec[:, p] <= 0
+        for side, won in ((0, dec > 0), (1, dec <= 0)):  # (a NaN decision votes for neither)
+            votes += won.astype(np.int64) @ (pairs[:, side, None] == np.arange(k)).astype(np.int64)
         return self.classes_[np.argmax(votes, axis=1)]
 
     def _check_probability(self) -> None:

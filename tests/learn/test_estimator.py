@@ -149,6 +149,40 @@ def test_predict_with_proba_is_predict_and_predict_proba():
         LogEuclideanSVC(C=0.5, gamma=0.2, probability=False).fit(X, y).predict_with_proba(X)
 
 
+def test_prediction_inputs_checked_as_scikit_learn_checks_them():
+    """A clean float64 array skips validate_data (classify_frame's case); the decisions are
+    those of the converted input, and bad input raises as validate_data raises."""
+    from sklearn.utils.validation import validate_data
+
+    X = log_euclidean_vectors(spd_classes(15, 3, seed=8)[0])
+    y = np.repeat(np.arange(3), 15)
+    model = LogEuclideanSVC(C=1.0, gamma=0.1, probability=False).fit(X, y)
+    assert model._validated(X) is X
+    np.testing.assert_array_equal(model._validated(X), validate_data(model, X, dtype=np.float64, reset=False))
+    np.testing.assert_array_equal(model.decision_ovo(X.astype(np.float32)),
+                                  model.decision_ovo(X.astype(np.float32).astype(np.float64)))
+    np.testing.assert_array_equal(model.predict(X.tolist()), model.predict(X))
+    for bad, message in ((np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X), "NaN"),
+                         (X[:, :-1], "features"), (X[:0], "0 sample"), (X[0], "2D array")):
+        with pytest.raises(ValueError, match=message):
+            model.predict(bad)
+
+
+@pytest.mark.parametrize("k", [2, 3, 6])
+def test_votes_go_as_libsvm_counts_them_ties_to_the_lower_class(k):
+    rng = np.random.default_rng(k)
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
+    dec = rng.choice([-1.0, 0.0, 1.0, np.nan], (500, len(pairs)))  # zeros go to j, NaN to neither
+    model = LogEuclideanSVC()
+    model.classes_ = np.array([f"c{i}" for i in range(k)])
+    votes = np.zeros((len(dec), k), dtype=int)
+    for p, (i, j) in enumerate(pairs):
+        votes[:, i] += dec[:, p] > 0
+        votes[:, j] += dec[:, p] <= 0
+    want = [f"c{int(np.flatnonzero(v == v.max())[0])}" for v in votes]
+    assert model._voted(dec).tolist() == want
+
+
 def test_class_weight_shifts_the_boundary_toward_the_light_class():
     rng = np.random.default_rng(5)
     X = np.r_[rng.normal(0, 1, (60, 3)), rng.normal(1.0, 1, (60, 3))]
