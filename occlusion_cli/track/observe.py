@@ -223,13 +223,14 @@ def observe_frame(
             index = labeled[labeled_ids == info.id]
         else:
             index = np.flatnonzero(lab == info.id)
-        pts = cloud.points[index].astype(np.float64)
+        # np.take: the same rows as fancy indexing, several times faster for (n, 3) rows
+        pts = np.take(cloud.points, index, axis=0).astype(np.float64)
         if not np.isfinite(pts).all():  # segmentation labels finite points only; a caller's labels may not
             pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) == 0:
             continue
         world = pts @ to_world[:3, :3].T + to_world[:3, 3]
-        keep = world[np.linspace(0, len(world) - 1, min(KEEP_POINTS, len(world))).astype(np.int64)]
+        keep = np.take(world, np.linspace(0, len(world) - 1, min(KEEP_POINTS, len(world))).astype(np.int64), axis=0)
         k = row_of.get(int(info.id))
         observations.append(Observation(
             frame=int(frame), stamp_ns=int(cloud.stamp_ns), segment_id=int(info.id), n_points=len(world),
