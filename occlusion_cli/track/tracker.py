@@ -55,6 +55,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -288,7 +289,10 @@ class Tracker:
         self._owner: dict[int, int] = {}
         self._apart: dict[tuple[int, int], int] = {}
         self._recent: tuple[list[Track], np.ndarray, np.ndarray] | None = None
-        self._indexed: dict[int, object] = {}
+        # id(points) -> (points, their _near_index or None until asked, lows, highs): an
+        # observation's points become its track's latest points (the same array), which the
+        # next frames query again; kept while some track's latest points are that array
+        self._point_index: dict[int, list[Any]] = {}
         self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
 
@@ -300,7 +304,8 @@ class Tracker:
         frame = frame_obs.frame
         obs = frame_obs.observations
         self._recent = None  # the recent tracks and their points' bounding boxes, once per frame
-        self._indexed = {}  # and their points indexed for _count_near
+        latest = {id(t.last_points) for t in self.tracks.values() if t.last_points is not None}
+        self._point_index = {k: v for k, v in self._point_index.items() if k in latest}
         self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
         links = self._divide_split_tracks(frame_obs, links)
@@ -357,7 +362,8 @@ class Tracker:
                 self._cover(track, cells)
                 last.append(points)
                 assigned[p.segment_id].append((t, role))
-            track.last_points = np.concatenate(last)
+            # one piece: its points themselves (their index and bounds are known already)
+            track.last_points = last[0] if len(last) == 1 else np.concatenate(last)
             track.last_seen = frame
             seen.add(t)
         self._count_apart(frame_obs, assigned)
@@ -394,17 +400,15 @@ class Tracker:
             # rounding of the distances: such pairs are skipped, and only the points
             # within it of the other's bounding box are queried (the shares are unchanged).
             reach = p.match_m * (1 + 1e-9)
-            o_lo, o_hi = o.points.min(axis=0), o.points.max(axis=0)
+            o_lo, o_hi = self._bounds(o.points)
             apart = np.any(o_lo - recent_hi > reach, axis=1) | np.any(recent_lo - o_hi > reach, axis=1)
             o_index = None
             for k in np.flatnonzero(~apart).tolist():
                 t, t_lo, t_hi = recent[k], recent_lo[k], recent_hi[k]
                 assert t.last_points is not None
-                if t.track_id not in self._indexed:
-                    self._indexed[t.track_id] = _near_index(t.last_points)
                 if o_index is None:
-                    o_index = _near_index(o.points)
-                near_o = _count_near(o.points, self._indexed[t.track_id], p.match_m, (t_lo - reach, t_hi + reach))
+                    o_index = self._near(o.points)
+                near_o = _count_near(o.points, self._near(t.last_points), p.match_m, (t_lo - reach, t_hi + reach))
                 near_t = _count_near(t.last_points, o_index, p.match_m, (o_lo - reach, o_hi + reach))
                 share_of_o = near_o / len(o.points)
                 share_of_t = near_t / len(t.last_points)
@@ -427,10 +431,30 @@ class Tracker:
         those points' bounding boxes: lows and highs (T, 3)."""
         recent = [t for t in self.tracks.values() if t.last_points is not None and len(t.last_points)
                   and t.status in ("tentative", "active") and frame - t.last_seen <= self.params.recent_frames]
-        points = [t.last_points for t in recent if t.last_points is not None]  # all of them (for mypy)
-        lo = np.array([p.min(axis=0) for p in points]).reshape(-1, 3)
-        hi = np.array([p.max(axis=0) for p in points]).reshape(-1, 3)
+        bounds = [self._bounds(t.last_points) for t in recent if t.last_points is not None]  # all of them (for mypy)
+        lo = np.array([b[0] for b in bounds]).reshape(-1, 3)
+        hi = np.array([b[1] for b in bounds]).reshape(-1, 3)
         return recent, lo, hi
+
+    def _index_entry(self, points: np.ndarray) -> list[Any]:
+        """The cache entry of ``points`` (see ``_point_index``), made on first use."""
+        entry = self._point_index.get(id(points))
+        if entry is None or entry[0] is not points:
+            entry = [points, None, points.min(axis=0), points.max(axis=0)]
+            self._point_index[id(points)] = entry
+        return entry
+
+    def _bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The lows and highs (3,) of ``points`` (M, 3), computed once per array."""
+        entry = self._index_entry(points)
+        return entry[2], entry[3]
+
+    def _near(self, points: np.ndarray) -> object:
+        """:func:`_near_index` of ``points``, made once per array."""
+        entry = self._index_entry(points)
+        if entry[1] is None:
+            entry[1] = _near_index(points)
+        return entry[1]
 
     def _is_merge(self, o: Observation, linked: dict[int, float], best: int) -> bool:
         """``o`` covers several tracks: none accounts for ``alone_share`` of it, or besides the

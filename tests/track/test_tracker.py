@@ -219,7 +219,7 @@ def test_links_screened_by_bounding_boxes_equal_every_pair_queried(kernel_path):
         for gap in (match, match * (1 + 1e-12), match * (1 - 1e-12), match * (1 + 2e-9)):
             segments.append(np.repeat([outermost + [gap, 0.0, 0.0]], 5, axis=0))
         fo = frame(3, *segments)
-        tracker._indexed, tracker._recent, tracker._covers = {}, None, {}
+        tracker._recent, tracker._covers = None, {}  # as update() starts a frame
         for o in fo.observations:
             want_links, want_covers = _point_links_every_pair(tracker, o, 3)
             got = tracker._links(o, 3)
