@@ -97,11 +97,18 @@ ATTR static int NAME(const uint8_t **ipp, const uint8_t *in, const uint8_t *in_e
         if (offset > op - out) { *bad_token = token - in; status = LZF_BAD_REFERENCE; break; }      \
         /* In blocks of 16, each read `step` bytes back: the output repeats with period offset, */ \
         /* and step is a multiple of it and at least 16, so a block reads only bytes already    */ \
-        /* written (a short period's first block is the period repeated).                       */ \
+        /* written (a short period's first block is the period repeated). A period that divides */ \
+        /* 16 (runs of one float, one byte, one 16-bit value) repeats the first block itself:    */ \
+        /* reading it, not the block just stored, keeps the copies independent of each other.   */ \
         Py_ssize_t k = 0, step = offset;                                                            \
         if (offset < 16) {                                                                          \
             FIRST16(op, op - offset, offset);                                                       \
             k = 16;                                                                                 \
+            if ((offset & (offset - 1)) == 0) { /* 1, 2, 4 or 8 */                               \
+                for (; k < len; k += 16) copy16(op + k, op);                                        \
+                op += len;                                                                          \
+                continue;                                                                           \
+            }                                                                                       \
             step = offset * ((16 + offset - 1) / offset);                                           \
         }                                                                                           \
         for (; k < len; k += 16) copy16(op + k, op + k - step);                                     \
