@@ -598,10 +598,10 @@ static int run_max_chord(const void *pts, i64 pts_f32, i64 p0, i64 n, float *res
 /* ---------------------------------------------------------------------------------------- */
 #define WS_PER_PIXEL (1 + 4 + 10 + 4 + 2 + 16 + 16)
 #define WS_RING_ROWS 64
-#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4 + 4 + 2 * 32)
+#define WS_PER_COLUMN (WS_RING_ROWS * (16 + 4) + 32 + 16 + 4 + 4 + 4 + 2 * 32 + 2 * 16)
 
 i64 occ_crease_workspace_bytes(i64 h, i64 w) {
-    return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 20;
+    return WS_PER_PIXEL * h * w + (i64)sizeof(Span) * (h + 1) + WS_PER_COLUMN * w + 16 * 22;
 }
 
 typedef struct {
@@ -719,6 +719,7 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     float *c_mean = (float *)take(&arena, 16 * w);
     uint8_t *c_cnt = (uint8_t *)take(&arena, 4 * w);
     double *c_n = (double *)take(&arena, 32 * w), *c_frac = (double *)take(&arena, 32 * w);
+    double *z_rows = (double *)take(&arena, 16 * w), *lim_rows = (double *)take(&arena, 16 * w);
     if (arena.next - ws > ws_bytes) return -1;
 
     for (i64 r = 0; r < h; r++) {
@@ -746,31 +747,41 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     depth_images(z32, inv, zz, sig, chord, n, nc, chord_m, chord_sigmas, f32, min_chord, max_chord);
 
     /* 1. continuity of right / lower neighbours among kept pixels (float64, as numpy), and the
-       pixels at a step */
-    for (i64 r = 0; r < h; r++)
+       pixels at a step. Each kept pixel's depth and limit tan_slant z / f + step_noise sigma
+       are computed once (for its row, while the row above is tested against it) and read
+       as its own and as its neighbours' "other": the same values the test computed each time. */
+    for (i64 r = 0; r < h; r++) {
+        double *zc = z_rows + (r & 1) * w, *lc = lim_rows + (r & 1) * w;
+        double *zn = z_rows + ((r + 1) & 1) * w, *ln = lim_rows + ((r + 1) & 1) * w;
+        for (i64 rr = (r == 0 ? 0 : r + 1); rr <= r + 1 && rr < h; rr++) { /* row 0 and 1, then the next */
+            double *zo = z_rows + (rr & 1) * w, *lo = lim_rows + (rr & 1) * w;
+            for (i64 c = 0; c < w; c++) {
+                const i64 p = rr * w + c;
+                if (!(flags[p] & F_KEEP)) continue;
+                const double z = (flags[p] & F_FINITE) ? depth_at(pts, pts_f32, (rr + r0) * W + c + c0) : NAN;
+                zo[c] = z;
+                lo[c] = tan_slant * z / f + (double)(step_noise * sig[p]);
+            }
+        }
         for (i64 c = 0; c < w; c++) {
             const i64 p = r * w + c;
             if (!(flags[p] & F_KEEP)) continue;
-            const i64 q = (r + r0) * W + c + c0; /* the pixel in the image */
-            const double zp = (flags[p] & F_FINITE) ? depth_at(pts, pts_f32, q) : NAN;
-            const double own = tan_slant * zp / f + (double)(step_noise * sig[p]);
+            const double zp = zc[c], own = lc[c];
             if (c + 1 < w && (flags[p + 1] & F_KEEP)) {
-                const double zq = (flags[p + 1] & F_FINITE) ? depth_at(pts, pts_f32, q + 1) : NAN;
-                const double other = tan_slant * zq / f + (double)(step_noise * sig[p + 1]);
-                if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_R;
+                if (fabs(zp - zc[c + 1]) <= 0.5 * (own + lc[c + 1])) flags[p] |= F_CONT_R;
                 else { flags[p] |= F_STEP; flags[p + 1] |= F_STEP; }
             }
             if (r + 1 < h && (flags[p + w] & F_KEEP)) {
-                const double zq = (flags[p + w] & F_FINITE) ? depth_at(pts, pts_f32, q + W) : NAN;
-                const double other = tan_slant * zq / f + (double)(step_noise * sig[p + w]);
-                if (fabs(zp - zq) <= 0.5 * (own + other)) flags[p] |= F_CONT_D;
+                if (fabs(zp - zn[c]) <= 0.5 * (own + ln[c])) flags[p] |= F_CONT_D;
                 else { flags[p] |= F_STEP; flags[p + w] |= F_STEP; }
             }
         }
+    }
 
     /* 2. creases: the concavity along the four directions at the kept pixels, grouped by chord */
-    i64 k_count[65] = {0};
+    i64 k_count[65] = {0}, n_kept = 0;
     for (i64 p = 0; p < n; p++) {
+        n_kept += (flags[p] & F_KEEP) != 0;
         if ((flags[p] & (F_KEEP | F_FINITE)) == (F_KEEP | F_FINITE)) {
             k_count[chord[p]]++;
             continue;
@@ -872,18 +883,11 @@ i64 occ_crease_regions(const void *pts, i64 pts_f32, i64 H, i64 W, const uint8_t
     }
     const i64 n_regions = n_seeds + label4(flags, F_MARK, h, w, label, n_seeds, spans);
 
-    /* 5. border statistics: per pixel pair across two regions, the concavity in sigma */
-    i64 nb = 0;
-    for (i64 r = 0; r < h; r++)
-        for (i64 c = 0; c < w; c++) {
-            const i64 p = r * w + c;
-            if (label[p] < 0) continue;
-            nb += c + 1 < w && label[p + 1] >= 0 && label[p + 1] != label[p];
-            nb += r + 1 < h && label[p + w] >= 0 && label[p + w] != label[p];
-        }
-    Border *border = (Border *)malloc(sizeof(Border) * (size_t)(nb + 1));
+    /* 5. border statistics: per pixel pair across two regions, the concavity in sigma (at
+       most two pairs a labelled pixel, and only kept pixels are labelled) */
+    Border *border = (Border *)malloc(sizeof(Border) * (size_t)(2 * n_kept + 1));
     if (!border) return -1;
-    nb = 0;
+    i64 nb = 0;
     /* (one pass for both neighbours: the medians depend only on each pair's set of ratios) */
     for (i64 r = 0; r < h; r++)
         for (i64 c = 0; c < w; c++) {
