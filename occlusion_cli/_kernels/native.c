@@ -1980,8 +1980,9 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
 /* every point's margin is computed, the same operations in the same order as when only the  */
 /* points just above computed theirs (square root and division are correctly rounded in every */
 /* lane), and the decision is (h < 0) | (h < distance & h < margin), as the branches decided. */
-/* Point i's decision (0 or 1), an expression over the loop's constants. */
-#define SUPPORT_REMOVED_POINT(T, SQRT) __extension__({                                              \
+/* r = point i's decision (0 or 1), from the loop's constants. */
+#define SUPPORT_REMOVED_POINT(T, SQRT, r)                                                           \
+    do {                                                                                            \
         float h = (float)xyz[3*i] * pa + (float)xyz[3*i+1] * pb;                                    \
         h = h + (float)xyz[3*i+2] * pc;                                                             \
         h = h + pd;                                                                                 \
@@ -1992,8 +1993,8 @@ void occ_segment_moments_##SUFFIX(const T *xyz, const uint8_t *rgb, const double
         T sigma = SQRT(axial * axial + (q * q) / twelve);                                          \
         T margin = k * sigma;                                                                       \
         margin = margin > dist ? dist : margin;                                                     \
-        (uint8_t)((h < 0.0f) | ((h < dist32) & ((T)h < margin)));                                  \
-    })
+        r = (uint8_t)((h < 0.0f) | ((h < dist32) & ((T)h < margin)));                              \
+    } while (0)
 #define DEFINE_SUPPORT_REMOVED_LOOP(NAME, ATTR, T, SQRT)                                           \
 ATTR static i64 NAME(const T *xyz, i64 n, const uint8_t *mask, const double *plane,               \
                      double distance, double sigmas, const double *noise, uint8_t *out) {           \
@@ -2004,12 +2005,15 @@ ATTR static i64 NAME(const T *xyz, i64 n, const uint8_t *mask, const double *pla
     i64 removed = 0;                                                                                \
     if (mask) {                                                                                     \
         for (i64 i = 0; i < n; i++) {                                                               \
-            const uint8_t r = SUPPORT_REMOVED_POINT(T, SQRT) & (uint8_t)(mask[i] != 0);            \
+            uint8_t r;                                                                              \
+            SUPPORT_REMOVED_POINT(T, SQRT, r);                                                      \
+            r &= (uint8_t)(mask[i] != 0);                                                           \
             out[i] = r; removed += r;                                                               \
         }                                                                                           \
     } else {                                                                                        \
         for (i64 i = 0; i < n; i++) {                                                               \
-            const uint8_t r = SUPPORT_REMOVED_POINT(T, SQRT);                                       \
+            uint8_t r;                                                                              \
+            SUPPORT_REMOVED_POINT(T, SQRT, r);                                                      \
             out[i] = r; removed += r;                                                               \
         }                                                                                           \
     }                                                                                               \

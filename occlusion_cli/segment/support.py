@@ -208,7 +208,8 @@ def _within(points: np.ndarray, plane: np.ndarray, distance_m: float, mask: np.n
         # the same float64 heights in one compiled pass, without a float64 copy of the frame
         within = np.zeros(len(points), dtype=np.uint8)
         _kernels.plane_inliers(points, plane, distance_m, within, np.zeros(3),
-                               None if mask is None else np.ascontiguousarray(mask).view(np.uint8), moments=False)
+                               None if mask is None else np.ascontiguousarray(mask, dtype=bool).view(np.uint8),
+                               moments=False)
         return within.view(bool)
     near = np.abs(heights(np.asarray(points, dtype=np.float64), plane)) < distance_m
     return near if mask is None else near & mask
