@@ -388,7 +388,7 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator):
         """``validate_data(self, X, dtype=np.float64, reset=False)``. A float64 array that
         passes its checks (2-D, a sample or more, the fitted number of features, all finite,
         no feature names on either side) is returned as it is, as validate_data returns it,
-        without the cost of scikit-learn's machinery (a third of a frame's prediction); any
+        without the cost of scikit-learn's machinery (about half of a frame's prediction); any
         other input goes through validate_data, which converts it or raises."""
         if (type(X) is np.ndarray and X.dtype == np.float64 and X.ndim == 2 and X.shape[0] >= 1
                 and X.shape[1] == self.n_features_in_ and not hasattr(self, "feature_names_in_")

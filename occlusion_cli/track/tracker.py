@@ -291,7 +291,8 @@ class Tracker:
         self._recent: tuple[list[Track], np.ndarray, np.ndarray] | None = None
         # id(points) -> (points, their _near_index or None until asked, lows, highs): an
         # observation's points become its track's latest points (the same array), which the
-        # next frames query again; kept while some track's latest points are that array
+        # next frames query again; kept while a tentative or active track's latest points are
+        # that array
         self._point_index: dict[int, list[Any]] = {}
         self._covers: dict[int, dict[int, float]] = {}
         self._next_id = 0
@@ -304,7 +305,9 @@ class Tracker:
         frame = frame_obs.frame
         obs = frame_obs.observations
         self._recent = None  # the recent tracks and their points' bounding boxes, once per frame
-        latest = {id(t.last_points) for t in self.tracks.values() if t.last_points is not None}
+        # the points index of the tracks that can be recent (_recent_tracks), no others'
+        latest = {id(t.last_points) for t in self.tracks.values()
+                  if t.last_points is not None and t.status in ("tentative", "active")}
         self._point_index = {k: v for k, v in self._point_index.items() if k in latest}
         self._covers = {}  # per observation: the share of each recent track's latest points it covers
         links = [self._links(o, frame) for o in obs]
