@@ -17,8 +17,9 @@ processing, writing), median of ``--runs`` runs, each into a fresh output folder
 recordings (``datasets/paper6.toml`` at 640 x 480, seed 0, as ``occlude simulate`` makes them:
 a PCD folder, and the same run as MCAP), classified with a model trained on the simulator's
 paper6 training views (seed 0) with the default descriptor: two recordings of ``--short`` and
-``--frames`` frames are run, and frames/s = extra frames / extra seconds, start-up = the rest
-(the process pool, imports, model, planning). Pinned to one CPU (``--cpu``):
+``--frames`` frames are run in turn, ``--runs`` pairs of each input, and frames/s = extra
+frames / extra seconds of each pair (the median over the pairs, and their range), start-up =
+the rest (the process pool, imports, model, planning). Pinned to one CPU (``--cpu``):
 
     python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3]
 """
@@ -88,27 +89,31 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
             runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
         batch = BatchConfig(model_path=os.fspath(model), segment={})
         rows = []
-        for kind in ("PCD folder", "MCAP"):
-            seconds = {}
-            for n in (args.short, args.frames):
-                times = []
-                for run in range(args.runs):
+        # The short and long runs of both inputs in turn, run after run, so that a slow phase of
+        # the machine falls on both runs of a pair: frames/s comes from each pair's difference
+        # (the median over the pairs), not from two medians taken minutes apart.
+        seconds: dict[tuple[str, int], list[float]] = {}
+        for run in range(args.runs):
+            for kind in ("PCD folder", "MCAP"):
+                for n in (args.short, args.frames) if run % 2 == 0 else (args.frames, args.short):
                     out = root / f"out-{kind.replace(' ', '_')}-{n}-{run}"
                     t = time.perf_counter()
                     summary = run_batch([runs[n][kind]], out, batch, LocalPoolBackend(1))
-                    times.append(time.perf_counter() - t)
+                    seconds.setdefault((kind, n), []).append(time.perf_counter() - t)
                     if not summary.ok or summary.frames != n:
                         raise SystemExit(f"batch failed: {summary.failures}")
-                seconds[n] = statistics.median(times)
-            per_frame = (seconds[args.frames] - seconds[args.short]) / (args.frames - args.short)
-            startup = seconds[args.short] - args.short * per_frame
-            rows.append([kind, args.short, round(seconds[args.short], 2), args.frames,
-                         round(seconds[args.frames], 2), round(1000 * per_frame, 1), round(1 / per_frame, 1),
-                         round(startup, 2)])
+        for kind in ("PCD folder", "MCAP"):
+            short, long = seconds[(kind, args.short)], seconds[(kind, args.frames)]
+            per_frame = statistics.median((b - a) / (args.frames - args.short) for a, b in zip(short, long, strict=True))
+            startup = statistics.median(a - args.short * per_frame for a in short)
+            rates = sorted((args.frames - args.short) / (b - a) for a, b in zip(short, long, strict=True))
+            rows.append([kind, args.short, round(statistics.median(short), 2), args.frames,
+                         round(statistics.median(long), 2), round(1000 * per_frame, 1), round(1 / per_frame, 1),
+                         f"{rates[0]:.1f}-{rates[-1]:.1f}", round(startup, 2)])
         print(f"one local worker, pinned to CPU {args.cpu}; simulated paper6 at 640 x 480, seed 0; "
-              f"median of {args.runs} runs")
+              f"{args.runs} interleaved pairs of runs, medians")
         print(format_table(["recording", "frames", "s", "frames", "s", "ms/frame", "frames/s once started",
-                            "start-up s"], rows))
+                            "range over pairs", "start-up s"], rows))
 
 
 def main() -> None:
