@@ -73,6 +73,7 @@ _SIGNATURES = {
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
     "occ_pairwise_coupling": (_I, [_P, _I, _I, _P]),
     "occ_gather_xyz_rgb": (None, [_P, _I, _I, _I, _I, _I, _I, _P, _P, _P]),
+    "occ_columns_xyz_rgb": (None, [_P, _P, _P, _P, _I, _P, _P]),
 }
 
 
@@ -713,6 +714,21 @@ def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
     if _library().occ_pairwise_coupling(_ptr(rr), len(rr), k, _ptr(out)) < 0:
         raise MemoryError("pairwise coupling: out of memory")
     return out
+
+
+def columns_xyz_rgb(x: np.ndarray, y: np.ndarray, z: np.ndarray, bgra: np.ndarray | None
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """float32 columns x, y, z (n,) as (n, 3) float32 points, bit for bit, and with ``bgra``
+    ((n, 4) uint8, a PCD colour's bytes B, G, R, A) its (n, 3) R, G, B; one pass (native.c)."""
+    n = len(x)
+    cols = [_arr(c, np.float32, (n,), name) for c, name in ((x, "x"), (y, "y"), (z, "z"))]
+    colour = None if bgra is None else _arr(bgra, np.uint8, (n, 4), "bgra")
+    xyz = np.empty((n, 3), dtype=np.float32)
+    rgb = None if colour is None else np.empty((n, 3), dtype=np.uint8)
+    _library().occ_columns_xyz_rgb(_ptr(cols[0]), _ptr(cols[1]), _ptr(cols[2]),
+                                   None if colour is None else _ptr(colour), n, _ptr(xyz),
+                                   None if rgb is None else _ptr(rgb))
+    return xyz, rgb
 
 
 def gather_xyz_rgb(records: np.ndarray, x: int, y: int, z: int, rgb: int | None

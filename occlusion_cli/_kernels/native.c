@@ -2143,6 +2143,24 @@ i64 occ_pairwise_coupling(const double *r, i64 n, i64 k, double *out) {
 /* A) into rgb (n, 3) R, G, B and alpha (n). numpy's field views copy the same bytes in     */
 /* five strided passes (1.7 ms for a VGA frame of 32-byte records).                         */
 /* ---------------------------------------------------------------------------------------- */
+/* A PCD file's columns (binary_compressed stores each field apart) as a cloud's arrays, in one
+ * pass: float32 x, y, z (n each) -> xyz (n, 3), bytes copied as they are (a signalling NaN
+ * stays what it was), and the colour's bytes B, G, R, A (n, 4), when given, -> rgb (n, 3). */
+void occ_columns_xyz_rgb(const float *x, const float *y, const float *z, const uint8_t *bgra, i64 n,
+                         float *xyz, uint8_t *rgb) {
+    for (i64 i = 0; i < n; i++) {
+        memcpy(xyz + 3 * i, x + i, 4);
+        memcpy(xyz + 3 * i + 1, y + i, 4);
+        memcpy(xyz + 3 * i + 2, z + i, 4);
+    }
+    if (!bgra) return;
+    for (i64 i = 0; i < n; i++) {
+        rgb[3 * i] = bgra[4 * i + 2];
+        rgb[3 * i + 1] = bgra[4 * i + 1];
+        rgb[3 * i + 2] = bgra[4 * i];
+    }
+}
+
 void occ_gather_xyz_rgb(const uint8_t *rec, i64 n, i64 step, i64 ox, i64 oy, i64 oz, i64 orgb, float *xyz,
                         uint8_t *rgb, uint8_t *alpha) {
     for (i64 i = 0; i < n; i++) {

@@ -38,6 +38,7 @@ from typing import IO, BinaryIO, Literal
 
 import numpy as np
 
+from occlusion_cli import _kernels
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import PCDError
 from occlusion_cli.io import lzf
@@ -729,23 +730,26 @@ def _to_cloud(path: Path, header: PCDHeader, columns: dict[str, np.ndarray]) -> 
     if any(a.ndim != 1 for a in xyz):
         raise PCDError(path, "x, y and z must have COUNT 1")
     dtype = np.float32 if all(a.dtype == np.float32 for a in xyz) else np.float64
-    points = np.empty((header.points, 3), dtype=dtype)
-    with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
-        for i, a in enumerate(xyz):
-            points[:, i] = a
-
     colors = None
     fields: dict[str, np.ndarray] = {}
     if "rgb" in columns and "rgba" in columns:
         raise PCDError(path, "has both rgb and rgba fields")
-    for name in ("rgb", "rgba"):
-        if name in columns:
-            bgra = _color_bytes(path, name, columns.pop(name))
-            colors = rgb_of_bgra(bgra)
-            if name == "rgba":
-                if "alpha" in columns:
-                    raise PCDError(path, "has both rgba and an alpha field")
-                fields["alpha"] = bgra[:, 3].copy()
+    colour = next((name for name in ("rgb", "rgba") if name in columns), None)
+    bgra = None if colour is None else _color_bytes(path, colour, columns.pop(colour))
+    if dtype == np.float32 and _kernels.available():
+        # float32 columns (every PCL frame) and the colour: one compiled pass, the same bytes
+        points, colors = _kernels.columns_xyz_rgb(xyz[0], xyz[1], xyz[2], bgra)
+    else:
+        points = np.empty((header.points, 3), dtype=dtype)
+        with np.errstate(invalid="ignore"):  # a signalling NaN widened to float64 is just NaN
+            for i, a in enumerate(xyz):
+                points[:, i] = a
+        colors = None if bgra is None else rgb_of_bgra(bgra)
+    if colour == "rgba":
+        assert bgra is not None
+        if "alpha" in columns:
+            raise PCDError(path, "has both rgba and an alpha field")
+        fields["alpha"] = bgra[:, 3].copy()
 
     normals = None
     present = [c for c in _NORMALS if c in columns]

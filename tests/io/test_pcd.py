@@ -343,6 +343,28 @@ def test_a_compressed_clouds_arrays_are_its_own_and_writable(tmp_path, colour):
         a[...] = 0  # writable: not a view of the decoded buffer
 
 
+@pytest.mark.parametrize("encoding", ["binary", "binary_compressed"])
+def test_columns_become_points_byte_for_byte_with_or_without_the_kernels(tmp_path, encoding, monkeypatch):
+    # the compiled pass that interleaves x, y, z and reorders the colour bytes against numpy's
+    # column copies, on bit patterns a float conversion could alter (a signalling NaN, -0.0)
+    from occlusion_cli import _kernels
+
+    if not _kernels.available():
+        pytest.skip("compiled kernels not built")
+    rng = np.random.default_rng(3)
+    n = 1001
+    bits = rng.integers(0, 2**32, (n, 3), dtype=np.uint64).astype(np.uint32)
+    bits[:7] = [[0x7F800001, 0x80000000, 0xFFC00001]] * 7  # sNaN, -0.0, a negative quiet NaN
+    cloud = PointCloud(points=bits.view(np.float32), colors=rng.integers(0, 256, (n, 3), dtype=np.uint8))
+    path = tmp_path / "c.pcd"
+    write_pcd(path, cloud, encoding=encoding)
+    compiled = read_pcd(path)
+    monkeypatch.setattr(_kernels, "available", lambda: False)
+    plain = read_pcd(path)
+    assert compiled.points.tobytes() == plain.points.tobytes() == cloud.points.tobytes()
+    assert np.array_equal(compiled.colors, plain.colors) and np.array_equal(compiled.colors, cloud.colors)
+
+
 def test_writer_layout_is_what_pcl_expects(tmp_path):
     """Decode our own files with the independent decoder (struct + python-lzf)."""
     cloud = PointCloud(
