@@ -2163,15 +2163,21 @@ void occ_columns_xyz_rgb(const float *x, const float *y, const float *z, const u
 
 void occ_gather_xyz_rgb(const uint8_t *rec, i64 n, i64 step, i64 ox, i64 oy, i64 oz, i64 orgb, float *xyz,
                         uint8_t *rgb, uint8_t *alpha) {
-    for (i64 i = 0; i < n; i++) {
+    if (orgb < 0) {
+        for (i64 i = 0; i < n; i++) {
+            const uint8_t *r = rec + i * step;
+            memcpy(xyz + 3 * i, r + ox, 4);
+            memcpy(xyz + 3 * i + 1, r + oy, 4);
+            memcpy(xyz + 3 * i + 2, r + oz, 4);
+        }
+        return;
+    }
+    for (i64 i = 0; i < n; i++) { /* one pass over the records: they are read once */
         const uint8_t *r = rec + i * step;
         memcpy(xyz + 3 * i, r + ox, 4);
         memcpy(xyz + 3 * i + 1, r + oy, 4);
         memcpy(xyz + 3 * i + 2, r + oz, 4);
-    }
-    if (orgb < 0) return;
-    for (i64 i = 0; i < n; i++) {
-        const uint8_t *c = rec + i * step + orgb;
+        const uint8_t *c = r + orgb;
         rgb[3 * i] = c[2];
         rgb[3 * i + 1] = c[1];
         rgb[3 * i + 2] = c[0];
