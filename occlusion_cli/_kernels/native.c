@@ -259,19 +259,22 @@ i64 occ_grid_components(const double *xyz, i64 h, i64 w, const uint8_t *mask, do
 /* Plane hypotheses scored on a sample: counts[j] = #{i : |p_i . n_j + d_j| < dist}.         */
 /* pts (m, 3) double, planes (k, 4) double.                                                  */
 /* ---------------------------------------------------------------------------------------- */
-/* The points as three coordinate arrays (xs, ys, zs), so that the loop over them vectorises. */
+/* The points as three coordinate arrays (xs, ys, zs), so that the loop over them vectorises
+ * (inlined, in the AVX2 copies too). The count of points lo..hi-1 within dist of one plane. */
+static inline i64 plane_count_range(const double *xs, const double *ys, const double *zs, i64 lo, i64 hi,
+                                    const double *plane, double dist) {
+    const double a = plane[0], b = plane[1], c = plane[2], d = plane[3];
+    i64 cnt = 0;
+    for (i64 i = lo; i < hi; i++) {
+        double e = a * xs[i] + b * ys[i] + c * zs[i] + d;
+        cnt += (e < dist) & (e > -dist);
+    }
+    return cnt;
+}
 #define DEFINE_PLANE_COUNTS(NAME, ATTR)                                                            \
 ATTR static void NAME(const double *xs, const double *ys, const double *zs, i64 m,                \
                       const double *planes, i64 k, double dist, i64 *counts) {                      \
-    for (i64 j = 0; j < k; j++) {                                                                   \
-        const double a = planes[4 * j], b = planes[4 * j + 1], c = planes[4 * j + 2], d = planes[4 * j + 3]; \
-        i64 cnt = 0;                                                                                \
-        for (i64 i = 0; i < m; i++) {                                                               \
-            double e = a * xs[i] + b * ys[i] + c * zs[i] + d;                                       \
-            cnt += (e < dist) & (e > -dist);                                                        \
-        }                                                                                           \
-        counts[j] = cnt;                                                                            \
-    }                                                                                               \
+    for (i64 j = 0; j < k; j++) counts[j] = plane_count_range(xs, ys, zs, 0, m, planes + 4 * j, dist); \
 }
 DEFINE_PLANE_COUNTS(plane_counts_soa, )
 #if OCC_AVX2
@@ -331,18 +334,9 @@ OCC_AVX2_TARGET static int plane_counts_screened_avx2(const double *xs, const do
             for (int l = 0; l < 8; l++) { cnt += lanes[l]; doubt += wider[l] - lanes[l]; }
             inside = _mm256_setzero_si256(); within = _mm256_setzero_si256();
         }
-        if (doubt) { /* a point near dist: the double loop decides */
-            cnt = 0;
-            for (i64 i = 0; i < m8; i++) {
-                double e = a * xs[i] + b * ys[i] + c * zs[i] + d;
-                cnt += (e < dist) & (e > -dist);
-            }
-        }
-        for (i64 i = m8; i < m; i++) {
-            double e = a * xs[i] + b * ys[i] + c * zs[i] + d;
-            cnt += (e < dist) & (e > -dist);
-        }
-        counts[j] = cnt;
+        /* a point near dist: the double loop decides; the last m - m8 points are counted in double */
+        counts[j] = doubt ? plane_count_range(xs, ys, zs, 0, m, planes + 4 * j, dist)
+                          : cnt + plane_count_range(xs, ys, zs, m8, m, planes + 4 * j, dist);
     }
     return 0;
 }
