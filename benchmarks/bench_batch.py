@@ -19,9 +19,12 @@ a PCD folder, and the same run as MCAP), classified with a model trained on the 
 paper6 training views (seed 0) with the default descriptor: two recordings of ``--short`` and
 ``--frames`` frames are run in turn, ``--runs`` pairs of each input, and frames/s = extra
 frames / extra seconds of each pair (the median over the pairs, and their range), start-up =
-the rest (the process pool, imports, model, planning). Pinned to one CPU (``--cpu``):
+the rest (the process pool, imports, model, planning). Pinned to one CPU (``--cpu``), where
+the worker reads in turn; with ``--second-cpu N`` every pair also runs on the two CPUs, where
+the worker reads the next frames on a second thread (``occlude batch --read-ahead``, on by
+default there), interleaved with the one-CPU runs:
 
-    python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3]
+    python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3] [--second-cpu 0]
 """
 
 from __future__ import annotations
@@ -72,7 +75,6 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
     from occlusion_cli.learn.modelfile import save_model, training_set_sha256
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
 
-    os.sched_setaffinity(0, {args.cpu})  # the worker process inherits it
     datasets = Path(__file__).resolve().parents[1] / "datasets"
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
@@ -88,32 +90,37 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
                          sensor_overrides={"width": 640, "height": 480}, mcap=True)
             runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
         batch = BatchConfig(model_path=os.fspath(model), segment={})
+        cpu_sets = [(args.cpu,)] + ([] if args.second_cpu is None else [(args.cpu, args.second_cpu)])
         rows = []
         # The short and long runs of both inputs in turn, run after run, so that a slow phase of
         # the machine falls on both runs of a pair: frames/s comes from each pair's difference
         # (the median over the pairs), not from two medians taken minutes apart.
-        seconds: dict[tuple[str, int], list[float]] = {}
+        seconds: dict[tuple[str, tuple[int, ...], int], list[float]] = {}
         for run in range(args.runs):
             for kind in ("PCD folder", "MCAP"):
-                for n in (args.short, args.frames) if run % 2 == 0 else (args.frames, args.short):
-                    out = root / f"out-{kind.replace(' ', '_')}-{n}-{run}"
-                    t = time.perf_counter()
-                    summary = run_batch([runs[n][kind]], out, batch, LocalPoolBackend(1))
-                    seconds.setdefault((kind, n), []).append(time.perf_counter() - t)
-                    if not summary.ok or summary.frames != n:
-                        raise SystemExit(f"batch failed: {summary.failures}")
+                for cpus in cpu_sets:
+                    os.sched_setaffinity(0, set(cpus))  # the worker process inherits it
+                    for n in (args.short, args.frames) if run % 2 == 0 else (args.frames, args.short):
+                        out = root / f"out-{kind.replace(' ', '_')}-{len(cpus)}-{n}-{run}"
+                        t = time.perf_counter()
+                        summary = run_batch([runs[n][kind]], out, batch, LocalPoolBackend(1))
+                        seconds.setdefault((kind, cpus, n), []).append(time.perf_counter() - t)
+                        if not summary.ok or summary.frames != n:
+                            raise SystemExit(f"batch failed: {summary.failures}")
         for kind in ("PCD folder", "MCAP"):
-            short, long = seconds[(kind, args.short)], seconds[(kind, args.frames)]
-            per_frame = statistics.median((b - a) / (args.frames - args.short) for a, b in zip(short, long, strict=True))
-            startup = statistics.median(a - args.short * per_frame for a in short)
-            rates = sorted((args.frames - args.short) / (b - a) for a, b in zip(short, long, strict=True))
-            rows.append([kind, args.short, round(statistics.median(short), 2), args.frames,
-                         round(statistics.median(long), 2), round(1000 * per_frame, 1), round(1 / per_frame, 1),
-                         f"{rates[0]:.1f}-{rates[-1]:.1f}", round(startup, 2)])
-        print(f"one local worker, pinned to CPU {args.cpu}; simulated paper6 at 640 x 480, seed 0; "
+            for cpus in cpu_sets:
+                short, long = seconds[(kind, cpus, args.short)], seconds[(kind, cpus, args.frames)]
+                per_frame = statistics.median((b - a) / (args.frames - args.short) for a, b in zip(short, long, strict=True))
+                startup = statistics.median(a - args.short * per_frame for a in short)
+                rates = sorted((args.frames - args.short) / (b - a) for a, b in zip(short, long, strict=True))
+                reading = "in turn" if len(cpus) == 1 else "ahead"
+                rows.append([kind, ",".join(map(str, cpus)), reading, args.short, round(statistics.median(short), 2),
+                             args.frames, round(statistics.median(long), 2), round(1000 * per_frame, 1),
+                             round(1 / per_frame, 1), f"{rates[0]:.1f}-{rates[-1]:.1f}", round(startup, 2)])
+        print(f"one local worker on the CPUs listed; simulated paper6 at 640 x 480, seed 0; "
               f"{args.runs} interleaved pairs of runs, medians")
-        print(format_table(["recording", "frames", "s", "frames", "s", "ms/frame", "frames/s once started",
-                            "range over pairs", "start-up s"], rows))
+        print(format_table(["recording", "CPUs", "frames read", "frames", "s", "frames", "s", "ms/frame",
+                            "frames/s once started", "range over pairs", "start-up s"], rows))
 
 
 def main() -> None:
@@ -121,6 +128,8 @@ def main() -> None:
     parser.add_argument("--inputs", choices=("synthetic", "mosd", "sim-vga"), default="synthetic")
     parser.add_argument("--short", type=int, default=24, help="sim-vga: frames of the short recording")
     parser.add_argument("--cpu", type=int, default=0, help="sim-vga: the one CPU to pin to")
+    parser.add_argument("--second-cpu", type=int, default=None,
+                        help="sim-vga: also run each pair on --cpu and this CPU (frames read ahead)")
     parser.add_argument("--recordings", type=int, default=6)
     parser.add_argument("--frames", type=int, default=4, help="frames per recording")
     parser.add_argument("--runs", type=int, default=3)

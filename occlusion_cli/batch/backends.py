@@ -10,7 +10,8 @@ calling thread for each finished recording (the runner records it in the catalog
 - :class:`LocalPoolBackend`: ``workers`` spawned processes. A worker sets
   ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` to 1 before anything
   imports numpy or open3d, caps the loaded thread pools with threadpoolctl, and pins itself to
-  one CPU (open3d ignores ``OMP_NUM_THREADS``; see :func:`pin_to_one_cpu`); it dies with
+  one CPU (open3d ignores ``OMP_NUM_THREADS``; see :func:`pin_to_one_cpu`), reading its frames
+  ahead on a thread pinned to the CPUs no worker holds, if any (:func:`spare_cpus`); it dies with
   the parent (Linux ``PR_SET_PDEATHSIG`` sends it SIGTERM, on which it removes its temporary
   output folder and exits), so killing the batch never leaves a worker writing behind the next
   run's back.
@@ -80,13 +81,17 @@ def pin_to_one_cpu(index: int) -> int | None:
 
 
 def thread_report() -> dict[str, Any]:
-    """This process's thread settings: the environment variables and threadpoolctl's view."""
+    """This process's thread settings: the environment variables, threadpoolctl's view, the
+    CPUs it may use and those its frames are read ahead on."""
     from threadpoolctl import threadpool_info
+
+    from occlusion_cli.batch import tasks
 
     return {
         "env": {name: os.environ.get(name) for name in THREAD_ENV_VARS},
         "pools": [{"api": p.get("user_api"), "num_threads": p.get("num_threads")} for p in threadpool_info()],
         "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "reader_cpus": None if tasks._reader_cpus is None else list(tasks._reader_cpus),
     }
 
 
@@ -116,13 +121,24 @@ def _exit_on_signal(signum: int, frame: Any) -> None:
     os._exit(128 + signum)
 
 
-def _init_pool_worker(progress_queue: Any, parent_pid: int, counter: Any) -> None:
+def spare_cpus(workers: int) -> list[int] | None:
+    """The CPUs this process may use that none of a pool's ``workers`` is pinned to (worker k
+    takes the k-th, as :func:`pin_to_one_cpu`); None where the platform has no CPU affinity."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    taken = {allowed[k % len(allowed)] for k in range(workers)}
+    return [cpu for cpu in allowed if cpu not in taken]
+
+
+def _init_pool_worker(progress_queue: Any, parent_pid: int, counter: Any, workers: int = 1) -> None:
     """Initializer of a local pool worker (runs before any job is unpickled)."""
     for name in THREAD_ENV_VARS:
         os.environ[name] = "1"
     with counter.get_lock():
         index = counter.value
         counter.value += 1
+    spare = spare_cpus(workers)  # before this worker's pinning narrows what it sees
     pin_to_one_cpu(index)  # worker k on CPU k: one thread for open3d too (see pin_to_one_cpu)
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGTERM, _exit_on_signal)
@@ -138,6 +154,8 @@ def _init_pool_worker(progress_queue: Any, parent_pid: int, counter: Any) -> Non
         progress_queue.put_nowait((slug, frames))
 
     tasks.set_frame_reporter(report)
+    # the worker reads its frames ahead on the CPUs no worker holds (none: it reads in turn)
+    tasks.set_reader_cpus(spare)
 
 
 def _worker_died_result(job: RecordingJob, exc: BaseException) -> RecordingResult:
@@ -188,7 +206,7 @@ def pool_executor(workers: int, progress_queue: Any = None):
         max_workers=workers,
         mp_context=context,
         initializer=_init_pool_worker,
-        initargs=(progress_queue, os.getpid(), counter),
+        initargs=(progress_queue, os.getpid(), counter, workers),
     )
     return executor, progress_queue
 

@@ -325,6 +325,7 @@ def run_batch(
     *,
     overwrite: bool = False,
     progress: ProgressListener | None = None,
+    read_ahead: int | None = None,
 ) -> BatchSummary:
     """Process every recording of ``inputs`` into ``out_dir`` and keep its catalog.
 
@@ -335,9 +336,15 @@ def run_batch(
     (:class:`BatchError`), an unreadable one (:class:`~occlusion_cli.errors.ModelFileError`),
     bad segmentation parameters (:class:`~occlusion_cli.errors.ConfigError`). A recording
     that fails does not raise: it is in ``summary.failures`` and the catalog.
+
+    ``read_ahead``: frames each worker reads ahead of its processing on a second thread (0:
+    none; None: a few where the reader has a CPU of its own, one that no worker of a local
+    pool is pinned to; see :mod:`occlusion_cli.io.readahead`). Outputs are the same either way.
     """
     from occlusion_cli.batch.backends import LocalPoolBackend
 
+    if read_ahead is not None and read_ahead < 0:
+        raise ValueError(f"read_ahead must be >= 0, got {read_ahead}")
     started = time.perf_counter()
     progress = progress or _NoProgress()
     out = Path(out_dir).absolute()
@@ -388,6 +395,7 @@ def run_batch(
                 options=options,
                 processor=config.processor,
                 run_id=run_id,
+                read_ahead=read_ahead,
             )
             for p in to_run
         ]

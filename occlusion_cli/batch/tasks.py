@@ -17,6 +17,12 @@ files (an annotated MCAP) into ``context.work_dir``. Two processors ship here:
 Outputs of a recording go to ``OUT/recordings/.<slug>.tmp-<token>/`` and that folder is renamed
 to ``OUT/recordings/<slug>/`` only when every file in it is complete, so a kill at any moment
 leaves either the complete folder or a temporary one that the next run removes.
+
+Frames are read on a second thread while the previous ones are processed
+(:class:`~occlusion_cli.io.readahead.ReadAhead`) when the reader has a CPU of its own (a pool
+worker's: one no worker of the pool is pinned to);
+``RecordingJob.read_ahead`` sets how many frames ahead (0: read in the processing thread). It
+changes no output, so it is not part of the configuration hash.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from occlusion_cli.batch.catalog import (
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import OccludeError
 from occlusion_cli.io.atomic import atomic_write, atomic_write_text
+from occlusion_cli.io.readahead import ReadAhead, default_depth
 
 # Bumped when the tables a recording produces change shape or meaning; part of the config hash.
 OUTPUT_FORMAT_VERSION = 2  # 2: objects are tracks (occlusion_cli.track), segments carry their track
@@ -73,6 +80,17 @@ def remove_work_dir() -> None:
         shutil.rmtree(work_dir, ignore_errors=True)
 
 
+# The CPUs this worker's frames are read ahead on (a pool worker: those no worker of its pool
+# is pinned to); None: wherever the reader thread may run (see io/readahead.py).
+_reader_cpus: tuple[int, ...] | None = None
+
+
+def set_reader_cpus(cpus: Iterable[int] | None) -> None:
+    """Set the CPUs the frames of this process's jobs are read ahead on (None: not pinned)."""
+    global _reader_cpus
+    _reader_cpus = None if cpus is None else tuple(cpus)
+
+
 def set_frame_reporter(reporter: Callable[[str, int], None] | None) -> None:
     """Install the function that forwards frame progress from this worker to the parent."""
     global _frame_reporter
@@ -87,6 +105,9 @@ class RecordingJob:
     - ``options``: JSON-able processor options (segmentation and descriptor parameters, model
       path, whether to write an annotated MCAP, ...).
     - ``processor``: ``"module:function"`` of a :data:`Processor`.
+    - ``read_ahead``: frames read ahead on a second thread (0: none; None:
+      :func:`~occlusion_cli.io.readahead.default_depth`, decided in the worker: on where the
+      reader has a CPU of its own).
     """
 
     recording: Recording
@@ -97,6 +118,7 @@ class RecordingJob:
     options: Mapping[str, Any]
     processor: str = DEFAULT_PROCESSOR
     run_id: str = ""
+    read_ahead: int | None = None
 
     @property
     def slug(self) -> str:
@@ -112,7 +134,7 @@ class RecordingResult:
     """What a job reports back to the parent (which turns it into a catalog row).
 
     Times: ``started_at``/``finished_at`` UTC; ``seconds_*`` wall-clock seconds spent reading
-    frames, processing them, and writing the outputs.
+    frames (with read-ahead: waiting for them), processing them, and writing the outputs.
     """
 
     input_path: str
@@ -309,13 +331,18 @@ def run_recording(job: RecordingJob) -> RecordingResult:
     recordings = Path(job.out_dir) / RECORDINGS_DIR
     tmp = recordings / f".{job.slug}{TMP_MARK}{uuid.uuid4().hex[:8]}"
     timed: _TimedFrames | None = None
+    ahead: ReadAhead[PointCloud] | None = None
     global _work_dir
     _work_dir = tmp
     try:
         tmp.mkdir(parents=True)
         processor = load_processor(job.processor)
         context = ProcessorContext(recording=job.recording, options=job.options, work_dir=tmp)
-        timed = _TimedFrames(iter_recording_frames(job.recording, job.options), job.slug)
+        frames: Iterator[PointCloud] = iter_recording_frames(job.recording, job.options)
+        depth = default_depth(_reader_cpus) if job.read_ahead is None else job.read_ahead
+        if depth > 0:
+            frames = ahead = ReadAhead(frames, depth, cpus=_reader_cpus)
+        timed = _TimedFrames(frames, job.slug)
         t_process = time.perf_counter()
         tables = processor(timed, context)
         seconds_process = time.perf_counter() - t_process - timed.seconds_read
@@ -337,6 +364,8 @@ def run_recording(job: RecordingJob) -> RecordingResult:
         if timed is not None:
             result.frames = timed.count
     finally:
+        if ahead is not None:  # a processor that stopped early: stop reading too
+            ahead.close()
         # Reached on success too (tmp is gone then) and on KeyboardInterrupt / SystemExit.
         shutil.rmtree(tmp, ignore_errors=True)
         _work_dir = None

@@ -166,6 +166,10 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 @click.option("--fusion-rule", type=click.Choice(["log", "vote"]), default="log", show_default=True,
               help="How each object track's views are fused into its class: weighted sum of "
               "log-probabilities, or weighted majority vote (docs/study.md).")
+@click.option("--read-ahead", type=click.IntRange(min=0), default=None, metavar="FRAMES",
+              help="Frames each worker reads ahead on a second thread while it processes the "
+              "previous ones (0: none; default: 2 where a CPU is left that no worker is pinned to, e.g. "
+              "one recording on a machine of two or more CPUs, else 0). Results are the same either way.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Progress on stderr.")
 def batch(
     inputs: tuple[str, ...],
@@ -180,6 +184,7 @@ def batch(
     overwrite: bool,
     segment_params: SegmentParams,
     fusion_rule: str,
+    read_ahead: int | None,
     progress: bool,
 ) -> None:
     """Process many recordings: INPUT is an .mcap file, a ROS 1 .bag, a rosbag2 folder or .db3, a
@@ -221,7 +226,8 @@ def batch(
     listener = BatchProgress() if progress else None  # None: run_batch reports nothing
     try:
         with _sigterm_as_interrupt():
-            summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener)
+            summary = run_batch(inputs, out_dir, config, backend, overwrite=overwrite, progress=listener,
+                                read_ahead=read_ahead)
     except KeyboardInterrupt as exc:
         # Not click's "Aborted!" (exit 1): say what state the output folder is in, and exit
         # like a process stopped by the signal (128 + SIGINT / SIGTERM).

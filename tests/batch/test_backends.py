@@ -27,6 +27,19 @@ def test_pool_workers_run_with_one_blas_and_openmp_thread():
     assert report["cpus"] == sorted(os.sched_getaffinity(0))[:1]
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_a_pool_worker_reads_ahead_on_the_cpus_no_worker_holds():
+    allowed = sorted(os.sched_getaffinity(0))
+    assert backends.spare_cpus(1) == allowed[1:]
+    assert backends.spare_cpus(len(allowed)) == []
+    executor, _ = backends.pool_executor(1)
+    try:
+        report = executor.submit(backends.thread_report).result(timeout=120)
+    finally:
+        executor.shutdown()
+    assert report["cpus"] == allowed[:1] and report["reader_cpus"] == allowed[1:]
+
+
 def test_bad_worker_counts_are_refused():
     with pytest.raises(BatchError):
         backends.LocalPoolBackend(0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -100,3 +101,42 @@ def test_real_ouster_mcap_gives_one_frame_row_per_cloud(tmp_path, shared_data):
     assert frames.column("n_points").to_pylist() == [2048 * 64, 2048 * 64]
     stamps = frames.column("stamp_ns").to_pylist()
     assert stamps[0] < stamps[1]
+
+
+def _tables(final):
+    return {name: pq.read_table(final / f"{name}.parquet").to_pylist() for name in ("frames", "segments", "objects")}
+
+
+def test_reading_ahead_gives_the_same_tables_as_reading_in_turn(tmp_path, make_recordings, synthetic_model):
+    from occlusion_cli.batch.synthetic import synthetic_segment_params
+    from occlusion_cli.batch.tasks import DEFAULT_PROCESSOR
+
+    (folder,), _ = make_recordings(1, frames=4, seed=5)
+    rec = Recording(os.fspath(folder), PCD_FOLDER)
+    options = {"model_path": os.fspath(synthetic_model), "model_hash": "x", "segment": synthetic_segment_params()}
+    tables = {}
+    for depth in (0, 1, 3):
+        job = RecordingJob(rec, "h", 0, "c", os.fspath(tmp_path / f"out{depth}"), options, DEFAULT_PROCESSOR, "r",
+                           read_ahead=depth)
+        result = run_recording(job)
+        assert result.status == "ok", result.error
+        assert result.frames == 4
+        tables[depth] = _tables(job.final_dir)
+    assert tables[0]["segments"]  # the chain found objects: the comparison is not of empty tables
+    assert tables[1] == tables[0] and tables[3] == tables[0]
+
+
+def test_a_bad_frame_read_ahead_fails_the_recording_as_when_read_in_turn(tmp_path, make_recordings):
+    import threading
+
+    (folder,), _ = make_recordings(1, frames=4)
+    bad = sorted(folder.glob("*.pcd"))[2]
+    bad.write_bytes(b"VERSION .7\nFIELDS x y\nthis is not a PCD file\n")
+    results = []
+    for depth in (0, 2):
+        job = dataclasses.replace(_job(folder, tmp_path / f"out{depth}"), read_ahead=depth)
+        results.append(run_recording(job))
+        assert not [n for n in _all_names(tmp_path / f"out{depth}") if ".tmp" in n]
+    assert [(r.status, r.error_type, r.error, r.frames) for r in results] == [("failed", "PCDError", results[0].error, 2)] * 2
+    assert bad.name in results[0].error
+    assert not [t for t in threading.enumerate() if t.name == "occlude-read-ahead"]

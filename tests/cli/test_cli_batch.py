@@ -131,7 +131,7 @@ def test_local_cluster_switch_runs_on_dask(tmp_path, model, monkeypatch):
     folders = _recordings(tmp_path / "runs", n=2, frames=1)
     out = tmp_path / "out"
     args = ["batch", *map(os.fspath, folders), "--model", os.fspath(model), "--out", os.fspath(out),
-            "--local-cluster", "--workers", "2", *SEGMENT_FLAGS]
+            "--local-cluster", "--workers", "2", "--read-ahead", "0", *SEGMENT_FLAGS]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
@@ -145,6 +145,7 @@ def test_local_cluster_switch_runs_on_dask(tmp_path, model, monkeypatch):
         (["--scheduler", "tcp://h:1", "--local-cluster"], "either --scheduler or --local-cluster"),
         (["--scheduler", "h:1"], "tcp://host:8786"),
         (["--workers", "0"], "--workers"),
+        (["--read-ahead", "-1"], "--read-ahead"),
     ],
 )
 def test_bad_flags_are_usage_errors(tmp_path, extra, message):
