@@ -67,8 +67,10 @@ def mosd_inputs(root: Path, data: Path, recordings: int, frames: int) -> list[Pa
     return folders
 
 
-def sim_vga_throughput(args: argparse.Namespace) -> None:
-    """One local worker on simulated VGA recordings: start-up and frames/s apart (module doc)."""
+def sim_vga_setup(root: Path, lengths: tuple[int, ...]) -> tuple[Path, dict[int, dict[str, Path]]]:
+    """A model trained on the simulator's paper6 training views (seed 0, the default
+    descriptor) and, per length n, the simulated VGA recording of n frames as ``occlude
+    simulate`` writes it: {n: {"PCD folder": folder, "MCAP": its run.mcap}}."""
     from occlusion_cli.features.covariance import DescriptorConfig
     from occlusion_cli.learn.dataset import load_segment_folders
     from occlusion_cli.learn.estimator import LogEuclideanSVC
@@ -76,19 +78,25 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
 
     datasets = Path(__file__).resolve().parents[1] / "datasets"
+    make_dataset(load_recipe(datasets / "paper6_train.toml"), 0, root / "train")
+    config = DescriptorConfig()
+    table = load_segment_folders(root / "train", config)
+    model = root / "model.npz"
+    est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
+    save_model(model, est, config, training_set_sha256(table.vectors, table.classes))
+    runs = {}
+    for n in lengths:
+        make_dataset(load_recipe(datasets / "paper6.toml"), 0, root / f"run{n}", steps=n,
+                     sensor_overrides={"width": 640, "height": 480}, mcap=True)
+        runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
+    return model, runs
+
+
+def sim_vga_throughput(args: argparse.Namespace) -> None:
+    """One local worker on simulated VGA recordings: start-up and frames/s apart (module doc)."""
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
-        make_dataset(load_recipe(datasets / "paper6_train.toml"), 0, root / "train")
-        config = DescriptorConfig()
-        table = load_segment_folders(root / "train", config)
-        model = root / "model.npz"
-        est = LogEuclideanSVC(C=10.0).fit(table.vectors, table.classes)
-        save_model(model, est, config, training_set_sha256(table.vectors, table.classes))
-        runs = {}
-        for n in (args.short, args.frames):
-            make_dataset(load_recipe(datasets / "paper6.toml"), 0, root / f"run{n}", steps=n,
-                         sensor_overrides={"width": 640, "height": 480}, mcap=True)
-            runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
+        model, runs = sim_vga_setup(root, (args.short, args.frames))
         batch = BatchConfig(model_path=os.fspath(model), segment={})
         cpu_sets = [(args.cpu,)] + ([] if args.second_cpu is None else [(args.cpu, args.second_cpu)])
         rows = []
