@@ -89,19 +89,16 @@ class ReadAhead(Generic[T], Iterator[T]):
                 os.sched_setaffinity(0, self._cpus)
             except OSError:  # a CPU taken away meanwhile: read wherever the thread runs
                 pass
-        iterator = iter(source)
+        iterator: Iterator[T] | None = None
         try:
+            iterator = iter(source)
             while not self._stop.is_set():
-                try:
-                    item: object = next(iterator)
-                except StopIteration:
-                    self._put(_END)
+                if not self._put(next(iterator)):
                     return
-                except BaseException as exc:  # noqa: BLE001 - every error goes to the consumer
-                    self._put(_Raised(exc))
-                    return
-                if not self._put(item):
-                    return
+        except StopIteration:
+            self._put(_END)
+        except BaseException as exc:  # noqa: BLE001 - every error goes to the consumer, whose next raises it
+            self._put(_Raised(exc))
         finally:
             close = getattr(iterator, "close", None)
             if close is not None:  # a generator's cleanup (its open files) runs here, where it ran

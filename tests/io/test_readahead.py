@@ -101,6 +101,12 @@ def test_closing_early_stops_the_reader_and_closes_the_source():
         next(ahead)
 
 
+def test_a_source_that_cannot_be_iterated_fails_the_consumer_not_the_thread():
+    with ReadAhead(42, depth=1) as ahead:  # type: ignore[arg-type]
+        with pytest.raises(TypeError, match="not iterable"):
+            next(ahead)
+
+
 def test_depth_must_be_positive():
     with pytest.raises(ValueError, match="depth"):
         ReadAhead(iter([]), depth=0)
