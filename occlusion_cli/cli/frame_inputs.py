@@ -79,9 +79,23 @@ def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: An
     return kinds
 
 
-def iter_input_frames(files: Sequence[Path], topic: str | None = None,
-                      rgbd: Any = None) -> Iterator[tuple[Path, SourceFrame]]:
-    """(input, frame) for every frame of every input, in order, one frame in memory."""
+def iter_input_frames(files: Sequence[Path], topic: str | None = None, rgbd: Any = None,
+                      read_ahead: int | None = None) -> Iterator[tuple[Path, SourceFrame]]:
+    """(input, frame) for every frame of every input, in order: read on a second thread, at
+    most ``read_ahead`` frames ahead of the command's work (None:
+    :func:`~occlusion_cli.io.readahead.default_depth`, 0 where this process has one CPU; 0:
+    read in turn, one frame in memory). Errors come where reading in turn would raise them."""
+    from occlusion_cli.io.readahead import ReadAhead, default_depth
+
+    depth = default_depth() if read_ahead is None else read_ahead
+    if depth <= 0:
+        yield from _input_frames(files, topic, rgbd)
+        return
+    with ReadAhead(_input_frames(files, topic, rgbd), depth) as ahead:  # closed when the command stops
+        yield from ahead
+
+
+def _input_frames(files: Sequence[Path], topic: str | None, rgbd: Any) -> Iterator[tuple[Path, SourceFrame]]:
     from occlusion_cli.io.frames import RECORDING_KINDS, open_frames
 
     for path in files:

@@ -7,7 +7,8 @@ VGA recording: 6-10 ms of a frame's 30). On one CPU it gains nothing and costs l
 reader waits on a full queue), so :func:`default_depth` turns it on only where the reader has
 a CPU the processing thread is not pinned to. ``cpus`` pins the reader thread alone (Linux
 affinity is per thread): a batch worker pinned to its own CPU reads on the CPUs no worker
-holds.
+holds. The frame commands (``segment``, ``classify``) read their inputs through it too
+(:func:`occlusion_cli.cli.frame_inputs.iter_input_frames`).
 
 :class:`ReadAhead` keeps the source's order and its errors: the items come out as the source
 yields them, and an exception the source raises is raised by the consumer's ``next`` at the
