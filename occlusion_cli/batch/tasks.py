@@ -19,10 +19,10 @@ to ``OUT/recordings/<slug>/`` only when every file in it is complete, so a kill 
 leaves either the complete folder or a temporary one that the next run removes.
 
 Frames are read on a second thread while the previous ones are processed
-(:class:`~occlusion_cli.io.readahead.ReadAhead`) when the reader has a CPU of its own (a pool
-worker's: one no worker of the pool is pinned to);
-``RecordingJob.read_ahead`` sets how many frames ahead (0: read in the processing thread). It
-changes no output, so it is not part of the configuration hash.
+(:class:`~occlusion_cli.io.readahead.ReadAhead`) when the reader has a CPU of its own (for a
+pool worker: one that no worker of the pool is pinned to); ``RecordingJob.read_ahead`` sets
+how many frames ahead (0: read in the processing thread). It changes no output, so it is not
+part of the configuration hash.
 """
 
 from __future__ import annotations
@@ -106,8 +106,8 @@ class RecordingJob:
       path, whether to write an annotated MCAP, ...).
     - ``processor``: ``"module:function"`` of a :data:`Processor`.
     - ``read_ahead``: frames read ahead on a second thread (0: none; None:
-      :func:`~occlusion_cli.io.readahead.default_depth`, decided in the worker: on where the
-      reader has a CPU of its own).
+      :func:`~occlusion_cli.io.readahead.default_depth`, decided in the worker: read ahead
+      where the reader has a CPU of its own).
     """
 
     recording: Recording
