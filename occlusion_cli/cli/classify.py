@@ -37,6 +37,7 @@ from occlusion_cli.cli.frame_inputs import (
     frame_source_options,
     input_field_order,
     iter_input_frames,
+    read_ahead_option,
     source_record,
 )
 from occlusion_cli.cli.options import check_writable, resume_option, segment_options
@@ -67,9 +68,10 @@ log = logging.getLogger(__name__)
               help="With --fuse: weighted sum of log-probabilities, or weighted majority vote.")
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 @resume_option
+@read_ahead_option
 def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mcap_path: Path | None,
              segment_params: SegmentParams, topic: str | None, rgbd: Any, fuse: bool, rule: str,
-             overwrite: bool, resume: bool) -> None:
+             overwrite: bool, resume: bool, read_ahead: int | None) -> None:
     """Segment each frame of the INPUTs (PCD files, folders of PCD frames, MCAP recordings)
     and label every segment with MODEL's classes and probabilities; with --fuse, track the
     objects across each INPUT's frames and fuse their classes."""
@@ -110,7 +112,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
 
             # an exception leaves no file: the writer drops its temporary file on the way out
             results_mcap = stack.enter_context(ResultMCAPWriter(mcap_path, class_names=classes, overwrite=True))
-        for source, frame in iter_input_frames(files, topic, rgbd):
+        for source, frame in iter_input_frames(files, topic, rgbd, read_ahead):
             cloud = frame.cloud
             target = None if outputs is None else outputs.name(source, frame)
             previous = None if outputs is None or target is None else outputs.previous(target, source, frame)

@@ -50,6 +50,15 @@ def frame_source_options(command: Any) -> Any:
                         "(default: their only one).")(rgbd_options(command))
 
 
+def read_ahead_option(command: Any) -> Any:
+    """``--read-ahead FRAMES`` (the command gets ``read_ahead``, None for the default; see
+    :func:`iter_input_frames`)."""
+    return click.option("--read-ahead", type=click.IntRange(min=0), default=None, metavar="FRAMES",
+                        help="Frames read ahead of the work on a second thread (0: read in turn, one frame "
+                        "in memory; default: 2 where this process may use two CPUs, else 0). The results "
+                        "are the same either way.")(command)
+
+
 def input_kind(path: Path) -> str:
     from occlusion_cli.io.frames import input_kind as kind_of
 

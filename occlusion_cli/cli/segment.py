@@ -32,6 +32,7 @@ from occlusion_cli.cli.frame_inputs import (
     frame_source_options,
     input_field_order,
     iter_input_frames,
+    read_ahead_option,
     source_record,
 )
 from occlusion_cli.cli.options import resume_option, segment_options
@@ -71,6 +72,7 @@ log = logging.getLogger(__name__)
 @frame_source_options
 @click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 @resume_option
+@read_ahead_option
 def segment(
     files: tuple[Path, ...],
     out_dir: Path,
@@ -82,6 +84,7 @@ def segment(
     rgbd: Any,
     overwrite: bool,
     resume: bool,
+    read_ahead: int | None,
 ) -> None:
     """Find the objects in frames (PCD files, folders of PCD frames, MCAP recordings): range
     crop, optional voxel grid, support-plane removal and Euclidean clustering (PCL's
@@ -111,7 +114,7 @@ def segment(
     results: list[dict[str, Any]] = []
     reports = []
     t0 = time.perf_counter()
-    for source, frame in iter_input_frames(files, topic, rgbd):
+    for source, frame in iter_input_frames(files, topic, rgbd, read_ahead):
         t_read = time.perf_counter() - t0
         cloud = frame.cloud
         where = frame.file or source

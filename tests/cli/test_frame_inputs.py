@@ -53,3 +53,36 @@ def test_a_command_that_stops_early_stops_the_reader(tmp_path):
     next(frames)
     frames.close()  # what a loop that breaks or raises does to it
     assert not [t for t in threading.enumerate() if t.name == "occlude-read-ahead"]
+
+
+def _without_times(value):
+    """The command's JSON without what differs between any two runs (times, output paths)."""
+    if isinstance(value, dict):
+        return {k: _without_times(v) for k, v in value.items()
+                if "second" not in k and not k.startswith("timings") and k not in ("output", "out")}
+    if isinstance(value, list):
+        return [_without_times(v) for v in value]
+    return value
+
+
+def test_segment_gives_the_same_results_with_and_without_read_ahead(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from occlusion_cli.cli.main import cli
+    from occlusion_cli.io.pcd import read_pcd
+
+    folder = _two_inputs(tmp_path)[0]  # one folder: the other's frame names would collide in --out
+    docs, labels = [], []
+    for depth in ("0", "3"):
+        out = tmp_path / f"out{depth}"
+        result = CliRunner().invoke(cli, ["segment", str(folder), "--out", str(out), "--min-range", "0",
+                                          "--read-ahead", depth])
+        assert result.exit_code == 0, result.output
+        docs.append(_without_times(json.loads(result.stdout)))
+        labels.append([read_pcd(p).fields["cluster"].tobytes() for p in sorted(out.glob("*.pcd"))])
+    assert docs[0] == docs[1] and len(docs[0]["files"]) == 3
+    assert labels[0] == labels[1] and len(labels[0]) == 3 and all(len(b) for b in labels[0])
+    bad = CliRunner().invoke(cli, ["segment", str(folder), "--out", str(tmp_path / "o"), "--read-ahead", "-1"])
+    assert bad.exit_code == 2 and "--read-ahead" in bad.output
