@@ -63,6 +63,11 @@ def limit_threads() -> None:
     threadpool_limits(limits=1)
 
 
+def _worker_cpu(allowed: list[int], index: int) -> int:
+    """The CPU of pool worker ``index`` among the sorted ``allowed`` ones (round robin)."""
+    return allowed[index % len(allowed)]
+
+
 def pin_to_one_cpu(index: int) -> int | None:
     """Restrict this process to one of the CPUs it may run on (number ``index`` modulo their
     count) and return it; None where the platform has no CPU affinity.
@@ -74,7 +79,7 @@ def pin_to_one_cpu(index: int) -> int | None:
     if not hasattr(os, "sched_setaffinity"):
         return None
     allowed = sorted(os.sched_getaffinity(0))
-    cpu = allowed[index % len(allowed)]
+    cpu = _worker_cpu(allowed, index)
     if len(allowed) > 1:
         os.sched_setaffinity(0, {cpu})
     return cpu
@@ -91,7 +96,7 @@ def thread_report() -> dict[str, Any]:
         "env": {name: os.environ.get(name) for name in THREAD_ENV_VARS},
         "pools": [{"api": p.get("user_api"), "num_threads": p.get("num_threads")} for p in threadpool_info()],
         "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "reader_cpus": None if tasks._reader_cpus is None else list(tasks._reader_cpus),
+        "reader_cpus": tasks.reader_cpus(),
     }
 
 
@@ -123,11 +128,11 @@ def _exit_on_signal(signum: int, frame: Any) -> None:
 
 def spare_cpus(workers: int) -> list[int] | None:
     """The CPUs this process may use that none of a pool's ``workers`` is pinned to (worker k
-    takes the k-th, as :func:`pin_to_one_cpu`); None where the platform has no CPU affinity."""
+    takes the CPU :func:`pin_to_one_cpu` gives it); None where the platform has no CPU affinity."""
     if not hasattr(os, "sched_getaffinity"):
         return None
     allowed = sorted(os.sched_getaffinity(0))
-    taken = {allowed[k % len(allowed)] for k in range(workers)}
+    taken = {_worker_cpu(allowed, k) for k in range(workers)}
     return [cpu for cpu in allowed if cpu not in taken]
 
 

@@ -91,6 +91,11 @@ def set_reader_cpus(cpus: Iterable[int] | None) -> None:
     _reader_cpus = None if cpus is None else tuple(cpus)
 
 
+def reader_cpus() -> list[int] | None:
+    """The CPUs set by :func:`set_reader_cpus` (None: not pinned)."""
+    return None if _reader_cpus is None else list(_reader_cpus)
+
+
 def set_frame_reporter(reporter: Callable[[str, int], None] | None) -> None:
     """Install the function that forwards frame progress from this worker to the parent."""
     global _frame_reporter
