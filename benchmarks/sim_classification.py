@@ -8,16 +8,25 @@ are chosen by a grid search with group 5-fold over the training *instances* (no 
 accuracy is over every test view. Seeds stay in 0-99 (1000 and above are reserved).
 An accuracy table, run by hand and quoted in docs/performance.md (a few minutes):
 
-    python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment]
+    python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment] [--test-seeds 1,2]
+
+``--test-seeds`` draws other test instances (the choice of the default normals was made on
+seeds 1 and 2; later seeds are data it never saw). With two or more normal settings, each is
+compared with the first view by view: how many views only the first gets right, how many only
+the other, and the exact McNemar test's two-sided p (the binomial test on those discordant
+views), since two settings' accuracies on the same views are not independent samples.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -36,18 +45,45 @@ TRAIN_SEED = 0
 TEST_SEEDS = (1, 2)
 
 
+def test_seeds(text: str) -> tuple[int, ...]:
+    """``--test-seeds``: distinct seeds in 1-99 (0 is the training draw; 1000 and above are
+    reserved by the recipes)."""
+    try:
+        seeds = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds) or any(not 1 <= s <= 99 for s in seeds):
+        raise argparse.ArgumentTypeError(f"test seeds must be distinct and in 1-99, got {text!r}")
+    return seeds
+
+
+def mcnemar_p(only_first: int, only_other: int) -> float:
+    """Exact two-sided McNemar p: under no difference each discordant view is a fair coin."""
+    n = only_first + only_other
+    if n == 0:
+        return 1.0
+    k = min(only_first, only_other)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--normals", default="radius,hybrid,grid,grid-segment")
     parser.add_argument("--features", default="xyz,rgb,normals;xyz,normals")
     parser.add_argument("--recipes", default=",".join(RECIPES))
+    parser.add_argument("--test-seeds", type=test_seeds, default=TEST_SEEDS,
+                        help="seeds of the test draws (default 1,2)")
     args = parser.parse_args()
+    seeds = args.test_seeds
     rows = []
+    # (recipe, features) -> [(normals label, sources of the test views, right or wrong each)]
+    verdicts: dict[tuple[str, str], list[tuple[str, np.ndarray, np.ndarray]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.recipes.split(","):
             recipe = load_recipe(HERE.parent / "datasets" / f"{name}.toml")
             folders = {}
-            for seed in (TRAIN_SEED, *TEST_SEEDS):
+            for seed in (TRAIN_SEED, *seeds):
                 folders[seed] = Path(tmp) / f"{name}_{seed}"
                 make_dataset(recipe, seed, folders[seed])
             for features in args.features.split(";"):
@@ -56,23 +92,44 @@ def main() -> int:
                     config = DescriptorConfig(features=features, normals=normals)
                     start = time.perf_counter()
                     train = load_segment_folders(folders[TRAIN_SEED], config)
-                    tests = [load_segment_folders(folders[s], config) for s in TEST_SEEDS]
+                    tests = [load_segment_folders(folders[s], config) for s in seeds]
                     described = time.perf_counter() - start
                     model, report = grid_search(train.vectors, train.classes, train.groups, probability=False,
                                                 block_sizes=config.block_lengths)
-                    correct = sum(int((model.predict(t.vectors) == t.classes).sum()) for t in tests)
+                    right = [model.predict(t.vectors) == t.classes for t in tests]
+                    correct = sum(int(r.sum()) for r in right)
                     n_test = sum(len(t) for t in tests)
                     n_inst = sum(len(set(t.groups.tolist())) for t in tests)
-                    rows.append([name, features, normals_label(normals), len(train), n_test, n_inst,
-                                 round(correct / n_test, 3), n_test - correct, round(described, 1)])
-                    print(format_table(["recipe", "features", "normals", "train views", "test views",
-                                        "test instances", "accuracy", "errors", "describe s"], rows[-1:]),
-                          file=sys.stderr, flush=True)
-    print(f"simulator, unseen instances: train seed {TRAIN_SEED}, test seeds {', '.join(map(str, TEST_SEEDS))}; "
+                    label = normals_label(normals)
+                    verdicts.setdefault((name, features), []).append(
+                        (label, np.concatenate([t.sources for t in tests]), np.concatenate(right)))
+                    rows.append([name, features, label, len(train), n_test, n_inst,
+                                 round(correct / n_test, 3), n_test - correct,
+                                 "/".join(str(int((~r).sum())) for r in right), round(described, 1)])
+                    print(format_table(HEADERS, rows[-1:]), file=sys.stderr, flush=True)
+    print(f"simulator, unseen instances: train seed {TRAIN_SEED}, test seeds {', '.join(map(str, seeds))}; "
           "C, gamma by group 5-fold over training instances")
-    print(format_table(["recipe", "features", "normals", "train views", "test views", "test instances",
-                        "accuracy", "errors", "describe s"], rows))
+    print(format_table(HEADERS, rows))
+    pairs = []
+    for (name, features), settings in verdicts.items():
+        first_label, first_sources, first_right = settings[0]
+        for label, sources, right in settings[1:]:
+            if not np.array_equal(sources, first_sources):  # the same views, in the same order
+                raise RuntimeError(f"{name}: the test views differ between {first_label} and {label}")
+            only_first = int((first_right & ~right).sum())
+            only_other = int((right & ~first_right).sum())
+            pairs.append([name, features, first_label, label, only_first, only_other,
+                          f"{mcnemar_p(only_first, only_other):.3f}"])
+    if pairs:
+        print()
+        print("view by view against the first normals (exact McNemar)")
+        print(format_table(["recipe", "features", "first", "other", "only first right", "only other right",
+                            "p (two-sided)"], pairs))
     return 0
+
+
+HEADERS = ["recipe", "features", "normals", "train views", "test views", "test instances", "accuracy",
+           "errors", "errors by seed", "describe s"]
 
 
 if __name__ == "__main__":
