@@ -175,7 +175,7 @@ def cv_grid_scores(
     from occlusion_cli.features.grid_normals import estimate_intrinsics
     from occlusion_cli.segment import support
     from occlusion_cli.segment.crease import crease_regions, merge_regions
-    from occlusion_cli.segment.euclidean import order_labels
+    from occlusion_cli.segment.labels import order_labels
 
     base = SegmentParams(**MOSD, method="crease", plane_selection="support")
     out: dict[tuple[float, float, float, float], dict[int, ScoreReport]] = {}

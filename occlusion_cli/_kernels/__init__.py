@@ -72,6 +72,7 @@ _SIGNATURES = {
     "occ_crease_regions": (_I, [_P, _I, _I, _I, _P, _P, _P, _I, _P, _P, _P, _I, _P]),
     "occ_crease_merge": (_I, [_P, _I, _I, _P, _P, _I, _D, _P]),
     "occ_pairwise_coupling": (_I, [_P, _I, _I, _P]),
+    "occ_squared_distances": (None, [_P, _I, _P, _I, _I, _P]),
     "occ_gather_xyz_rgb": (None, [_P, _I, _I, _I, _I, _I, _I, _P, _P, _P]),
     "occ_columns_xyz_rgb": (None, [_P, _P, _P, _P, _I, _P, _P]),
 }
@@ -425,7 +426,7 @@ def cell_keys(points: np.ndarray, cell_m: float, offset: int, stride: int) -> np
 def order_labels(components: np.ndarray, min_size: int, max_size: int | None) -> np.ndarray | None:
     """``components`` (n,) int64 ids (negative = none) renumbered by size, largest first, ties
     by the smallest point index, sizes outside [min_size, max_size] as -1: int32 (n,), as
-    ``segment.euclidean.order_labels`` numbers them; None when the ids are too large for its
+    ``segment.labels.order_labels`` numbers them; None when the ids are too large for its
     tables (the caller sorts them instead)."""
     comp = _arr(components, np.int64, (len(components),), "components")
     out = np.empty(len(comp), dtype=np.int32)
@@ -702,9 +703,23 @@ def crease_merge(label: np.ndarray, pairs: np.ndarray, medians: np.ndarray, merg
     return out
 
 
+def squared_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances (n, m) between the rows of ``x`` (n, d) and ``y`` (m, d),
+    float64, each summed over the coordinates in order: scipy's ``cdist(x, y, "sqeuclidean")``
+    bit for bit (the Python reference is :func:`occlusion_cli.learn.svm.squared_distances`)."""
+    xx = np.ascontiguousarray(x, dtype=np.float64)
+    yy = np.ascontiguousarray(y, dtype=np.float64)
+    if xx.ndim != 2 or yy.ndim != 2 or xx.shape[1] != yy.shape[1]:
+        raise ValueError(f"x and y must be (n, d) and (m, d), got {xx.shape} and {yy.shape}")
+    out = np.empty((len(xx), len(yy)))
+    if out.size:
+        _library().occ_squared_distances(_ptr(xx), len(xx), _ptr(yy), len(yy), xx.shape[1], _ptr(out))
+    return out
+
+
 def pairwise_coupling(r: np.ndarray, n_classes: int) -> np.ndarray:
     """libsvm's multiclass probabilities from pairwise ones (see native.c; the Python
-    reference is :func:`occlusion_cli.learn.estimator.pairwise_coupling_reference`): ``r``
+    reference is :func:`occlusion_cli.learn.svm.pairwise_coupling_reference`): ``r``
     (n, n_classes (n_classes - 1) / 2) float64, returns (n, n_classes)."""
     k = int(n_classes)
     if k < 2:

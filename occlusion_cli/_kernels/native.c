@@ -2178,3 +2178,25 @@ void occ_gather_xyz_rgb(const uint8_t *rec, i64 n, i64 step, i64 ox, i64 oy, i64
         alpha[i] = c[3];
     }
 }
+
+/* ---------------------------------------------------------------------------------------- */
+/* Squared Euclidean distances between the rows of x (n, d) and y (m, d), float64: out (n, m). */
+/* Each sum runs over the d coordinates in order from zero, (x - y) * (x - y) a term, which   */
+/* is the loop of scipy's cdist(x, y, "sqeuclidean") (tested equal bit for bit), so the SVM's */
+/* kernel needs no scipy at prediction time.                                                  */
+/* ---------------------------------------------------------------------------------------- */
+void occ_squared_distances(const double *x, i64 n, const double *y, i64 m, i64 d, double *out) {
+    for (i64 i = 0; i < n; i++) {
+        const double *xi = x + i * d;
+        double *row = out + i * m;
+        for (i64 j = 0; j < m; j++) {
+            const double *yj = y + j * d;
+            double sum = 0.0;
+            for (i64 k = 0; k < d; k++) {
+                double diff = xi[k] - yj[k];
+                sum += diff * diff;
+            }
+            row[j] = sum;
+        }
+    }
+}

@@ -82,9 +82,17 @@ def quaternion_to_matrix(quaternion_xyzw: Iterable[float]) -> np.ndarray:
     q = _checked_quaternion(quaternion_xyzw)
     if tuple(q) == _IDENTITY_XYZW:
         return np.eye(3)
-    from scipy.spatial.transform import Rotation
-
-    return np.asarray(Rotation.from_quat(q).as_matrix(), dtype=np.float64)
+    # scipy's Rotation.from_quat(q).as_matrix(), its normalisation and products in its order
+    # (equal bit for bit: tests/io/test_rotation.py), without importing scipy.spatial (0.4 s
+    # of every process that reads a frame with a VIEWPOINT or a pose)
+    x, y, z, w = (float(v) for v in q / np.linalg.norm(q))
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array([
+        [x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
+        [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
+        [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2],
+    ])
 
 
 def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:

@@ -33,6 +33,7 @@ from occlusion_cli.io.atomic import atomic_write, atomic_write_text
 from occlusion_cli.learn.calibration import accuracy_intervals, calibration_report
 from occlusion_cli.learn.dataset import DescriptorTable
 from occlusion_cli.learn.estimator import LogEuclideanSVC, grid_search
+from occlusion_cli.learn.svm import LogEuclideanSVM
 
 PROTOCOLS = ("kfold", "group", "object")
 PROTOCOL_NAMES = {"group": "leave-one-group-out", "object": "leave-one-object-out"}
@@ -228,7 +229,7 @@ def _fold_model(
     return model, rep["best_params"]
 
 
-def evaluate_model(model: LogEuclideanSVC, table: DescriptorTable) -> dict[str, Any]:
+def evaluate_model(model: LogEuclideanSVM, table: DescriptorTable) -> dict[str, Any]:
     """Metrics of a trained ``model`` on a held-out ``table`` (vectors must match the model).
 
     ``unknown_classes`` in the report lists the table's classes the model was never trained on

@@ -16,11 +16,14 @@ file can never run code. Entries:
   dtype, checked on load) and ``extra`` (free JSON, e.g. the cross-validation report).
 - ``support_vectors`` float64 (n_sv, m); ``n_support`` int64 (n_classes,);
   ``dual_coef`` float64 (n_classes - 1, n_sv); ``intercept`` float64 (n_pairs,) — libsvm's
-  layout and sign (see :class:`~occlusion_cli.learn.estimator.LogEuclideanSVC`);
+  layout and sign (see :class:`~occlusion_cli.learn.svm.LogEuclideanSVM`);
   ``prob_a``, ``prob_b`` float64 (n_pairs,) when the model has probabilities.
 
 A loaded model predicts with the same arrays and the same numpy code as the model that was
-saved, so predictions and probabilities are identical (tested across processes). A file of
+saved, so predictions and probabilities are identical (tested across processes). It loads into
+:class:`~occlusion_cli.learn.svm.LogEuclideanSVM`, the fitted classifier without scikit-learn
+(the trainer, ``LogEuclideanSVC``, is that class with ``fit``), so a process that only loads and
+classifies does not import scikit-learn. A file of
 another format version, with inconsistent arrays, or whose descriptor configuration differs
 from the one the caller expects raises :class:`ModelFileError`.
 """
@@ -45,7 +48,7 @@ import numpy as np
 from occlusion_cli.errors import ConfigError, ModelFileError
 from occlusion_cli.features.covariance import DescriptorConfig
 from occlusion_cli.io.atomic import atomic_write_bytes
-from occlusion_cli.learn.estimator import LogEuclideanSVC, class_pairs
+from occlusion_cli.learn.svm import LogEuclideanSVM, class_pairs
 
 FORMAT_NAME = "occlude-covariance-svm"
 FORMAT_VERSION = 2
@@ -58,7 +61,7 @@ MAX_MANIFEST_BYTES = 16 * 1024 * 1024
 class TrainedModel:
     """What a model file holds: the fitted estimator and everything needed to trust it."""
 
-    estimator: LogEuclideanSVC
+    estimator: LogEuclideanSVM
     descriptor: DescriptorConfig
     training_set: dict[str, Any]
     versions: dict[str, str]
@@ -107,7 +110,7 @@ def _jsonable_label(value: Any) -> str | int:
 
 def save_model(
     path: str | os.PathLike[str],
-    estimator: LogEuclideanSVC,
+    estimator: LogEuclideanSVM,
     descriptor: DescriptorConfig,
     training_sha256: str,
     *,
@@ -426,7 +429,7 @@ def _check_manifest(name: str, m: dict[str, Any]) -> None:
 
 def _rebuild_estimator(
     name: str, manifest: dict[str, Any], arrays: dict[str, np.ndarray], descriptor: DescriptorConfig
-) -> LogEuclideanSVC:
+) -> LogEuclideanSVM:
     try:
         params = manifest["estimator"]
         classes = manifest["classes"]
@@ -471,7 +474,7 @@ def _rebuild_estimator(
         class_weight = params.get("class_weight")
         if isinstance(class_weight, list):
             class_weight = {label: float(w) for label, w in class_weight}
-        est = LogEuclideanSVC(
+        est = LogEuclideanSVM(
             C=float(params["C"]),
             gamma=gamma,
             class_weight=class_weight,

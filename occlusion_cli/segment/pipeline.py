@@ -20,12 +20,12 @@ import numpy as np
 from occlusion_cli import _kernels
 from occlusion_cli.cloud import PointCloud
 from occlusion_cli.errors import SegmentationError
-from occlusion_cli.segment.euclidean import order_labels
 from occlusion_cli.segment.filters import (
     fit_plane_lean,
     fit_plane_ransac,
     voxel_downsample,
 )
+from occlusion_cli.segment.labels import order_labels
 from occlusion_cli.segment.methods import AUTO, MethodInput, resolve_method, runnable
 from occlusion_cli.segment.params import SegmentParams
 from occlusion_cli.segment.support import select_support_plane

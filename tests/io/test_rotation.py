@@ -1,7 +1,8 @@
-"""Quaternion <-> matrix conversions (occlusion_cli.io.transforms, on scipy's Rotation)
-against an independent implementation written here: the textbook quaternion-to-matrix formula
-and Shepperd's method for the inverse, including the half-turn rotations where each of
-Shepperd's four branches is taken."""
+"""Quaternion <-> matrix conversions (occlusion_cli.io.transforms) against an independent
+implementation written here: the textbook quaternion-to-matrix formula and Shepperd's method for
+the inverse, including the half-turn rotations where each of Shepperd's four branches is taken;
+and the quaternion-to-matrix conversion, written out in numpy, against scipy's Rotation, which
+it replaced, bit for bit."""
 
 from __future__ import annotations
 
@@ -48,6 +49,19 @@ def test_random_rotations_match_the_reference() -> None:
         m = _reference_matrix(q)
         np.testing.assert_allclose(quaternion_to_matrix(q), m, atol=1e-12)
         np.testing.assert_allclose(matrix_to_quaternion(m), _reference_quaternion(m), atol=1e-12)
+
+
+def test_quaternion_to_matrix_is_scipys_bit_for_bit() -> None:
+    """The poses of every frame (a PCD's VIEWPOINT, a recording's poses) go through it: the
+    numpy version must give scipy's very matrices, so no pose, track or table moves."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(11)
+    scales = rng.choice([1e-3, 1.0, 1e3], size=5000)
+    near_unit = rng.normal(size=(2000, 4)) * 1e-9 + np.array([0.0, 0.0, 0.0, 1.0])
+    for q in np.r_[rng.normal(size=(5000, 4)) * scales[:, None], near_unit, [[0.0, 0.0, 0.7071067811865476, 0.7071067811865476]]]:
+        checked = q / np.linalg.norm(q)  # as the function normalises it before scipy did
+        np.testing.assert_array_equal(quaternion_to_matrix(q), Rotation.from_quat(checked).as_matrix())
 
 
 @pytest.mark.parametrize("axis", [None, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)])

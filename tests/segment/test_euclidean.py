@@ -179,7 +179,7 @@ def test_order_labels_numbers_by_size_then_first_point(sparse_ids, kernel_path):
     """Against a plain count: largest first, ties by the smallest point index, sizes outside
     the limits dropped; with small component ids (tables: the compiled kernel's, or numpy's
     without it) and huge ones (a sort)."""
-    from occlusion_cli.segment.euclidean import order_labels
+    from occlusion_cli.segment.labels import order_labels
 
     rng = np.random.default_rng(12)
     comp = rng.integers(-1, 40, 20000)
