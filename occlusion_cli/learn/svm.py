@@ -5,11 +5,11 @@
 fitted with, and predicts from them: libsvm's one-vs-one decision values, its pairwise votes,
 and its probabilities (Platt sigmoids, then pairwise coupling). Training is
 :class:`occlusion_cli.learn.estimator.LogEuclideanSVC`, the scikit-learn estimator that is this
-class with ``fit``; a model file (:mod:`.modelfile`) loads into this class, so a process that
-only classifies (``occlude classify``, a batch worker) never imports scikit-learn or scipy,
-about 1.5 s of start-up (scikit-learn and scipy.stats 1.1 s, scipy.spatial 0.5 s here).
-scikit-learn is imported only to check input that is not already a clean float64 array, and
-to raise its ``NotFittedError``.
+class with ``fit``. A model file (:mod:`.modelfile`) loads into this class, so a process that
+loads a model and classifies (``occlude classify``, a batch worker) imports neither
+scikit-learn (1.1 s of start-up here, with the scipy.stats it pulls in) nor, for the kernel's
+distances, scipy.spatial (0.5 s). scikit-learn is imported only to check input that is not
+already a clean float64 array, and to raise its ``NotFittedError``.
 """
 
 from __future__ import annotations
@@ -174,7 +174,8 @@ class LogEuclideanSVM:
     n_features_in_ : int
     """
 
-    # Fitted attributes, declared for type checkers only (set by fit, never by __init__).
+    # Fitted attributes, declared for type checkers only (set by LogEuclideanSVC.fit or by the
+    # model file's loader, never by __init__).
     classes_: np.ndarray
     gamma_: float
     support_vectors_: np.ndarray
@@ -217,7 +218,6 @@ class LogEuclideanSVM:
     def _weighted(self, X: np.ndarray) -> np.ndarray:
         weights = self._column_weights(X.shape[1])
         return X if weights is None else X * weights
-
 
     # -- prediction ------------------------------------------------------------------------
     def decision_ovo(self, X: Any) -> np.ndarray:
