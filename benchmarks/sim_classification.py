@@ -45,7 +45,7 @@ TRAIN_SEED = 0
 TEST_SEEDS = (1, 2)
 
 
-def test_seeds(text: str) -> tuple[int, ...]:
+def parse_test_seeds(text: str) -> tuple[int, ...]:
     """``--test-seeds``: distinct seeds in 1-99 (0 is the training draw; 1000 and above are
     reserved by the recipes)."""
     try:
@@ -72,7 +72,7 @@ def main() -> int:
     parser.add_argument("--normals", default="radius,hybrid,grid,grid-segment")
     parser.add_argument("--features", default="xyz,rgb,normals;xyz,normals")
     parser.add_argument("--recipes", default=",".join(RECIPES))
-    parser.add_argument("--test-seeds", type=test_seeds, default=TEST_SEEDS,
+    parser.add_argument("--test-seeds", type=parse_test_seeds, default=TEST_SEEDS,
                         help="seeds of the test draws (default 1,2)")
     args = parser.parse_args()
     seeds = args.test_seeds
