@@ -14,17 +14,17 @@ processing, writing), median of ``--runs`` runs, each into a fresh output folder
     python benchmarks/bench_batch.py [--inputs synthetic|mosd] [--recordings 6] [--frames 4] [--runs 3]
 
 ``--inputs sim-vga`` measures one worker's throughput *once started* on simulated VGA
-recordings (``datasets/paper6.toml`` at 640 x 480, seed 0, as ``occlude simulate`` makes them:
-a PCD folder, and the same run as MCAP), classified with a model trained on the simulator's
-paper6 training views (seed 0) with the default descriptor: two recordings of ``--short`` and
-``--frames`` frames are run in turn, ``--runs`` pairs of each input, and frames/s = extra
-frames / extra seconds of each pair (the median over the pairs, and their range), start-up =
-the rest (the process pool, imports, model, planning). Pinned to one CPU (``--cpu``), where
-the worker reads in turn; with ``--second-cpu N`` every pair also runs on the two CPUs, where
-the worker reads the next frames on a second thread (``occlude batch --read-ahead``, on by
-default there), interleaved with the one-CPU runs:
+recordings (``datasets/paper6.toml`` at 640 x 480, the scene of seed 0 or ``--seed``, as
+``occlude simulate`` makes them: a PCD folder, and the same run as MCAP), classified with a
+model trained on the simulator's paper6 training views (seed 0) with the default descriptor:
+two recordings of ``--short`` and ``--frames`` frames are run in turn, ``--runs`` pairs of
+each input, and frames/s = extra frames / extra seconds of each pair (the median over the
+pairs, and their range), start-up = the rest (the process pool, imports, model, planning).
+Pinned to one CPU (``--cpu``), where the worker reads in turn; with ``--second-cpu N`` every
+pair also runs on the two CPUs, where the worker reads the next frames on a second thread
+(``occlude batch --read-ahead``, on by default there), interleaved with the one-CPU runs:
 
-    python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3] [--second-cpu 0]
+    python benchmarks/bench_batch.py --inputs sim-vga [--short 24] [--frames 120] [--runs 3] [--second-cpu 0] [--seed 0]
 """
 
 from __future__ import annotations
@@ -67,10 +67,11 @@ def mosd_inputs(root: Path, data: Path, recordings: int, frames: int) -> list[Pa
     return folders
 
 
-def sim_vga_setup(root: Path, lengths: tuple[int, ...]) -> tuple[Path, dict[int, dict[str, Path]]]:
+def sim_vga_setup(root: Path, lengths: tuple[int, ...], seed: int = 0) -> tuple[Path, dict[int, dict[str, Path]]]:
     """A model trained on the simulator's paper6 training views (seed 0, the default
     descriptor) and, per length n, the simulated VGA recording of n frames as ``occlude
-    simulate`` writes it: {n: {"PCD folder": folder, "MCAP": its run.mcap}}."""
+    simulate`` writes it (the scene drawn with ``seed``): {n: {"PCD folder": folder, "MCAP":
+    its run.mcap}}."""
     from occlusion_cli.features.covariance import DescriptorConfig
     from occlusion_cli.learn.dataset import load_segment_folders
     from occlusion_cli.learn.estimator import LogEuclideanSVC
@@ -86,7 +87,7 @@ def sim_vga_setup(root: Path, lengths: tuple[int, ...]) -> tuple[Path, dict[int,
     save_model(model, est, config, training_set_sha256(table.vectors, table.classes))
     runs = {}
     for n in lengths:
-        make_dataset(load_recipe(datasets / "paper6.toml"), 0, root / f"run{n}", steps=n,
+        make_dataset(load_recipe(datasets / "paper6.toml"), seed, root / f"run{n}", steps=n,
                      sensor_overrides={"width": 640, "height": 480}, mcap=True)
         runs[n] = {"PCD folder": root / f"run{n}", "MCAP": root / f"run{n}" / "run.mcap"}
     return model, runs
@@ -96,7 +97,7 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
     """One local worker on simulated VGA recordings: start-up and frames/s apart (module doc)."""
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
-        model, runs = sim_vga_setup(root, (args.short, args.frames))
+        model, runs = sim_vga_setup(root, (args.short, args.frames), args.seed)
         batch = BatchConfig(model_path=os.fspath(model), segment={})
         cpu_sets = [(args.cpu,)] + ([] if args.second_cpu is None else [(args.cpu, args.second_cpu)])
         rows = []
@@ -125,7 +126,7 @@ def sim_vga_throughput(args: argparse.Namespace) -> None:
                 rows.append([kind, ",".join(map(str, cpus)), reading, args.short, round(statistics.median(short), 2),
                              args.frames, round(statistics.median(long), 2), round(1000 * per_frame, 1),
                              round(1 / per_frame, 1), f"{rates[0]:.1f}-{rates[-1]:.1f}", round(startup, 2)])
-        print(f"one local worker on the CPUs listed; simulated paper6 at 640 x 480, seed 0; "
+        print(f"one local worker on the CPUs listed; simulated paper6 at 640 x 480, seed {args.seed}; "
               f"{args.runs} interleaved pairs of runs, medians")
         print(format_table(["recording", "CPUs", "frames read", "frames", "s", "frames", "s", "ms/frame",
                             "frames/s once started", "range over pairs", "start-up s"], rows))
@@ -136,6 +137,8 @@ def main() -> None:
     parser.add_argument("--inputs", choices=("synthetic", "mosd", "sim-vga"), default="synthetic")
     parser.add_argument("--short", type=int, default=24, help="sim-vga: frames of the short recording")
     parser.add_argument("--cpu", type=int, default=0, help="sim-vga: the one CPU to pin to")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="sim-vga: the seed of the recording's scene (other objects, another cluster)")
     parser.add_argument("--second-cpu", type=int, default=None,
                         help="sim-vga: also run each pair on --cpu and this CPU (frames read ahead)")
     parser.add_argument("--recordings", type=int, default=6)

@@ -5,11 +5,12 @@ read ahead, alternately, so that both see the same phases of a shared machine.
 The processing thread is pinned to ``--cpu``; reading ahead, the reader thread to
 ``--reader-cpu`` (what a local pool worker does when a CPU is free of workers). Inputs: the
 simulated VGA recording of ``bench_batch.py --inputs sim-vga`` (``datasets/paper6.toml`` at
-640 x 480, seed 0, ``--frames`` frames), as a PCD folder and as MCAP. Prints, per input, the
+640 x 480, ``--frames`` frames of the scene drawn with ``--seed``, 0 by default), as a PCD
+folder and as MCAP. Prints, per input, the
 median ms a frame of each way and the median of the pairs' ratios (ahead / in turn) with
 their range; the tables of the two ways are checked to be the same.
 
-    python benchmarks/bench_readahead.py [--frames 120] [--pairs 6] [--cpu 0] [--reader-cpu 1]
+    python benchmarks/bench_readahead.py [--frames 120] [--pairs 6] [--cpu 0] [--reader-cpu 1] [--seed 0]
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=6)
     parser.add_argument("--cpu", type=int, default=0, help="the processing thread's CPU")
     parser.add_argument("--reader-cpu", type=int, default=1, help="the reader thread's CPU")
+    parser.add_argument("--seed", type=int, default=0, help="the seed of the recording's scene")
     args = parser.parse_args()
 
     from bench_batch import sim_vga_setup
@@ -65,7 +67,7 @@ def main() -> None:
     tasks.set_reader_cpus([args.reader_cpu])
     with tempfile.TemporaryDirectory(prefix="bench-readahead-") as tmp:
         root = Path(tmp)
-        model, runs = sim_vga_setup(root, (args.frames,))
+        model, runs = sim_vga_setup(root, (args.frames,), args.seed)
         options = {"model_path": os.fspath(model), "model_hash": "bench", "segment": {}}
         rows = []
         for kind, path in runs[args.frames].items():
@@ -86,7 +88,7 @@ def main() -> None:
             rows.append([kind, round(statistics.median(in_turn), 1), round(statistics.median(ahead), 1),
                          round(statistics.median(ratios), 3), f"{ratios[0]:.3f}-{ratios[-1]:.3f}",
                          round(1000 / statistics.median(in_turn), 1), round(1000 / statistics.median(ahead), 1)])
-    print(f"one recording's job (read, classify, track, write), {args.frames} simulated VGA frames; processing on "
+    print(f"one recording's job (read, classify, track, write), {args.frames} simulated VGA frames (seed {args.seed}); processing on "
           f"CPU {args.cpu}, reader on CPU {args.reader_cpu}; {args.pairs} interleaved pairs, medians")
     print(format_table(["recording", "ms/frame in turn", "ms/frame ahead", "ratio", "range over pairs",
                         "frames/s in turn", "frames/s ahead"], rows))
