@@ -114,8 +114,6 @@ class RecordingTracker:
         whose footprint is nearest, within ``divide_reach_cells``), classify each part as a
         segment of its own, and add it to its track as a ``part`` view. ``depth``: the frame's
         depth image (:attr:`FrameObservations.depth`), if already made."""
-        from scipy.spatial import cKDTree
-
         from occlusion_cli.pipeline import classify_parts
 
         p = self.settings.tracker
@@ -134,6 +132,10 @@ class RecordingTracker:
                 finite = np.all(np.isfinite(pts), axis=1)
                 index_of, pts = index_of[finite], pts[finite]
             world_xy = (pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
+            # imported here, where a segment covers several tracks: a recording without one never
+            # loads scipy.spatial (0.4 s of a worker's start-up)
+            from scipy.spatial import cKDTree
+
             dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))
                              .query(world_xy)[0] for t in tracks])
             nearest = np.argmin(dist, axis=0)
