@@ -31,8 +31,9 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import validate_data
 
-# The fitted model's arrays and prediction live in .svm (numpy alone); its names are imported
-# here as well, so code that took them from this module, where they were first defined, works.
+# The fitted model's arrays and prediction live in .svm (numpy alone). pairwise_coupling(_reference),
+# rbf_kernel_sq and sigmoid_predict are not used here: they were defined here before .svm
+# existed, and stay importable from this module.
 from occlusion_cli.learn.svm import (  # noqa: F401
     LogEuclideanSVM,
     block_column_weights,
@@ -42,7 +43,6 @@ from occlusion_cli.learn.svm import (  # noqa: F401
     pairwise_coupling_reference,
     rbf_kernel_sq,
     sigmoid_predict,
-    squared_distances,
 )
 
 DEFAULT_C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)

@@ -132,8 +132,8 @@ class RecordingTracker:
                 finite = np.all(np.isfinite(pts), axis=1)
                 index_of, pts = index_of[finite], pts[finite]
             world_xy = (pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
-            # imported here, where a segment covers several tracks: a recording without one never
-            # loads scipy.spatial (0.4 s of a worker's start-up)
+            # imported where a segment covers several tracks, not at every frame's call: until
+            # the tracker needs a k-d tree, a worker has not paid scipy.spatial's 0.4 s
             from scipy.spatial import cKDTree
 
             dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))

@@ -13,14 +13,8 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from occlusion_cli import _kernels
 from occlusion_cli.features.spd import expm_sym, log_euclidean_vectors, unvectorize
-from occlusion_cli.learn.estimator import (
-    LogEuclideanSVC,
-    grid_search,
-    pairwise_coupling,
-    pairwise_coupling_reference,
-    sigmoid_fit,
-    sigmoid_predict,
-)
+from occlusion_cli.learn.estimator import LogEuclideanSVC, grid_search, sigmoid_fit
+from occlusion_cli.learn.svm import pairwise_coupling, pairwise_coupling_reference, sigmoid_predict
 
 
 @parametrize_with_checks([LogEuclideanSVC()])

@@ -206,7 +206,7 @@ def test_a_version_1_model_file_loads_describes_and_predicts_as_before(tmp_path)
 def test_block_weighted_model_round_trip(tmp_path):
     """Two blocks (6 + 21 numbers) with block weight 0.1: the file records both and the loaded
     model predicts the same; the kernel is exp(-gamma (d1^2 + w d2^2))."""
-    from occlusion_cli.learn.estimator import rbf_kernel_sq
+    from occlusion_cli.learn.svm import rbf_kernel_sq
 
     config = DescriptorConfig(features="normals+xyz,normals")
     rng = np.random.default_rng(2)
