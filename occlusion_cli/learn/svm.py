@@ -128,6 +128,11 @@ def pairwise_coupling_reference(r: np.ndarray, n_classes: int) -> np.ndarray:
     return out
 
 
+# The constructor's parameters, in its order (get_params).
+_PARAMETERS = ("C", "gamma", "class_weight", "probability", "probability_cv", "tol", "random_state",
+               "block_sizes", "block_weight")
+
+
 class LogEuclideanSVM:
     """RBF support-vector classifier on log-Euclidean covariance vectors, fitted: prediction only
     (:class:`~occlusion_cli.learn.estimator.LogEuclideanSVC` fits it).
@@ -208,6 +213,20 @@ class LogEuclideanSVM:
         self.random_state = random_state
         self.block_sizes = block_sizes
         self.block_weight = block_weight
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The constructor's parameters by name, as scikit-learn's ``get_params`` gives them
+        (``deep`` is accepted and changes nothing: no parameter is an estimator)."""
+        return {name: getattr(self, name) for name in _PARAMETERS}
+
+    def __sklearn_clone__(self) -> Any:
+        """What ``sklearn.base.clone`` of this classifier gives: an unfitted
+        :class:`~occlusion_cli.learn.estimator.LogEuclideanSVC` with the same parameters, so a
+        model loaded from its file can be refitted, or cross-validated, like the estimator it
+        was trained as. (``LogEuclideanSVC`` itself clones as every scikit-learn estimator.)"""
+        from occlusion_cli.learn.estimator import LogEuclideanSVC
+
+        return LogEuclideanSVC(**self.get_params())
 
     def _column_weights(self, n_features: int) -> np.ndarray | None:
         """sqrt of each column's weight, shape (n_features,), or None for unweighted vectors."""

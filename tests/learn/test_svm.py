@@ -81,6 +81,26 @@ def test_a_loaded_model_refuses_bad_input_as_the_trained_one_does(tmp_path):
         LogEuclideanSVM(C=1.0).predict(X)
 
 
+
+def test_a_loaded_model_clones_into_an_estimator_that_refits_to_the_trained_model(tmp_path):
+    """scikit-learn's clone of a loaded model is an unfitted LogEuclideanSVC with the trained
+    one's parameters (gamma as the number it resolved to); fitted again on the same vectors it
+    predicts as the model that was saved, and get_params agrees with scikit-learn's."""
+    from sklearn.base import clone
+
+    trained, loaded, X = _trained(tmp_path)
+    assert loaded.get_params() == trained.get_params()  # gamma was given as a number
+    fresh = clone(loaded)
+    assert type(fresh) is LogEuclideanSVC and not hasattr(fresh, "support_vectors_")
+    assert fresh.get_params() == loaded.get_params()
+    y = np.repeat(["box", "can", "cup"], 25)
+    refitted = fresh.fit(X, y)
+    noisy = X + np.random.default_rng(2).normal(0, 0.4, X.shape)
+    np.testing.assert_array_equal(refitted.predict(noisy), loaded.predict(noisy))
+    np.testing.assert_allclose(refitted.predict_proba(noisy), loaded.predict_proba(noisy), rtol=0, atol=1e-12)
+    # the estimator itself still clones as every scikit-learn estimator (its own class, unfitted)
+    assert type(clone(trained)) is LogEuclideanSVC and clone(trained).get_params() == trained.get_params()
+
 def test_a_process_that_loads_a_model_and_classifies_imports_neither_scikit_learn_nor_scipy(tmp_path):
     """scikit-learn (with scipy.stats) and scipy's sparse graphs and k-d tree cost about 1.5 s
     of start-up in every `occlude classify` and batch worker; the fitted model and the default
