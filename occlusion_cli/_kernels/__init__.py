@@ -49,6 +49,8 @@ _SIGNATURES = {
     "occ_sensor_distance_f32": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_sensor_distance_f64": (None, [_P, _I, _D, _D, _D, _P]),
     "occ_count_near": (_I, [_P, _I, _P, _I, _D, _P, _P]),
+    "occ_nearest_sq": (ctypes.c_int, [_P, _I, _P, _I, _I, _P]),
+    "occ_near_flags": (ctypes.c_int, [_P, _I, _P, _I, _D, _P]),
     "occ_label_stats_f32": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
@@ -345,6 +347,42 @@ def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float,
     if near < 0:  # the kernel checks the order in its pass (numpy's check cost as much as the count)
         raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
     return near
+
+
+def _finite_rows(points: np.ndarray, name: str, widths: tuple[int, ...]) -> np.ndarray:
+    """``points`` as C-contiguous float64 (n, d) rows, d one of ``widths``, all finite."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in widths:
+        raise ValueError(f"{name} must be (n, {' or '.join(map(str, widths))}) points, got shape {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError(f"{name} must be finite")
+    return pts
+
+
+def nearest_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(n,) float64: the distance from each point of ``query`` (n, d), d = 2 or 3, to the
+    nearest point of ``reference`` (m, d), inf when m = 0. ``cKDTree(reference).query(query)[0]``
+    bit for bit: the same squared sums (a sweep over the reference sorted by x, not a tree),
+    their root taken by numpy."""
+    q = _finite_rows(query, "query", (2, 3))
+    ref = _finite_rows(reference, "reference", (q.shape[1],))
+    ref = np.ascontiguousarray(ref[np.argsort(ref[:, 0], kind="stable")])
+    out = np.empty(len(q))
+    _library().occ_nearest_sq(_ptr(q), len(q), _ptr(ref), len(ref), q.shape[1], _ptr(out))
+    return np.sqrt(out)
+
+
+def near_flags(query: np.ndarray, reference_sorted: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) bool: which points of ``query`` (n, 3) lie within ``radius`` (inclusive) of a
+    point of ``reference_sorted`` (m, 3, from :func:`sorted_by_x`): the points that
+    ``cKDTree(query).query_ball_point(reference, radius)`` finds, as flags (squared distance at
+    most ``radius ** 2``, summed in scipy's order)."""
+    q = _finite_rows(query, "query", (3,))
+    ref = _arr(reference_sorted, np.float64, (len(reference_sorted), 3), "reference_sorted")
+    out = np.zeros(len(q), dtype=np.uint8)
+    if _library().occ_near_flags(_ptr(q), len(q), _ptr(ref), len(ref), float(radius), _ptr(out)) < 0:
+        raise ValueError("reference_sorted must be sorted by x (use sorted_by_x)")
+    return out.view(bool)
 
 
 def _view_images(labels: np.ndarray, depth: np.ndarray, plane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

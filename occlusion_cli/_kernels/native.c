@@ -1464,6 +1464,75 @@ i64 occ_count_near(const double *a, i64 n, const double *b, i64 m, double r, con
     return near;
 }
 
+/* The tracker's other k-d tree questions, answered by the same sweep over points sorted by   */
+/* x, with scipy's cKDTree arithmetic (p = 2: squared differences summed in coordinate order, */
+/* from 0.0; tests/track/test_near_kernels.py compares both with cKDTree):                   */
+/*  - occ_nearest_sq: per point of a (n, dims), the smallest squared distance to a point of  */
+/*    b (m, dims, sorted by x), +inf when m = 0 (cKDTree.query's distance is its root). Each  */
+/*    side of the sweep stops where the x difference alone squares beyond the best so far:   */
+/*    differences of sorted values grow (rounding is monotone), so no farther point is nearer.*/
+/*  - occ_near_flags: per point of a (n, 3), whether a point of b (m, 3, sorted by x) lies at */
+/*    a squared distance of at most r * r (cKDTree.query_ball_point's test, inclusive).      */
+/* Both return -1 when b is not sorted by x, else 0.                                         */
+static inline double squared_gap(const double *a, const double *q, int dims) {
+    double d2 = 0.0;
+    for (int k = 0; k < dims; k++) {
+        const double d = q[k] - a[k];
+        d2 += d * d;
+    }
+    return d2;
+}
+
+static i64 first_at_or_after(const double *b, i64 m, int dims, double x) {
+    i64 lo = 0, hi = m;
+    while (lo < hi) {
+        const i64 mid = lo + (hi - lo) / 2;
+        if (b[dims * mid] < x) lo = mid + 1; else hi = mid;
+    }
+    return lo;
+}
+
+int occ_nearest_sq(const double *a, i64 n, const double *b, i64 m, i64 dims, double *out) {
+    const int k = (int)dims;
+    for (i64 j = 1; j < m; j++)
+        if (b[k * j] < b[k * j - k]) return -1;
+    for (i64 i = 0; i < n; i++) {
+        const double *p = a + k * i, ax = p[0];
+        double best = INFINITY;
+        const i64 start = first_at_or_after(b, m, k, ax);
+        for (i64 j = start; j < m; j++) {
+            const double dx = b[k * j] - ax;
+            if (dx * dx > best) break;
+            const double d2 = squared_gap(p, b + k * j, k);
+            if (d2 < best) best = d2;
+        }
+        for (i64 j = start - 1; j >= 0; j--) {
+            const double dx = b[k * j] - ax;
+            if (dx * dx > best) break;
+            const double d2 = squared_gap(p, b + k * j, k);
+            if (d2 < best) best = d2;
+        }
+        out[i] = best;
+    }
+    return 0;
+}
+
+int occ_near_flags(const double *a, i64 n, const double *b, i64 m, double r, uint8_t *out) {
+    const double r2 = r * r, reach = r * (1.0 + 1e-9);
+    for (i64 j = 1; j < m; j++)
+        if (b[3 * j] < b[3 * j - 3]) return -1;
+    for (i64 i = 0; i < n; i++) {
+        const double *p = a + 3 * i, ax = p[0];
+        const i64 start = first_at_or_after(b, m, 3, ax);
+        int hit = 0;
+        /* beyond reach in x no point is within r, whatever the rounding of its squared distance */
+        for (i64 j = start; !hit && j < m && b[3 * j] <= ax + reach; j++) hit = squared_gap(p, b + 3 * j, 3) <= r2;
+        for (i64 j = start - 1; !hit && j >= 0 && b[3 * j] >= ax - reach; j--) hit = squared_gap(p, b + 3 * j, 3) <= r2;
+        out[i] = (uint8_t)hit;
+    }
+    return 0;
+}
+
 /* ---------------------------------------------------------------------------------------- */
 /* The tracker's view of a frame (track/observe.py): segment outlines and the occluders in the */
 /* gaps between two segments, read in the segments' bounding boxes on the (h, w) label image  */

@@ -44,7 +44,7 @@ from occlusion_cli.track.observe import (
     sensor_distance,
     view_completeness,
 )
-from occlusion_cli.track.tracker import Tracker, TrackerParams, TrackView
+from occlusion_cli.track.tracker import Tracker, TrackerParams, TrackView, nearest_distances
 
 if TYPE_CHECKING:
     from occlusion_cli.cloud import PointCloud
@@ -132,12 +132,8 @@ class RecordingTracker:
                 finite = np.all(np.isfinite(pts), axis=1)
                 index_of, pts = index_of[finite], pts[finite]
             world_xy = (pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
-            # imported where a segment covers several tracks, not at every frame's call: until
-            # the tracker needs a k-d tree, a worker has not paid scipy.spatial's 0.4 s
-            from scipy.spatial import cKDTree
-
-            dist = np.stack([cKDTree(cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)), p.cell_m))
-                             .query(world_xy)[0] for t in tracks])
+            dist = np.stack([nearest_distances(world_xy, cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)),
+                                                                     p.cell_m)) for t in tracks])
             nearest = np.argmin(dist, axis=0)
             near = dist.min(axis=0) <= p.divide_reach_cells * p.cell_m
             for j, track in enumerate(tracks):

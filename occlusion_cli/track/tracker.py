@@ -476,15 +476,10 @@ class Tracker:
             return o.cells, o.points
         cells = np.array([k for k in o.cells.tolist() if self._owner.get(k) not in others], dtype=np.int64)
         keep = np.ones(len(o.points), dtype=bool)
-        from scipy.spatial import cKDTree
-
-        tree = cKDTree(o.points)
         for t in others:
             last = self.tracks[t].last_points
             if last is not None and len(last):
-                near = tree.query_ball_point(last, self.params.match_m)
-                for hits in near:
-                    keep[hits] = False
+                keep &= ~_near_flags(o.points, self._near(last), self.params.match_m)
         points = o.points[keep] if keep.any() else o.points
         return cells, points
 
@@ -565,17 +560,15 @@ class Tracker:
         ``divide_reach_cells`` of their own pieces. A past view goes to the child holding
         most of its cells, or stays with the main child as a ``merge`` view when none holds
         ``0.7`` of them."""
-        from scipy.spatial import cKDTree
-
         cell_m = self.params.cell_m
         reach = self.params.divide_reach_cells * cell_m
         groups = sorted(groups, key=lambda g: -sum(track.cells.get(k, 0) for o in g for k in o.cells.tolist()))
         group_cells = [np.unique(np.concatenate([o.cells for o in g])) for g in groups]
-        trees = [cKDTree(cell_centres(c, cell_m)) for c in group_cells]
+        group_centres = [cell_centres(c, cell_m) for c in group_cells]
 
         def side_of(keys: np.ndarray) -> np.ndarray:
             centres = cell_centres(keys, cell_m)
-            dist = np.stack([tree.query(centres)[0] for tree in trees])
+            dist = np.stack([nearest_distances(centres, c) for c in group_centres])
             nearest = np.argmin(dist, axis=0)
             far = dist[nearest, np.arange(len(keys))] > reach
             nearest[far] = 0  # not next to any smaller piece: the established part
@@ -705,9 +698,37 @@ class Tracker:
         return bool(counts) and sum(c >= 2 for c in counts) >= 0.5 * len(counts)
 
 
+def nearest_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(n,) distance from each point of ``query`` (n, 2 or 3) to the nearest of ``reference``
+    (m, same width, m >= 1): a compiled sweep equal to scipy's ``cKDTree(reference).query(query)[0]``
+    bit for bit (tests/track/test_near_kernels.py), or that query when the kernels are not built.
+    So a batch worker never imports scipy.spatial (it did, 0.26 s and 31 MB, at the first frame
+    where the tracker divided, split or merged tracks)."""
+    from occlusion_cli import _kernels
+
+    if _kernels.available():
+        return _kernels.nearest_distances(query, reference)
+    from scipy.spatial import cKDTree
+
+    return np.asarray(cKDTree(reference).query(query)[0], dtype=np.float64)
+
+
+def _near_flags(query: np.ndarray, index: object, radius: float) -> np.ndarray:
+    """(n,) bool: the points of ``query`` (n, 3) within ``radius`` (inclusive) of a point of
+    ``index`` (from :func:`_near_index`): what ``cKDTree(query).query_ball_point(points,
+    radius)`` finds."""
+    if isinstance(index, np.ndarray):
+        from occlusion_cli import _kernels
+
+        return _kernels.near_flags(query, index, radius)
+    hits = index.query_ball_point(query, radius)  # type: ignore[attr-defined]
+    return np.fromiter((len(h) > 0 for h in hits), dtype=bool, count=len(query))
+
+
 def _near_index(points: np.ndarray) -> object:
-    """``points`` (m, 3) made ready for :func:`_count_near`: sorted by x for the compiled sweep,
-    or a k-d tree when the kernels are not built (the same counts: tests/track)."""
+    """``points`` (m, 3) made ready for :func:`_count_near` and :func:`_near_flags`: sorted by x
+    for the compiled sweep, or a k-d tree when the kernels are not built (the same counts:
+    tests/track)."""
     from occlusion_cli import _kernels
 
     if _kernels.available():
