@@ -12,10 +12,9 @@ worker), and a clean checkout (CI) would JIT-compile them again; the extension l
 0.1 ms (docs/performance.md).
 
 Every kernel is single-threaded (a few hot loops also have an AVX2 copy, chosen at run time,
-that gives the same results). Callers: :mod:`occlusion_cli.features.grid_normals`,
-:mod:`occlusion_cli.segment.grid`, :mod:`occlusion_cli.segment.filters`,
-:mod:`occlusion_cli.segment.support`, :mod:`occlusion_cli.segment.pipeline`,
-:mod:`occlusion_cli.features.covariance`.
+that gives the same results). Callers: ``features`` (covariance, grid_normals), ``segment``
+(crease, filters, grid, labels, pipeline, support), ``track`` (observe, tracker), ``learn.svm``,
+``io`` (pcd, lzf, pointcloud2, mcap.container) and ``batch.chain``.
 """
 
 from __future__ import annotations
