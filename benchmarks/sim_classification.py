@@ -6,7 +6,8 @@ the training set is the recipe made with seed 0, the test sets the same recipe w
 2: instances are drawn per (seed, dataset), so no test object is a training object. C and gamma
 are chosen by a grid search with group 5-fold over the training *instances* (no test data);
 accuracy is over every test view. Seeds stay in 0-99 (1000 and above are reserved).
-An accuracy table, run by hand and quoted in docs/performance.md (a few minutes):
+An accuracy table, and how the errors fall on the test instances (how many instances have any,
+and the five with the most), run by hand and quoted in docs/performance.md (a few minutes):
 
     python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment] [--test-seeds 1,2]
 
@@ -77,6 +78,7 @@ def main() -> int:
     args = parser.parse_args()
     seeds = args.test_seeds
     rows = []
+    instance_rows: list[list[object]] = []
     # (recipe, features) -> [(normals label, sources of the test views, right or wrong each)]
     verdicts: dict[tuple[str, str], list[tuple[str, np.ndarray, np.ndarray]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,6 +105,17 @@ def main() -> int:
                     label = normals_label(normals)
                     verdicts.setdefault((name, features), []).append(
                         (label, np.concatenate([t.sources for t in tests]), np.concatenate(right)))
+                    # which test instances the errors fall on (seed, instance): a few hard
+                    # instances, or errors spread over many
+                    wrong_of: dict[tuple[int, str], list[int]] = {}
+                    for seed, t, r in zip(seeds, tests, right, strict=True):
+                        for group, ok in zip(t.groups.tolist(), r.tolist(), strict=True):
+                            wrong_of.setdefault((seed, group), [0, 0])[0] += int(not ok)
+                            wrong_of[(seed, group)][1] += 1
+                    hard = sorted(((w, v, seed, g) for (seed, g), (w, v) in wrong_of.items() if w), reverse=True)
+                    instance_rows.append([name, features, label, len(hard), len(wrong_of),
+                                          sum(w for w, *_ in hard[:5]),
+                                          ", ".join(f"{g} (seed {seed}) {w}/{v}" for w, v, seed, g in hard[:5])])
                     rows.append([name, features, label, len(train), n_test, n_inst,
                                  round(correct / n_test, 3), n_test - correct,
                                  "/".join(str(int((~r).sum())) for r in right), round(described, 1)])
@@ -110,6 +123,10 @@ def main() -> int:
     print(f"simulator, unseen instances: train seed {TRAIN_SEED}, test seeds {', '.join(map(str, seeds))}; "
           "C, gamma by group 5-fold over training instances")
     print(format_table(HEADERS, rows))
+    print()
+    print("test instances with errors (views of one instance share its shape)")
+    print(format_table(["recipe", "features", "normals", "instances with errors", "test instances",
+                        "errors on the worst 5", "worst 5: errors / views"], instance_rows))
     pairs = []
     for (name, features), settings in verdicts.items():
         first_label, first_sources, first_right = settings[0]
