@@ -21,6 +21,7 @@ views), since two settings' accuracies on the same views are not independent sam
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 import sys
 import tempfile
@@ -107,13 +108,14 @@ def main() -> int:
                         (label, np.concatenate([t.sources for t in tests]), np.concatenate(right)))
                     # which test instances the errors fall on (seed, instance): a few hard
                     # instances, or errors spread over many
-                    wrong_of: dict[tuple[int, str], list[int]] = {}
+                    views: collections.Counter[tuple[int, str]] = collections.Counter()
+                    wrong: collections.Counter[tuple[int, str]] = collections.Counter()
                     for seed, t, r in zip(seeds, tests, right, strict=True):
                         for group, ok in zip(t.groups.tolist(), r.tolist(), strict=True):
-                            wrong_of.setdefault((seed, group), [0, 0])[0] += int(not ok)
-                            wrong_of[(seed, group)][1] += 1
-                    hard = sorted(((w, v, seed, g) for (seed, g), (w, v) in wrong_of.items() if w), reverse=True)
-                    instance_rows.append([name, features, label, len(hard), len(wrong_of),
+                            views[seed, group] += 1
+                            wrong[seed, group] += not ok
+                    hard = sorted(((wrong[k], views[k], *k) for k in views if wrong[k]), reverse=True)
+                    instance_rows.append([name, features, label, len(hard), n_inst,
                                           sum(w for w, *_ in hard[:5]),
                                           ", ".join(f"{g} (seed {seed}) {w}/{v}" for w, v, seed, g in hard[:5])])
                     rows.append([name, features, label, len(train), n_test, n_inst,

@@ -320,12 +320,21 @@ def sensor_distance(points: np.ndarray, sensor: np.ndarray) -> np.ndarray:
     return out
 
 
-def sorted_by_x(points: np.ndarray) -> np.ndarray:
-    """``points`` (m, 3) as a C-contiguous float64 copy in ascending x (the reference set of
-    :func:`count_near`; NaN rows are not allowed)."""
-    pts = _arr(points, np.float64, (len(points), 3), "points")
+def _finite_rows(points: np.ndarray, name: str, widths: tuple[int, ...]) -> np.ndarray:
+    """``points`` as C-contiguous float64 (n, d) rows, d one of ``widths``, all finite."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in widths:
+        raise ValueError(f"{name} must be (n, {' or '.join(map(str, widths))}) points, got shape {pts.shape}")
     if not np.isfinite(pts).all():
-        raise ValueError("points must be finite")
+        raise ValueError(f"{name} must be finite")
+    return pts
+
+
+def sorted_by_x(points: np.ndarray) -> np.ndarray:
+    """``points`` (m, 3), or (m, 2), as a C-contiguous float64 copy in ascending x (the
+    reference set of :func:`count_near`, :func:`near_flags` and :func:`nearest_distances`;
+    NaN rows are not allowed)."""
+    pts = _finite_rows(points, "points", (2, 3))
     return np.ascontiguousarray(pts[np.argsort(pts[:, 0], kind="stable")])
 
 
@@ -348,24 +357,15 @@ def count_near(query: np.ndarray, reference_sorted: np.ndarray, radius: float,
     return near
 
 
-def _finite_rows(points: np.ndarray, name: str, widths: tuple[int, ...]) -> np.ndarray:
-    """``points`` as C-contiguous float64 (n, d) rows, d one of ``widths``, all finite."""
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] not in widths:
-        raise ValueError(f"{name} must be (n, {' or '.join(map(str, widths))}) points, got shape {pts.shape}")
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{name} must be finite")
-    return pts
-
-
 def nearest_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """(n,) float64: the distance from each point of ``query`` (n, d), d = 2 or 3, to the
     nearest point of ``reference`` (m, d), inf when m = 0. ``cKDTree(reference).query(query)[0]``
     bit for bit: the same squared sums (a sweep over the reference sorted by x, not a tree),
     their root taken by numpy."""
     q = _finite_rows(query, "query", (2, 3))
-    ref = _finite_rows(reference, "reference", (q.shape[1],))
-    ref = np.ascontiguousarray(ref[np.argsort(ref[:, 0], kind="stable")])
+    ref = sorted_by_x(reference)
+    if ref.shape[1] != q.shape[1]:
+        raise ValueError(f"reference must be (n, {q.shape[1]}) points, got shape {ref.shape}")
     out = np.empty(len(q))
     _library().occ_nearest_sq(_ptr(q), len(q), _ptr(ref), len(ref), q.shape[1], _ptr(out))
     return np.sqrt(out)

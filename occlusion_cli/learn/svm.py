@@ -128,11 +128,6 @@ def pairwise_coupling_reference(r: np.ndarray, n_classes: int) -> np.ndarray:
     return out
 
 
-# The constructor's parameters, in its order (get_params).
-_PARAMETERS = ("C", "gamma", "class_weight", "probability", "probability_cv", "tol", "random_state",
-               "block_sizes", "block_weight")
-
-
 class LogEuclideanSVM:
     """RBF support-vector classifier on log-Euclidean covariance vectors, fitted: prediction only
     (:class:`~occlusion_cli.learn.estimator.LogEuclideanSVC` fits it).
@@ -216,8 +211,12 @@ class LogEuclideanSVM:
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """The constructor's parameters by name, as scikit-learn's ``get_params`` gives them
-        (``deep`` is accepted and changes nothing: no parameter is an estimator)."""
-        return {name: getattr(self, name) for name in _PARAMETERS}
+        (``deep`` is accepted and changes nothing: no parameter is an estimator); the names are
+        the constructor's, read from its signature as scikit-learn reads them."""
+        import inspect
+
+        names = [n for n in inspect.signature(LogEuclideanSVM.__init__).parameters if n != "self"]
+        return {name: getattr(self, name) for name in names}
 
     def __sklearn_clone__(self) -> Any:
         """What ``sklearn.base.clone`` of this classifier gives: an unfitted

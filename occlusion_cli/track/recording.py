@@ -131,7 +131,8 @@ class RecordingTracker:
             if not np.isfinite(pts).all():  # its finite points (segmentation's are)
                 finite = np.all(np.isfinite(pts), axis=1)
                 index_of, pts = index_of[finite], pts[finite]
-            world_xy = (pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2]
+            # contiguous once, not copied again for each track it is measured against
+            world_xy = np.ascontiguousarray((pts.astype(np.float64) @ to_world[:3, :3].T + to_world[:3, 3])[:, :2])
             dist = np.stack([nearest_distances(world_xy, cell_centres(np.fromiter(t.cells, np.int64, len(t.cells)),
                                                                      p.cell_m)) for t in tracks])
             nearest = np.argmin(dist, axis=0)
