@@ -54,6 +54,7 @@ _SIGNATURES = {
     "occ_label_stats_f64": (None, [_P, _I, _P, _I, _P, _P, _P, _P]),
     "occ_grid_components": (_I, [_P, _I, _I, _P, _D, _D, _D, _I, _I, _P]),
     "occ_plane_counts": (None, [_P, _I, _P, _I, _D, _P]),
+    "occ_lean_block": (_I, [_P, _I, _P, _P, _P, _I, _D, _P]),
     "occ_plane_inliers_f64": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_plane_inliers_f32": (_I, [_P, _I, _P, _P, _D, _P, _P, _P]),
     "occ_plane_sides": (None, [_P, _I, _P, _D, _D, _P]),
@@ -271,10 +272,10 @@ def set_moment_vectors(on: bool) -> bool:
 
 
 def set_plane_screen(on: bool) -> bool:
-    """Let :func:`plane_counts` screen the points in float32 where the CPU has AVX2 (the
-    default: a hypothesis with a point near the distance is counted again in double, so the
-    counts are the same), or count every hypothesis in double (the reference it is tested
-    against). Process-wide; returns the previous setting."""
+    """Let :func:`plane_counts` and :func:`lean_block` screen the points in float32 where the
+    CPU has AVX2 (the default: a hypothesis with a point near the distance is counted again in
+    double, so the counts are the same), or count every hypothesis in double (the reference
+    they are tested against). Process-wide; returns the previous setting."""
     return bool(_library().occ_set_plane_screen(int(bool(on))))
 
 
@@ -541,6 +542,29 @@ def plane_counts(points: np.ndarray, planes: np.ndarray, distance_m: float) -> n
     counts = np.empty(len(pl), dtype=np.int64)
     _library().occ_plane_counts(_ptr(pts), len(pts), _ptr(pl), len(pl), float(distance_m), _ptr(counts))
     return counts
+
+
+def lean_block(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, distance_m: float) -> tuple[int, np.ndarray]:
+    """One block of hypotheses of the lean RANSAC on ``points`` (m, 3), m >= 3: the draws ``a``
+    (0..m-1), ``b`` (0..m-2), ``c`` (0..m-3) (n each; not modified) made distinct triples, the
+    planes through them, and of those not degenerate the first that holds the most points
+    strictly within ``distance_m``: (its count, its plane (4,)), or (-1, NaNs) when none is
+    valid. The same plane, bit for bit, as the numpy block it replaces (tests/segment)."""
+    pts = _arr(points, np.float64, (len(points), 3), "points")
+    if len(pts) < 3:
+        raise ValueError(f"a plane hypothesis needs 3 points, got {len(pts)}")
+    n = len(a)
+    # copies: the kernel makes the triples distinct in place
+    draws = [np.array(v, dtype=np.int64, copy=True).reshape(-1) for v in (a, b, c)]
+    if any(len(v) != n for v in draws):
+        raise ValueError("hypothesis draws a, b, c must have the same length")
+    best = np.full(4, np.nan)
+    count = _library().occ_lean_block(_ptr(pts), len(pts), *(_ptr(v) for v in draws), n, float(distance_m), _ptr(best))
+    if count == -2:
+        raise MemoryError("lean RANSAC block: out of memory")
+    if count == -3:
+        raise ValueError("hypothesis draws out of range")
+    return int(count), best
 
 
 def plane_inliers(

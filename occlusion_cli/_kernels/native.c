@@ -374,6 +374,53 @@ void occ_plane_counts(const double *pts, i64 m, const double *planes, i64 k, dou
     free(xs);
 }
 
+/* One block of the lean RANSAC (filters.fit_plane_lean) in one call: the hypotheses from the */
+/* random draws a, b (0..m-2), c (0..m-3) (n each, made distinct index triples as             */
+/* filters._distinct_triples does), their planes (unit normal of the cross product of the two */
+/* edges from p0, offset -n . p0), those with a non-degenerate normal counted as              */
+/* occ_plane_counts counts, and the first with the most points. Every value is computed with  */
+/* the operations, in the order, of the numpy code it replaces (no fused multiply-adds), so    */
+/* the plane is the same bit for bit (tested against it). Returns the best count (plane (4)    */
+/* written to best), -1 when no hypothesis is valid, -2 when out of memory, -3 when a draw is  */
+/* out of its range (a, b, c are made distinct in place).                                    */
+i64 occ_lean_block(const double *pts, i64 m, i64 *a, i64 *b, i64 *c, i64 n, double dist, double *best) {
+    for (i64 j = 0; j < n; j++)
+        if (a[j] < 0 || a[j] >= m || b[j] < 0 || b[j] >= m - 1 || c[j] < 0 || c[j] >= m - 2) return -3;
+    double *planes = (double *)malloc(sizeof(double) * 4 * (size_t)(n > 0 ? n : 1));
+    i64 *counts = (i64 *)malloc(sizeof(i64) * (size_t)(n > 0 ? n : 1));
+    if (!planes || !counts) { free(planes); free(counts); return -2; }
+    i64 k = 0;
+    for (i64 j = 0; j < n; j++) {
+        /* distinct triples: b skips a, c skips both (as _distinct_triples) */
+        b[j] += b[j] >= a[j];
+        const i64 lo = a[j] < b[j] ? a[j] : b[j], hi = a[j] < b[j] ? b[j] : a[j];
+        c[j] += c[j] >= lo;
+        c[j] += c[j] >= hi;
+        const double *p0 = pts + 3 * a[j], *p1 = pts + 3 * b[j], *p2 = pts + 3 * c[j];
+        const double e10 = p1[0] - p0[0], e11 = p1[1] - p0[1], e12 = p1[2] - p0[2];
+        const double e20 = p2[0] - p0[0], e21 = p2[1] - p0[1], e22 = p2[2] - p0[2];
+        const double n0 = e11 * e22 - e12 * e21, n1 = e12 * e20 - e10 * e22, n2 = e10 * e21 - e11 * e20;
+        const double norm = sqrt(n0 * n0 + n1 * n1 + n2 * n2); /* np.linalg.norm: ((x + y) + z) */
+        double scale = sqrt(e10 * e10 + e11 * e11 + e12 * e12) * sqrt(e20 * e20 + e21 * e21 + e22 * e22);
+        scale = (scale >= 1e-300 || scale != scale) ? scale : 1e-300; /* np.maximum keeps a NaN */
+        if (!(norm > 1e-9 * scale)) continue;
+        const double u0 = n0 / norm, u1 = n1 / norm, u2 = n2 / norm;
+        double *pl = planes + 4 * k++;
+        pl[0] = u0; pl[1] = u1; pl[2] = u2;
+        pl[3] = -((u0 * p0[0] + u2 * p0[2]) + u1 * p0[1]); /* np.einsum's order for three terms */
+    }
+    i64 result = -1;
+    if (k > 0) {
+        occ_plane_counts(pts, m, planes, k, dist, counts);
+        i64 at = 0;
+        for (i64 j = 1; j < k; j++) if (counts[j] > counts[at]) at = j; /* np.argmax: the first */
+        for (int t = 0; t < 4; t++) best[t] = planes[4 * at + t];
+        result = counts[at];
+    }
+    free(planes); free(counts);
+    return result;
+}
+
 /* Inliers of one plane (strict |distance| < dist) over the points (those with mask set, or   */
 /* all when mask is NULL; unmasked points are never inliers), written to inliers (m) uint8,    */
 /* and their moments: mom = [count, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz] about the point  */

@@ -290,20 +290,13 @@ def fit_plane_lean(
     while drawn < hypotheses:
         block = min(LEAN_BLOCK, hypotheses - drawn)
         drawn += block
-        triples = _distinct_triples(rng, len(sample), block)
-        p0, p1, p2 = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
-        e1, e2 = p1 - p0, p2 - p0
-        normals = _cross_rows(e1, e2)
-        norms = _row_norms(normals)
-        scale = np.maximum(_row_norms(e1) * _row_norms(e2), 1e-300)
-        valid = norms > 1e-9 * scale
-        if valid.any():
-            normals = normals[valid] / norms[valid, None]
-            planes = np.column_stack([normals, -np.einsum("ij,ij->i", normals, p0[valid])])
-            counts = _kernels.plane_counts(sample, planes, distance_m)
-            k = int(np.argmax(counts))
-            if counts[k] > best_count:
-                best_count, model = int(counts[k]), planes[k]
+        # the draws of _distinct_triples, made distinct, turned into planes and scored in one
+        # compiled call (the numpy of it cost as much as the scoring)
+        n_s = len(sample)
+        count, plane = _kernels.lean_block(sample, rng.integers(0, n_s, block), rng.integers(0, n_s - 1, block),
+                                           rng.integers(0, n_s - 2, block), distance_m)
+        if count > best_count:
+            best_count, model = count, plane
         ratio = max(best_count, 0) / len(sample)
         if ratio >= 1.0 or (
             ratio > 0 and drawn >= math.log(1 - LEAN_CONFIDENCE) / math.log1p(-(ratio**3))
@@ -368,19 +361,6 @@ def _plane_from_moments(moments: np.ndarray, shift: np.ndarray) -> np.ndarray:
     _, vectors = np.linalg.eigh(scatter)
     normal = vectors[:, 0]
     return np.append(normal, -normal @ (mean + shift))
-
-
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross(a, b)`` of (n, 3) rows, the same products and differences without its
-    axis juggling (a third of the time on a block of hypotheses)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
-
-
-def _row_norms(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(a, axis=1)`` of (n, 3) rows: the root of the summed squares."""
-    return np.sqrt(np.add.reduce(a * a, axis=1))
 
 
 def _distinct_triples(rng: np.random.Generator, m: int, n: int) -> np.ndarray:

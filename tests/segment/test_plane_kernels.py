@@ -188,3 +188,76 @@ def test_plane_sides_are_the_support_rules_counts():
                 int(np.count_nonzero(h <= -0.015)))
     assert _kernels.plane_sides(pts, plane, 0.005, 0.015) == want
     assert _kernels.plane_sides(pts[:0], plane, 0.005, 0.015) == (0, 0, 0)
+
+
+def _numpy_lean_block(sample: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, dist: float):
+    """The lean RANSAC's block as numpy computes it (the reference ``lean_block`` replaced):
+    distinct triples, cross products, the degenerate ones dropped, the first best count."""
+    b = b + (b >= a)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    c = c + (c >= lo)
+    c = c + (c >= hi)
+    p0, p1, p2 = sample[a], sample[b], sample[c]
+    e1, e2 = p1 - p0, p2 - p0
+    normals = np.cross(e1, e2)
+    norms = np.linalg.norm(normals, axis=1)
+    scale = np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+    valid = norms > 1e-9 * scale
+    if not valid.any():
+        return -1, None
+    normals = normals[valid] / norms[valid, None]
+    planes = np.column_stack([normals, -np.einsum("ij,ij->i", normals, p0[valid])])
+    counts = _double_counts(sample, planes, dist)
+    k = int(np.argmax(counts))
+    return int(counts[k]), planes[k]
+
+
+def _draws(rng: np.random.Generator, m: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return rng.integers(0, m, n), rng.integers(0, m - 1, n), rng.integers(0, m - 2, n)
+
+
+@pytest.mark.parametrize(("m", "n"), [(3, 1), (4, 50), (5000, 200), (777, 13)])
+def test_lean_block_is_the_numpy_block_bit_for_bit(m, n, plane_screen):
+    rng = np.random.default_rng(m * 31 + n)
+    pts = rng.normal(0, 0.5, (m, 3)) * rng.uniform(0.01, 3.0, 3)
+    for _ in range(5):
+        a, b, c = _draws(rng, m, n)
+        kept = a.copy(), b.copy(), c.copy()
+        count, plane = _kernels.lean_block(pts, a, b, c, 0.05)
+        want_count, want_plane = _numpy_lean_block(pts, a, b, c, 0.05)
+        assert count == want_count
+        np.testing.assert_array_equal(plane, want_plane)  # exact, not close
+        for got, before in zip((a, b, c), kept, strict=True):
+            np.testing.assert_array_equal(got, before)  # the caller's draws are left alone
+
+
+def test_lean_block_on_a_real_frame_and_degenerate_hypotheses(plane_screen, shared_data):
+    from occlusion_cli.io.pcd import read_pcd
+
+    cloud = read_pcd(shared_data("pcl/milk_cartoon_all_small_clorox.pcd"))
+    pts = cloud.points[np.isfinite(cloud.points).all(axis=1)].astype(np.float64)
+    rng = np.random.default_rng(3)
+    sample = pts[rng.integers(0, len(pts), 5000)]
+    sample[:40] = sample[40]  # repeated points: hypotheses through them are degenerate
+    sample[40:80] = sample[80] + np.linspace(0, 1e-3, 40)[:, None] * [1.0, 2.0, 0.5]  # collinear
+    for _ in range(10):
+        a, b, c = _draws(rng, len(sample), 200)
+        a[:20] = rng.integers(0, 80, 20)  # many triples among the degenerate points
+        b[:20] = rng.integers(0, 79, 20)
+        c[:20] = rng.integers(0, 78, 20)
+        count, plane = _kernels.lean_block(sample, a, b, c, 0.015)
+        want_count, want_plane = _numpy_lean_block(sample, a, b, c, 0.015)
+        assert count == want_count
+        np.testing.assert_array_equal(plane, want_plane)
+    only_degenerate = _kernels.lean_block(sample, np.zeros(5, int), np.zeros(5, int), np.zeros(5, int), 0.015)
+    assert only_degenerate[0] == -1 and np.isnan(only_degenerate[1]).all()
+
+
+def test_lean_block_rejects_draws_out_of_range():
+    pts = np.random.default_rng(0).normal(size=(10, 3))
+    with pytest.raises(ValueError, match="out of range"):
+        _kernels.lean_block(pts, np.array([10]), np.array([0]), np.array([0]), 0.1)
+    with pytest.raises(ValueError, match="out of range"):
+        _kernels.lean_block(pts, np.array([0]), np.array([9]), np.array([0]), 0.1)
+    with pytest.raises(ValueError, match="3 points"):
+        _kernels.lean_block(pts[:2], np.array([0]), np.array([0]), np.array([0]), 0.1)

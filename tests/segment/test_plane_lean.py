@@ -77,16 +77,13 @@ def test_lean_plane_of_a_float32_frame_is_that_of_its_float64_copy(shared_data, 
         np.testing.assert_array_equal(as32.inliers, as64.inliers)
 
 
-def test_written_out_helpers_are_numpys_operations_bit_for_bit():
-    """The lean fit's cross products, row norms and moments' plane are written out for speed;
-    each must give exactly what numpy's helpers (and the formula they replaced) give, so the
-    planes, and every segmentation, are unchanged."""
-    from occlusion_cli.segment.filters import _cross_rows, _plane_from_moments, _row_norms
+def test_plane_from_moments_is_the_formula_it_replaced_bit_for_bit():
+    """The lean fit's moments' plane is written out for speed; it must give exactly what the
+    formula it replaced gives, so the planes, and every segmentation, are unchanged (the
+    hypotheses' cross products and norms: tests/segment/test_plane_kernels.py)."""
+    from occlusion_cli.segment.filters import _plane_from_moments
 
     rng = np.random.default_rng(11)
-    a, b = rng.normal(0, 1, (500, 3)), rng.normal(0, 1e-3, (500, 3))
-    assert np.array_equal(_cross_rows(a, b), np.cross(a, b))
-    assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
     for seed in range(20):
         pts, _ = scene(seed)
         shift = pts.mean(axis=0) + rng.normal(0, 1.0, 3)  # far from the mean: the subtraction cancels
