@@ -93,6 +93,12 @@ def _library() -> ctypes.CDLL:
             "(needs a C compiler), or use the exact methods (normals 'radius', cluster 'euclidean')"
         )
     lib = ctypes.CDLL(spec.origin)
+    missing = [name for name in _SIGNATURES if not hasattr(lib, name)]
+    if missing:  # a build older than this code (the source updated, the extension not rebuilt)
+        raise KernelsUnavailableError(
+            f"occlude's compiled kernels ({spec.origin}) are older than its code: they lack "
+            f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}; rebuild them with `pip install -e .`"
+        )
     for name, (restype, argtypes) in _SIGNATURES.items():
         fn = getattr(lib, name)
         fn.restype = restype

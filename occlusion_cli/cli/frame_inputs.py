@@ -88,6 +88,26 @@ def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: An
     return kinds
 
 
+def check_poses_throughout(files: Sequence[Path], kinds: Sequence[str]) -> None:
+    """For tracking (``--fuse``): a folder whose poses table names some of its frames but not
+    all would mix frames with and without world poses, which cannot be fused; raise
+    :class:`~occlusion_cli.errors.InputError` naming the table before any frame is worked on
+    (and any output written)."""
+    from occlusion_cli.errors import InputError
+    from occlusion_cli.io.frames import POSES_FILE, open_frames
+
+    for path, kind in zip(files, kinds, strict=True):
+        if kind != "folder":
+            continue
+        with open_frames(path) as source:
+            unposed = source.unposed_files()
+            if unposed and len(unposed) < len(source.files):
+                more = f" and {len(unposed) - 1} more" if len(unposed) > 1 else ""
+                raise InputError(path / POSES_FILE, f"no row for frame {unposed[0].name}{more}, unlike the "
+                                 f"other {len(source.files) - len(unposed)}: frames with and without poses "
+                                 "cannot be fused")
+
+
 def iter_input_frames(files: Sequence[Path], topic: str | None = None, rgbd: Any = None,
                       read_ahead: int | None = None) -> Iterator[tuple[Path, SourceFrame]]:
     """(input, frame) for every frame of every input, in order: read on a second thread, at

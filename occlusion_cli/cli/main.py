@@ -3,7 +3,7 @@
 Subcommands are imported only when used (or listed by --help), and each subcommand module
 imports heavy libraries (open3d, scikit-learn) inside its function, so `occlude --help` is fast.
 Library errors (:class:`OccludeError`) become one line on stderr and exit code 1; bad flags
-are click usage errors (exit 2).
+and missing paths are click usage errors, also one line (exit 2).
 """
 
 from __future__ import annotations
@@ -35,6 +35,12 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
+class UsageLineError(click.ClickException):
+    """A usage error (a bad flag, a path that does not exist) as one ``Error:`` line, exit 2."""
+
+    exit_code = 2
+
+
 class LazyGroup(click.Group):
     """A group whose subcommands are imported on first use, and whose library errors are
     reported as one line instead of a traceback."""
@@ -52,6 +58,13 @@ class LazyGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except click.exceptions.NoArgsIsHelpError:
+            raise  # a subcommand run bare: its help, as click shows it
+        except click.UsageError as exc:
+            # click would print the usage line and a hint before the error: one line instead,
+            # which names the file or option, with where to look
+            where = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            raise UsageLineError(f"{exc.format_message()}{where}") from None
         except OccludeError as exc:
             raise click.ClickException(str(exc)) from exc
         except OSError as exc:

@@ -205,6 +205,14 @@ class FrameSource:
             self.files = [self.path]
             self.poses = _poses_beside(self.path)
 
+    def unposed_files(self) -> list[Path]:
+        """The frames (folder or file) that the poses table, when there is one, has no row
+        for: they get no world pose, unlike the frames it names."""
+        if self.poses is None:
+            return []
+        named = set(self.poses.frames)
+        return [file for file in self.files if file.name not in named]
+
     def __enter__(self) -> FrameSource:
         return self
 

@@ -89,3 +89,26 @@ def test_fuse_cannot_resume(walk, tmp_path):
     run, model, _ = walk
     result = CliRunner().invoke(cli, ["classify", str(model), str(run), "--fuse", "--resume", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "--resume" in result.output
+
+
+def test_fuse_refuses_frames_with_and_without_poses_before_writing_anything(walk, tmp_path):
+    """A poses.csv without the row of one frame would mix frames with and without world poses:
+    the whole command fails before its first frame, naming the table and the frame, and leaves
+    no per-frame output or MCAP behind (the tracker would only find out at that frame)."""
+    import shutil
+
+    run, model, _ = walk
+    damaged = tmp_path / "run"
+    shutil.copytree(run, damaged)
+    lines = (damaged / "poses.csv").read_text().splitlines()
+    dropped = next(line for line in lines[1:] if "frame_000003" in line)
+    (damaged / "poses.csv").write_text("\n".join(line for line in lines if line != dropped) + "\n")
+    out, mcap = tmp_path / "out", tmp_path / "results.mcap"
+    result = CliRunner().invoke(cli, ["classify", str(model), str(damaged), "--fuse", "--out", str(out),
+                                      "--mcap", str(mcap)])
+    assert result.exit_code == 1, result.output
+    errors = [line for line in result.stderr.splitlines() if line.startswith("Error:")]
+    assert len(errors) == 1 and str(damaged / "poses.csv") in errors[0] and "frame_000003" in errors[0], result.stderr
+    assert not mcap.exists() and (not out.exists() or not any(out.iterdir()))
+    # without --fuse the frames are classified one by one, poses or not
+    assert CliRunner().invoke(cli, ["classify", str(model), str(damaged), "--out", str(out)]).exit_code == 0

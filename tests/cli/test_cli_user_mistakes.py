@@ -555,8 +555,18 @@ def test_segment_output_under_a_file_real_process(ws, tmp_path):
 def test_usage_error_real_process(ws, tmp_path):
     """Exit code 2 and one Error: line naming the option, from the real process."""
     proc = run_process(["segment", ws["frame"], "--out", tmp_path / "out", "--tolerance", "-0.02"], tmp_path)
-    assert_clean_failure(proc.returncode, proc.stderr, (2,), ["--tolerance", "-0.02"])
+    assert_clean_failure(proc.returncode, proc.stderr, (2,), ["--tolerance", "-0.02", "occlude segment --help"])
     assert proc.stdout == "" and not (tmp_path / "out").exists()
+    assert len(proc.stderr.splitlines()) == 1, proc.stderr  # no usage block before it
+
+
+def test_missing_input_is_one_line_real_process(tmp_path):
+    """A path that does not exist is a usage error (exit 2): one line naming it, no usage block."""
+    missing = tmp_path / "no_such_frame.pcd"
+    proc = run_process(["segment", missing, "--out", tmp_path / "out"], tmp_path)
+    assert_clean_failure(proc.returncode, proc.stderr, (2,), [str(missing), "does not exist"])
+    assert len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_text_pcd_real_process(ws, tmp_path):

@@ -97,6 +97,26 @@ def test_mcap_and_folder_forms_replay_the_same(sim_run):
     assert np.abs(sim_m.poses - np.array([r.pose for r in res.steps])).max() > 0.01
 
 
+def test_a_folder_frame_without_a_row_is_left_out_and_said_so(sim_run, tmp_path, caplog):
+    """The run is the poses table's rows; a .pcd of the folder it has no row for is not
+    replayed, and a warning names it (a user who lost a row should not find out by counting)."""
+    _, out = sim_run
+    run = tmp_path / "run"
+    run.mkdir()
+    for file in [*out.glob("*.pcd"), out / "poses.csv"]:
+        shutil.copy(file, run / file.name)
+    lines = (run / "poses.csv").read_text().splitlines()
+    (run / "poses.csv").write_text("\n".join(line for line in lines if "frame_000004" not in line) + "\n")
+    with caplog.at_level("WARNING", logger="occlusion_cli.motion.recording"):
+        frames = open_run(run)
+    assert len(frames) == 14 and "frame_000004.pcd" not in {f.name for f in frames}
+    assert any("frame_000004.pcd" in r.getMessage() and "not replayed" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="occlusion_cli.motion.recording"):
+        assert len(open_run(out)) == 15
+    assert not caplog.records  # every frame has its row: nothing to say
+
+
 def test_settings_from_the_json_beside_the_recording(sim_run, tmp_path):
     _, out = sim_run
     settings = mcap_run_settings(out / "run.mcap")  # run.json of `simulate --mcap`
