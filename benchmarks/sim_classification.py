@@ -6,8 +6,11 @@ the training set is the recipe made with seed 0, the test sets the same recipe w
 2: instances are drawn per (seed, dataset), so no test object is a training object. C and gamma
 are chosen by a grid search with group 5-fold over the training *instances* (no test data);
 accuracy is over every test view. Seeds stay in 0-99 (1000 and above are reserved).
-An accuracy table, and how the errors fall on the test instances (how many instances have any,
-and the five with the most), run by hand and quoted in docs/performance.md (a few minutes):
+An accuracy table, how the errors fall on the test instances (how many instances have any,
+and the five with the most), and the error rate against how far a test instance's shape lies
+outside the shapes of its class's training instances (``instances.csv``: 5 instances drawn at
+random span about two thirds of a parameter's range, and what lies beyond is extrapolation),
+run by hand and quoted in docs/performance.md (a few minutes):
 
     python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment] [--test-seeds 1,2]
 
@@ -22,10 +25,13 @@ from __future__ import annotations
 
 import argparse
 import collections
+import csv
+import json
 import math
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +65,40 @@ def parse_test_seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def shape_parameters(folder: Path) -> dict[str, tuple[str, dict[str, float]]]:
+    """instance name -> (class, its shape parameters), from the dataset's ``instances.csv``."""
+    with open(folder / "instances.csv", newline="", encoding="utf-8") as handle:
+        return {row["instance_name"]: (row["class_name"], {k: float(v) for k, v in json.loads(row["params"]).items()
+                                                           if isinstance(v, (int, float))})
+                for row in csv.DictReader(handle)}
+
+
+def beyond_training(train: dict[str, tuple[str, dict[str, float]]]) -> Callable[[str, dict[str, float]], float]:
+    """How far an instance's shape lies outside the span of its class's training instances:
+    the largest excess over all its parameters, in units of that parameter's training span
+    (0 inside the span). A classifier interpolates between the shapes it was shown; five
+    instances drawn at random cover about two thirds of a parameter's range."""
+    spans: dict[str, dict[str, tuple[float, float]]] = {}
+    for cls, params in train.values():
+        for key, value in params.items():
+            lo, hi = spans.setdefault(cls, {}).get(key, (value, value))
+            spans[cls][key] = (min(lo, value), max(hi, value))
+
+    def excess(cls: str, params: dict[str, float]) -> float:
+        worst = 0.0
+        for key, value in params.items():
+            lo, hi = spans[cls][key]
+            width = max(hi - lo, 1e-9)
+            worst = max(worst, (lo - value) / width, (value - hi) / width)
+        return worst
+
+    return excess
+
+
+# how far outside the training span (beyond_training), in bands
+SPAN_BANDS = ((0.0, "inside"), (0.5, "up to 0.5 span outside"), (math.inf, "more than 0.5 span outside"))
+
+
 def mcnemar_p(only_first: int, only_other: int) -> float:
     """Exact two-sided McNemar p: under no difference each discordant view is a fair coin."""
     n = only_first + only_other
@@ -80,6 +120,7 @@ def main() -> int:
     seeds = args.test_seeds
     rows = []
     instance_rows: list[list[object]] = []
+    span_rows: list[list[object]] = []
     # (recipe, features) -> [(normals label, sources of the test views, right or wrong each)]
     verdicts: dict[tuple[str, str], list[tuple[str, np.ndarray, np.ndarray]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,6 +130,8 @@ def main() -> int:
             for seed in (TRAIN_SEED, *seeds):
                 folders[seed] = Path(tmp) / f"{name}_{seed}"
                 make_dataset(recipe, seed, folders[seed])
+            shapes = {seed: shape_parameters(folder) for seed, folder in folders.items()}
+            excess = beyond_training(shapes[TRAIN_SEED])
             for features in args.features.split(";"):
                 for method in args.normals.split(","):
                     normals = normal_setting(method)
@@ -115,6 +158,16 @@ def main() -> int:
                             views[seed, group] += 1
                             wrong[seed, group] += not ok
                     hard = sorted(((wrong[k], views[k], *k) for k in views if wrong[k]), reverse=True)
+                    # errors against how far each test instance lies outside its class's
+                    # training instances' span: interpolation, or extrapolation
+                    banded: dict[str, list[int]] = {band: [0, 0] for _, band in SPAN_BANDS}
+                    for (seed, group), n_views in views.items():
+                        cls, params = shapes[seed][group.split("/")[-1]]
+                        band = next(b for limit, b in SPAN_BANDS if excess(cls, params) <= limit)
+                        banded[band][0] += wrong[seed, group]
+                        banded[band][1] += n_views
+                    span_rows.append([name, features, label, *(
+                        f"{e} / {v} ({100 * e / v:.2f} %)" if v else "-" for e, v in banded.values())])
                     instance_rows.append([name, features, label, len(hard), n_inst,
                                           sum(w for w, *_ in hard[:5]),
                                           ", ".join(f"{g} (seed {seed}) {w}/{v}" for w, v, seed, g in hard[:5])])
@@ -129,6 +182,10 @@ def main() -> int:
     print("test instances with errors (views of one instance share its shape)")
     print(format_table(["recipe", "features", "normals", "instances with errors", "test instances",
                         "errors on the worst 5", "worst 5: errors / views"], instance_rows))
+    print()
+    print("test views wrong / test views, by how far the instance's shape lies outside its class's training "
+          "instances (in units of their span, the worst parameter)")
+    print(format_table(["recipe", "features", "normals", *(band for _, band in SPAN_BANDS)], span_rows))
     pairs = []
     for (name, features), settings in verdicts.items():
         first_label, first_sources, first_right = settings[0]

@@ -113,6 +113,7 @@ def segment(
 
     results: list[dict[str, Any]] = []
     reports = []
+    replaced: set[Path] = set()  # inputs whose frames had a 'cluster' field already
     t0 = time.perf_counter()
     for source, frame in iter_input_frames(files, topic, rgbd, read_ahead):
         t_read = time.perf_counter() - t0
@@ -140,8 +141,10 @@ def segment(
         seg = segment_cloud(cloud, segment_params)
         for warning in seg.warnings:
             log.warning("%s: %s", frame_label(source, frame), warning)
-        if "cluster" in cloud.fields:
-            log.warning("%s: replacing its existing 'cluster' field", frame_label(source, frame))
+        if "cluster" in cloud.fields and source not in replaced:  # once an input, not every frame
+            replaced.add(source)
+            log.warning("%s: replacing its existing 'cluster' field (said once for this input)",
+                        frame_label(source, frame))
         entry: dict[str, Any] = {"path": str(source), "frame": frame.name, "output": str(target),
                                  "source": source_record(frame)}
         entry["shape"] = list(cloud.shape) if cloud.shape else None

@@ -91,8 +91,8 @@ def open_run(
         for i, file in enumerate(files):
             if not file.is_file():
                 raise PosesError(folder / poses_name, f"row for frame {table.frames[i]!r}: no such file {file}")
-        named = {file.name for file in files}
-        unnamed = sorted(p.name for p in folder.glob("*.pcd") if p.name not in named)
+        named = {file.resolve() for file in files}
+        unnamed = sorted(p.name for p in folder.glob("*.pcd") if p.resolve() not in named)
         if unnamed:  # the run is the table's rows; say which frames it leaves out
             log.warning("%s: %d .pcd file(s) of the folder have no row (%s%s) and are not replayed",
                         folder / poses_name, len(unnamed), ", ".join(unnamed[:3]), ", ..." if len(unnamed) > 3 else "")

@@ -219,3 +219,20 @@ def test_range_crop_warning_names_the_option(tmp_path, caplog):
                "--max-range", "1.3", "--min-size", "50")  # fmt: skip
     (warning,) = json.loads(far.stdout)["files"][0]["warnings"]
     assert "--max-range" in warning
+
+
+def test_an_existing_cluster_field_is_said_once_an_input(tmp_path, caplog):
+    """Frames that carry a 'cluster' field already (an earlier run's output given as input)
+    get it replaced; the warning comes once for the input, not once a frame."""
+    run = tmp_path / "run"
+    run.mkdir()
+    for i in range(3):
+        _scene_file(run / f"frame_{i}.pcd")
+        cloud = read_pcd(run / f"frame_{i}.pcd")
+        write_pcd(run / f"frame_{i}.pcd", cloud.with_fields(cluster=np.zeros(len(cloud.points), dtype=np.int32)))
+    result = _run("segment", str(run), "--out", str(tmp_path / "out"), "--min-size", "50")
+    assert result.exit_code == 0, result.output
+    said = [r.getMessage() for r in caplog.records if "existing 'cluster' field" in r.getMessage()]
+    assert len(said) == 1 and "frame_0.pcd" in said[0], said
+    back = read_pcd(tmp_path / "out" / "frame_2.clusters.pcd")
+    assert back.field("cluster").max() >= 2  # replaced by this run's clusters, not the zeros
