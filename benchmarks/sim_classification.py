@@ -12,8 +12,10 @@ outside the shapes of its class's training instances (``instances.csv``: 5 insta
 random span about two thirds of a parameter's range, and what lies beyond is extrapolation),
 run by hand and quoted in docs/performance.md (a few minutes):
 
-    python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment] [--test-seeds 1,2]
+    python benchmarks/sim_classification.py [--normals radius,hybrid,grid,grid-segment] [--test-seeds 1,2] [--train-draw stratified]
 
+``--train-draw stratified`` draws the training instances of each class together, spread over
+the class's ranges (``[objects] draw`` of the recipes), the test instances as before.
 ``--test-seeds`` draws other test instances (the choice of the default normals was made on
 seeds 1 and 2; later seeds are data it never saw). With two or more normal settings, each is
 compared with the first view by view: how many views only the first gets right, how many only
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import collections
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -46,7 +49,7 @@ from occlusion_cli.cli.output import format_table  # noqa: E402
 from occlusion_cli.features.covariance import DescriptorConfig  # noqa: E402
 from occlusion_cli.learn.dataset import load_segment_folders  # noqa: E402
 from occlusion_cli.learn.estimator import grid_search  # noqa: E402
-from occlusion_cli.sim.recipe import load_recipe, make_dataset  # noqa: E402
+from occlusion_cli.sim.recipe import DRAWS, load_recipe, make_dataset  # noqa: E402
 
 RECIPES = ("paper6_train", "objects8_train")
 TRAIN_SEED = 0
@@ -116,6 +119,9 @@ def main() -> int:
     parser.add_argument("--recipes", default=",".join(RECIPES))
     parser.add_argument("--test-seeds", type=parse_test_seeds, default=TEST_SEEDS,
                         help="seeds of the test draws (default 1,2)")
+    parser.add_argument("--train-draw", choices=DRAWS, default=None,
+                        help="how the training instances are drawn (default: as the recipe says; the "
+                        "test instances always as the recipe says)")
     args = parser.parse_args()
     seeds = args.test_seeds
     rows = []
@@ -129,7 +135,11 @@ def main() -> int:
             folders = {}
             for seed in (TRAIN_SEED, *seeds):
                 folders[seed] = Path(tmp) / f"{name}_{seed}"
-                make_dataset(recipe, seed, folders[seed])
+                drawn = recipe
+                if seed == TRAIN_SEED and args.train_draw is not None:  # the test draws stay the recipe's
+                    drawn = dataclasses.replace(recipe, tables={
+                        **recipe.tables, "objects": {**recipe.table("objects"), "draw": args.train_draw}})
+                make_dataset(drawn, seed, folders[seed])
             shapes = {seed: shape_parameters(folder) for seed, folder in folders.items()}
             excess = beyond_training(shapes[TRAIN_SEED])
             for features in args.features.split(";"):
@@ -175,7 +185,8 @@ def main() -> int:
                                  round(correct / n_test, 3), n_test - correct,
                                  "/".join(str(int((~r).sum())) for r in right), round(described, 1)])
                     print(format_table(HEADERS, rows[-1:]), file=sys.stderr, flush=True)
-    print(f"simulator, unseen instances: train seed {TRAIN_SEED}, test seeds {', '.join(map(str, seeds))}; "
+    print(f"simulator, unseen instances: train seed {TRAIN_SEED}"
+          f"{f' ({args.train_draw} draw)' if args.train_draw else ''}, test seeds {', '.join(map(str, seeds))}; "
           "C, gamma by group 5-fold over training instances")
     print(format_table(HEADERS, rows))
     print()

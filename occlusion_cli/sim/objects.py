@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -489,7 +490,51 @@ def class_names() -> list[str]:
     return list(OBJECT_CLASSES)
 
 
-def make_object(class_name: str, rng: np.random.Generator, name: str | None = None) -> ObjectInstance:
+class Strata:
+    """The strata of ``count`` instances drawn together: for the k-th scalar uniform draw of
+    every instance, a random permutation of 0..count-1 (made from ``rng`` the first time any
+    instance asks for draw k), so that instance j's k-th draw falls in part ``perm_k[j]`` of
+    ``count`` equal parts of its range: a Latin hypercube over the instances."""
+
+    def __init__(self, rng: np.random.Generator, count: int) -> None:
+        if count < 1:
+            raise ConfigError(f"stratified draws need at least one instance, got {count}")
+        self.count = count
+        self._rng = rng
+        self._perms: list[np.ndarray] = []
+
+    def part(self, k: int, index: int) -> int:
+        while len(self._perms) <= k:
+            self._perms.append(self._rng.permutation(self.count))
+        return int(self._perms[k][index])
+
+
+class StratifiedDraws:
+    """Instance ``index`` of ``strata.count``'s generator, its scalar ``uniform(low, high)``
+    draws stratified across the instances (:class:`Strata`): its k-th lies uniformly within
+    part ``strata.part(k, index)`` of ``count`` equal parts of [low, high). Each instance's
+    parameters keep their uniform distribution, while the instances together cover every
+    range evenly (independent draws of five instances span two thirds of a range on average;
+    docs/simulator.md). The builders draw their sizes first, so size k is the same quantity
+    in every instance of a class; every other method is the wrapped generator's."""
+
+    def __init__(self, rng: np.random.Generator, index: int, strata: Strata) -> None:
+        if not 0 <= index < strata.count:
+            raise ConfigError(f"instance {index} of {strata.count} stratified draws")
+        self._rng, self._index, self._strata, self._k = rng, index, strata, 0
+
+    def uniform(self, low: float = 0.0, high: float = 1.0, size: Any = None) -> Any:
+        if size is not None:  # arrays are not stratified
+            return self._rng.uniform(low, high, size)
+        part = self._strata.part(self._k, self._index)
+        self._k += 1
+        return low + (high - low) * ((part + float(self._rng.uniform())) / self._strata.count)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rng, name)
+
+
+def make_object(class_name: str, rng: np.random.Generator | StratifiedDraws, name: str | None = None) -> ObjectInstance:
     """Draw one instance of ``class_name`` (size, colours, texture) from ``rng``."""
     try:
         builder = OBJECT_CLASSES[class_name]
@@ -497,5 +542,5 @@ def make_object(class_name: str, rng: np.random.Generator, name: str | None = No
         raise ConfigError(
             f"unknown object class {class_name!r} (built in: {', '.join(OBJECT_CLASSES)})"
         ) from None
-    mesh, params = builder(rng)
+    mesh, params = builder(rng)  # type: ignore[arg-type]  # StratifiedDraws stands in for a Generator
     return ObjectInstance(name or class_name, class_name, mesh, params)

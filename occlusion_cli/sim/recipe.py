@@ -36,7 +36,11 @@ A recipe names a dataset and says what to simulate; ``--seed`` picks the instanc
     [segment]                        # any SegmentParams field, for the perception
 
 ``kind = "training_views"``: every class alone, ``instances_per_class`` instances, each seen
-from ``[views]`` ``n_views`` viewpoints (``distance_m``, ``height_m`` ranges).
+from ``[views]`` ``n_views`` viewpoints (``distance_m``, ``height_m`` ranges). ``[objects]
+draw``: ``"independent"`` (default: each instance's sizes drawn on their own, uniformly in the
+class's ranges) or ``"stratified"`` (a class's instances drawn together, so that each size of
+the k instances falls once in each k-th of its range: they span the ranges evenly, where k
+independent draws span (k - 1) / (k + 1) of a range on average; docs/simulator.md).
 
 Class ids: the eight built-in classes keep their ids 1-8 in every dataset (so a model trained
 on one dataset reads the ids of another), user-mesh classes follow from 9. Instances are drawn
@@ -57,7 +61,13 @@ from typing import Any
 import numpy as np
 
 from occlusion_cli.errors import ConfigError, InputError, OccludeError
-from occlusion_cli.sim.objects import ObjectInstance, class_names, make_object
+from occlusion_cli.sim.objects import (
+    ObjectInstance,
+    Strata,
+    StratifiedDraws,
+    class_names,
+    make_object,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -65,6 +75,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 KINDS = ("run", "training_views")
+# [objects] draw: how a training set's instances of a class are drawn (module doc)
+DRAWS = ("independent", "stratified")
 _SECTIONS = {"dataset", "objects", "scene", "sensor", "mount", "run", "law", "views", "segment"}
 
 
@@ -112,6 +124,9 @@ def parse_recipe(data: dict[str, Any], path: Path | None = None) -> Recipe:
     for c in classes:
         if c not in known:
             raise ConfigError(f"{where}unknown object class {c!r} (built in: {', '.join(known)})")
+    draw = tables.get("objects", {}).get("draw", DRAWS[0])
+    if draw not in DRAWS:
+        raise ConfigError(f"{where}[objects] draw must be one of {', '.join(DRAWS)}, got {draw!r}")
     return Recipe(name, kind, str(ds.get("description", "")), tables, path)
 
 
@@ -267,10 +282,16 @@ def _make_dataset(
         per_class = int(objects_t.get("instances_per_class", 4))
         if per_class < 1 or (not classes and not meshes):
             raise ConfigError("training views need classes and instances_per_class >= 1")
+        stratified = objects_t.get("draw", DRAWS[0]) == "stratified"
         objs = []
         for ci, cls in enumerate(classes):
+            # a class's instances drawn together, each size in its own part of the range (a
+            # Latin hypercube), or each on its own; the instance streams are the same either way
+            strata = Strata(_sub_seed(seed, recipe.name, 4, ci), per_class) if stratified else None
             for j in range(per_class):
-                objs.append(make_object(cls, _sub_seed(seed, recipe.name, 1, ci, j), f"{cls}_{j:03d}"))
+                rng = _sub_seed(seed, recipe.name, 1, ci, j)
+                objs.append(make_object(cls, rng if strata is None else StratifiedDraws(rng, j, strata),
+                                        f"{cls}_{j:03d}"))
         objs += [obj for _, obj in meshes]
         sampling = _build(ViewSampling, recipe.table("views"), "views")
         return write_training_views(objs, names, sensor, sampling, seed, out_dir, meta)

@@ -137,3 +137,79 @@ def test_run_along_a_given_path(tmp_path):
     (tmp_path / "path.csv").write_text("x_m,y_m,yaw_rad\n1,two,0\n")
     with pytest.raises(InputError, match="row 2"):
         make_dataset(load_recipe(recipe_file), 0, tmp_path / "out2")
+
+
+# The classes' documented size ranges (occlusion_cli/sim/objects.py, docs/simulator.md).
+RANGES = {"coffee_can": {"diameter_m": (0.100, 0.155), "height_m": (0.120, 0.180)},
+          "mug": {"diameter_m": (0.075, 0.092), "height_m": (0.085, 0.110)},
+          "ball": {"diameter_m": (0.065, 0.220)}}
+
+
+def _parts_hit(values, lo, hi, k):
+    """Which of the k equal parts of [lo, hi) each value falls in."""
+    return sorted(int((v - lo) / (hi - lo) * k) for v in values)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_stratified_instances_fill_every_part_of_each_range(seed):
+    from occlusion_cli.sim.objects import Strata, StratifiedDraws, make_object
+
+    for cls, ranges in RANGES.items():
+        k = 5
+        strata = Strata(np.random.default_rng([seed, 1]), k)
+        objs = [make_object(cls, StratifiedDraws(np.random.default_rng([seed, 2, j]), j, strata)) for j in range(k)]
+        for key, (lo, hi) in ranges.items():
+            values = [o.params[key] for o in objs]
+            assert all(lo <= v < hi for v in values)
+            assert _parts_hit(values, lo, hi, k) == list(range(k)), (cls, key, values)
+
+
+def test_independent_draws_leave_parts_of_a_range_empty():
+    # the reason for stratifying: five independent draws mostly miss a fifth of the range
+    from occlusion_cli.sim.objects import make_object
+
+    lo, hi = RANGES["coffee_can"]["diameter_m"]
+    missing = 0
+    for seed in range(40):
+        values = [make_object("coffee_can", np.random.default_rng([seed, 2, j])).params["diameter_m"] for j in range(5)]
+        missing += _parts_hit(values, lo, hi, 5) != list(range(5))
+    assert missing >= 30  # 1 - 5!/5^5 = 96 % of draws miss one
+
+
+def test_stratified_sizes_stay_uniform_over_draws():
+    """Each instance's size is still uniform over the class's range (only the instances'
+    joint draw is spread): 300 draws of 4 cans, against the uniform distribution."""
+    from scipy.stats import kstest
+
+    from occlusion_cli.sim.objects import Strata, StratifiedDraws, make_object
+
+    lo, hi = RANGES["coffee_can"]["diameter_m"]
+    first, every = [], []
+    for seed in range(300):
+        strata = Strata(np.random.default_rng([seed, 1]), 4)
+        d = [make_object("coffee_can", StratifiedDraws(np.random.default_rng([seed, 2, j]), j, strata)).params["diameter_m"]
+             for j in range(4)]
+        first.append(d[0])
+        every += d
+    assert kstest(first, "uniform", args=(lo, hi - lo)).pvalue > 0.001  # one instance alone
+    assert kstest(every, "uniform", args=(lo, hi - lo)).pvalue > 0.001
+
+
+def test_a_recipe_draws_its_training_instances_stratified(tmp_path):
+    base = {"dataset": {"name": "spread", "kind": "training_views"},
+            "objects": {"classes": ["coffee_can", "mug"], "instances_per_class": 4},
+            "views": {"n_views": 1}, "sensor": {"width": 80, "height": 60}}
+    for draw in ("stratified", "independent", None):
+        objects = {**base["objects"], **({"draw": draw} if draw else {})}
+        make_dataset(parse_recipe({**base, "objects": objects}), 3, tmp_path / str(draw))
+    def sizes(folder):
+        with open(folder / "instances.csv", newline="") as handle:
+            return [(r["class_name"], json.loads(r["params"])) for r in csv.DictReader(handle)]
+    spread = sizes(tmp_path / "stratified")
+    for cls in ("coffee_can", "mug"):
+        for key, (lo, hi) in RANGES[cls].items():
+            assert _parts_hit([p[key] for c, p in spread if c == cls], lo, hi, 4) == [0, 1, 2, 3]
+    assert sizes(tmp_path / "independent") == sizes(tmp_path / "None")  # the default
+    assert sizes(tmp_path / "independent") != spread
+    with pytest.raises(ConfigError, match=r"\[objects\] draw must be one of independent, stratified"):
+        parse_recipe({**base, "objects": {**base["objects"], "draw": "sideways"}})
