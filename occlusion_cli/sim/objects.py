@@ -535,7 +535,8 @@ class StratifiedDraws:
 
 
 def make_object(class_name: str, rng: np.random.Generator | StratifiedDraws, name: str | None = None) -> ObjectInstance:
-    """Draw one instance of ``class_name`` (size, colours, texture) from ``rng``."""
+    """Draw one instance of ``class_name`` (size, colours, texture) from ``rng`` (a Generator,
+    or a :class:`StratifiedDraws` for one of a class's instances drawn together)."""
     try:
         builder = OBJECT_CLASSES[class_name]
     except KeyError:

@@ -127,6 +127,8 @@ def parse_recipe(data: dict[str, Any], path: Path | None = None) -> Recipe:
     draw = tables.get("objects", {}).get("draw", DRAWS[0])
     if draw not in DRAWS:
         raise ConfigError(f"{where}[objects] draw must be one of {', '.join(DRAWS)}, got {draw!r}")
+    if draw != DRAWS[0] and kind != "training_views":
+        raise ConfigError(f"{where}[objects] draw = {draw!r} is for training views (a run draws one instance a class)")
     return Recipe(name, kind, str(ds.get("description", "")), tables, path)
 
 

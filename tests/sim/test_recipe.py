@@ -213,3 +213,5 @@ def test_a_recipe_draws_its_training_instances_stratified(tmp_path):
     assert sizes(tmp_path / "independent") != spread
     with pytest.raises(ConfigError, match=r"\[objects\] draw must be one of independent, stratified"):
         parse_recipe({**base, "objects": {**base["objects"], "draw": "sideways"}})
+    with pytest.raises(ConfigError, match="is for training views"):
+        parse_recipe({"dataset": {"name": "r", "kind": "run"}, "objects": {"classes": ["mug"], "draw": "stratified"}})
