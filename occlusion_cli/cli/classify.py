@@ -32,7 +32,6 @@ import click
 from occlusion_cli.cli.frame_inputs import (
     FrameOutputs,
     check_frame_inputs,
-    check_poses_throughout,
     file_sha256,
     frame_label,
     frame_source_options,
@@ -93,9 +92,7 @@ def classify(model_path: Path, files: tuple[Path, ...], out_dir: Path | None, mc
         raise click.UsageError("--fuse tracks every frame in order; it cannot --resume")
     if mcap_path is not None:
         check_writable(mcap_path, overwrite or resume)
-    kinds = check_frame_inputs(files, topic, rgbd)
-    if fuse:
-        check_poses_throughout(files, kinds)
+    kinds = check_frame_inputs(files, topic, rgbd, poses_throughout=fuse)
     outputs = None
     if out_dir is not None:
         outputs = FrameOutputs(out_dir, ".classified.pcd", {

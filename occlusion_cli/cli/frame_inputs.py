@@ -65,12 +65,18 @@ def input_kind(path: Path) -> str:
     return kind_of(path)
 
 
-def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: Any = None) -> list[str]:
+def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: Any = None,
+                       poses_throughout: bool = False) -> list[str]:
     """Check every input before any work (see the module doc); their kinds, in order.
+
+    ``poses_throughout`` (for tracking, ``--fuse``): a folder whose poses table names some of
+    its frames but not all would mix frames with and without world poses, which cannot be
+    fused; that is an error here too, before any frame is worked on or output written.
 
     Raises :class:`~occlusion_cli.errors.PCDError` / ``MCAPError`` / ``InputError`` naming
     the file."""
-    from occlusion_cli.io.frames import open_frames
+    from occlusion_cli.errors import InputError
+    from occlusion_cli.io.frames import POSES_FILE, open_frames
     from occlusion_cli.io.pcd import read_pcd_header
 
     kinds = []
@@ -83,29 +89,15 @@ def check_frame_inputs(files: Sequence[Path], topic: str | None = None, rgbd: An
             with open_frames(path) as source:
                 for member in source.files:
                     read_pcd_header(member)
+                unposed = source.unposed_files() if poses_throughout else []
+                if unposed and len(unposed) < len(source.files):
+                    more = f" and {len(unposed) - 1} more" if len(unposed) > 1 else ""
+                    raise InputError(path / POSES_FILE, f"no row for frame {unposed[0].name}{more}, unlike the "
+                                     f"other {len(source.files) - len(unposed)}: frames with and without poses "
+                                     "cannot be fused")
         else:
             open_frames(path, topic=topic, rgbd=rgbd).close()
     return kinds
-
-
-def check_poses_throughout(files: Sequence[Path], kinds: Sequence[str]) -> None:
-    """For tracking (``--fuse``): a folder whose poses table names some of its frames but not
-    all would mix frames with and without world poses, which cannot be fused; raise
-    :class:`~occlusion_cli.errors.InputError` naming the table before any frame is worked on
-    (and any output written)."""
-    from occlusion_cli.errors import InputError
-    from occlusion_cli.io.frames import POSES_FILE, open_frames
-
-    for path, kind in zip(files, kinds, strict=True):
-        if kind != "folder":
-            continue
-        with open_frames(path) as source:
-            unposed = source.unposed_files()
-            if unposed and len(unposed) < len(source.files):
-                more = f" and {len(unposed) - 1} more" if len(unposed) > 1 else ""
-                raise InputError(path / POSES_FILE, f"no row for frame {unposed[0].name}{more}, unlike the "
-                                 f"other {len(source.files) - len(unposed)}: frames with and without poses "
-                                 "cannot be fused")
 
 
 def iter_input_frames(files: Sequence[Path], topic: str | None = None, rgbd: Any = None,

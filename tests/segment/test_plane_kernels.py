@@ -190,14 +190,11 @@ def test_plane_sides_are_the_support_rules_counts():
     assert _kernels.plane_sides(pts[:0], plane, 0.005, 0.015) == (0, 0, 0)
 
 
-def _numpy_lean_block(sample: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, dist: float):
+def _numpy_lean_block(sample: np.ndarray, triples: np.ndarray, dist: float):
     """The lean RANSAC's block as numpy computes it (the reference ``lean_block`` replaced):
-    distinct triples, cross products, the degenerate ones dropped, the first best count."""
-    b = b + (b >= a)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    c = c + (c >= lo)
-    c = c + (c >= hi)
-    p0, p1, p2 = sample[a], sample[b], sample[c]
+    the planes through ``triples`` (from ``filters._distinct_triples``), the degenerate ones
+    dropped, the first with the best count."""
+    p0, p1, p2 = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
     e1, e2 = p1 - p0, p2 - p0
     normals = np.cross(e1, e2)
     norms = np.linalg.norm(normals, axis=1)
@@ -212,6 +209,30 @@ def _numpy_lean_block(sample: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nd
     return int(counts[k]), planes[k]
 
 
+class _Given:
+    """A stand-in generator whose ``integers`` calls return the given arrays in turn, so that
+    ``_distinct_triples`` turns exactly the draws ``lean_block`` got into triples."""
+
+    def __init__(self, *draws: np.ndarray) -> None:
+        self._draws = iter(draws)
+
+    def integers(self, *args: object, **kwargs: object) -> np.ndarray:
+        return next(self._draws).copy()
+
+
+def _both_blocks(sample: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, dist: float):
+    """``lean_block`` on the draws a, b, c (as fit_plane_lean draws them), and the numpy block
+    on the triples the project's own ``_distinct_triples`` makes of the same draws."""
+    from occlusion_cli.segment.filters import _distinct_triples
+
+    kept = a.copy(), b.copy(), c.copy()
+    got = _kernels.lean_block(sample, a, b, c, dist)
+    for after, before in zip((a, b, c), kept, strict=True):
+        np.testing.assert_array_equal(after, before)  # the caller's draws are left alone
+    triples = _distinct_triples(_Given(*kept), len(sample), len(a))  # type: ignore[arg-type]
+    return got, _numpy_lean_block(sample, triples, dist)
+
+
 def _draws(rng: np.random.Generator, m: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rng.integers(0, m, n), rng.integers(0, m - 1, n), rng.integers(0, m - 2, n)
 
@@ -221,14 +242,9 @@ def test_lean_block_is_the_numpy_block_bit_for_bit(m, n, plane_screen):
     rng = np.random.default_rng(m * 31 + n)
     pts = rng.normal(0, 0.5, (m, 3)) * rng.uniform(0.01, 3.0, 3)
     for _ in range(5):
-        a, b, c = _draws(rng, m, n)
-        kept = a.copy(), b.copy(), c.copy()
-        count, plane = _kernels.lean_block(pts, a, b, c, 0.05)
-        want_count, want_plane = _numpy_lean_block(pts, a, b, c, 0.05)
+        (count, plane), (want_count, want_plane) = _both_blocks(pts, *_draws(rng, m, n), 0.05)
         assert count == want_count
         np.testing.assert_array_equal(plane, want_plane)  # exact, not close
-        for got, before in zip((a, b, c), kept, strict=True):
-            np.testing.assert_array_equal(got, before)  # the caller's draws are left alone
 
 
 def test_lean_block_on_a_real_frame_and_degenerate_hypotheses(plane_screen, shared_data):
@@ -245,8 +261,7 @@ def test_lean_block_on_a_real_frame_and_degenerate_hypotheses(plane_screen, shar
         a[:20] = rng.integers(0, 80, 20)  # many triples among the degenerate points
         b[:20] = rng.integers(0, 79, 20)
         c[:20] = rng.integers(0, 78, 20)
-        count, plane = _kernels.lean_block(sample, a, b, c, 0.015)
-        want_count, want_plane = _numpy_lean_block(sample, a, b, c, 0.015)
+        (count, plane), (want_count, want_plane) = _both_blocks(sample, a, b, c, 0.015)
         assert count == want_count
         np.testing.assert_array_equal(plane, want_plane)
     only_degenerate = _kernels.lean_block(sample, np.zeros(5, int), np.zeros(5, int), np.zeros(5, int), 0.015)
