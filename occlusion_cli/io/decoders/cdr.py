@@ -14,9 +14,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from occlusion_cli.cloud import PointCloud
-from occlusion_cli.io.decoders.serialized import Cursor, PointCloud2Message, parse_pointcloud2_body
-from occlusion_cli.io.messages import POINTCLOUD2, Schema, normalize_type
+from occlusion_cli.io.decoders.serialized import (
+    Cursor,
+    PointCloud2DecoderFactory,
+    PointCloud2Message,
+    parse_pointcloud2_body,
+)
+from occlusion_cli.io.messages import Schema
 from occlusion_cli.io.pointcloud2 import PointCloudLayoutError
 
 ENCODING = "cdr"
@@ -33,19 +37,11 @@ def parse_pointcloud2(buf: memoryview) -> PointCloud2Message:
     return parse_pointcloud2_body(Cursor(buf, 4, "<" if kind == 1 else ">", True), ros1=False)
 
 
-class CloudDecoderFactory:
+class CloudDecoderFactory(PointCloud2DecoderFactory):
     """ROS 2 ``sensor_msgs/msg/PointCloud2`` messages to clouds."""
 
-    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud] | None:
-        if message_encoding != ENCODING or schema is None or normalize_type(schema.name) != POINTCLOUD2:
-            return None
-        return lambda data: parse_pointcloud2(data).to_cloud()
-
-    def describe(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud2Message] | None:
-        """A parser of the message without its points (``occlude info``)."""
-        if self.decoder_for(message_encoding, schema) is None:
-            return None
-        return parse_pointcloud2
+    encoding = ENCODING
+    parse = staticmethod(parse_pointcloud2)
 
 
 class MessageDecoderFactory:

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+from collections.abc import Callable
 
 from occlusion_cli.cloud import PointCloud
+from occlusion_cli.io.messages import POINTCLOUD2, Schema, normalize_type
 from occlusion_cli.io.pointcloud2 import PointCloudLayoutError, PointField, decode_points
 
 # No real PointCloud2 has more fields than this; a corrupt count must not loop for long.
@@ -121,3 +123,27 @@ def parse_pointcloud2_body(c: Cursor, ros1: bool) -> PointCloud2Message:
     data = c.blob()
     return PointCloud2Message(sec * 1_000_000_000 + nsec, frame_id, height, width, fields,
                               is_bigendian, point_step, row_step, data)
+
+
+class PointCloud2DecoderFactory:
+    """``sensor_msgs/PointCloud2`` messages of one serialization to clouds (the mcap plug-in
+    convention: ``decoder_for`` returns a decoding function, or None when the encoding or the
+    type is not this factory's). Subclasses name the encoding and its parser."""
+
+    encoding: str
+
+    @staticmethod
+    def parse(buf: memoryview) -> PointCloud2Message:
+        raise NotImplementedError
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud] | None:
+        if message_encoding != self.encoding or schema is None or normalize_type(schema.name) != POINTCLOUD2:
+            return None
+        parse = self.parse
+        return lambda data: parse(data).to_cloud()
+
+    def describe(self, message_encoding: str, schema: Schema | None) -> Callable[[memoryview], PointCloud2Message] | None:
+        """A parser of the message without its points (``occlude info``)."""
+        if self.decoder_for(message_encoding, schema) is None:
+            return None
+        return self.parse
