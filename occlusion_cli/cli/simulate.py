@@ -12,7 +12,7 @@ log = logging.getLogger(__name__)
 
 # Files a previous `simulate` wrote, removed by --overwrite before writing again (so that a
 # shorter run leaves no stale frames behind). Nothing else in the folder is touched.
-_OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "ground_truth.csv",
+_OWN_PATTERNS = ("frame_*.pcd", "*/*/view_*.pcd", "poses.csv", "views.csv", "ground_truth.csv",
                  "instances.csv", "run.json", "dataset.json", "run.mcap", "run.bag", "run_images.mcap")
 _OWN_FOLDERS = ("run",)  # a rosbag2 recording (--record rosbag2), removed only when it is one
 

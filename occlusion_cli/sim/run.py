@@ -32,7 +32,9 @@ On disk (``write_run``)::
 **Training views** (``write_training_views``): each instance alone on the floor, seen from many
 azimuths, distances and heights; every file holds one segment (the object's points only, the
 floor removed with the ground-truth labels) in the classifier's layout
-``OUT/<class>/<instance>/view_NNN.pcd``.
+``OUT/<class>/<instance>/view_NNN.pcd``, and ``OUT/views.csv`` the camera pose of every view
+(world <- camera optical frame, the floor at world z = 0), so that a view's heights above the
+floor can be known.
 """
 
 from __future__ import annotations
@@ -70,6 +72,8 @@ from occlusion_cli.sim.sensor import SensorFrame, XtionSensor, look_at
 POSES_COLUMNS = ("frame", "step", "stamp_ns", "x_m", "y_m", "yaw_rad", "v_mps", "omega_rps",
                  "tx", "ty", "tz", "qx", "qy", "qz", "qw",
                  "object_points", "status", "aim_x_m", "aim_y_m", "centroid_x_m", "centroid_y_m")
+# views.csv of training views: the view's file (relative to the dataset) and its camera pose
+VIEWS_COLUMNS = ("view", "class_name", "instance_name", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 GROUND_TRUTH_COLUMNS = ("frame", "stamp_ns", "instance_id", "class_id", "class_name",
                         "visible_pixels", "alone_pixels", "visible_fraction", "valid_points")
 
@@ -424,20 +428,27 @@ def write_training_views(
     sampling: ViewSampling, seed: int, out_dir: str | os.PathLike[str], meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``OUT/<class>/<instance>/view_NNN.pcd`` for every object, plus
-    ``OUT/instances.csv`` and ``OUT/dataset.json``; returns the summary."""
-    from occlusion_cli.io.pcd import write_pcd
+    ``OUT/views.csv`` (each view's camera pose), ``OUT/instances.csv`` and
+    ``OUT/dataset.json``; returns the summary."""
+    from occlusion_cli.io.pcd import pose_to_viewpoint, write_pcd
 
     out = Path(out_dir)
     rows: list[list[Any]] = []
+    view_rows: list[list[Any]] = []
     n_views = 0
     for i, obj in enumerate(objects):
         segs = render_training_views(obj, class_names, sensor, sampling, seed, stream=i + 1)
         for k, seg in enumerate(segs):
-            write_pcd(out / obj.class_name / obj.name / f"view_{k:03d}.pcd", seg)
+            name = f"{obj.class_name}/{obj.name}/view_{k:03d}.pcd"
+            write_pcd(out / name, seg)
+            assert seg.world_pose is not None  # the sensor always sets it
+            tx, ty, tz, qw, qx, qy, qz = pose_to_viewpoint(seg.world_pose)
+            view_rows.append([name, obj.class_name, obj.name, tx, ty, tz, qx, qy, qz, qw])
         n_views += len(segs)
         ext = obj.mesh.extent_m
         rows.append([obj.name, obj.class_name, len(segs), float(ext[0]), float(ext[1]), float(ext[2]),
                      json.dumps(obj.params, sort_keys=True)])
+    atomic_write_text(out / "views.csv", csv_text(VIEWS_COLUMNS, view_rows))
     atomic_write_text(out / "instances.csv", csv_text(
         ["instance_name", "class_name", "views", "size_x_m", "size_y_m", "size_z_m", "params"], rows))
     summary = {

@@ -189,6 +189,36 @@ def test_training_views_layout_and_floor_removed(tmp_path):
         assert np.ptp(w[:, 2]) > 0.6 * ext[2]
 
 
+def test_training_views_record_each_views_camera_pose(tmp_path):
+    """views.csv names every view file with its camera pose: the stored points, moved by it,
+    stand on the floor (world z = 0) inside the object's own bounding box at the origin."""
+    from occlusion_cli.io.transforms import quaternion_to_matrix
+
+    rng = np.random.default_rng(5)
+    objs = [make_object("coffee_can", rng, "coffee_can_000"), make_object("ball", rng, "ball_000")]
+    sampling = ViewSampling(n_views=3, partial_views=1)
+    write_training_views(objs, class_names(), XtionSensor(width=160, height=120), sampling, 3, tmp_path)
+    with open(tmp_path / "views.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    files = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*.pcd"))
+    assert sorted(r["view"] for r in rows) == files and len(files) == 12  # 3 views + 3 partial copies each
+    lows = {}
+    for r in rows:
+        obj = objs[[o.name for o in objs].index(r["instance_name"])]
+        assert r["view"].startswith(f"{obj.class_name}/{obj.name}/") and r["class_name"] == obj.class_name
+        pose = np.eye(4)
+        pose[:3, :3] = quaternion_to_matrix([float(r[k]) for k in ("qx", "qy", "qz", "qw")])
+        pose[:3, 3] = [float(r[k]) for k in ("tx", "ty", "tz")]
+        cloud = read_pcd(tmp_path / r["view"])
+        w = transform_points(pose, cloud.points[cloud.finite_mask()].astype(np.float64))
+        v = obj.mesh.vertices
+        assert np.all(w >= v.min(axis=0) - 0.02) and np.all(w <= v.max(axis=0) + 0.02)
+        assert 0.25 < pose[2, 3] < 0.75  # the camera at the sampled heights (0.25-0.7 m)
+        lows.setdefault(obj.name, []).append(w[:, 2].min())
+    # the can's bottom rim is seen from above in its whole views: its lowest points on the floor
+    assert min(lows["coffee_can_000"]) < 0.02
+
+
 def test_run_folder_reads_back_through_the_common_entry_point(tmp_path):
     """The run folder is a real-log folder: io.frames yields its clouds with the camera pose."""
     from occlusion_cli.io.frames import open_frames
