@@ -42,12 +42,10 @@ TOP_PERCENTILE = 95.0  # a view's top: robust to a stray return above the object
 
 
 def pose_of(row: dict[str, str]) -> np.ndarray:
-    from occlusion_cli.io.transforms import quaternion_to_matrix
+    """The camera pose of a ``views.csv`` row (world <- camera)."""
+    from occlusion_cli.io.pcd import viewpoint_to_pose
 
-    pose = np.eye(4)
-    pose[:3, :3] = quaternion_to_matrix([float(row[k]) for k in ("qx", "qy", "qz", "qw")])
-    pose[:3, 3] = [float(row[k]) for k in ("tx", "ty", "tz")]
-    return pose
+    return viewpoint_to_pose(tuple(float(row[k]) for k in ("tx", "ty", "tz", "qw", "qx", "qy", "qz")))
 
 
 def training_views(recipe: Path, seed: int, work: Path, betas: list[float], folds: int) -> None:

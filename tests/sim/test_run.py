@@ -192,7 +192,7 @@ def test_training_views_layout_and_floor_removed(tmp_path):
 def test_training_views_record_each_views_camera_pose(tmp_path):
     """views.csv names every view file with its camera pose: the stored points, moved by it,
     stand on the floor (world z = 0) inside the object's own bounding box at the origin."""
-    from occlusion_cli.io.transforms import quaternion_to_matrix
+    from occlusion_cli.io.pcd import viewpoint_to_pose
 
     rng = np.random.default_rng(5)
     objs = [make_object("coffee_can", rng, "coffee_can_000"), make_object("ball", rng, "ball_000")]
@@ -206,9 +206,7 @@ def test_training_views_record_each_views_camera_pose(tmp_path):
     for r in rows:
         obj = objs[[o.name for o in objs].index(r["instance_name"])]
         assert r["view"].startswith(f"{obj.class_name}/{obj.name}/") and r["class_name"] == obj.class_name
-        pose = np.eye(4)
-        pose[:3, :3] = quaternion_to_matrix([float(r[k]) for k in ("qx", "qy", "qz", "qw")])
-        pose[:3, 3] = [float(r[k]) for k in ("tx", "ty", "tz")]
+        pose = viewpoint_to_pose(tuple(float(r[k]) for k in ("tx", "ty", "tz", "qw", "qx", "qy", "qz")))
         cloud = read_pcd(tmp_path / r["view"])
         w = transform_points(pose, cloud.points[cloud.finite_mask()].astype(np.float64))
         v = obj.mesh.vertices
