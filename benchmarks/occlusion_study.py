@@ -21,6 +21,10 @@ used (docs/study.md); a new evaluation takes new seeds.
 
     python benchmarks/occlusion_study.py --seeds 1030-1039 [--work occlusion-study]
     python benchmarks/occlusion_study.py --seeds 0-4 --work /tmp/dev      # development seeds
+    python benchmarks/occlusion_study.py --seeds 0-9 --work /tmp/dev --support-height   # a setting tried
+
+``--support-height`` and ``--block-weights`` go to ``occlude train`` (docs/study.md, "Ten
+development seeds").
 """
 
 from __future__ import annotations
@@ -52,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", default="occlusion-study", help="folder for the training views, model and study")
     parser.add_argument("--reuse-model", action="store_true", help="keep a model already in --work")
     parser.add_argument("--normals", default=None, help="normal method of the classifier (default: the demo's)")
+    parser.add_argument("--support-height", action="store_true",
+                        help="train with the height above the support (occlude train --support-height)")
+    parser.add_argument("--block-weights", default=None, help="occlude train --block-weights")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -64,9 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         print("training the classifier (the demo's settings, with occlude train)", file=sys.stderr)
         from occlusion_cli.demo import DEMO_C, DEMO_FEATURES, DEMO_NORMALS
 
+        extra = (["--support-height"] if args.support_height else []) + (
+            ["--block-weights", args.block_weights] if args.block_weights else [])
         occlude("train", str(work / "train"), "--model", str(model), "--report", str(work / "train_report.json"),
                 "--features", ",".join(DEMO_FEATURES), "--normal-method", args.normals or DEMO_NORMALS,
-                "--C", str(DEMO_C), "--gamma-scale", "1", "--cv", "group", "--overwrite")
+                "--C", str(DEMO_C), "--gamma-scale", "1", "--cv", "group", *extra, "--overwrite")
     seeds = args.seeds
     held_out = ["--held-out"] if any(int(p.split("-")[-1]) >= 1000 for p in seeds.split(",")) else []
     print(f"study: {args.recipe} seeds {seeds}", file=sys.stderr)

@@ -3,7 +3,8 @@
 The covariance descriptor is centred: it sees an object's shape and size, not where it stands.
 In clutter a coffee can whose lower part is hidden is the size of a mug, yet its top stands
 0.12-0.18 m above the floor and a mug's at most 0.11 m (docs/study.md, "Ten development
-seeds"). This script measures two things, and changes nothing in occlude:
+seeds"). This script measures two things (``occlude train --support-height`` is the setting
+that uses the height):
 
 1. **On training views** (``datasets/objects8_occluded_train15.toml`` seed 0 by default: the
    study's training set, whole and partly hidden views): group 10-fold cross-validation over
@@ -38,7 +39,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-TOP_PERCENTILE = 95.0  # a view's top: robust to a stray return above the object
+from occlusion_cli.features.covariance import TOP_PERCENTILE  # noqa: E402  (the descriptor's top)
 
 
 def pose_of(row: dict[str, str]) -> np.ndarray:

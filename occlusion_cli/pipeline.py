@@ -123,12 +123,15 @@ def classify_frame(cloud: PointCloud, model: Any, segment_params: SegmentParams 
 
 
 def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_support: np.ndarray,
-                   camera: Intrinsics | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   camera: Intrinsics | None = None,
+                   support_plane: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Describe and classify the point sets ``labels`` (N,) (ids >= 0, -1 = none) of ``cloud``
     as :func:`classify_frame` describes its segments (normals over ``normal_support``, the
     segmented cloud; sets with too few valid points left out). Used for the parts of a segment
     that covers several tracked objects (:mod:`occlusion_cli.track.recording`). ``camera``:
-    the frame's pinhole intrinsics if fitted (``Segmentation.camera``).
+    the frame's pinhole intrinsics if fitted (``Segmentation.camera``); ``support_plane``: the
+    segmentation's plane (``Segmentation.plane_coefficients``), for a model whose descriptor
+    uses the height above it.
 
     Returns ``ids`` (n,) and ``probabilities`` (n, k) in the model's class order (one-hot rows
     for a model without probabilities).
@@ -138,7 +141,7 @@ def classify_parts(cloud: PointCloud, labels: np.ndarray, model: Any, normal_sup
     estimator = model.estimator
     classes = [str(c) for c in estimator.classes_.tolist()]
     ids, vectors = describe(cloud, labels, model.descriptor, normal_support=normal_support, skip_small=True,
-                            camera=camera)
+                            camera=camera, support_plane=support_plane)
     if len(ids) == 0:
         return np.asarray(ids), np.zeros((0, len(classes)))
     if hasattr(estimator, "prob_a_"):

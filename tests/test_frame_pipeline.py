@@ -103,3 +103,30 @@ def test_a_frame_without_objects_has_no_segments(training):
     assert found.ids.size == 0 and found.probabilities.shape == (0, 2)
     assert found.labels.size == 0 and found.confidences.size == 0
     assert np.all(found.point_classes() == -1)
+
+
+def test_a_support_height_model_reads_each_segments_top_above_the_plane_it_found():
+    """classify_frame describes with the segmentation's own support plane: the last number of
+    each segment's descriptor is the log of its top height, and that is the object's height."""
+    from occlusion_cli.segment import segment_cloud
+
+    config = DescriptorConfig(support_height=True)
+    rng = np.random.default_rng(0)
+    vectors, names = [], []
+    for _ in range(4):
+        objects = synthetic.random_scene(rng, n_objects=4)
+        cloud = synthetic.render_frame(objects, rng)
+        labels = cloud.field("label").astype(np.int64) - 1
+        plane = segment_cloud(cloud, PARAMS).plane_coefficients
+        ids, vecs = describe(cloud, labels, config, normal_support=labels >= 0, support_plane=plane)
+        vectors.append(vecs)
+        names += [objects[i].kind for i in ids]
+    estimator = LogEuclideanSVC(block_sizes=config.block_lengths).fit(np.vstack(vectors), np.array(names))
+    objects, cloud = _scene(21)
+    found = classify_frame(cloud, SimpleNamespace(estimator=estimator, descriptor=config), PARAMS)
+    assert found.vectors.shape == (len(objects), 46)
+    truth = cloud.field("label").astype(np.int64)
+    for row, cluster_id in enumerate(found.ids):
+        owners, counts = np.unique(truth[found.segmentation.labels == cluster_id], return_counts=True)
+        obj = objects[int(owners[np.argmax(counts)]) - 1]
+        assert np.exp(found.vectors[row, -1]) == pytest.approx(obj.size_m[1], abs=0.02)

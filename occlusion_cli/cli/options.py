@@ -168,6 +168,7 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                                      k=kwargs.pop("normal_k"), sample_half_px=kwargs.pop("normal_sample"),
                                      centre_step_px=kwargs.pop("normal_centre_step"),
                                      share_within_m=kwargs.pop("normal_share_within")),  # inf: every depth
+                support_height=kwargs.pop("support_height"),
             )
         except ConfigError as exc:
             raise click.BadParameter(str(exc)) from None
@@ -206,6 +207,10 @@ def descriptor_options(command: Callable[..., Any]) -> Callable[..., Any]:
                      show_default=True,
                      help="grid-radius with --normal-centre-step > 1: a block shares its normal only where "
                      "it spans at most this many metres at its depth (inf: at every depth)."),
+        click.option("--support-height/--no-support-height", default=False, show_default=True,
+                     help="Add a block of one number: the log of the segment's top height above the support "
+                     "plane (a can with its lower part hidden still stands taller than a mug). Needs the "
+                     "plane: frames are segmented with it; simulated training views carry it in views.csv."),
     ]
     for option in reversed(options):
         wrapper = option(wrapper)

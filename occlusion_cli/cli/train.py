@@ -101,7 +101,8 @@ def _check_scoring(scoring: str) -> None:
               "of --gamma (default 0.0625,0.25,1,4,16).")
 @click.option("--block-weights", "block_weights", default=None,
               help="Comma-separated weights of the later descriptor blocks against the first "
-              "(several blocks only; default 0,0.01,0.03,0.1,0.3,1).")
+              "(several blocks, or --support-height; default 0,0.01,0.03,0.1,0.3,1, with "
+              "--support-height 0,0.1,0.3,1,3,10).")
 @click.option("--selection", type=click.Choice(["one-se", "best"]), default="one-se", show_default=True,
               help="one-se: the simplest setting (smallest block weight, C, gamma) within one standard "
               "error of the best cross-validated score; best: the highest score.")
@@ -136,8 +137,13 @@ def train(dataset: Path, model_path: Path, report_path: Path | None, descriptor:
     if gamma_values is not None and gamma_multiples is not None:
         raise click.UsageError("give --gamma or --gamma-scale, not both")
     weight_values = _weights(block_weights)
-    if weight_values is not None and descriptor.blocks is None:
-        raise click.UsageError("--block-weights needs a descriptor of several blocks (--features a+b)")
+    if weight_values is None and descriptor.support_height:
+        from occlusion_cli.learn.estimator import SUPPORT_HEIGHT_BLOCK_WEIGHTS
+
+        weight_values = list(SUPPORT_HEIGHT_BLOCK_WEIGHTS)
+    if weight_values is not None and len(descriptor.block_lengths) < 2:
+        raise click.UsageError("--block-weights needs a descriptor of several blocks (--features a+b, "
+                               "or --support-height)")
     start = time.perf_counter()
     table = load_dataset(dataset, descriptor, cache)
     t_describe = time.perf_counter() - start

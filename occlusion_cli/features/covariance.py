@@ -82,6 +82,11 @@ REGULARISERS = ("clip", "additive")
 LEGACY_SETTINGS = {"regulariser": "additive", "blocks": None}
 # Block separator in feature specs: "normals+xyz,normals" is two blocks.
 BLOCK_SEPARATOR = "+"
+# support_height: a segment's top is this percentile of its points' heights above the support
+# (a stray return above the object does not move it), and heights are floored at this many
+# metres before the log (a segment at or below the plane, noise).
+TOP_PERCENTILE = 95.0
+MIN_TOP_HEIGHT_M = 0.01
 
 
 def parse_features(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -153,6 +158,11 @@ class DescriptorConfig:
     - ``position_resolution_m``, ``normal_resolution``, ``colour_resolution`` (0-255 steps):
       the resolution floor that keeps every covariance SPD (module doc).
     - ``min_points``: fewest valid points a segment must have (>= 2 for eq. 15's N - 1).
+    - ``support_height``: append one more block, of one number: the log of the segment's top
+      height above the support plane (:data:`TOP_PERCENTILE` of its points' heights, at least
+      :data:`MIN_TOP_HEIGHT_M`). The covariance is centred, so it cannot tell a can whose lower
+      part is hidden from a mug; where its top stands can. Needs the support plane of every
+      segment (a frame's segmentation, or a training view's ``views.csv``).
     """
 
     features: tuple[str, ...] = FEATURE_NAMES
@@ -164,6 +174,7 @@ class DescriptorConfig:
     min_points: int = 3
     regulariser: str = "clip"
     blocks: tuple[tuple[str, ...], ...] | None = None
+    support_height: bool = False
 
     def __post_init__(self) -> None:
         spec: Any = self.features
@@ -199,6 +210,8 @@ class DescriptorConfig:
                 raise ConfigError(f"{name} must be a positive number, not {value}")
         if int(self.min_points) < 2:
             raise ConfigError(f"min_points must be at least 2, not {self.min_points}")
+        if not isinstance(self.support_height, bool):
+            raise ConfigError(f"support_height must be true or false, not {self.support_height!r}")
 
     @property
     def block_features(self) -> tuple[tuple[str, ...], ...]:
@@ -207,8 +220,10 @@ class DescriptorConfig:
 
     @property
     def block_lengths(self) -> tuple[int, ...]:
-        """Numbers per block, d_b (d_b + 1) / 2, in vector order."""
-        return tuple(len(b) * (len(b) + 1) // 2 for b in self.block_features)
+        """Numbers per block, d_b (d_b + 1) / 2, in vector order; with ``support_height`` a
+        last block of one number."""
+        covariances = tuple(len(b) * (len(b) + 1) // 2 for b in self.block_features)
+        return (*covariances, 1) if self.support_height else covariances
 
     @property
     def feature_spec(self) -> str:
@@ -222,7 +237,8 @@ class DescriptorConfig:
 
     @property
     def vector_length(self) -> int:
-        """Descriptor length: sum of d_b (d_b + 1) / 2 over blocks (45 for all features)."""
+        """Descriptor length: sum of d_b (d_b + 1) / 2 over blocks (45 for all features), plus
+        one with ``support_height``."""
         return sum(self.block_lengths)
 
     @property
@@ -245,6 +261,7 @@ class DescriptorConfig:
             "normal_resolution": float(self.normal_resolution),
             "colour_resolution": float(self.colour_resolution),
             "min_points": int(self.min_points),
+            "support_height": bool(self.support_height),
         }
 
     @classmethod
@@ -311,6 +328,8 @@ class SegmentMoments:
       scale); 0 for an empty set.
     - ``normals``: the normal settings the moments were computed with, or None (no normals).
     - ``has_colour``: (k,) bool, whether each segment's cloud had colours.
+    - ``top_heights``: (k,) float64 each segment's top height above its support plane in
+      metres (:data:`TOP_PERCENTILE` of its points' heights), NaN where no plane was given.
     """
 
     ids: np.ndarray
@@ -319,6 +338,11 @@ class SegmentMoments:
     max_abs: np.ndarray
     normals: NormalParams | None
     has_colour: np.ndarray
+    top_heights: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        if len(self.top_heights) != len(self.ids):  # not given: no support plane for any segment
+            self.top_heights = np.full(len(self.ids), np.nan)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -326,7 +350,7 @@ class SegmentMoments:
     def select(self, rows: np.ndarray) -> SegmentMoments:
         """The moments of ``rows`` (indices or a boolean mask) only."""
         return SegmentMoments(self.ids[rows], self.counts[rows], self.covs[rows], self.max_abs[rows],
-                              self.normals, self.has_colour[rows])
+                              self.normals, self.has_colour[rows], self.top_heights[rows])
 
     @staticmethod
     def concatenate(parts: list[SegmentMoments]) -> SegmentMoments:
@@ -335,7 +359,8 @@ class SegmentMoments:
         return SegmentMoments(
             np.concatenate([p.ids for p in parts]), np.concatenate([p.counts for p in parts]),
             np.concatenate([p.covs for p in parts]), np.concatenate([p.max_abs for p in parts]),
-            parts[0].normals, np.concatenate([p.has_colour for p in parts]))
+            parts[0].normals, np.concatenate([p.has_colour for p in parts]),
+            np.concatenate([p.top_heights for p in parts]))
 
 
 def _compact_labels(seg_labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -392,6 +417,7 @@ def segment_moments(
     normal_support: np.ndarray | None = None,
     without_normals: bool = True,
     camera: Intrinsics | None = None,
+    support_plane: np.ndarray | None = None,
 ) -> SegmentMoments:
     """Moments of every labelled segment of one frame (see :class:`SegmentMoments`).
 
@@ -414,6 +440,9 @@ def segment_moments(
     camera : Intrinsics, optional
         The cloud's pinhole intrinsics when already fitted (``Segmentation.camera``), for the
         grid normals; fitted when needed otherwise.
+    support_plane : ndarray, shape (4,), optional
+        The support ``a x + b y + c z + d = 0`` in the cloud's frame, unit normal pointing up
+        (towards the sensor, as ``segment_cloud`` orients it): gives ``top_heights``.
     """
     labels = _check_labels(cloud, labels)
     if normals is not None and np.shape(normals) != (len(cloud), 3):
@@ -439,7 +468,34 @@ def segment_moments(
             support = np.all(np.isfinite(cloud.points), axis=1) if normal_support is None else normal_support
             at = cloud_normals_at(cloud, normal_params, support, in_segment, labels, camera=camera)
         counts[:, 1], covs[:, 1], max_abs[:, 1] = _scatter_moments(cloud, in_segment, at, compact, n_labels)
-    return SegmentMoments(seg_ids, counts, covs, max_abs, normal_params, np.full(n_labels, has_colour))
+    top = (np.full(n_labels, np.nan) if support_plane is None
+           else top_heights(cloud.points[in_segment], compact, n_labels, support_plane))
+    return SegmentMoments(seg_ids, counts, covs, max_abs, normal_params, np.full(n_labels, has_colour), top)
+
+
+def top_heights(points: np.ndarray, compact: np.ndarray, n_labels: int, plane: np.ndarray) -> np.ndarray:
+    """(n_labels,) the :data:`TOP_PERCENTILE` (linear interpolation, as ``np.percentile``) of
+    the heights above ``plane`` (4,) of each label's finite ``points`` (m, 3); ``compact`` (m,)
+    each point's label 0..n_labels-1. NaN for a label without a finite point."""
+    plane = np.asarray(plane, dtype=np.float64)
+    if plane.shape != (4,) or not np.all(np.isfinite(plane)):
+        raise ValueError(f"support plane must be 4 finite numbers, got {plane!r}")
+    pts = np.asarray(points, dtype=np.float64)
+    height = pts @ plane[:3] + plane[3]
+    finite = np.isfinite(height)
+    height, label = height[finite], np.asarray(compact)[finite]
+    order = np.lexsort((height, label))
+    height, label = height[order], label[order]
+    n = np.bincount(label, minlength=n_labels)
+    start = np.r_[0, np.cumsum(n)[:-1]]
+    out = np.full(n_labels, np.nan)
+    has = n > 0
+    rank = (TOP_PERCENTILE / 100.0) * (n[has] - 1)
+    below = np.floor(rank).astype(np.int64)
+    above = np.minimum(below + 1, n[has] - 1)
+    lo, hi = height[start[has] + below], height[start[has] + above]
+    out[has] = lo + (rank - below) * (hi - lo)
+    return out
 
 
 # -- from moments to descriptors ------------------------------------------------------------
@@ -562,8 +618,15 @@ def descriptors_from_moments(
     kept = moments.select(ok)
     if len(kept) == 0:
         return kept.ids, np.zeros((0, config.vector_length))
-    vectors = np.concatenate(
-        [log_euclidean_vectors(block_covariances(kept, config, block)) for block in config.block_features], axis=1)
+    blocks = [log_euclidean_vectors(block_covariances(kept, config, block)) for block in config.block_features]
+    if config.support_height:
+        missing = np.flatnonzero(~np.isfinite(kept.top_heights))
+        if len(missing):
+            raise DescriptorError(
+                f"{what} {int(kept.ids[missing[0]])}: the descriptor uses the height above the support "
+                "(support_height), but no support plane was given for it")
+        blocks.append(np.log(np.maximum(kept.top_heights, MIN_TOP_HEIGHT_M))[:, None])
+    vectors = np.concatenate(blocks, axis=1)
     if not np.all(np.isfinite(vectors)):  # cannot happen for an SPD input; checked, not assumed
         raise DescriptorError("a descriptor came out non-finite")
     return kept.ids, vectors
@@ -660,15 +723,20 @@ def describe_moments(
     normal_support: np.ndarray | None = None,
     without_normals: bool = True,
     camera: Intrinsics | None = None,
+    support_plane: np.ndarray | None = None,
 ) -> SegmentMoments:
     """:func:`segment_moments` with what ``config`` needs: normals only when it uses them,
-    colours checked first (no normals are computed for a descriptor that cannot be made)."""
+    colours checked first (no normals are computed for a descriptor that cannot be made), the
+    support plane's heights only for ``support_height``."""
     _check_labels(cloud, labels)
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
+    if config.support_height and support_plane is None:
+        raise DescriptorError("the descriptor uses the height above the support (support_height), but the "
+                              "segmentation found no support plane (plane removal off, or no plane)")
     return segment_moments(cloud, labels, config.normals if config.uses_normals else None,
                            normals=normals, normal_support=normal_support, without_normals=without_normals,
-                           camera=camera)
+                           camera=camera, support_plane=support_plane if config.support_height else None)
 
 
 def describe(
@@ -680,18 +748,20 @@ def describe(
     normal_support: np.ndarray | None = None,
     skip_small: bool = False,
     camera: Intrinsics | None = None,
+    support_plane: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Descriptor vectors of every segment: :func:`segment_moments` then
     :func:`descriptors_from_moments`.
 
     Returns ``ids`` (n,) and ``vectors`` (n, ``config.vector_length``) — 45 numbers for all 9
-    features, always finite. See :func:`segment_covariances` for the arguments (``camera``:
-    :func:`segment_moments`).
+    features, always finite. See :func:`segment_covariances` for the arguments (``camera``,
+    ``support_plane``: :func:`segment_moments`).
     """
     config = config or DescriptorConfig()
     # with skip_small and normals, nothing reads the moments without normals
     moments = describe_moments(cloud, labels, config, normals=normals, normal_support=normal_support,
-                               without_normals=not (skip_small and config.uses_normals), camera=camera)
+                               without_normals=not (skip_small and config.uses_normals), camera=camera,
+                               support_plane=support_plane)
     return descriptors_from_moments(moments, config, skip_small=skip_small)
 
 
@@ -709,4 +779,4 @@ def describe_segmentation(
     # the camera segmentation fitted to this frame, not fitted again (checked against its shape)
     camera = segmentation.camera if segmentation.shape == cloud.shape else None
     return describe(cloud, segmentation.labels, config, normal_support=segmentation.kept, skip_small=True,
-                    camera=camera)
+                    camera=camera, support_plane=segmentation.plane_coefficients)

@@ -129,6 +129,9 @@ class DescriptorCache:
                     max_abs=archive["max_abs"].astype(np.float64),
                     normals=normals,
                     has_colour=archive["has_colour"].astype(bool),
+                    # entries written before the heights existed were made without a plane
+                    top_heights=(archive["top_heights"].astype(np.float64) if "top_heights" in archive.files
+                                 else np.zeros(0)),
                 )
         except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
             log.debug("descriptor cache entry %s unreadable (%s); recomputing", path, exc)
@@ -141,7 +144,7 @@ class DescriptorCache:
         buffer = io.BytesIO()
         np.savez_compressed(
             buffer, ids=moments.ids, counts=moments.counts, covs=moments.covs, max_abs=moments.max_abs,
-            has_colour=np.asarray(moments.has_colour, dtype=bool),
+            has_colour=np.asarray(moments.has_colour, dtype=bool), top_heights=moments.top_heights,
             about=np.frombuffer(json.dumps(about).encode(), dtype=np.uint8))
         try:
             atomic_write_bytes(path, buffer.getvalue())

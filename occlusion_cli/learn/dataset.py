@@ -170,6 +170,11 @@ class MomentTable:
         if config.uses_colour and not np.all(self.moments.has_colour):
             first = int(np.flatnonzero(~self.moments.has_colour)[0])
             raise DatasetError(self.sources[first], "the descriptor uses colour (r, g, b) but the cloud has no colours")
+        if config.support_height and not np.all(np.isfinite(self.moments.top_heights)):
+            first = int(np.flatnonzero(~np.isfinite(self.moments.top_heights))[0])
+            raise DatasetError(self.sources[first], "the descriptor uses the height above the support "
+                               "(support_height), but the dataset gives no support plane for this segment "
+                               "(simulated training views carry one in views.csv; scene manifests do not yet)")
         ok = usable(self.moments, config)
         if not np.all(ok):
             v = WITH_NORMALS if config.uses_normals else WITHOUT_NORMALS
@@ -253,6 +258,7 @@ def load_segment_folders(
     if isinstance(normals, DescriptorConfig):
         config = normals
         return load_segment_folders(root, config.normals if config.uses_normals else None, cache).describe(config)
+    planes = support_planes(root)
     rows: list[tuple[SegmentMoments, str, str, str, str, str]] = []
     class_dirs = sorted(d for d in root.iterdir() if d.is_dir() and not d.name.startswith("."))
     if not class_dirs:
@@ -260,20 +266,55 @@ def load_segment_folders(
     for class_dir in class_dirs:
         for inst_dir in sorted(d for d in class_dir.iterdir() if d.is_dir() and not d.name.startswith(".")):
             for pcd in sorted(inst_dir.glob("*.pcd")):
-                def compute(pcd: Path = pcd) -> SegmentMoments:
+                plane = planes.get(pcd.relative_to(root).as_posix())
+
+                def compute(pcd: Path = pcd, plane: np.ndarray | None = plane) -> SegmentMoments:
                     cloud = _read(pcd)
                     labels = np.where(cloud.finite_mask(), 0, -1)
-                    moments = segment_moments(cloud, labels, normals)
+                    moments = segment_moments(cloud, labels, normals, support_plane=plane)
                     if len(moments) == 0:
                         raise DatasetError(pcd, "no finite points")
                     return moments
-                moments = _moments_of(pcd, {"kind": "segment"}, normals, cache, compute)
+                cut: dict[str, Any] = {"kind": "segment"}
+                if plane is not None:  # moments with the heights above it are cached apart
+                    cut["support_plane"] = [float(v) for v in plane]
+                moments = _moments_of(pcd, cut, normals, cache, compute)
                 group = f"{class_dir.name}/{inst_dir.name}"
                 rows.append((moments, class_dir.name, group, f"{group}/{pcd.stem}", str(pcd), group))
         stray = sorted(class_dir.glob("*.pcd"))
         if stray:
             raise DatasetError(stray[0], "segment files must sit in an instance folder: DATASET/<class>/<instance>/*.pcd")
     return _table(rows, True, root)
+
+
+def support_planes(root: Path) -> dict[str, np.ndarray]:
+    """The floor of every view listed in ``root/views.csv`` (the simulator's training views:
+    each view file's camera pose, world <- camera, the floor at world z = 0), as the plane
+    (4,) ``a x + b y + c z + d = 0`` in the view's camera frame with its normal up; empty
+    without the file. A row that cannot be read is a :class:`DatasetError` naming the table."""
+    import csv
+
+    from occlusion_cli.io.pcd import viewpoint_to_pose
+
+    table = root / "views.csv"
+    if not table.is_file():
+        return {}
+    planes: dict[str, np.ndarray] = {}
+    try:
+        with open(table, newline="", encoding="utf-8") as handle:
+            for line, row in enumerate(csv.DictReader(handle), start=2):
+                try:
+                    pose = viewpoint_to_pose(tuple(float(row[k]) for k in ("tx", "ty", "tz", "qw", "qx", "qy", "qz")))
+                    view = str(row["view"])
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise DatasetError(table, f"line {line}: not a view and its camera pose ({exc})") from None
+                if not np.all(np.isfinite(pose)):
+                    raise DatasetError(table, f"line {line}: the camera pose is not finite")
+                # a point's world height is row 2 of the pose applied to it
+                planes[view] = np.array([pose[2, 0], pose[2, 1], pose[2, 2], pose[2, 3]])
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise DatasetError(table, f"cannot read the table ({exc})") from None
+    return planes
 
 
 def _parse_manifest(path: Path) -> dict[str, Any]:

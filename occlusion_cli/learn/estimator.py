@@ -228,6 +228,10 @@ class LogEuclideanSVC(ClassifierMixin, BaseEstimator, LogEuclideanSVM):
 
 
 DEFAULT_BLOCK_WEIGHTS = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0)
+# The weights searched for the one-number block of --support-height: its log height varies
+# less than a covariance block's 6-21 numbers, and cross-validation on the study's training
+# views rose up to w = 3-10 (docs/classification.md), so the grid reaches higher.
+SUPPORT_HEIGHT_BLOCK_WEIGHTS = (0.0, 0.1, 0.3, 1.0, 3.0, 10.0)
 
 
 def grid_search(

@@ -147,7 +147,7 @@ class RecordingTracker:
         parts = np.full(len(cloud), -1, dtype=np.int64)  # the part of every point, -1 = none
         for part, rows in enumerate(part_rows):
             parts[rows] = part
-        ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept, seg.camera)
+        ids, probabilities = classify_parts(cloud, parts, self.model, seg.kept, seg.camera, seg.plane_coefficients)
         complete: dict[int, float] = {}
         if cloud.shape is not None:
             if depth is None:

@@ -318,3 +318,35 @@ def test_describe_grid_radius_without_lattice_equals_radius_normals(tmp_path):
     # the lattice and shared block normals are another (nearby) descriptor
     assert rows["sampled"].shape == rows["radius"].shape
     assert not np.allclose(rows["sampled"], rows["radius"], atol=1e-6)
+
+
+def test_train_with_support_height_searches_its_weight_and_classify_uses_the_frames_plane(tmp_path):
+    """--support-height: training views with views.csv train a model whose descriptor says so;
+    its block weight is searched over the height's own grid; classify describes a frame with
+    the plane it segmented; a folder without views.csv is one clear error."""
+    from occlusion_cli.learn.estimator import SUPPORT_HEIGHT_BLOCK_WEIGHTS
+    from occlusion_cli.sim.objects import class_names, make_object
+    from occlusion_cli.sim.run import ViewSampling, write_training_views
+    from occlusion_cli.sim.sensor import XtionSensor
+
+    data = tmp_path / "views"
+    rng = np.random.default_rng(8)
+    objs = [make_object(c, rng, f"{c}_{j:03d}") for c in ("mug", "paper_towel_roll") for j in range(2)]
+    write_training_views(objs, class_names(), XtionSensor(width=160, height=120), ViewSampling(n_views=3), 2, data)
+    model, report = tmp_path / "m.npz", tmp_path / "r.json"
+    geometry = ["--features", "xyz,normals", "--normal-method", "grid-segment"]
+    r = run(["train", str(data), "--model", str(model), "--report", str(report), *geometry, "--support-height",
+             "--cv", "group", "--C", "10", "--gamma-scale", "1"])
+    assert r.exit_code == 0, r.output
+    chosen = json.loads(report.read_text())
+    assert chosen["descriptor"]["support_height"] is True
+    assert sorted({row["block_weight"] for row in chosen["results"]}) == list(SUPPORT_HEIGHT_BLOCK_WEIGHTS)
+    frame = tmp_path / "frame.pcd"
+    make_frame(frame)
+    r = run(["classify", str(model), str(frame), "--out", str(tmp_path / "cls"), "--min-range", "0"])
+    assert r.exit_code == 0, r.output
+    (data / "views.csv").unlink()
+    r = CliRunner().invoke(cli, ["train", str(data), "--model", str(tmp_path / "m2.npz"), *geometry,
+                                 "--support-height"])
+    assert r.exit_code == 1 and "support plane" in r.output and "view_000.pcd" in r.output
+    assert len(r.output.strip().splitlines()) == 1 and not (tmp_path / "m2.npz").exists()
