@@ -728,10 +728,10 @@ def describe_moments(
     """:func:`segment_moments` with what ``config`` needs: normals only when it uses them,
     colours checked first (no normals are computed for a descriptor that cannot be made), the
     support plane's heights only for ``support_height``."""
-    _check_labels(cloud, labels)
+    labels = _check_labels(cloud, labels)
     if config.uses_colour and cloud.colors is None:
         raise MissingFieldError("the descriptor uses colour (r, g, b) but the cloud has no colours")
-    if config.support_height and support_plane is None:
+    if config.support_height and support_plane is None and np.any(labels >= 0):
         raise DescriptorError("the descriptor uses the height above the support (support_height), but the "
                               "segmentation found no support plane (plane removal off, or no plane)")
     return segment_moments(cloud, labels, config.normals if config.uses_normals else None,

@@ -95,6 +95,9 @@ def test_without_a_support_plane_the_setting_is_an_error_not_a_guess():
     config = DescriptorConfig(features=("x", "y", "z"), support_height=True)
     with pytest.raises(DescriptorError, match="support"):
         describe(cloud, labels, config)
+    # a frame with no segment needs no plane: nothing to describe
+    ids, vectors = describe(cloud, np.full(len(cloud), -1), config)
+    assert len(ids) == 0 and vectors.shape == (0, config.vector_length)
 
 
 def test_heights_below_the_floor_are_floored_before_the_log():
