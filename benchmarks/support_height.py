@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import csv
 import sys
 import tempfile
 import time
@@ -42,13 +41,6 @@ sys.path.insert(0, str(ROOT))
 from occlusion_cli.features.covariance import TOP_PERCENTILE  # noqa: E402  (the descriptor's top)
 
 
-def pose_of(row: dict[str, str]) -> np.ndarray:
-    """The camera pose of a ``views.csv`` row (world <- camera)."""
-    from occlusion_cli.io.pcd import viewpoint_to_pose
-
-    return viewpoint_to_pose(tuple(float(row[k]) for k in ("tx", "ty", "tz", "qw", "qx", "qy", "qz")))
-
-
 def training_views(recipe: Path, seed: int, work: Path, betas: list[float], folds: int) -> None:
     from sklearn.model_selection import GroupKFold
     from sklearn.svm import SVC
@@ -56,24 +48,16 @@ def training_views(recipe: Path, seed: int, work: Path, betas: list[float], fold
     from occlusion_cli.demo import DEMO_C, DEMO_FEATURES, DEMO_NORMALS
     from occlusion_cli.features.covariance import DescriptorConfig
     from occlusion_cli.features.normals import NormalParams
-    from occlusion_cli.io.pcd import read_pcd
     from occlusion_cli.learn.dataset import load_segment_folders
-    from occlusion_cli.motion.frames import transform_points
     from occlusion_cli.sim.recipe import load_recipe, make_dataset
 
     started = time.perf_counter()
     out = work / "train"
     make_dataset(load_recipe(recipe), seed, out)
-    with open(out / "views.csv", newline="") as handle:
-        poses = {row["view"]: pose_of(row) for row in csv.DictReader(handle)}
     config = DescriptorConfig(features=DEMO_FEATURES, normals=NormalParams(method=DEMO_NORMALS))
-    table = load_segment_folders(out, config)
-    top = np.empty(len(table))
-    for i, source in enumerate(table.sources):
-        view = Path(source).relative_to(out).as_posix()
-        cloud = read_pcd(source)
-        world = transform_points(poses[view], cloud.points[cloud.finite_mask()].astype(np.float64))
-        top[i] = np.percentile(world[:, 2], TOP_PERCENTILE)
+    moments = load_segment_folders(out, config.normals)  # the reader takes each view's floor from views.csv
+    table = moments.describe(config)  # segment folders are strict: every segment described, in order
+    top = moments.moments.top_heights  # what --support-height reads, in metres
     X, y, groups = table.vectors, np.asarray(table.classes), np.asarray(table.groups)
     print(f"\n1. Training views: {recipe.name} seed {seed}, {len(y)} views of {len(set(groups))} instances "
           f"({time.perf_counter() - started:.0f} s to simulate and describe)")
@@ -100,6 +84,7 @@ def training_views(recipe: Path, seed: int, work: Path, betas: list[float], fold
 
 
 def robot_estimate(recipe: Path, seeds: list[int], steps: int, work: Path) -> None:
+    from occlusion_cli.features.covariance import segment_moments
     from occlusion_cli.io.frames import open_frames
     from occlusion_cli.motion.frames import transform_points
     from occlusion_cli.segment import SegmentParams, segment_cloud
@@ -115,16 +100,13 @@ def robot_estimate(recipe: Path, seeds: list[int], steps: int, work: Path) -> No
                 if seg.plane_coefficients is None:
                     no_plane += 1
                     continue
-                plane = np.asarray(seg.plane_coefficients, dtype=np.float64)
+                # the heights classify_frame's descriptor reads, above the plane it found
+                found = segment_moments(cloud, seg.labels, None, support_plane=seg.plane_coefficients)
                 labels = np.asarray(seg.labels)
-                points = cloud.points.astype(np.float64)
-                world_z = transform_points(cloud.world_pose, points)[:, 2]
-                for k in np.unique(labels[labels >= 0]):
-                    at = labels == k
-                    above = points[at] @ plane[:3] + plane[3]  # the normal points at the sensor: up
-                    estimate = np.percentile(above, TOP_PERCENTILE)
-                    truth = np.percentile(world_z[at], TOP_PERCENTILE)
-                    errors.append(estimate - truth)
+                world_z = transform_points(cloud.world_pose, cloud.points.astype(np.float64))[:, 2]
+                for k, estimate in zip(found.ids, found.top_heights, strict=True):
+                    at = (labels == k) & np.isfinite(world_z)
+                    errors.append(estimate - np.percentile(world_z[at], TOP_PERCENTILE))  # the truth
                     segments += 1
     e = np.abs(np.asarray(errors))
     print(f"\n2. The robot's own estimate: {recipe.name} seeds {','.join(map(str, seeds))}, {steps} frames each, "

@@ -341,8 +341,10 @@ class SegmentMoments:
     top_heights: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
-        if len(self.top_heights) != len(self.ids):  # not given: no support plane for any segment
+        if len(self.top_heights) == 0:  # not given: no support plane for any segment
             self.top_heights = np.full(len(self.ids), np.nan)
+        elif len(self.top_heights) != len(self.ids):
+            raise ValueError(f"{len(self.top_heights)} top heights for {len(self.ids)} segments")
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -481,7 +483,8 @@ def top_heights(points: np.ndarray, compact: np.ndarray, n_labels: int, plane: n
     if plane.shape != (4,) or not np.all(np.isfinite(plane)):
         raise ValueError(f"support plane must be 4 finite numbers, got {plane!r}")
     pts = np.asarray(points, dtype=np.float64)
-    height = pts @ plane[:3] + plane[3]
+    # written out, not a matrix product (BLAS threads make that slow on a pinned CPU)
+    height = pts[:, 0] * plane[0] + pts[:, 1] * plane[1] + pts[:, 2] * plane[2] + plane[3]
     finite = np.isfinite(height)
     height, label = height[finite], np.asarray(compact)[finite]
     order = np.lexsort((height, label))
